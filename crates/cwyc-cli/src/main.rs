@@ -1,0 +1,2 @@
+//! The `cwyc` command-line program.
+fn main() {}

@@ -1,0 +1,46 @@
+//! Typed errors of `cwyc-core`.
+
+use thiserror::Error;
+
+/// Everything that can go wrong in `cwyc-core`.
+#[derive(Debug, Error)]
+#[non_exhaustive]
+pub enum Error {
+    /// A configuration value is out of range or inconsistent.
+    #[error("invalid config: {field}: {reason}")]
+    Config {
+        /// Dotted path of the offending field.
+        field: String,
+        /// What is wrong with it.
+        reason: String,
+    },
+    /// A vector has the wrong length.
+    #[error("{what}: expected length {expected}, got {got}")]
+    Dimension {
+        /// What the vector is.
+        what: String,
+        /// The length that was expected.
+        expected: usize,
+        /// The length that was given.
+        got: usize,
+    },
+    /// A coordinate or task name does not exist.
+    #[error("unknown {kind} `{name}` (known: {known})")]
+    UnknownName {
+        /// "coordinate", "task", ...
+        kind: &'static str,
+        /// The name that was asked for.
+        name: String,
+        /// The names that exist, comma separated.
+        known: String,
+    },
+    /// A value that must be finite is NaN or infinite.
+    #[error("non-finite value in {what}")]
+    NonFinite {
+        /// Where the value was found.
+        what: String,
+    },
+}
+
+/// `Result` with [`Error`].
+pub type Result<T, E = Error> = std::result::Result<T, E>;

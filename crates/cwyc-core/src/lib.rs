@@ -1,0 +1,21 @@
+//! The CWYC agent ("Control What You Can", Blaes et al.): the learning side of the project.
+//!
+//! This crate holds everything that is not physics: goal-space tasks and their success and
+//! reward (paper Suppl. A.1), the seeded random streams every component draws from, and (in
+//! later modules) the intrinsic motivation, task selector, task planner, goal proposal networks
+//! and the goal-conditioned SAC learners of Fig. 2.
+//!
+//! It deliberately knows nothing about rapier, the command line, Python or file paths: the
+//! arena (crate `cwyc-env`) produces observations with named coordinates, and tasks here turn
+//! them into goals, rewards and success.
+
+pub mod error;
+pub mod nn;
+pub mod optim;
+pub mod rng;
+pub mod task;
+
+pub use error::{Error, Result};
+pub use optim::{Adam, AdamConfig, AdamState};
+pub use rng::{Rng, RngState};
+pub use task::{GoalSpace, SuccessTracker, TaskSpec};

@@ -1,0 +1,30 @@
+//! The CWYC tool-use arena (paper Sec. 3.1 and Suppl. C) in rapier2d.
+//!
+//! A top-down 2D world: walls around a square arena, an agent ball driven by a force, and
+//! objects of five kinds (static, tool, heavy, unreliable "50%" and random). Motion has ground
+//! friction; possession is a physical joint. The observation is
+//! `(x, y, o¹x, o¹y, …, ẋ, ẏ, p¹, …, p^d)` with a name for every coordinate
+//! ([`Arena::coordinate_names`]).
+//!
+//! The env is reward-free: tasks ([`cwyc_core::TaskSpec`], one per goal space, listed by
+//! [`Arena::tasks`]) turn observations into rewards and success. The env draws one random goal
+//! per task at reset ([`Arena::goal`]), as the paper's environment does.
+//!
+//! ```
+//! use cwyc_env::{Arena, ArenaConfig};
+//! let mut arena = Arena::new(ArenaConfig::preset("tool-use")?)?;
+//! arena.reset(42)?;
+//! let obs = arena.step(&[1.0, 0.0])?;
+//! assert_eq!(obs.len(), arena.coordinate_names().len());
+//! # Ok::<(), cwyc_env::ArenaError>(())
+//! ```
+
+pub mod arena;
+pub mod config;
+pub mod error;
+pub mod render;
+pub mod scripted;
+
+pub use arena::{ACTION_DIM, Arena};
+pub use config::{ArenaConfig, ObjectConfig, ObjectKind, PRESETS};
+pub use error::{ArenaError, Result};

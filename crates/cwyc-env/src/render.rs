@@ -1,0 +1,1 @@
+//! Rendering of the arena to RGB frames, PNG and GIF.

@@ -1,0 +1,1 @@
+//! A hand-written controller that solves every controllable task.
