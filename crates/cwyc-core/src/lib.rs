@@ -10,12 +10,18 @@
 //! them into goals, rewards and success.
 
 pub mod error;
+pub mod learners;
 pub mod nn;
 pub mod optim;
+pub mod replay;
 pub mod rng;
+pub mod sac;
 pub mod task;
 
 pub use error::{Error, Result};
+pub use learners::{TaskLearner, train_parallel};
 pub use optim::{Adam, AdamConfig, AdamState};
+pub use replay::{Batch, ReplayBuffer, Transition};
 pub use rng::{Rng, RngState};
+pub use sac::{Entropy, Sac, SacConfig, SacError, SacLosses};
 pub use task::{GoalSpace, SuccessTracker, TaskSpec};

@@ -1,0 +1,782 @@
+//! Goal-conditioned soft actor-critic: one learner per task (paper §A.7, Suppl. D).
+//!
+//! The policy and critics see the goal next to the observation, `s̃ = [s, g]` (UVFA, Schaul et
+//! al. 2015; the original did the same with absolute goals and no input normalisation,
+//! reference §3).
+//!
+//! # What is followed from where
+//!
+//! | aspect | here (default) | original (reference §3) | why |
+//! |---|---|---|---|
+//! | value function | twin Q + twin target Q, **no V network** (SAC v2, Haarnoja et al. 2018b) | V and target V (SAC v1) | v2 is the maintained form; one network fewer, same fixed point |
+//! | critic target | `y = c·r + γ(1−d)(min_k Q̄_k(s̃',a') − α log π(a'|s̃'))`, `a' ~ π(·|s̃')` | `c·r + γ(1−d)V̄(s')` | the soft state value estimated from the target Qs replaces V̄ |
+//! | actor loss | `E[α log π(ã|s̃) − min_k Q_k(s̃,ã)]` ([`ActorCritic::Min`]) | `Q₁` only ([`ActorCritic::Q1`]) | the min is SAC v2/TD3 practice and reduces over-estimation; `Q1` is offered |
+//! | temperature | fixed `α` with reward scale `c` = 5 ([`Entropy::Fixed`], Suppl. D) **or** tuned to a target entropy ([`Entropy::Auto`], SAC v2 Eq. 18) | fixed, α = 1 with c = 5 (≡ α = 0.2) | the paper's values are the default; auto-tuning is current practice |
+//! | time limit | bootstraps through truncation; only `terminal` stops it | treated as terminal (§6 bug 7) | Pardo et al. 2018; [`SacConfig::time_limit_as_terminal`] restores the original |
+//! | target init | copy of the online critics | independent random init of V̄ | standard; the original only delays learning |
+//! | update order | critic step, then actor step against the *updated* critics, then α, then Polyak | all four from the same pre-update parameters (one TF session call) | the sequential order is the reference PyTorch/SB3 order, matched by `bench/torch_sac.py` |
+//! | 10⁻³ policy regulariser | not applied | computed but never added | same effect as the original |
+//!
+//! Initial weights and every noise sample come from our own [`Rng`]; optimizer moments, step
+//! counters and `log α` are plain host state, so a checkpoint ([`checkpoint`]) restores a
+//! learner bit for bit.
+//!
+//! # Performance
+//! The step is written over candle tensors with the measured tricks of
+//! `guides/perf-candle.md`: `(in, out)` weights, the fused in-place [`Adam`], in-place Polyak
+//! ([`ops::Polyak`]), critic weights frozen in the actor loss without computing their gradient
+//! ([`ops::frozen_linear`]), the temperature kept on the host, targets as plain tensors.
+//! Several learners are trained in parallel with one OS thread per chunk of learners
+//! ([`crate::learners::train_parallel`]); candle's intra-op threads must be off
+//! (`RAYON_NUM_THREADS=1`), see `docs/sac.md`.
+
+pub mod checkpoint;
+pub mod networks;
+pub mod ops;
+
+use candle_core::{Device, Tensor};
+use serde::{Deserialize, Serialize};
+
+use crate::optim::{Adam, AdamConfig, OptimError};
+use crate::replay::Batch;
+use crate::rng::Rng;
+use networks::{Actor, Mode, TargetCritic, TwinCritic};
+
+/// Errors of the SAC learner, its replay buffer and checkpoints. Every numeric error names the
+/// learner it happened in.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum SacError {
+    /// A configuration value is out of range.
+    #[error("invalid SAC config: {field}: {reason}")]
+    Config {
+        /// The offending field.
+        field: String,
+        /// What is wrong with it.
+        reason: String,
+    },
+    /// An input has the wrong length.
+    #[error("learner `{learner}`: {what}: expected {expected} values, got {got}")]
+    Shape {
+        /// The learner's name.
+        learner: String,
+        /// Which input.
+        what: String,
+        /// Expected number of values.
+        expected: usize,
+        /// Given number of values.
+        got: usize,
+    },
+    /// A NaN or ±∞ in an input, loss, gradient or weight. Nothing was updated with it.
+    #[error("learner `{learner}`: non-finite value in {what}")]
+    NonFinite {
+        /// The learner's name.
+        learner: String,
+        /// Where it was found.
+        what: String,
+    },
+    /// Sampling from an empty replay buffer.
+    #[error("cannot sample from an empty replay buffer")]
+    EmptyReplay,
+    /// A tensor operation failed.
+    #[error("learner `{learner}`: tensor error: {source}")]
+    Candle {
+        /// The learner's name.
+        learner: String,
+        /// The candle error.
+        source: candle_core::Error,
+    },
+    /// A checkpoint file is unreadable, truncated, corrupt or from another program/version.
+    #[error("checkpoint {path}: {reason}")]
+    Checkpoint {
+        /// The file.
+        path: String,
+        /// What is wrong with it.
+        reason: String,
+    },
+    /// Reading or writing a checkpoint failed.
+    #[error("checkpoint {path}: {source}")]
+    Io {
+        /// The file.
+        path: String,
+        /// The I/O error.
+        source: std::io::Error,
+    },
+}
+
+/// The entropy temperature α.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "mode", rename_all = "snake_case", deny_unknown_fields)]
+pub enum Entropy {
+    /// A fixed temperature. With [`SacConfig::reward_scale`] = 5 and α = 1 this is the paper's
+    /// setting (Suppl. D "reward scale: 5"; SAC v1 fixes α = 1 and scales rewards instead).
+    Fixed {
+        /// The temperature α.
+        alpha: f32,
+    },
+    /// α tuned by gradient descent on `J(α) = E[−α(log π(a|s) + H̄)]` (SAC v2, Haarnoja et al.
+    /// 2018b, Eq. 18; parameterised as `log α`, the SB3 form).
+    Auto {
+        /// Target entropy `H̄`; `None` means `−action_dim` (the SAC v2 heuristic).
+        target: Option<f32>,
+        /// Initial α.
+        initial_alpha: f32,
+    },
+}
+
+/// Which critic the actor loss uses.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ActorCritic {
+    /// `min(Q₁, Q₂)` (SAC v2 / TD3 practice).
+    Min,
+    /// `Q₁` only (the original, reference §3).
+    Q1,
+}
+
+/// Hyper-parameters of one SAC learner. `Default` gives the paper's values (Suppl. D).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SacConfig {
+    /// Adam learning rate of the policy, the critics and `log α` (Suppl. D: 3·10⁻⁴).
+    pub lr: f64,
+    /// Mini-batch size (Suppl. D: 64).
+    pub batch_size: usize,
+    /// Discount γ (Suppl. D: 0.99).
+    pub discount: f32,
+    /// Polyak rate τ of the target critics, applied after every gradient step (Suppl. D: 5·10⁻³,
+    /// target update interval 1).
+    pub tau: f32,
+    /// Hidden layer widths of the policy and each critic (Suppl. D: 2 layers of 256).
+    pub hidden: Vec<usize>,
+    /// Replay capacity in transitions (Suppl. D: 10⁶).
+    pub buffer_size: usize,
+    /// Gradient steps per training cycle (Suppl. D: 200 train iterations).
+    pub train_iterations: usize,
+    /// Reward scale `c` in the critic target (Suppl. D: 5).
+    pub reward_scale: f32,
+    /// The temperature (default: fixed α = 1, which with reward scale 5 is the paper's setting).
+    pub entropy: Entropy,
+    /// Which critic the actor loss uses (default `min`, current practice; `q1` is the original).
+    pub actor_critic: ActorCritic,
+    /// Treat time-limit truncations as terminal, as the original did (default `false`).
+    pub time_limit_as_terminal: bool,
+    /// Lower bound of the policy's log-std (default −5, CleanRL; the original clipped at −20).
+    pub log_std_min: f32,
+    /// Upper bound of the policy's log-std (default 2, as the original).
+    pub log_std_max: f32,
+}
+
+impl Default for SacConfig {
+    fn default() -> Self {
+        Self {
+            lr: 3e-4,
+            batch_size: 64,
+            discount: 0.99,
+            tau: 5e-3,
+            hidden: vec![256, 256],
+            buffer_size: 1_000_000,
+            train_iterations: 200,
+            reward_scale: 5.0,
+            entropy: Entropy::Fixed { alpha: 1.0 },
+            actor_critic: ActorCritic::Min,
+            time_limit_as_terminal: false,
+            log_std_min: -5.0,
+            log_std_max: 2.0,
+        }
+    }
+}
+
+fn bad(field: &str, reason: &str) -> SacError {
+    SacError::Config {
+        field: field.into(),
+        reason: reason.into(),
+    }
+}
+
+impl SacConfig {
+    /// Checks every value's range.
+    ///
+    /// # Errors
+    /// [`SacError::Config`] naming the first bad field.
+    pub fn validate(&self) -> Result<(), SacError> {
+        if !(self.lr.is_finite() && self.lr > 0.0) {
+            return Err(bad("lr", "must be positive and finite"));
+        }
+        if self.batch_size == 0 {
+            return Err(bad("batch_size", "must be positive"));
+        }
+        if !(0.0..=1.0).contains(&self.discount) {
+            return Err(bad("discount", "must be in [0, 1]"));
+        }
+        if !(self.tau > 0.0 && self.tau <= 1.0) {
+            return Err(bad("tau", "must be in (0, 1]"));
+        }
+        if self.hidden.is_empty() || self.hidden.contains(&0) {
+            return Err(bad(
+                "hidden",
+                "needs at least one layer, all widths positive",
+            ));
+        }
+        if self.buffer_size == 0 {
+            return Err(bad("buffer_size", "must be positive"));
+        }
+        if !(self.reward_scale.is_finite() && self.reward_scale > 0.0) {
+            return Err(bad("reward_scale", "must be positive and finite"));
+        }
+        match self.entropy {
+            Entropy::Fixed { alpha } if !(alpha.is_finite() && alpha >= 0.0) => {
+                return Err(bad("entropy.alpha", "must be finite and ≥ 0"));
+            }
+            Entropy::Auto {
+                target,
+                initial_alpha,
+            } => {
+                if !(initial_alpha.is_finite() && initial_alpha > 0.0) {
+                    return Err(bad("entropy.initial_alpha", "must be positive and finite"));
+                }
+                if target.is_some_and(|t| !t.is_finite()) {
+                    return Err(bad("entropy.target", "must be finite"));
+                }
+            }
+            _ => {}
+        }
+        if !(self.log_std_min.is_finite()
+            && self.log_std_max.is_finite()
+            && self.log_std_min < self.log_std_max)
+        {
+            return Err(bad("log_std_min", "need finite log_std_min < log_std_max"));
+        }
+        Ok(())
+    }
+}
+
+/// Diagnostics of one gradient step.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct SacLosses {
+    /// `J_Q = ½ E[(Q₁ − y)²] + ½ E[(Q₂ − y)²]` (SAC v2 Eq. 5, summed over the twins).
+    pub critic: f32,
+    /// `J_π = E[α log π(ã|s̃) − Q(s̃, ã)]` (SAC v2 Eq. 7 with the reparameterisation).
+    pub actor: f32,
+    /// `J(α) = −log α · E[log π + H̄]` (0 for a fixed temperature).
+    pub alpha_loss: f32,
+    /// The temperature used in this step.
+    pub alpha: f32,
+    /// The policy's entropy estimate `−E[log π(ã|s̃)]`.
+    pub entropy: f32,
+    /// Mean `Q₁(s̃, a)` on the batch.
+    pub q_mean: f32,
+}
+
+/// Adam on the scalar `log α`, on the host (one value; a tensor graph would cost more than the
+/// arithmetic, `guides/perf-candle.md` §6.7).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct ScalarAdam {
+    /// First moment.
+    pub m: f64,
+    /// Second moment.
+    pub v: f64,
+    /// Steps taken.
+    pub t: u64,
+}
+
+impl ScalarAdam {
+    fn step(&mut self, x: &mut f32, g: f64, cfg: &AdamConfig) {
+        self.t += 1;
+        self.m = cfg.beta1 * self.m + (1.0 - cfg.beta1) * g;
+        self.v = cfg.beta2 * self.v + (1.0 - cfg.beta2) * g * g;
+        let mh = self.m / (1.0 - cfg.beta1.powi(self.t as i32));
+        let vh = self.v / (1.0 - cfg.beta2.powi(self.t as i32));
+        *x -= (cfg.lr * mh / (vh.sqrt() + cfg.eps)) as f32;
+    }
+}
+
+/// One goal-conditioned SAC learner (policy, twin critics, target critics, optimizers, α).
+pub struct Sac {
+    name: String,
+    config: SacConfig,
+    obs_dim: usize,
+    goal_dim: usize,
+    action_dim: usize,
+    actor: Actor,
+    critic: TwinCritic,
+    target: TargetCritic,
+    actor_opt: Adam,
+    critic_opt: Adam,
+    log_alpha: f32,
+    alpha_opt: ScalarAdam,
+    updates: u64,
+    dev: Device,
+}
+
+impl std::fmt::Debug for Sac {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Sac")
+            .field("name", &self.name)
+            .field("obs_dim", &self.obs_dim)
+            .field("goal_dim", &self.goal_dim)
+            .field("action_dim", &self.action_dim)
+            .field("updates", &self.updates)
+            .field("alpha", &self.alpha())
+            .finish_non_exhaustive()
+    }
+}
+
+/// Row-wise concatenation of two row-major matrices with `rows` rows.
+fn hcat(a: &[f32], da: usize, b: &[f32], db: usize, rows: usize, out: &mut Vec<f32>) {
+    out.clear();
+    out.reserve(rows * (da + db));
+    for r in 0..rows {
+        out.extend_from_slice(&a[r * da..(r + 1) * da]);
+        out.extend_from_slice(&b[r * db..(r + 1) * db]);
+    }
+}
+
+impl Sac {
+    /// A fresh learner. All initial weights are drawn from `rng` in a fixed order (policy trunk,
+    /// heads, `Q₁`, `Q₂`); the targets start as copies of the critics.
+    ///
+    /// # Errors
+    /// [`SacError::Config`] for an invalid config or a zero observation/action width.
+    pub fn new(
+        obs_dim: usize,
+        goal_dim: usize,
+        action_dim: usize,
+        config: &SacConfig,
+        rng: &mut Rng,
+        name: impl Into<String>,
+    ) -> Result<Self, SacError> {
+        config.validate()?;
+        if obs_dim == 0 || action_dim == 0 {
+            return Err(bad("obs_dim/action_dim", "must be positive"));
+        }
+        let name = name.into();
+        let dev = Device::Cpu;
+        let ce = |source| SacError::Candle {
+            learner: name.clone(),
+            source,
+        };
+        let input = obs_dim + goal_dim;
+        let actor = Actor::init(
+            input,
+            &config.hidden,
+            action_dim,
+            (config.log_std_min, config.log_std_max),
+            rng,
+            &dev,
+        )
+        .map_err(ce)?;
+        let critic = TwinCritic::init(input + action_dim, &config.hidden, rng, &dev).map_err(ce)?;
+        let target = TargetCritic::copy_of(&critic).map_err(ce)?;
+        let adam = AdamConfig {
+            lr: config.lr,
+            ..AdamConfig::default()
+        };
+        let log_alpha = match config.entropy {
+            Entropy::Fixed { alpha } => alpha.ln(),
+            Entropy::Auto { initial_alpha, .. } => initial_alpha.ln(),
+        };
+        Ok(Self {
+            actor_opt: Adam::new(actor.vars(), adam),
+            critic_opt: Adam::new(critic.vars(), adam),
+            name,
+            config: config.clone(),
+            obs_dim,
+            goal_dim,
+            action_dim,
+            actor,
+            critic,
+            target,
+            log_alpha,
+            alpha_opt: ScalarAdam::default(),
+            updates: 0,
+            dev,
+        })
+    }
+
+    /// The learner's name (used in every error).
+    pub fn name(&self) -> &str {
+        &self.name
+    }
+
+    /// The hyper-parameters.
+    pub fn config(&self) -> &SacConfig {
+        &self.config
+    }
+
+    /// `(obs_dim, goal_dim, action_dim)`.
+    pub fn dims(&self) -> (usize, usize, usize) {
+        (self.obs_dim, self.goal_dim, self.action_dim)
+    }
+
+    /// Gradient steps taken.
+    pub fn updates(&self) -> u64 {
+        self.updates
+    }
+
+    /// The current temperature α (0 for `Fixed { alpha: 0 }`).
+    pub fn alpha(&self) -> f32 {
+        match self.config.entropy {
+            Entropy::Fixed { alpha } => alpha,
+            Entropy::Auto { .. } => self.log_alpha.exp(),
+        }
+    }
+
+    /// The target entropy `H̄` of automatic tuning (`None` for a fixed temperature).
+    pub fn target_entropy(&self) -> Option<f32> {
+        match self.config.entropy {
+            Entropy::Fixed { .. } => None,
+            Entropy::Auto { target, .. } => Some(target.unwrap_or(-(self.action_dim as f32))),
+        }
+    }
+
+    /// The policy.
+    pub fn actor(&self) -> &Actor {
+        &self.actor
+    }
+
+    /// The online critics.
+    pub fn critic(&self) -> &TwinCritic {
+        &self.critic
+    }
+
+    fn candle(&self) -> impl Fn(candle_core::Error) -> SacError + '_ {
+        move |source| SacError::Candle {
+            learner: self.name.clone(),
+            source,
+        }
+    }
+
+    fn check_input(&self, what: &str, v: &[f32], n: usize) -> Result<(), SacError> {
+        if v.len() != n {
+            return Err(SacError::Shape {
+                learner: self.name.clone(),
+                what: what.into(),
+                expected: n,
+                got: v.len(),
+            });
+        }
+        if v.iter().any(|x| !x.is_finite()) {
+            return Err(self.non_finite(what));
+        }
+        Ok(())
+    }
+
+    fn non_finite(&self, what: impl Into<String>) -> SacError {
+        SacError::NonFinite {
+            learner: self.name.clone(),
+            what: what.into(),
+        }
+    }
+
+    /// An action for one observation and goal, in `[-1, 1]^action_dim`.
+    ///
+    /// `deterministic` gives the policy's mode `tanh(μ)` (evaluation) and draws nothing from
+    /// `rng`; otherwise `tanh(μ + σ·ε)` with `ε` drawn from `rng` (exploration during
+    /// training, as the original; no random warm-up actions, reference §3).
+    ///
+    /// # Errors
+    /// [`SacError::Shape`] for wrong lengths, [`SacError::NonFinite`] for NaN/∞ in the inputs
+    /// or the action.
+    pub fn act(
+        &self,
+        obs: &[f32],
+        goal: &[f32],
+        deterministic: bool,
+        rng: &mut Rng,
+    ) -> Result<Vec<f32>, SacError> {
+        self.check_input("observation", obs, self.obs_dim)?;
+        self.check_input("goal", goal, self.goal_dim)?;
+        let mut x = Vec::with_capacity(self.obs_dim + self.goal_dim);
+        x.extend_from_slice(obs);
+        x.extend_from_slice(goal);
+        let ce = self.candle();
+        let s = Tensor::from_slice(&x, (1, x.len()), &self.dev).map_err(&ce)?;
+        let (mean, log_std) = self.actor.heads(&s, Mode::Detached).map_err(&ce)?;
+        let mean = mean
+            .flatten_all()
+            .and_then(|t| t.to_vec1::<f32>())
+            .map_err(&ce)?;
+        let a: Vec<f32> = if deterministic {
+            mean.iter().map(|m| m.tanh()).collect()
+        } else {
+            let ls = log_std
+                .flatten_all()
+                .and_then(|t| t.to_vec1::<f32>())
+                .map_err(&ce)?;
+            mean.iter()
+                .zip(&ls)
+                .map(|(m, l)| (m + l.exp() * rng.normal()).tanh())
+                .collect()
+        };
+        if a.iter().any(|x| !x.is_finite()) {
+            return Err(self.non_finite("action (policy weights)"));
+        }
+        Ok(a)
+    }
+
+    fn check_batch(&self, b: &Batch) -> Result<(), SacError> {
+        let n = b.size;
+        if n == 0 {
+            return Err(SacError::Shape {
+                learner: self.name.clone(),
+                what: "batch size".into(),
+                expected: self.config.batch_size,
+                got: 0,
+            });
+        }
+        for (what, v, d) in [
+            ("batch obs", &b.obs, self.obs_dim),
+            ("batch goal", &b.goal, self.goal_dim),
+            ("batch action", &b.action, self.action_dim),
+            ("batch reward", &b.reward, 1),
+            ("batch next_obs", &b.next_obs, self.obs_dim),
+            ("batch terminal", &b.terminal, 1),
+            ("batch truncated", &b.truncated, 1),
+        ] {
+            self.check_input(what, v, n * d)?;
+        }
+        Ok(())
+    }
+
+    fn opt_error(&self, net: &str, e: OptimError) -> SacError {
+        match e {
+            OptimError::NonFinite { index, shape } => self.non_finite(format!(
+                "{net} gradient (parameter {index}, shape {shape:?})"
+            )),
+            OptimError::Candle(source) => SacError::Candle {
+                learner: self.name.clone(),
+                source,
+            },
+            other => SacError::Candle {
+                learner: self.name.clone(),
+                source: candle_core::Error::Msg(other.to_string()),
+            },
+        }
+    }
+
+    /// The critic loss `J_Q` on a batch with the next-action noise `eps_next (n, act)`.
+    ///
+    /// `y = c·r + γ(1 − d)(min_k Q̄_k(s̃', a') − α log π(a'|s̃'))`, `a' = tanh(μ(s̃') + σ(s̃')ε)`
+    /// (SAC v2 Eq. 3, 5 with twin targets), where `d = terminal` (or `terminal ∨ truncated` with
+    /// [`SacConfig::time_limit_as_terminal`]). `y` carries no graph.
+    pub(crate) fn critic_loss(
+        &self,
+        b: &Batch,
+        eps_next: &Tensor,
+    ) -> candle_core::Result<(Tensor, Tensor)> {
+        let n = b.size;
+        let (od, gd, ad) = (self.obs_dim, self.goal_dim, self.action_dim);
+        let dev = &self.dev;
+        let mut buf = Vec::new();
+        hcat(&b.next_obs, od, &b.goal, gd, n, &mut buf);
+        let s2 = Tensor::from_slice(&buf, (n, od + gd), dev)?;
+        let (a2, logp2) = self.actor.sample(&s2, eps_next, Mode::Detached)?;
+        let qin2 = Tensor::cat(&[&s2, &a2], 1)?;
+        let min_q = self
+            .target
+            .forward(0, &qin2)?
+            .minimum(&self.target.forward(1, &qin2)?)?;
+        let v_next = (min_q - logp2.affine(self.alpha() as f64, 0.0)?)?;
+        let not_done: Vec<f32> = (0..n)
+            .map(|r| {
+                let d = b.terminal[r] > 0.5
+                    || (self.config.time_limit_as_terminal && b.truncated[r] > 0.5);
+                if d { 0.0 } else { 1.0 }
+            })
+            .collect();
+        let not_done = Tensor::from_slice(&not_done, (n, 1), dev)?;
+        let r = Tensor::from_slice(&b.reward, (n, 1), dev)?;
+        let y = (r.affine(self.config.reward_scale as f64, 0.0)?
+            + (not_done * v_next)?.affine(self.config.discount as f64, 0.0)?)?
+        .detach();
+        hcat(&b.obs, od, &b.goal, gd, n, &mut buf);
+        let mut sa = Vec::new();
+        hcat(&buf, od + gd, &b.action, ad, n, &mut sa);
+        let qin = Tensor::from_slice(&sa, (n, od + gd + ad), dev)?;
+        let q1 = self.critic.forward(0, &qin, Mode::Train)?;
+        let q2 = self.critic.forward(1, &qin, Mode::Train)?;
+        let loss =
+            ((&q1 - &y)?.sqr()?.mean_all()? + (q2 - &y)?.sqr()?.mean_all()?)?.affine(0.5, 0.0)?;
+        Ok((loss, q1))
+    }
+
+    /// The actor loss `J_π = E[α log π(ã|s̃) − Q(s̃, ã)]`, `ã = tanh(μ(s̃) + σ(s̃)ε)` (SAC v2
+    /// Eq. 7, 13), with the critics frozen (gradients reach only the policy), and `log π(ã|s̃)`.
+    pub(crate) fn actor_loss(
+        &self,
+        s: &Tensor,
+        eps: &Tensor,
+    ) -> candle_core::Result<(Tensor, Tensor)> {
+        let (a, logp) = self.actor.sample(s, eps, Mode::Train)?;
+        let qin = Tensor::cat(&[s, &a], 1)?;
+        let q1 = self.critic.forward(0, &qin, Mode::Frozen)?;
+        let q = match self.config.actor_critic {
+            ActorCritic::Q1 => q1,
+            ActorCritic::Min => q1.minimum(&self.critic.forward(1, &qin, Mode::Frozen)?)?,
+        };
+        let loss = (logp.affine(self.alpha() as f64, 0.0)? - q)?.mean_all()?;
+        Ok((loss, logp))
+    }
+
+    /// One SAC gradient step on `batch`: critic step, actor step against the updated critics,
+    /// temperature step (if automatic), Polyak update of the targets (SAC v2 Alg. 1).
+    /// The `2·n·action_dim` noise samples are drawn from `rng` (next actions first).
+    ///
+    /// # Errors
+    /// [`SacError::Shape`] for a malformed batch; [`SacError::NonFinite`] naming the learner if
+    /// a batch value, a loss, a gradient or a weight is NaN/∞. The check runs before the
+    /// parameters it guards are written: a non-finite loss or gradient leaves the learner as it
+    /// was before that network's step.
+    pub fn update(&mut self, batch: &Batch, rng: &mut Rng) -> Result<SacLosses, SacError> {
+        self.check_batch(batch)?;
+        let n = batch.size;
+        let (od, gd, ad) = (self.obs_dim, self.goal_dim, self.action_dim);
+        let mut noise = vec![0.0f32; 2 * n * ad];
+        rng.fill_normal(&mut noise);
+        let alpha = self.alpha();
+
+        // Critic.
+        let (critic_loss, q_mean, grads) = {
+            let ce = self.candle();
+            let eps_next = Tensor::from_slice(&noise[..n * ad], (n, ad), &self.dev).map_err(&ce)?;
+            let (loss, q1) = self.critic_loss(batch, &eps_next).map_err(&ce)?;
+            let l = loss.to_scalar::<f32>().map_err(&ce)?;
+            if !l.is_finite() {
+                return Err(self.non_finite("critic loss"));
+            }
+            let q_mean = q1
+                .mean_all()
+                .and_then(|t| t.to_scalar::<f32>())
+                .map_err(&ce)?;
+            (l, q_mean, loss.backward().map_err(&ce)?)
+        };
+        self.critic_opt
+            .step(&grads)
+            .map_err(|e| self.opt_error("critic", e))?;
+        drop(grads);
+
+        // Actor, against the updated critics.
+        let (actor_loss, mean_logp, grads) = {
+            let ce = self.candle();
+            let mut buf = Vec::new();
+            hcat(&batch.obs, od, &batch.goal, gd, n, &mut buf);
+            let s = Tensor::from_slice(&buf, (n, od + gd), &self.dev).map_err(&ce)?;
+            let eps = Tensor::from_slice(&noise[n * ad..], (n, ad), &self.dev).map_err(&ce)?;
+            let (loss, logp) = self.actor_loss(&s, &eps).map_err(&ce)?;
+            let l = loss.to_scalar::<f32>().map_err(&ce)?;
+            if !l.is_finite() {
+                return Err(self.non_finite("actor loss"));
+            }
+            let mean_logp = logp
+                .mean_all()
+                .and_then(|t| t.to_scalar::<f32>())
+                .map_err(&ce)?;
+            (l, mean_logp, loss.backward().map_err(&ce)?)
+        };
+        self.actor_opt
+            .step(&grads)
+            .map_err(|e| self.opt_error("actor", e))?;
+        drop(grads);
+
+        // Temperature: ∂J(α)/∂log α = −(E[log π] + H̄).
+        let mut alpha_loss = 0.0;
+        if let Some(h) = self.target_entropy() {
+            let g = -(mean_logp as f64 + h as f64);
+            alpha_loss = (self.log_alpha as f64 * g) as f32;
+            let cfg = *self.actor_opt.config();
+            self.alpha_opt.step(&mut self.log_alpha, g, &cfg);
+            if !self.log_alpha.is_finite() {
+                return Err(self.non_finite("log alpha"));
+            }
+        }
+
+        // Weights: Adam rejects non-finite gradients, but a finite step can still overflow.
+        self.check_weights()?;
+
+        // Polyak averaging of the targets (in place, no graph).
+        let tau = self.config.tau;
+        for (t, v) in self.target.params.iter().zip(self.critic_opt.vars()) {
+            t.inplace_op2(v.as_tensor(), &ops::Polyak(tau))
+                .map_err(self.candle())?;
+        }
+        self.updates += 1;
+        Ok(SacLosses {
+            critic: critic_loss,
+            actor: actor_loss,
+            alpha_loss,
+            alpha,
+            entropy: -mean_logp,
+            q_mean,
+        })
+    }
+
+    /// Checks every online and target weight for NaN/∞.
+    ///
+    /// # Errors
+    /// [`SacError::NonFinite`] naming the learner and the tensor.
+    pub fn check_weights(&self) -> Result<(), SacError> {
+        let groups: [(&str, Vec<Tensor>); 3] = [
+            (
+                "actor",
+                self.actor
+                    .vars()
+                    .iter()
+                    .map(|v| v.as_tensor().clone())
+                    .collect(),
+            ),
+            (
+                "critic",
+                self.critic
+                    .vars()
+                    .iter()
+                    .map(|v| v.as_tensor().clone())
+                    .collect(),
+            ),
+            ("target critic", self.target.params.clone()),
+        ];
+        for (net, ts) in groups {
+            for (i, t) in ts.iter().enumerate() {
+                if ops::first_non_finite(t).map_err(self.candle())?.is_some() {
+                    return Err(self.non_finite(format!("{net} weights (parameter {i})")));
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// The number of floating-point operations of the matmuls in one [`Sac::update`] with batch
+    /// `n` (forward `2·n·in·out` per layer, weight gradient and input gradient the same again
+    /// where computed), as in `guides/perf-candle.md` §2.
+    pub fn update_flops(&self, n: usize) -> f64 {
+        let (i, a) = (self.obs_dim + self.goal_dim, self.action_dim);
+        let h = &self.config.hidden;
+        let chain = |input: usize, out: usize| -> Vec<(usize, usize)> {
+            let mut d = vec![input];
+            d.extend_from_slice(h);
+            d.push(out);
+            d.windows(2).map(|w| (w[0], w[1])).collect()
+        };
+        let f = |(x, y): (usize, usize)| 2.0 * n as f64 * x as f64 * y as f64;
+        let policy: Vec<_> = {
+            let mut l = chain(i, a);
+            l.push((*h.last().unwrap_or(&i), a)); // second head
+            l
+        };
+        let q = chain(i + a, 1);
+        let fwd = |ls: &[(usize, usize)]| ls.iter().map(|&l| f(l)).sum::<f64>();
+        // Critic: π(s') fwd, 2 target-Q fwd, 2 Q fwd, 2 Q bwd (weights all layers, inputs of
+        // layers ≥ 2).
+        let q_bwd_w = fwd(&q);
+        let q_bwd_x = q.iter().skip(1).map(|&l| f(l)).sum::<f64>();
+        let critic = fwd(&policy) + 4.0 * fwd(&q) + 2.0 * (q_bwd_w + q_bwd_x);
+        // Actor: π fwd, 2 Q fwd, 2 Q bwd (inputs only, all layers), π bwd (weights; inputs of
+        // layers ≥ 2).
+        let pi_bwd = fwd(&policy) + policy.iter().skip(1).map(|&l| f(l)).sum::<f64>();
+        let actor = fwd(&policy) + 2.0 * fwd(&q) + 2.0 * fwd(&q) + pi_bwd;
+        critic + actor
+    }
+}
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,204 @@
+//! Custom candle ops of the SAC learner (`guides/perf-candle.md` §6, §9.3).
+//!
+//! * [`Polyak`]: the in-place soft target update `θ̄ ← θ̄ + τ(θ − θ̄)` as one pass, with no
+//!   tensor graph recorded (a graph-building `θ̄·(1−τ) + θ·τ` grows every step, pitfall §7.5).
+//! * [`frozen_linear`]: `x·W + b` where `W, b` are constants but `x` is tracked. Its backward
+//!   returns only `∂L/∂x = g·Wᵀ`; candle's own matmul backward would also compute the weight
+//!   gradient (`xᵀ·g`) even for detached weights (pitfall §7.4), 18.5 MFLOP per SAC step wasted.
+//! * [`first_non_finite`]: scans a tensor's storage in place (no copy) for NaN/∞.
+//!
+//! All of it is safe code: the forward value of the frozen layer is computed by candle's own
+//! (untracked) matmul and only passed through the op, so no raw gemm call is needed.
+
+use candle_core::{CpuStorage, CustomOp2, InplaceOp2, Layout, Shape, Storage, Tensor, bail};
+
+fn contiguous(l: &Layout) -> candle_core::Result<std::ops::Range<usize>> {
+    match l.contiguous_offsets() {
+        Some((a, b)) => Ok(a..b),
+        None => bail!("custom op needs contiguous tensors"),
+    }
+}
+
+/// Soft (Polyak) target update with rate τ, applied in place to the target tensor:
+/// `θ̄ ← θ̄ + τ(θ − θ̄) = (1−τ)θ̄ + τθ` (SAC paper, Haarnoja et al. 2018, Alg. 1; τ = 5·10⁻³ in
+/// Suppl. D).
+pub struct Polyak(pub f32);
+
+impl InplaceOp2 for Polyak {
+    fn name(&self) -> &'static str {
+        "polyak"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &mut CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+    ) -> candle_core::Result<()> {
+        let CpuStorage::F32(t) = s1 else {
+            bail!("polyak: f32 only")
+        };
+        let CpuStorage::F32(o) = s2 else {
+            bail!("polyak: f32 only")
+        };
+        let (t, o) = (&mut t[contiguous(l1)?], &o[contiguous(l2)?]);
+        if t.len() != o.len() {
+            bail!(
+                "polyak: {} target values, {} online values",
+                t.len(),
+                o.len()
+            );
+        }
+        let tau = self.0;
+        for (t, &o) in t.iter_mut().zip(o) {
+            *t += tau * (o - *t);
+        }
+        Ok(())
+    }
+}
+
+/// Passes a precomputed forward value through and defines the backward of `x·W` w.r.t. `x` only.
+struct FrozenMatmul {
+    /// `Wᵀ`, shape `(out, in)` (a transposed view of the constant weight).
+    w_t: Tensor,
+}
+
+impl CustomOp2 for FrozenMatmul {
+    fn name(&self) -> &'static str {
+        "frozen-matmul"
+    }
+
+    fn cpu_fwd(
+        &self,
+        _x: &CpuStorage,
+        _lx: &Layout,
+        y: &CpuStorage,
+        ly: &Layout,
+    ) -> candle_core::Result<(CpuStorage, Shape)> {
+        let CpuStorage::F32(y) = y else {
+            bail!("frozen-matmul: f32 only")
+        };
+        Ok((
+            CpuStorage::F32(y[contiguous(ly)?].to_vec()),
+            ly.shape().clone(),
+        ))
+    }
+
+    fn bwd(
+        &self,
+        _x: &Tensor,
+        _y: &Tensor,
+        _res: &Tensor,
+        grad: &Tensor,
+    ) -> candle_core::Result<(Option<Tensor>, Option<Tensor>)> {
+        Ok((Some(grad.matmul(&self.w_t)?), None))
+    }
+}
+
+/// `x·W + b` with `W: (in, out)` and `b: (1, out)` treated as constants: gradients flow to `x`
+/// only, and the unused weight gradient is never computed.
+///
+/// # Shapes
+/// `x: (batch, in)` → `(batch, out)`.
+pub fn frozen_linear(x: &Tensor, w: &Tensor, b: &Tensor) -> candle_core::Result<Tensor> {
+    let (w, b) = (w.detach(), b.detach());
+    // Untracked forward value: neither operand records a graph.
+    let y = x.detach().matmul(&w)?.broadcast_add(&b)?;
+    let x = if x.is_contiguous() {
+        x.clone()
+    } else {
+        x.contiguous()?
+    };
+    x.apply_op2(&y, FrozenMatmul { w_t: w.t()? })
+}
+
+/// The flat index of the first NaN/∞ in `t`, or `None` if all values are finite. Reads the CPU
+/// storage in place (no copy).
+///
+/// # Errors
+/// If `t` is not an f32 CPU tensor.
+pub fn first_non_finite(t: &Tensor) -> candle_core::Result<Option<usize>> {
+    let (storage, layout) = t.storage_and_layout();
+    let Storage::Cpu(CpuStorage::F32(v)) = &*storage else {
+        bail!("finite check: f32 CPU tensors only")
+    };
+    let found = match layout.contiguous_offsets() {
+        Some((a, b)) => v[a..b].iter().position(|x| !x.is_finite()),
+        None => {
+            drop(storage);
+            t.flatten_all()?
+                .to_vec1::<f32>()?
+                .iter()
+                .position(|x| !x.is_finite())
+        }
+    };
+    Ok(found)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use candle_core::{Device, Var};
+
+    #[test]
+    fn polyak_moves_target_towards_online_in_place() {
+        let dev = Device::Cpu;
+        let t = Tensor::new(&[0.0f32, 1.0, 2.0], &dev)
+            .unwrap()
+            .copy()
+            .unwrap();
+        let o = Tensor::new(&[1.0f32, 1.0, 0.0], &dev).unwrap();
+        t.inplace_op2(&o, &Polyak(0.5)).unwrap();
+        assert_eq!(t.to_vec1::<f32>().unwrap(), vec![0.5, 1.0, 1.0]);
+    }
+
+    /// The frozen layer has the value and input gradient of candle's matmul, and no weight grad.
+    #[test]
+    fn frozen_linear_matches_matmul_input_gradient() {
+        let dev = Device::Cpu;
+        let x =
+            Var::from_vec((0..6).map(|i| i as f32 * 0.3 - 0.7).collect(), (2, 3), &dev).unwrap();
+        let w = Var::from_vec(
+            (0..12).map(|i| (i as f32 * 0.37).sin()).collect(),
+            (3, 4),
+            &dev,
+        )
+        .unwrap();
+        let b = Var::from_vec(vec![0.1f32, -0.2, 0.3, 0.0], (1, 4), &dev).unwrap();
+        let y_ref = x
+            .as_tensor()
+            .matmul(w.as_tensor())
+            .unwrap()
+            .broadcast_add(b.as_tensor())
+            .unwrap();
+        let y = frozen_linear(x.as_tensor(), w.as_tensor(), b.as_tensor()).unwrap();
+        assert_eq!(y.to_vec2::<f32>().unwrap(), y_ref.to_vec2::<f32>().unwrap());
+        let g_ref = y_ref.sqr().unwrap().sum_all().unwrap().backward().unwrap();
+        let g = y.sqr().unwrap().sum_all().unwrap().backward().unwrap();
+        let (dx, dx_ref) = (g.get(&x).unwrap(), g_ref.get(&x).unwrap());
+        let diff = (dx - dx_ref)
+            .unwrap()
+            .abs()
+            .unwrap()
+            .max_all()
+            .unwrap()
+            .to_scalar::<f32>()
+            .unwrap();
+        assert!(diff < 1e-6, "{diff}");
+        assert!(g.get(&w).is_none() && g.get(&b).is_none());
+    }
+
+    #[test]
+    fn finite_scan_finds_nan_and_inf() {
+        let dev = Device::Cpu;
+        let t = Tensor::new(&[1.0f32, f32::NAN, 3.0], &dev).unwrap();
+        assert_eq!(first_non_finite(&t).unwrap(), Some(1));
+        let t = Tensor::new(&[[1.0f32, 2.0], [f32::INFINITY, 0.0]], &dev).unwrap();
+        assert_eq!(first_non_finite(&t.t().unwrap()).unwrap(), Some(1));
+        assert_eq!(
+            first_non_finite(&Tensor::new(&[1.0f32], &dev).unwrap()).unwrap(),
+            None
+        );
+    }
+}

@@ -1,0 +1,544 @@
+use super::*;
+use crate::learners::TaskLearner;
+use crate::nn::export_vars;
+use crate::replay::{ReplayBuffer, Transition};
+use candle_core::Var;
+
+fn tiny_config() -> SacConfig {
+    SacConfig {
+        hidden: vec![6],
+        batch_size: 5,
+        reward_scale: 1.0,
+        entropy: Entropy::Auto {
+            target: None,
+            initial_alpha: 0.3,
+        },
+        ..SacConfig::default()
+    }
+}
+
+fn tiny_batch(rng: &mut Rng, n: usize) -> Batch {
+    let mut v = |k: usize, s: f32| (0..k).map(|_| s * rng.normal()).collect::<Vec<f32>>();
+    Batch {
+        size: n,
+        obs: v(2 * n, 1.0),
+        goal: v(n, 1.0),
+        action: v(n, 0.5).iter().map(|x| x.tanh()).collect(),
+        reward: v(n, 1.0),
+        next_obs: v(2 * n, 1.0),
+        terminal: (0..n).map(|i| (i % 3 == 0) as u8 as f32).collect(),
+        truncated: (0..n).map(|i| (i % 2 == 0) as u8 as f32).collect(),
+    }
+}
+
+/// Central finite differences of `loss` w.r.t. every element of `vars`, compared with the
+/// autograd gradient `grad(var)`.
+fn check_gradients(
+    vars: &[Var],
+    grads: &candle_core::backprop::GradStore,
+    loss: &dyn Fn() -> f64,
+) -> usize {
+    let h = 1e-3f32;
+    let mut checked = 0;
+    for var in vars {
+        let g = grads
+            .get(var)
+            .expect("gradient present")
+            .flatten_all()
+            .unwrap()
+            .to_vec1::<f32>()
+            .unwrap();
+        let base = var
+            .as_tensor()
+            .flatten_all()
+            .unwrap()
+            .to_vec1::<f32>()
+            .unwrap();
+        for i in 0..base.len() {
+            let mut p = base.clone();
+            p[i] = base[i] + h;
+            var.set(&Tensor::from_slice(&p, var.shape(), &Device::Cpu).unwrap())
+                .unwrap();
+            let up = loss();
+            p[i] = base[i] - h;
+            var.set(&Tensor::from_slice(&p, var.shape(), &Device::Cpu).unwrap())
+                .unwrap();
+            let down = loss();
+            let fd = (up - down) / (2.0 * h as f64);
+            let ad = g[i] as f64;
+            assert!(
+                (fd - ad).abs() <= 2e-3 + 2e-2 * ad.abs().max(fd.abs()),
+                "param {:?}[{i}]: autograd {ad} vs finite difference {fd}",
+                var.dims()
+            );
+            checked += 1;
+        }
+        var.set(&Tensor::from_slice(&base, var.shape(), &Device::Cpu).unwrap())
+            .unwrap();
+    }
+    checked
+}
+
+fn noise(rng: &mut Rng, n: usize, a: usize) -> Tensor {
+    let mut v = vec![0.0; n * a];
+    rng.fill_normal(&mut v);
+    Tensor::from_slice(&v, (n, a), &Device::Cpu).unwrap()
+}
+
+#[test]
+fn critic_gradient_matches_finite_differences() {
+    let mut rng = Rng::seed_from_u64(21);
+    let sac = Sac::new(2, 1, 1, &tiny_config(), &mut rng, "fd").unwrap();
+    let b = tiny_batch(&mut rng, 5);
+    let eps = noise(&mut rng, 5, 1);
+    let (loss, _) = sac.critic_loss(&b, &eps).unwrap();
+    let grads = loss.backward().unwrap();
+    let f = || {
+        sac.critic_loss(&b, &eps)
+            .unwrap()
+            .0
+            .to_scalar::<f32>()
+            .unwrap() as f64
+    };
+    let n = check_gradients(&sac.critic.vars(), &grads, &f);
+    assert_eq!(n, 2 * (4 * 6 + 6 + 6 + 1));
+    // The target (and the policy inside it) carries no gradient.
+    for v in sac.actor.vars() {
+        assert!(grads.get(&v).is_none());
+    }
+}
+
+#[test]
+fn actor_gradient_matches_finite_differences_through_frozen_critics() {
+    for actor_critic in [ActorCritic::Min, ActorCritic::Q1] {
+        let cfg = SacConfig {
+            actor_critic,
+            ..tiny_config()
+        };
+        let mut rng = Rng::seed_from_u64(22);
+        let sac = Sac::new(2, 1, 1, &cfg, &mut rng, "fd").unwrap();
+        let b = tiny_batch(&mut rng, 5);
+        let mut x = Vec::new();
+        hcat(&b.obs, 2, &b.goal, 1, 5, &mut x);
+        let s = Tensor::from_slice(&x, (5, 3), &Device::Cpu).unwrap();
+        let eps = noise(&mut rng, 5, 1);
+        let (loss, _) = sac.actor_loss(&s, &eps).unwrap();
+        let grads = loss.backward().unwrap();
+        let f = || {
+            sac.actor_loss(&s, &eps)
+                .unwrap()
+                .0
+                .to_scalar::<f32>()
+                .unwrap() as f64
+        };
+        let n = check_gradients(&sac.actor.vars(), &grads, &f);
+        assert_eq!(n, 3 * 6 + 6 + 2 * (6 + 1));
+        // The frozen critics get no weight gradient at all.
+        for v in sac.critic.vars() {
+            assert!(grads.get(&v).is_none());
+        }
+    }
+}
+
+#[test]
+fn temperature_moves_towards_the_target_entropy() {
+    let mut rng = Rng::seed_from_u64(1);
+    let cfg = SacConfig {
+        entropy: Entropy::Auto {
+            target: Some(50.0), // unreachably high: α must grow
+            initial_alpha: 0.2,
+        },
+        ..tiny_config()
+    };
+    let mut sac = Sac::new(2, 1, 1, &cfg, &mut rng, "t").unwrap();
+    let b = tiny_batch(&mut rng, 5);
+    for _ in 0..20 {
+        sac.update(&b, &mut rng).unwrap();
+    }
+    assert!(sac.alpha() > 0.2 * 1.001, "{}", sac.alpha());
+    let cfg = SacConfig {
+        entropy: Entropy::Fixed { alpha: 0.7 },
+        ..tiny_config()
+    };
+    let mut sac = Sac::new(2, 1, 1, &cfg, &mut rng, "t").unwrap();
+    let l = sac.update(&b, &mut rng).unwrap();
+    assert_eq!((sac.alpha(), l.alpha, l.alpha_loss), (0.7, 0.7, 0.0));
+}
+
+#[test]
+fn same_seed_gives_identical_learners_and_updates() {
+    let run = |seed: u64| {
+        let mut rng = Rng::seed_from_u64(seed);
+        let mut sac = Sac::new(2, 1, 1, &tiny_config(), &mut rng, "d").unwrap();
+        let mut data = Rng::seed_from_u64(99);
+        let mut losses = Vec::new();
+        for _ in 0..10 {
+            let b = tiny_batch(&mut data, 5);
+            losses.push(sac.update(&b, &mut rng).unwrap());
+        }
+        let a = sac.act(&[0.1, 0.2], &[0.3], false, &mut rng).unwrap();
+        (export_vars(&sac.actor.vars()).unwrap(), losses, a)
+    };
+    assert_eq!(run(4), run(4));
+    assert_ne!(run(4).0, run(5).0);
+}
+
+fn filled_learner(seed: u64) -> TaskLearner {
+    let mut rng = Rng::seed_from_u64(seed);
+    let sac = Sac::new(2, 1, 1, &tiny_config(), &mut rng, "ckpt").unwrap();
+    let mut replay = ReplayBuffer::new(50, 2, 1, 1).unwrap();
+    let mut data = Rng::seed_from_u64(seed + 1);
+    for i in 0..70 {
+        let o = [data.normal(), data.normal()];
+        let n = [data.normal(), data.normal()];
+        replay
+            .push(&Transition {
+                obs: &o,
+                goal: &[data.normal()],
+                action: &[data.uniform_range(-1.0, 1.0)],
+                reward: -o[0].abs(),
+                next_obs: &n,
+                terminal: i % 9 == 0,
+                truncated: i % 10 == 0,
+            })
+            .unwrap();
+    }
+    TaskLearner::new(sac, replay, rng).unwrap()
+}
+
+#[test]
+fn checkpoint_round_trip_gives_identical_next_action_and_update() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("learner.ckpt");
+    let mut a = filled_learner(3);
+    a.train(7).unwrap();
+    a.save(&path).unwrap();
+    let mut b = TaskLearner::load(&path).unwrap();
+    assert_eq!(b.sac.name(), "ckpt");
+    assert_eq!(b.sac.updates(), 7);
+    assert_eq!(b.replay.len(), 50);
+    // Same next stochastic action (with equal streams) and deterministic action.
+    let (mut ra, mut rb) = (a.rng.clone(), b.rng.clone());
+    for det in [false, true] {
+        assert_eq!(
+            a.sac.act(&[0.3, -0.1], &[0.7], det, &mut ra).unwrap(),
+            b.sac.act(&[0.3, -0.1], &[0.7], det, &mut rb).unwrap()
+        );
+    }
+    // Same next updates, bit for bit (weights, targets, moments, α, replay sampling, noise).
+    let (la, lb) = (a.train(5).unwrap(), b.train(5).unwrap());
+    assert_eq!(la, lb);
+    assert_eq!(
+        export_vars(&a.sac.actor.vars()).unwrap(),
+        export_vars(&b.sac.actor.vars()).unwrap()
+    );
+    assert_eq!(
+        export_vars(&a.sac.critic.vars()).unwrap(),
+        export_vars(&b.sac.critic.vars()).unwrap()
+    );
+    assert_eq!(a.sac.log_alpha.to_bits(), b.sac.log_alpha.to_bits());
+    let ta: Vec<Vec<f32>> = a
+        .sac
+        .target
+        .params
+        .iter()
+        .map(|t| t.flatten_all().unwrap().to_vec1().unwrap())
+        .collect();
+    let tb: Vec<Vec<f32>> = b
+        .sac
+        .target
+        .params
+        .iter()
+        .map(|t| t.flatten_all().unwrap().to_vec1().unwrap())
+        .collect();
+    assert_eq!(ta, tb);
+
+    // The learner-only file.
+    let p2 = dir.path().join("sac.ckpt");
+    a.sac.save(&p2).unwrap();
+    let s = Sac::load(&p2).unwrap();
+    let mut r = Rng::seed_from_u64(0);
+    assert_eq!(
+        s.act(&[0.3, -0.1], &[0.7], false, &mut r.clone()).unwrap(),
+        a.sac.act(&[0.3, -0.1], &[0.7], false, &mut r).unwrap()
+    );
+    let err = TaskLearner::load(&p2).unwrap_err();
+    assert!(err.to_string().contains("no replay buffer"), "{err}");
+    // No temporary file is left behind.
+    assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 2);
+}
+
+#[test]
+fn corrupt_truncated_and_foreign_checkpoints_are_rejected() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("l.ckpt");
+    let l = filled_learner(5);
+    l.save(&path).unwrap();
+    let good = std::fs::read(&path).unwrap();
+    let check = |bytes: &[u8], needle: &str| {
+        let p = dir.path().join("bad.ckpt");
+        std::fs::write(&p, bytes).unwrap();
+        let err = TaskLearner::load(&p).unwrap_err();
+        assert!(
+            matches!(err, SacError::Checkpoint { .. }) && err.to_string().contains(needle),
+            "{needle}: {err}"
+        );
+    };
+    for cut in [0, 5, 12, 30, good.len() / 2, good.len() - 1] {
+        check(&good[..cut], if cut < 8 { "magic" } else { "truncated" });
+    }
+    let mut flipped = good.clone();
+    let k = good.len() - 100;
+    flipped[k] ^= 0x10;
+    check(&flipped, "checksum");
+    let mut v2 = good.clone();
+    v2[8] = 2;
+    check(&v2, "version 2");
+    check(b"PK\x03\x04 definitely a zip file, not ours", "magic");
+    let mut trailing = good.clone();
+    trailing.push(0);
+    check(&trailing, "trailing");
+    let err = TaskLearner::load(dir.path().join("missing.ckpt")).unwrap_err();
+    assert!(matches!(err, SacError::Io { .. }), "{err}");
+}
+
+#[test]
+fn wrong_shapes_are_errors_naming_the_learner() {
+    let mut rng = Rng::seed_from_u64(0);
+    let mut sac = Sac::new(2, 1, 1, &tiny_config(), &mut rng, "walker").unwrap();
+    let err = sac.act(&[0.0], &[0.0], true, &mut rng).unwrap_err();
+    assert!(
+        matches!(
+            err,
+            SacError::Shape {
+                expected: 2,
+                got: 1,
+                ..
+            }
+        ),
+        "{err}"
+    );
+    assert!(err.to_string().contains("`walker`"));
+    assert!(sac.act(&[0.0, 0.0], &[], true, &mut rng).is_err());
+    let mut b = tiny_batch(&mut rng, 5);
+    b.action.pop();
+    let err = sac.update(&b, &mut rng).unwrap_err();
+    assert!(matches!(err, SacError::Shape { .. }) && err.to_string().contains("batch action"));
+    let empty = Batch::default();
+    assert!(matches!(
+        sac.update(&empty, &mut rng),
+        Err(SacError::Shape { .. })
+    ));
+    assert_eq!(sac.updates(), 0);
+    assert!(Sac::new(0, 1, 1, &tiny_config(), &mut rng, "x").is_err());
+}
+
+#[test]
+fn nan_in_inputs_losses_and_weights_is_an_error_naming_the_learner() {
+    let mut rng = Rng::seed_from_u64(0);
+    let mut sac = Sac::new(2, 1, 1, &tiny_config(), &mut rng, "pusher").unwrap();
+    let is_nf = |e: &SacError, what: &str| {
+        matches!(e, SacError::NonFinite { learner, .. } if learner == "pusher")
+            && e.to_string().contains(what)
+    };
+    let e = sac
+        .act(&[f32::NAN, 0.0], &[0.0], false, &mut rng)
+        .unwrap_err();
+    assert!(is_nf(&e, "observation"), "{e}");
+    let mut b = tiny_batch(&mut rng, 5);
+    b.reward[2] = f32::INFINITY;
+    let e = sac.update(&b, &mut rng).unwrap_err();
+    assert!(is_nf(&e, "batch reward"), "{e}");
+    // A finite but huge reward overflows the critic loss.
+    b.reward[2] = 3e38;
+    let before = export_vars(&sac.critic.vars()).unwrap();
+    let e = sac.update(&b, &mut rng).unwrap_err();
+    assert!(is_nf(&e, "critic loss"), "{e}");
+    assert_eq!(export_vars(&sac.critic.vars()).unwrap(), before);
+    // A NaN weight (e.g. from a bad external write) is caught by the next act and update.
+    let b = tiny_batch(&mut rng, 5);
+    let w = &sac.actor.mean.w;
+    let mut v = w
+        .as_tensor()
+        .flatten_all()
+        .unwrap()
+        .to_vec1::<f32>()
+        .unwrap();
+    v[0] = f32::NAN;
+    w.set(&Tensor::from_slice(&v, w.shape(), &Device::Cpu).unwrap())
+        .unwrap();
+    let e = sac.act(&[0.1, 0.2], &[0.3], true, &mut rng).unwrap_err();
+    assert!(is_nf(&e, "action"), "{e}");
+    let e = sac.update(&b, &mut rng).unwrap_err();
+    assert!(
+        e.to_string().contains("`pusher`") && matches!(e, SacError::NonFinite { .. }),
+        "{e}"
+    );
+    assert!(sac.check_weights().is_err());
+    // A NaN critic weight, hidden behind a ReLU, is still caught by the weight check.
+    let mut rng = Rng::seed_from_u64(0);
+    let mut sac = Sac::new(2, 1, 1, &tiny_config(), &mut rng, "pusher").unwrap();
+    let w = &sac.critic.q[1][0].b;
+    let mut v = w
+        .as_tensor()
+        .flatten_all()
+        .unwrap()
+        .to_vec1::<f32>()
+        .unwrap();
+    v[3] = f32::NEG_INFINITY;
+    w.set(&Tensor::from_slice(&v, w.shape(), &Device::Cpu).unwrap())
+        .unwrap();
+    let e = sac.update(&b, &mut rng).unwrap_err();
+    assert!(is_nf(&e, ""), "{e}");
+}
+
+#[test]
+fn config_defaults_validation_and_serde() {
+    let d = SacConfig::default();
+    assert_eq!(
+        (
+            d.lr,
+            d.batch_size,
+            d.discount,
+            d.tau,
+            d.hidden.clone(),
+            d.buffer_size,
+            d.train_iterations,
+            d.reward_scale
+        ),
+        (3e-4, 64, 0.99, 5e-3, vec![256, 256], 1_000_000, 200, 5.0)
+    );
+    d.validate().unwrap();
+    let json = serde_json::to_string(&d).unwrap();
+    assert_eq!(serde_json::from_str::<SacConfig>(&json).unwrap(), d);
+    assert!(serde_json::from_str::<SacConfig>(r#"{"learning_rate": 0.1}"#).is_err());
+    let auto: SacConfig = serde_json::from_str(
+        r#"{"entropy": {"mode": "auto", "target": null, "initial_alpha": 1.0}}"#,
+    )
+    .unwrap();
+    assert!(matches!(auto.entropy, Entropy::Auto { .. }));
+    for bad in [
+        SacConfig {
+            lr: -1.0,
+            ..SacConfig::default()
+        },
+        SacConfig {
+            batch_size: 0,
+            ..SacConfig::default()
+        },
+        SacConfig {
+            discount: 1.5,
+            ..SacConfig::default()
+        },
+        SacConfig {
+            tau: 0.0,
+            ..SacConfig::default()
+        },
+        SacConfig {
+            hidden: vec![],
+            ..SacConfig::default()
+        },
+        SacConfig {
+            reward_scale: f32::NAN,
+            ..SacConfig::default()
+        },
+        SacConfig {
+            entropy: Entropy::Fixed { alpha: -1.0 },
+            ..SacConfig::default()
+        },
+        SacConfig {
+            entropy: Entropy::Auto {
+                target: None,
+                initial_alpha: 0.0,
+            },
+            ..SacConfig::default()
+        },
+        SacConfig {
+            log_std_min: 3.0,
+            ..SacConfig::default()
+        },
+    ] {
+        assert!(
+            matches!(bad.validate(), Err(SacError::Config { .. })),
+            "{bad:?}"
+        );
+    }
+}
+
+#[test]
+fn flop_count_matches_the_benchmark_workload() {
+    let cfg = SacConfig::default();
+    let sac = Sac::new(22, 2, 2, &cfg, &mut Rng::seed_from_u64(0), "f").unwrap();
+    let mflop = sac.update_flops(64) / 1e6;
+    assert!((mflop - 146.0).abs() < 0.1, "{mflop}");
+}
+
+/// A 2-D point mass: position in [-1, 1]², action = velocity·0.15, goal within the square,
+/// success within 0.1. The learner must master it quickly; this is the fast learning check
+/// (the arena test is `tests/sac_learning.rs`).
+#[test]
+fn learns_a_point_mass_goal_reaching_task() {
+    let cfg = SacConfig {
+        hidden: vec![64, 64],
+        batch_size: 64,
+        reward_scale: 1.0,
+        entropy: Entropy::Auto {
+            target: None,
+            initial_alpha: 0.1,
+        },
+        lr: 1e-3,
+        ..SacConfig::default()
+    };
+    let mut rng = Rng::seed_from_u64(7);
+    let sac = Sac::new(2, 2, 2, &cfg, &mut rng, "point").unwrap();
+    let mut l = TaskLearner::new(sac, ReplayBuffer::new(100_000, 2, 2, 2).unwrap(), rng).unwrap();
+    let mut env = Rng::seed_from_u64(8);
+    let episode = |l: &mut TaskLearner, env: &mut Rng, det: bool, store: bool| -> bool {
+        let mut p = [env.uniform_range(-1.0, 1.0), env.uniform_range(-1.0, 1.0)];
+        let g = [env.uniform_range(-0.9, 0.9), env.uniform_range(-0.9, 0.9)];
+        for t in 0..25 {
+            let a = l.sac.act(&p, &g, det, &mut l.rng).unwrap();
+            let n = [
+                (p[0] + 0.15 * a[0]).clamp(-1.0, 1.0),
+                (p[1] + 0.15 * a[1]).clamp(-1.0, 1.0),
+            ];
+            let d = ((n[0] - g[0]).powi(2) + (n[1] - g[1]).powi(2)).sqrt();
+            let done = d < 0.1;
+            if store {
+                l.replay
+                    .push(&Transition {
+                        obs: &p,
+                        goal: &g,
+                        action: &a,
+                        reward: -d,
+                        next_obs: &n,
+                        terminal: done,
+                        truncated: !done && t == 24,
+                    })
+                    .unwrap();
+            }
+            if done {
+                return true;
+            }
+            p = n;
+        }
+        false
+    };
+    let mut best = 0;
+    for cycle in 0..40 {
+        for _ in 0..5 {
+            episode(&mut l, &mut env, false, true);
+        }
+        l.train(100).unwrap();
+        if cycle >= 10 && cycle % 5 == 4 {
+            let wins = (0..50)
+                .filter(|_| episode(&mut l, &mut env, true, false))
+                .count();
+            best = best.max(wins);
+            if wins >= 45 {
+                break;
+            }
+        }
+    }
+    assert!(best >= 45, "best success {best}/50");
+}
