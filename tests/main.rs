@@ -1,1 +1,2 @@
 //! Integration tests of the cwyc workspace (one test binary).
+mod sac_learning;

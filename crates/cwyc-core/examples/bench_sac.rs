@@ -1,0 +1,175 @@
+//! Benchmark of the SAC learner (not a test): the workload of `guides/perf-candle.md` §1.
+//!
+//! ```text
+//! cargo run --release -p cwyc-core --example bench_sac [-- ROUNDS]
+//! ```
+//!
+//! Batch 64, input 24 (= obs 22 + goal 2), action 2, 2 × 256 hidden, twin Q + targets,
+//! automatic entropy (target −2), Polyak τ = 5·10⁻³. Prints one JSON line per measurement:
+//! * `one_learner_1_thread`: one gradient step (median over rounds of 200 steps after 30
+//!   warm-up steps; batches pre-sampled, as the torch peer `bench/torch_sac.py`);
+//! * `cycle_5x200_2_threads`: one training cycle, 5 task learners × 200 steps on 2 OS threads
+//!   via `train_parallel` (replay sampling included);
+//! * `infer_batch1`: one deterministic `act` call (host slice → tensor → host);
+//! * `matmul_64x256x256` / `matmul_512`: candle's matmul alone on one thread, the attainable
+//!   matmul rate to compare the step's GFLOP/s with.
+//!
+//! candle's intra-op threads are switched off by re-running the binary with
+//! `RAYON_NUM_THREADS=1` if it is not set (candle reads it on every matmul).
+
+use std::time::Instant;
+
+use cwyc_core::replay::{Batch, Transition};
+use cwyc_core::{Entropy, ReplayBuffer, Rng, Sac, SacConfig, TaskLearner, train_parallel};
+
+#[global_allocator]
+static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
+const OBS: usize = 22;
+const GOAL: usize = 2;
+const ACT: usize = 2;
+
+fn config() -> SacConfig {
+    SacConfig {
+        reward_scale: 1.0,
+        entropy: Entropy::Auto {
+            target: Some(-2.0),
+            initial_alpha: 1.0,
+        },
+        ..SacConfig::default()
+    }
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+fn filled_replay(rng: &mut Rng, n: usize) -> ReplayBuffer {
+    let mut r = ReplayBuffer::new(1_000_000, OBS, GOAL, ACT).expect("replay");
+    let mut v = |k: usize| (0..k).map(|_| rng.normal()).collect::<Vec<f32>>();
+    for i in 0..n {
+        let (o, g, a, n2) = (v(OBS), v(GOAL), v(ACT), v(OBS));
+        let a: Vec<f32> = a.iter().map(|x| x.tanh()).collect();
+        r.push(&Transition {
+            obs: &o,
+            goal: &g,
+            action: &a,
+            reward: -o[0].abs(),
+            next_obs: &n2,
+            terminal: i % 100 == 0,
+            truncated: i % 1600 == 0,
+        })
+        .expect("push");
+    }
+    r
+}
+
+fn line(name: &str, ms: Option<f64>, cycle: Option<f64>, us: Option<f64>, gflops: Option<f64>) {
+    println!(
+        "{}",
+        serde_json::json!({"name": name, "ms_per_step": ms, "cycle_s": cycle, "infer_us": us, "gflops": gflops})
+    );
+}
+
+fn main() -> Result<(), Box<dyn std::error::Error>> {
+    if std::env::var_os("RAYON_NUM_THREADS").is_none() {
+        let status = std::process::Command::new(std::env::current_exe()?)
+            .args(std::env::args_os().skip(1))
+            .env("RAYON_NUM_THREADS", "1")
+            .env("CANDLE_NUM_THREADS", "1")
+            .status()?;
+        std::process::exit(status.code().unwrap_or(1));
+    }
+    let rounds: usize = std::env::args()
+        .nth(1)
+        .map(|s| s.parse())
+        .transpose()?
+        .unwrap_or(5);
+    let cfg = config();
+    let mut data = Rng::seed_from_u64(1);
+    let replay = filled_replay(&mut data, 20_000);
+
+    // One learner, one thread, pre-sampled batches.
+    let mut rng = Rng::seed_from_u64(2);
+    let mut sac = Sac::new(OBS, GOAL, ACT, &cfg, &mut rng, "bench")?;
+    let flops = sac.update_flops(cfg.batch_size);
+    let batches: Vec<Batch> = (0..200)
+        .map(|_| replay.sample(cfg.batch_size, &mut data))
+        .collect::<Result<_, _>>()?;
+    for b in batches.iter().take(30) {
+        sac.update(b, &mut rng)?;
+    }
+    let mut per_step = Vec::new();
+    for _ in 0..rounds {
+        let t = Instant::now();
+        for b in &batches {
+            sac.update(b, &mut rng)?;
+        }
+        per_step.push(t.elapsed().as_secs_f64() * 1e3 / batches.len() as f64);
+    }
+    let ms = median(per_step);
+    line("one_learner_1_thread", Some(ms), None, None, Some(flops / ms / 1e6));
+
+    // The real case: 5 task learners × 200 steps on 2 OS threads.
+    let mut learners: Vec<TaskLearner> = (0..5)
+        .map(|k| {
+            let mut rng = Rng::derive(3, &[k]);
+            let sac = Sac::new(OBS, GOAL, ACT, &cfg, &mut rng, format!("task{k}"))?;
+            TaskLearner::new(sac, replay.clone(), rng)
+        })
+        .collect::<Result<_, _>>()?;
+    for r in train_parallel(&mut learners, 30, 2) {
+        r?;
+    }
+    let mut cycles = Vec::new();
+    for _ in 0..rounds {
+        let t = Instant::now();
+        for r in train_parallel(&mut learners, cfg.train_iterations, 2) {
+            r?;
+        }
+        cycles.push(t.elapsed().as_secs_f64());
+    }
+    let cycle = median(cycles);
+    let steps = 5.0 * cfg.train_iterations as f64;
+    line(
+        "cycle_5x200_2_threads",
+        Some(cycle * 1e3 / steps),
+        Some(cycle),
+        None,
+        Some(flops * steps / cycle / 1e9),
+    );
+
+    // Batch-1 inference.
+    let obs: Vec<f32> = (0..OBS).map(|i| (i as f32 * 0.1).sin()).collect();
+    let goal = [0.5f32, -0.5];
+    let mut lat = Vec::new();
+    for _ in 0..rounds.max(3) {
+        let n = 5000;
+        let t = Instant::now();
+        for _ in 0..n {
+            std::hint::black_box(sac.act(&obs, &goal, true, &mut rng)?);
+        }
+        lat.push(t.elapsed().as_secs_f64() * 1e6 / n as f64);
+    }
+    line("infer_batch1", None, None, Some(median(lat)), None);
+
+    // candle's matmul alone (the attainable rate on this machine with this build).
+    for (name, m, k, n, reps) in [
+        ("matmul_64x256x256", 64, 256, 256, 2000),
+        ("matmul_512", 512, 512, 512, 40),
+    ] {
+        let a = candle_core::Tensor::ones((m, k), candle_core::DType::F32, &candle_core::Device::Cpu)?;
+        let b = candle_core::Tensor::ones((k, n), candle_core::DType::F32, &candle_core::Device::Cpu)?;
+        let mut rates = Vec::new();
+        for _ in 0..rounds {
+            let t = Instant::now();
+            for _ in 0..reps {
+                std::hint::black_box(a.matmul(&b)?);
+            }
+            rates.push(2.0 * (m * k * n * reps) as f64 / t.elapsed().as_secs_f64() / 1e9);
+        }
+        line(name, None, None, None, Some(median(rates)));
+    }
+    Ok(())
+}
