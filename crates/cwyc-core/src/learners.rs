@@ -5,8 +5,8 @@
 //! any number of OS threads and every learner ends in the same state, bit for bit.
 //!
 //! # Threads
-//! Parallelism is across learners: one OS thread per chunk of learners
-//! (`std::thread::scope`). candle's own intra-op threads must be off, otherwise each learner's
+//! Parallelism is across learners: a few OS threads (`std::thread::scope`) share the learners,
+//! chunk by chunk of steps (see [`train_parallel`]). candle's own intra-op threads must be off, otherwise each learner's
 //! matmuls and large elementwise ops also fan out and oversubscribe the cores (measured 1.5×
 //! slower, `guides/perf-candle.md` §3b): set `RAYON_NUM_THREADS=1` (read by candle on every
 //! matmul, and for its elementwise pool) in the environment of the process. candle offers no
@@ -76,8 +76,15 @@ impl TaskLearner {
         if self.replay.is_empty() || iterations == 0 {
             return Ok(None);
         }
-        let n = self.sac.config().batch_size;
         let mut sum = SacLosses::default();
+        self.train_into(iterations, &mut sum)?;
+        Ok(Some(mean(sum, iterations)))
+    }
+
+    /// `iterations` steps, adding each step's losses to `sum` in order (so splitting a run into
+    /// chunks gives bit-identical sums). The buffer must not be empty.
+    fn train_into(&mut self, iterations: usize, sum: &mut SacLosses) -> Result<(), SacError> {
+        let n = self.sac.config().batch_size;
         for _ in 0..iterations {
             self.replay.sample_into(n, &mut self.rng, &mut self.batch)?;
             let l = self.sac.update(&self.batch, &mut self.rng)?;
@@ -88,15 +95,7 @@ impl TaskLearner {
             sum.entropy += l.entropy;
             sum.q_mean += l.q_mean;
         }
-        let k = iterations as f32;
-        Ok(Some(SacLosses {
-            critic: sum.critic / k,
-            actor: sum.actor / k,
-            alpha_loss: sum.alpha_loss / k,
-            alpha: sum.alpha / k,
-            entropy: sum.entropy / k,
-            q_mean: sum.q_mean / k,
-        }))
+        Ok(())
     }
 
     /// Saves learner, replay buffer and stream to one file (atomically), so that a restored
@@ -131,9 +130,38 @@ impl TaskLearner {
     }
 }
 
-/// Trains every learner for `iterations` steps, spreading them over `threads` OS threads
-/// (contiguous chunks; `threads` is clamped to `1..=learners.len()`). Results are independent
-/// of `threads`. Returns each learner's result in order.
+fn mean(sum: SacLosses, iterations: usize) -> SacLosses {
+    let k = iterations as f32;
+    SacLosses {
+        critic: sum.critic / k,
+        actor: sum.actor / k,
+        alpha_loss: sum.alpha_loss / k,
+        alpha: sum.alpha / k,
+        entropy: sum.entropy / k,
+        q_mean: sum.q_mean / k,
+    }
+}
+
+/// Steps per scheduling chunk in [`train_parallel`]: small enough to balance 5 learners over 2
+/// threads to within a few percent, large enough that the scheduler's lock is negligible.
+const CHUNK: usize = 10;
+
+/// Scheduler state of one learner in [`train_parallel`].
+struct Job {
+    remaining: usize,
+    busy: bool,
+    sum: SacLosses,
+    result: Option<Result<Option<SacLosses>, SacError>>,
+}
+
+/// Trains every learner for `iterations` steps on `threads` OS threads (clamped to
+/// `1..=learners.len()`), and returns each learner's mean losses in order.
+///
+/// Scheduling: the threads repeatedly take the idle learner with the most remaining steps and
+/// run a chunk of [`CHUNK`] steps on it. A learner may thus move between threads, but its
+/// steps always run in order on its own buffer and stream, so the results are independent of
+/// `threads` and of timing, bit for bit. Chunking balances the load: 5 learners on 2 threads
+/// take ≈ 2.5 learner-runs instead of the 3 of a static 3 + 2 split.
 ///
 /// # Errors
 /// Per learner, as [`TaskLearner::train`]; each error names its learner. A failing learner does
@@ -150,27 +178,88 @@ pub fn train_parallel(
     if threads == 1 {
         return learners.iter_mut().map(|l| l.train(iterations)).collect();
     }
-    let chunk = learners.len().div_ceil(threads);
+    use std::sync::{Condvar, Mutex, PoisonError};
+    let jobs: Vec<Job> = learners
+        .iter()
+        .map(|l| {
+            let idle = l.replay.is_empty() || iterations == 0;
+            Job {
+                remaining: if idle { 0 } else { iterations },
+                busy: false,
+                sum: SacLosses::default(),
+                result: idle.then_some(Ok(None)),
+            }
+        })
+        .collect();
+    let state = Mutex::new(jobs);
+    let wake = Condvar::new();
+    let slots: Vec<Mutex<&mut TaskLearner>> = learners.iter_mut().map(Mutex::new).collect();
     std::thread::scope(|scope| {
-        let handles: Vec<_> = learners
-            .chunks_mut(chunk)
-            .map(|ls| {
-                scope.spawn(move || {
-                    ls.iter_mut()
-                        .map(|l| l.train(iterations))
-                        .collect::<Vec<_>>()
-                })
-            })
-            .collect();
-        handles
-            .into_iter()
-            .flat_map(|h| match h.join() {
-                Ok(rs) => rs,
-                // A panic inside candle would be a bug; re-raise it on the caller's thread.
-                Err(p) => std::panic::resume_unwind(p),
-            })
-            .collect()
-    })
+        for _ in 0..threads {
+            scope.spawn(|| {
+                let mut guard = state.lock().unwrap_or_else(PoisonError::into_inner);
+                loop {
+                    let pick = guard
+                        .iter()
+                        .enumerate()
+                        .filter(|(_, j)| !j.busy && j.remaining > 0)
+                        .max_by_key(|(i, j)| (j.remaining, std::cmp::Reverse(*i)))
+                        .map(|(i, _)| i);
+                    let Some(i) = pick else {
+                        if guard.iter().all(|j| j.remaining == 0) {
+                            wake.notify_all();
+                            return;
+                        }
+                        guard = wake.wait(guard).unwrap_or_else(PoisonError::into_inner);
+                        continue;
+                    };
+                    let k = guard[i].remaining.min(CHUNK);
+                    guard[i].busy = true;
+                    let mut sum = guard[i].sum;
+                    drop(guard);
+                    let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+                        slots[i]
+                            .lock()
+                            .unwrap_or_else(PoisonError::into_inner)
+                            .train_into(k, &mut sum)
+                    }));
+                    guard = state.lock().unwrap_or_else(PoisonError::into_inner);
+                    let job = &mut guard[i];
+                    job.busy = false;
+                    job.sum = sum;
+                    let r = match r {
+                        Ok(r) => r,
+                        Err(panic) => {
+                            // Never leave the other threads waiting on a dead job.
+                            job.remaining = 0;
+                            wake.notify_all();
+                            drop(guard);
+                            std::panic::resume_unwind(panic);
+                        }
+                    };
+                    match r {
+                        Ok(()) => {
+                            job.remaining -= k;
+                            if job.remaining == 0 {
+                                job.result = Some(Ok(Some(mean(sum, iterations))));
+                            }
+                        }
+                        Err(e) => {
+                            job.remaining = 0;
+                            job.result = Some(Err(e));
+                        }
+                    }
+                    wake.notify_all();
+                }
+            });
+        }
+    });
+    state
+        .into_inner()
+        .unwrap_or_else(PoisonError::into_inner)
+        .into_iter()
+        .map(|j| j.result.unwrap_or(Ok(None)))
+        .collect()
 }
 
 #[cfg(test)]
@@ -222,15 +311,17 @@ mod tests {
         let mut one = learners(5);
         let mut two = learners(5);
         let mut five = learners(5);
-        let r1 = train_parallel(&mut one, 6, 1);
-        let r2 = train_parallel(&mut two, 6, 2);
-        let r5 = train_parallel(&mut five, 6, 8);
+        // 23 = two full chunks and a partial one, so learners move between threads.
+        let r1 = train_parallel(&mut one, 23, 1);
+        let r2 = train_parallel(&mut two, 23, 2);
+        let r5 = train_parallel(&mut five, 23, 8);
         for k in 0..5 {
             assert_eq!(r1[k].as_ref().unwrap(), r2[k].as_ref().unwrap());
             assert_eq!(r1[k].as_ref().unwrap(), r5[k].as_ref().unwrap());
             assert_eq!(weights(&one[k]), weights(&two[k]));
             assert_eq!(weights(&one[k]), weights(&five[k]));
-            assert_eq!(one[k].sac.updates(), 6);
+            assert_eq!(one[k].sac.updates(), 23);
+            assert_eq!(two[k].sac.updates(), 23);
         }
         // Different learners really differ.
         assert_ne!(weights(&one[0]), weights(&one[1]));
