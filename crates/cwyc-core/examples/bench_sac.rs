@@ -109,7 +109,13 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         per_step.push(t.elapsed().as_secs_f64() * 1e3 / batches.len() as f64);
     }
     let ms = median(per_step);
-    line("one_learner_1_thread", Some(ms), None, None, Some(flops / ms / 1e6));
+    line(
+        "one_learner_1_thread",
+        Some(ms),
+        None,
+        None,
+        Some(flops / ms / 1e6),
+    );
 
     // The real case: 5 task learners × 200 steps on 2 OS threads.
     let mut learners: Vec<TaskLearner> = (0..5)
@@ -159,8 +165,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         ("matmul_64x256x256", 64, 256, 256, 2000),
         ("matmul_512", 512, 512, 512, 40),
     ] {
-        let a = candle_core::Tensor::ones((m, k), candle_core::DType::F32, &candle_core::Device::Cpu)?;
-        let b = candle_core::Tensor::ones((k, n), candle_core::DType::F32, &candle_core::Device::Cpu)?;
+        let a =
+            candle_core::Tensor::ones((m, k), candle_core::DType::F32, &candle_core::Device::Cpu)?;
+        let b =
+            candle_core::Tensor::ones((k, n), candle_core::DType::F32, &candle_core::Device::Cpu)?;
         let mut rates = Vec::new();
         for _ in 0..rounds {
             let t = Instant::now();

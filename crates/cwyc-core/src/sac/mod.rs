@@ -692,13 +692,20 @@ impl Sac {
         }
 
         // Weights: Adam rejects non-finite gradients, but a finite step can still overflow.
-        self.check_weights()?;
+        self.check_online_weights()?;
 
-        // Polyak averaging of the targets (in place, no graph).
+        // Polyak averaging of the targets (in place, no graph; the op checks the new targets).
         let tau = self.config.tau;
-        for (t, v) in self.target.params.iter().zip(self.critic_opt.vars()) {
-            t.inplace_op2(v.as_tensor(), &ops::Polyak(tau))
-                .map_err(self.candle())?;
+        for (i, (t, v)) in self
+            .target
+            .params
+            .iter()
+            .zip(self.critic_opt.vars())
+            .enumerate()
+        {
+            if t.inplace_op2(v.as_tensor(), &ops::Polyak(tau)).is_err() {
+                return Err(self.non_finite(format!("target critic weights (parameter {i})")));
+            }
         }
         self.updates += 1;
         Ok(SacLosses {
@@ -716,7 +723,17 @@ impl Sac {
     /// # Errors
     /// [`SacError::NonFinite`] naming the learner and the tensor.
     pub fn check_weights(&self) -> Result<(), SacError> {
-        let groups: [(&str, Vec<Tensor>); 3] = [
+        self.check_online_weights()?;
+        for (i, t) in self.target.params.iter().enumerate() {
+            if ops::first_non_finite(t).map_err(self.candle())?.is_some() {
+                return Err(self.non_finite(format!("target critic weights (parameter {i})")));
+            }
+        }
+        Ok(())
+    }
+
+    fn check_online_weights(&self) -> Result<(), SacError> {
+        let groups: [(&str, Vec<Tensor>); 2] = [
             (
                 "actor",
                 self.actor
@@ -733,7 +750,6 @@ impl Sac {
                     .map(|v| v.as_tensor().clone())
                     .collect(),
             ),
-            ("target critic", self.target.params.clone()),
         ];
         for (net, ts) in groups {
             for (i, t) in ts.iter().enumerate() {

@@ -21,7 +21,7 @@ fn contiguous(l: &Layout) -> candle_core::Result<std::ops::Range<usize>> {
 
 /// Soft (Polyak) target update with rate τ, applied in place to the target tensor:
 /// `θ̄ ← θ̄ + τ(θ − θ̄) = (1−τ)θ̄ + τθ` (SAC paper, Haarnoja et al. 2018, Alg. 1; τ = 5·10⁻³ in
-/// Suppl. D).
+/// Suppl. D). Fails if a resulting target weight is NaN/∞ (checked in the same pass).
 pub struct Polyak(pub f32);
 
 impl InplaceOp2 for Polyak {
@@ -29,6 +29,7 @@ impl InplaceOp2 for Polyak {
         "polyak"
     }
 
+    #[allow(clippy::eq_op)] // `t - t` is NaN exactly for non-finite `t` (see `all_finite`).
     fn cpu_fwd(
         &self,
         s1: &mut CpuStorage,
@@ -51,8 +52,13 @@ impl InplaceOp2 for Polyak {
             );
         }
         let tau = self.0;
-        for (t, &o) in t.iter_mut().zip(o) {
+        let mut acc = [0.0f32; 16];
+        for (k, (t, &o)) in t.iter_mut().zip(o).enumerate() {
             *t += tau * (o - *t);
+            acc[k % 16] += *t - *t;
+        }
+        if acc.iter().sum::<f32>() != 0.0 {
+            bail!("polyak: non-finite target weight");
         }
         Ok(())
     }
@@ -113,6 +119,24 @@ pub fn frozen_linear(x: &Tensor, w: &Tensor, b: &Tensor) -> candle_core::Result<
     x.apply_op2(&y, FrozenMatmul { w_t: w.t()? })
 }
 
+/// Whether every value is finite, without branches (`x − x` is 0 for finite `x` and NaN for
+/// NaN/±∞; 16 independent lanes let the compiler vectorise the sum).
+#[allow(clippy::eq_op)] // `x - x` is the point: it is NaN exactly for non-finite `x`.
+pub fn all_finite(v: &[f32]) -> bool {
+    let mut acc = [0.0f32; 16];
+    let chunks = v.chunks_exact(16);
+    let rest = chunks.remainder();
+    for c in chunks {
+        for (a, &x) in acc.iter_mut().zip(c) {
+            *a += x - x;
+        }
+    }
+    for (a, &x) in acc.iter_mut().zip(rest) {
+        *a += x - x;
+    }
+    acc.iter().sum::<f32>() == 0.0
+}
+
 /// The flat index of the first NaN/∞ in `t`, or `None` if all values are finite. Reads the CPU
 /// storage in place (no copy).
 ///
@@ -124,6 +148,7 @@ pub fn first_non_finite(t: &Tensor) -> candle_core::Result<Option<usize>> {
         bail!("finite check: f32 CPU tensors only")
     };
     let found = match layout.contiguous_offsets() {
+        Some((a, b)) if all_finite(&v[a..b]) => None,
         Some((a, b)) => v[a..b].iter().position(|x| !x.is_finite()),
         None => {
             drop(storage);
@@ -200,5 +225,20 @@ mod tests {
             first_non_finite(&Tensor::new(&[1.0f32], &dev).unwrap()).unwrap(),
             None
         );
+        let mut v = vec![0.5f32; 37];
+        assert!(all_finite(&v));
+        for k in [0, 15, 16, 36] {
+            v[k] = f32::NEG_INFINITY;
+            assert!(!all_finite(&v));
+            assert_eq!(
+                first_non_finite(&Tensor::new(v.as_slice(), &dev).unwrap()).unwrap(),
+                Some(k)
+            );
+            v[k] = 0.5;
+        }
+        // Polyak refuses to produce a non-finite target.
+        let t = Tensor::new(&[0.0f32, 1.0], &dev).unwrap().copy().unwrap();
+        let o = Tensor::new(&[f32::NAN, 1.0], &dev).unwrap();
+        assert!(t.inplace_op2(&o, &Polyak(0.5)).is_err());
     }
 }
