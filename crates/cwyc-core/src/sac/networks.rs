@@ -6,7 +6,7 @@
 
 use candle_core::{D, Device, Tensor, Var};
 
-use super::ops::frozen_linear;
+use super::ops::{bias_relu, frozen_linear, frozen_matmul};
 use crate::nn::Linear;
 use crate::rng::Rng;
 
@@ -33,6 +33,23 @@ fn linear(l: &Linear, x: &Tensor, mode: Mode) -> candle_core::Result<Tensor> {
     }
 }
 
+/// `relu(x·W + b)` with the fused bias + ReLU op.
+fn linear_relu(l: &Linear, x: &Tensor, mode: Mode) -> candle_core::Result<Tensor> {
+    match mode {
+        Mode::Train => bias_relu(&x.matmul(l.w.as_tensor())?, l.b.as_tensor(), true),
+        Mode::Detached => bias_relu(
+            &x.matmul(&l.w.as_detached_tensor())?,
+            &l.b.as_detached_tensor(),
+            false,
+        ),
+        Mode::Frozen => bias_relu(
+            &frozen_matmul(x, l.w.as_tensor())?,
+            &l.b.as_detached_tensor(),
+            false,
+        ),
+    }
+}
+
 fn layers(
     input: usize,
     hidden: &[usize],
@@ -49,7 +66,7 @@ fn layers(
 fn trunk(ls: &[Linear], x: &Tensor, mode: Mode) -> candle_core::Result<Tensor> {
     let mut h = x.clone();
     for l in ls {
-        h = linear(l, &h, mode)?.relu()?;
+        h = linear_relu(l, &h, mode)?;
     }
     Ok(h)
 }
@@ -208,10 +225,11 @@ impl TargetCritic {
         let p = &self.params[2 * n * k..2 * n * (k + 1)];
         let mut h = x.clone();
         for l in 0..n {
-            h = h.matmul(&p[2 * l])?.broadcast_add(&p[2 * l + 1])?;
-            if l + 1 < n {
-                h = h.relu()?;
-            }
+            h = if l + 1 < n {
+                bias_relu(&h.matmul(&p[2 * l])?, &p[2 * l + 1], false)?
+            } else {
+                h.matmul(&p[2 * l])?.broadcast_add(&p[2 * l + 1])?
+            };
         }
         Ok(h)
     }

@@ -102,21 +102,128 @@ impl CustomOp2 for FrozenMatmul {
     }
 }
 
-/// `x·W + b` with `W: (in, out)` and `b: (1, out)` treated as constants: gradients flow to `x`
-/// only, and the unused weight gradient is never computed.
+/// `x·W` with `W: (in, out)` treated as a constant: gradients flow to `x` only, and the unused
+/// weight gradient is never computed.
 ///
 /// # Shapes
 /// `x: (batch, in)` → `(batch, out)`.
-pub fn frozen_linear(x: &Tensor, w: &Tensor, b: &Tensor) -> candle_core::Result<Tensor> {
-    let (w, b) = (w.detach(), b.detach());
+pub fn frozen_matmul(x: &Tensor, w: &Tensor) -> candle_core::Result<Tensor> {
+    let w = w.detach();
     // Untracked forward value: neither operand records a graph.
-    let y = x.detach().matmul(&w)?.broadcast_add(&b)?;
+    let y = x.detach().matmul(&w)?;
     let x = if x.is_contiguous() {
         x.clone()
     } else {
         x.contiguous()?
     };
     x.apply_op2(&y, FrozenMatmul { w_t: w.t()? })
+}
+
+/// `x·W + b` with `W: (in, out)` and `b: (1, out)` treated as constants (see [`frozen_matmul`]).
+///
+/// # Shapes
+/// `x: (batch, in)` → `(batch, out)`.
+pub fn frozen_linear(x: &Tensor, w: &Tensor, b: &Tensor) -> candle_core::Result<Tensor> {
+    frozen_matmul(x, w)?.broadcast_add(&b.detach())
+}
+
+/// `relu(z + b)` for `z: (n, out)`, `b: (1, out)` in one pass; its backward is one masking pass
+/// plus a column sum for the bias, instead of candle's ~6 ops for broadcast-add + ReLU
+/// (`guides/perf-candle.md` §5, §10).
+struct BiasRelu {
+    /// Whether the bias needs a gradient (false for constant biases).
+    bias_grad: bool,
+}
+
+impl CustomOp2 for BiasRelu {
+    fn name(&self) -> &'static str {
+        "bias-relu"
+    }
+
+    fn cpu_fwd(
+        &self,
+        z: &CpuStorage,
+        lz: &Layout,
+        b: &CpuStorage,
+        lb: &Layout,
+    ) -> candle_core::Result<(CpuStorage, Shape)> {
+        let (CpuStorage::F32(z), CpuStorage::F32(b)) = (z, b) else {
+            bail!("bias-relu: f32 only")
+        };
+        let (z, b) = (&z[contiguous(lz)?], &b[contiguous(lb)?]);
+        let (n, o) = lz.shape().dims2()?;
+        if b.len() != o || z.len() != n * o {
+            bail!("bias-relu: bias of {} for {n}x{o}", b.len());
+        }
+        let mut out = Vec::with_capacity(n * o);
+        for row in z.chunks_exact(o) {
+            out.extend(row.iter().zip(b).map(|(&z, &b)| (z + b).max(0.0)));
+        }
+        Ok((CpuStorage::F32(out), lz.shape().clone()))
+    }
+
+    fn bwd(
+        &self,
+        _z: &Tensor,
+        _b: &Tensor,
+        res: &Tensor,
+        grad: &Tensor,
+    ) -> candle_core::Result<(Option<Tensor>, Option<Tensor>)> {
+        let grad = if grad.is_contiguous() {
+            grad.clone()
+        } else {
+            grad.contiguous()?
+        };
+        let dz = grad.apply_op2_no_bwd(res, &ReluMask)?;
+        let db = if self.bias_grad {
+            Some(dz.sum_keepdim(0)?)
+        } else {
+            None
+        };
+        Ok((Some(dz), db))
+    }
+}
+
+/// `g · [y > 0]` (the ReLU backward given the ReLU's output `y`).
+struct ReluMask;
+
+impl CustomOp2 for ReluMask {
+    fn name(&self) -> &'static str {
+        "relu-mask"
+    }
+
+    fn cpu_fwd(
+        &self,
+        g: &CpuStorage,
+        lg: &Layout,
+        y: &CpuStorage,
+        ly: &Layout,
+    ) -> candle_core::Result<(CpuStorage, Shape)> {
+        let (CpuStorage::F32(g), CpuStorage::F32(y)) = (g, y) else {
+            bail!("relu-mask: f32 only")
+        };
+        let (g, y) = (&g[contiguous(lg)?], &y[contiguous(ly)?]);
+        if g.len() != y.len() {
+            bail!("relu-mask: length mismatch");
+        }
+        let out = g
+            .iter()
+            .zip(y)
+            .map(|(&g, &y)| if y > 0.0 { g } else { 0.0 })
+            .collect();
+        Ok((CpuStorage::F32(out), lg.shape().clone()))
+    }
+}
+
+/// `relu(z + b)` with `z: (n, out)`, `b: (1, out)`; gradients reach `z` and (if `bias_grad`)
+/// `b`, matching candle's `z.broadcast_add(b)?.relu()`.
+pub fn bias_relu(z: &Tensor, b: &Tensor, bias_grad: bool) -> candle_core::Result<Tensor> {
+    let z = if z.is_contiguous() {
+        z.clone()
+    } else {
+        z.contiguous()?
+    };
+    z.apply_op2(b, BiasRelu { bias_grad })
 }
 
 /// Whether every value is finite, without branches (`x − x` is 0 for finite `x` and NaN for
@@ -212,6 +319,53 @@ mod tests {
             .unwrap();
         assert!(diff < 1e-6, "{diff}");
         assert!(g.get(&w).is_none() && g.get(&b).is_none());
+    }
+
+    /// The fused bias + ReLU has the value and gradients of candle's broadcast-add + ReLU.
+    #[test]
+    fn bias_relu_matches_candle() {
+        let dev = Device::Cpu;
+        let z = Var::from_vec(
+            (0..12).map(|i| (i as f32 * 0.7).sin()).collect(),
+            (3, 4),
+            &dev,
+        )
+        .unwrap();
+        let b = Var::from_vec(vec![0.1f32, -0.2, 0.3, -0.5], (1, 4), &dev).unwrap();
+        let w = Tensor::new(&[[1.0f32], [-2.0], [0.5], [3.0]], &dev).unwrap();
+        let y_ref = z
+            .as_tensor()
+            .broadcast_add(b.as_tensor())
+            .unwrap()
+            .relu()
+            .unwrap();
+        let y = bias_relu(z.as_tensor(), b.as_tensor(), true).unwrap();
+        assert_eq!(y.to_vec2::<f32>().unwrap(), y_ref.to_vec2::<f32>().unwrap());
+        let loss = |y: &Tensor| y.matmul(&w).unwrap().sqr().unwrap().sum_all().unwrap();
+        let (g, g_ref) = (
+            loss(&y).backward().unwrap(),
+            loss(&y_ref).backward().unwrap(),
+        );
+        for v in [&z, &b] {
+            assert_eq!(
+                g.get(v)
+                    .unwrap()
+                    .flatten_all()
+                    .unwrap()
+                    .to_vec1::<f32>()
+                    .unwrap(),
+                g_ref
+                    .get(v)
+                    .unwrap()
+                    .flatten_all()
+                    .unwrap()
+                    .to_vec1::<f32>()
+                    .unwrap()
+            );
+        }
+        let y = bias_relu(z.as_tensor(), b.as_tensor(), false).unwrap();
+        let g = loss(&y).backward().unwrap();
+        assert!(g.get(&b).is_none() && g.get(&z).is_some());
     }
 
     #[test]
