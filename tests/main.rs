@@ -1,1 +1,4 @@
-//! Integration tests of the cwyc workspace (one test binary).
+//! Integration tests of the cwyc workspace, compiled into one test binary.
+
+/// The arena's physics invariants, solvability, determinism and error paths.
+mod arena;

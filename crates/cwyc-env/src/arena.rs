@@ -90,9 +90,14 @@ struct World {
 
 impl World {
     fn new(dt: f32, substeps: usize) -> Self {
+        // Collision detection runs once per env step (one pipeline call of 0.05 s), so contacts
+        // must be predicted a whole step ahead: at the top speed of about 6 m/s a body moves
+        // 0.3 m per step, and rapier's default prediction distance (0.02) let the agent sink
+        // 5 cm into a wall on impact. Predictive contacts apply no force until bodies touch.
         let params = IntegrationParameters {
             dt,
             num_solver_iterations: substeps,
+            normalized_prediction_distance: 0.4,
             ..Default::default()
         };
         Self {
@@ -377,6 +382,7 @@ impl Arena {
                 .translation(start)
                 .lock_rotations()
                 .can_sleep(false)
+                .ccd_enabled(true)
                 .linear_damping(phys.linear_damping),
         );
         world.colliders.insert_with_parent(
