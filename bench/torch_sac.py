@@ -21,6 +21,7 @@ Reported (JSON lines, `--json`):
   2proc_T3_T2    seconds per cycle, 2 processes (ensemble T=3 and T=2, 1 thread each),
                  each round started together on a barrier; cycle = last end - first start
   cycle_best     the better of the two
+  ensemble_T5_1t (info) seconds per cycle, ensemble T=5 on 1 thread
   infer_b1       batch-1 policy inference (numpy -> from_numpy -> actor -> tanh(mean) ->
                  numpy) under torch.inference_mode(), us per call, 1 thread
 Timing: 30 warm-up steps, then the median over --rounds (5) rounds of 200 steps.
@@ -444,6 +445,11 @@ def main():
         cycles.append(("ensemble_T5_2t", cyc))
         emit({"name": "ensemble_T5_2t", "cycle_s": round(cyc, 4), "threads": 2,
               "ms_per_learner_step": round(cyc, 4),
+              "per_round": [round(x * scale, 4) for x in per]})
+    if "ensemble" in only:  # informational; not part of cycle_best (see README)
+        med, per = bench_ensemble(5, 1, a.warmup, a.rounds, a.steps)
+        emit({"name": "ensemble_T5_1t", "cycle_s": round(med * scale, 4), "threads": 1,
+              "ms_per_learner_step": round(med * scale, 4),
               "per_round": [round(x * scale, 4) for x in per]})
     if "procs" in only:
         med, per = bench_two_procs((3, 2), a.warmup, a.rounds, a.steps)
