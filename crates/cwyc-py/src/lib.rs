@@ -1,1 +1,192 @@
-//! Python bindings.
+//! Python bindings of cwyc: the native module `cwyc._cwyc` of the `cwyc` wheel.
+//!
+//! It exposes the arena ([`PyArena`], Python class `cwyc.Arena`) and the exception hierarchy
+//! rooted at `cwyc.CwycError`. The pure-Python package around it lives in `python/cwyc/`.
+
+// pyo3's macros expand to code that the workspace's `unsafe_code = "deny"` lint would reject.
+#![allow(unsafe_code)]
+
+use std::sync::Mutex;
+
+use numpy::ndarray::Array3;
+use numpy::{IntoPyArray, PyArray1, PyArray3, PyReadonlyArray1};
+use pyo3::exceptions::PyException;
+use pyo3::prelude::*;
+use pyo3::types::PyDict;
+
+use cwyc_env::render::render;
+use cwyc_env::{Arena, ArenaConfig, ArenaError, PRESETS};
+
+pyo3::create_exception!(_cwyc, CwycError, PyException, "Base class of every error raised by cwyc.");
+pyo3::create_exception!(_cwyc, ConfigError, CwycError, "An invalid configuration: unknown key, value out of range, unknown preset.");
+pyo3::create_exception!(_cwyc, ActionError, CwycError, "An invalid action: wrong length or a non-finite component.");
+pyo3::create_exception!(_cwyc, SpawnError, CwycError, "No start arrangement or goal could be sampled.");
+
+/// Maps an arena error to the matching Python exception class.
+fn to_py(err: ArenaError) -> PyErr {
+    let msg = err.to_string();
+    match err {
+        ArenaError::ActionLength { .. } | ArenaError::NonFiniteAction { .. } => ActionError::new_err(msg),
+        ArenaError::Spawn { .. } => SpawnError::new_err(msg),
+        ArenaError::Config { .. } | ArenaError::Toml(_) | ArenaError::UnknownPreset { .. } | ArenaError::UnknownTask { .. } => {
+            ConfigError::new_err(msg)
+        }
+        _ => CwycError::new_err(msg),
+    }
+}
+
+/// The tool-use arena (paper Sec. 3.1): a reward-free physics world.
+///
+/// `Arena(preset="tool-use", config=None)`: `config` is a TOML string that replaces the preset.
+#[pyclass(name = "Arena", module = "cwyc._cwyc")]
+pub struct PyArena {
+    inner: Mutex<Arena>,
+}
+
+impl PyArena {
+    fn with<T>(&self, f: impl FnOnce(&mut Arena) -> T) -> T {
+        let mut guard = self.inner.lock().unwrap_or_else(|e| e.into_inner());
+        f(&mut guard)
+    }
+}
+
+#[pymethods]
+impl PyArena {
+    #[new]
+    #[pyo3(signature = (preset = "tool-use", config = None))]
+    fn new(preset: &str, config: Option<&str>) -> PyResult<Self> {
+        let cfg = match config {
+            Some(text) => ArenaConfig::from_toml_str(text),
+            None => ArenaConfig::preset(preset),
+        }
+        .map_err(to_py)?;
+        Ok(Self { inner: Mutex::new(Arena::new(cfg).map_err(to_py)?) })
+    }
+
+    /// Starts an episode from `seed`; returns the observation (float32).
+    fn reset<'py>(&self, py: Python<'py>, seed: u64) -> PyResult<Bound<'py, PyArray1<f32>>> {
+        self.with(|a| a.reset(seed).map(|o| PyArray1::from_slice(py, o))).map_err(to_py)
+    }
+
+    /// Applies the force `(F_x, F_y)` (clipped to [-1, 1]) for one step; returns the observation.
+    fn step<'py>(&self, py: Python<'py>, action: PyReadonlyArray1<'py, f32>) -> PyResult<Bound<'py, PyArray1<f32>>> {
+        let action = action.as_slice().map_err(|e| ActionError::new_err(format!("action must be contiguous: {e}")))?;
+        self.with(|a| a.step(action).map(|o| PyArray1::from_slice(py, o))).map_err(to_py)
+    }
+
+    /// The current observation.
+    fn observation<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f32>> {
+        self.with(|a| PyArray1::from_slice(py, a.obs()))
+    }
+
+    /// The goal of task `task` (index or name) drawn at the last reset.
+    fn goal<'py>(&self, py: Python<'py>, task: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyArray1<f32>>> {
+        self.with(|a| {
+            let i = task_index(a, task)?;
+            Ok(PyArray1::from_slice(py, a.goal(i)))
+        })
+    }
+
+    /// An RGB frame of the arena, shape `(size, size, 3)`, dtype uint8.
+    #[pyo3(signature = (size = 320, highlight = None))]
+    fn render<'py>(&self, py: Python<'py>, size: u32, highlight: Option<usize>) -> PyResult<Bound<'py, PyArray3<u8>>> {
+        if size < 16 {
+            return Err(ConfigError::new_err("size must be at least 16 pixels"));
+        }
+        let frame = self.with(|a| render(a, size, highlight));
+        let arr = Array3::from_shape_vec((frame.height as usize, frame.width as usize, 3), frame.rgb)
+            .map_err(|e| CwycError::new_err(e.to_string()))?;
+        Ok(arr.into_pyarray(py))
+    }
+
+    /// The name of every observation coordinate.
+    #[getter]
+    fn coordinate_names(&self) -> Vec<String> {
+        self.with(|a| a.coordinate_names().to_vec())
+    }
+
+    /// Task names, locomotion first.
+    #[getter]
+    fn task_names(&self) -> Vec<String> {
+        self.with(|a| a.tasks().iter().map(|t| t.name.clone()).collect())
+    }
+
+    /// Per task: name, goal coordinate indices and names, precision δ.
+    #[getter]
+    fn tasks<'py>(&self, py: Python<'py>) -> PyResult<Vec<Bound<'py, PyDict>>> {
+        self.with(|a| {
+            a.tasks()
+                .iter()
+                .map(|t| {
+                    let d = PyDict::new(py);
+                    d.set_item("name", &t.name)?;
+                    d.set_item("goal_coordinates", &t.goal_space.names)?;
+                    d.set_item("goal_indices", &t.goal_space.indices)?;
+                    d.set_item("delta", t.delta)?;
+                    d.set_item("hold_steps", t.hold_steps)?;
+                    Ok(d)
+                })
+                .collect()
+        })
+    }
+
+    /// Observation dimension.
+    #[getter]
+    fn obs_dim(&self) -> usize {
+        self.with(|a| a.obs_dim())
+    }
+
+    /// The maximal rollout length T_T.
+    #[getter]
+    fn episode_len(&self) -> usize {
+        self.with(|a| a.episode_len())
+    }
+
+    /// Half the side of the interior (walls at ±half_size).
+    #[getter]
+    fn half_size(&self) -> f32 {
+        self.with(|a| a.config().half_size)
+    }
+
+    /// Steps since the last reset.
+    #[getter]
+    fn steps(&self) -> usize {
+        self.with(|a| a.steps())
+    }
+
+    /// The resolved arena config as TOML.
+    fn config_toml(&self) -> String {
+        self.with(|a| a.config().to_toml_string())
+    }
+}
+
+fn task_index(a: &Arena, task: &Bound<'_, PyAny>) -> PyResult<usize> {
+    if let Ok(i) = task.extract::<usize>() {
+        if i < a.tasks().len() {
+            return Ok(i);
+        }
+        return Err(ConfigError::new_err(format!("task index {i} out of range (there are {} tasks)", a.tasks().len())));
+    }
+    let name: String = task.extract().map_err(|_| ConfigError::new_err("task must be an index or a name"))?;
+    a.task_index(&name).map_err(to_py)
+}
+
+/// The built-in arena presets with a one-line description each.
+#[pyfunction]
+fn arena_presets() -> Vec<(String, String)> {
+    PRESETS.iter().map(|(n, d)| (n.to_string(), d.to_string())).collect()
+}
+
+/// The native module.
+#[pymodule]
+fn _cwyc(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    let py = m.py();
+    m.add_class::<PyArena>()?;
+    m.add_function(wrap_pyfunction!(arena_presets, m)?)?;
+    m.add("CwycError", py.get_type::<CwycError>())?;
+    m.add("ConfigError", py.get_type::<ConfigError>())?;
+    m.add("ActionError", py.get_type::<ActionError>())?;
+    m.add("SpawnError", py.get_type::<SpawnError>())?;
+    m.add("__version__", env!("CARGO_PKG_VERSION"))?;
+    Ok(())
+}
