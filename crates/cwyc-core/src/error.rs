@@ -40,6 +40,40 @@ pub enum Error {
         /// Where the value was found.
         what: String,
     },
+    /// A loss of a learning component is NaN or infinite; its parameters were left unchanged.
+    #[error("{component}: non-finite loss {loss}")]
+    NonFiniteLoss {
+        /// The component, e.g. `"forward_model"` or `"goal_proposal[0->1]"`.
+        component: String,
+        /// The offending value.
+        loss: f32,
+    },
+    /// A tensor operation of a learning component failed.
+    #[error("{component}: tensor operation failed: {source}")]
+    Tensor {
+        /// The component, e.g. `"forward_model"`.
+        component: String,
+        /// candle's error (it names the op and the shapes).
+        #[source]
+        source: candle_core::Error,
+    },
+    /// The optimiser of a learning component refused a step (non-finite gradient) or a state.
+    #[error("{component}: optimiser: {source}")]
+    Optim {
+        /// The component, e.g. `"forward_model"`.
+        component: String,
+        /// The optimiser's error.
+        #[source]
+        source: crate::optim::OptimError,
+    },
+    /// A checkpoint state does not fit the component it is loaded into.
+    #[error("{component}: state does not match: {reason}")]
+    State {
+        /// The component.
+        component: String,
+        /// What does not match.
+        reason: String,
+    },
 }
 
 /// `Result` with [`Error`].

@@ -9,13 +9,19 @@
 //! arena (crate `cwyc-env`) produces observations with named coordinates, and tasks here turn
 //! them into goals, rewards and success.
 
+pub mod episode;
 pub mod error;
+pub mod history;
 pub mod nn;
 pub mod optim;
 pub mod rng;
+pub mod selector;
 pub mod task;
 
+pub use episode::{Rollout, Surprise};
 pub use error::{Error, Result};
+pub use history::{History, HistoryConfig};
 pub use optim::{Adam, AdamConfig, AdamState};
 pub use rng::{Rng, RngState};
+pub use selector::{SelectorConfig, TaskSelector};
 pub use task::{GoalSpace, SuccessTracker, TaskSpec};

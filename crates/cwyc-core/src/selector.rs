@@ -1,0 +1,436 @@
+//! Task selector Π (component [3] of Fig. 2; paper Suppl. A.3): a non-stationary multi-armed
+//! bandit that picks the final task of each rollout.
+//!
+//! - Reward, Eq. S4: `r^Π(i) = |ρ_i| + β^Π max_t surprise_i(t)`.
+//! - Update, Eq. S5: `Q^Π(i) ← Q^Π(i) + α^Π (r^Π(i) − Q^Π(i))`.
+//! - Policy: `p^Π(i) = Q^Π(i) / Σ_j Q^Π(j)`, mixed with an exploration floor (below).
+//!
+//! Paper vs original (reference §2.4, §6), and what we do:
+//! - Which arms are updated: paper, one rollout = one reward for the attempted task (default);
+//!   the original updated every arm every cycle, the unattempted ones with LP 0
+//!   ([`BanditConfig::update_all_arms`]).
+//! - LP scale: paper `|ρ_i|` (default); the original normalised `|ρ|` across tasks to sum 1
+//!   ([`LpScale::Normalized`]).
+//! - Policy: the paper's `p ∝ Q` starves every task whose `Q` decays to 0 and is undefined
+//!   while all `Q` are 0, so some floor is needed. The original added 0.1 to every `Q` and
+//!   drew uniformly with probability 0.05. With the paper's reward scale (`|ρ|` moves in steps
+//!   of `1/Z = 0.02`) an additive 0.1 would swamp the signal and make Π almost uniform, so
+//!   the default floor is the scale-free one: `p = (1 − ε) Q/ΣQ + ε/K` with ε = 0.05 (uniform
+//!   while `ΣQ = 0`), and `additive_floor` = 0. The original's values are `additive_floor =
+//!   0.1`, `epsilon = 0.05`.
+//! - Recency-weighted surprise of the original (`0.1 · 0.99^age`) is not offered.
+//!
+//! Alternatives are an enum (`kind = "bandit" | "uniform"`), not a trait: the uniform selector
+//! has no state, a single `TaskSelector` type keeps checkpoints one serde value, and the
+//! `match` is the only place the choice is made.
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::{Error, Result};
+use crate::rng::Rng;
+
+/// How learning progress enters the bandit reward.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum LpScale {
+    /// `|ρ_i|` as in Eq. S4 (paper).
+    Absolute,
+    /// `|ρ_i| / Σ_j |ρ_j|` (original code; all zero when no task changed).
+    Normalized,
+}
+
+/// Settings of the bandit selector.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct BanditConfig {
+    /// Learning rate α^Π of Eq. S5. Paper 0.1 (Suppl. D); original 0.1.
+    pub alpha: f64,
+    /// Surprise weight β^Π of Eq. S4. Paper 0.01 (Suppl. D); original 0.1 (recency-weighted).
+    pub surprise_weight: f64,
+    /// Scale of the LP term. Paper `absolute`; original `normalized`.
+    pub lp_scale: LpScale,
+    /// Update every arm after each rollout (unattempted ones with `ρ = 0`, as the original
+    /// did once per cycle) instead of only the attempted one (paper, default `false`).
+    pub update_all_arms: bool,
+    /// Probability of a uniformly random task. Paper: none (p ∝ Q); ours and original: 0.05.
+    pub epsilon: f64,
+    /// Added to every `Q` before normalising. Paper: 0; original 0.1.
+    pub additive_floor: f64,
+    /// `Q` values at or below this are set to 0 after an update. Paper: none (0); original 1e-3.
+    pub zero_below: f64,
+}
+
+impl Default for BanditConfig {
+    fn default() -> Self {
+        Self {
+            alpha: 0.1,
+            surprise_weight: 0.01,
+            lp_scale: LpScale::Absolute,
+            update_all_arms: false,
+            epsilon: 0.05,
+            additive_floor: 0.0,
+            zero_below: 0.0,
+        }
+    }
+}
+
+impl BanditConfig {
+    /// Checks the values.
+    ///
+    /// # Errors
+    /// [`Error::Config`] naming the field.
+    pub fn validate(&self) -> Result<()> {
+        let check = |field: &str, v: f64, lo: f64, hi: f64| {
+            if v.is_finite() && v >= lo && v <= hi {
+                Ok(())
+            } else {
+                Err(Error::Config {
+                    field: format!("selector.{field}"),
+                    reason: format!("must be in [{lo}, {hi}], got {v}"),
+                })
+            }
+        };
+        check("alpha", self.alpha, f64::MIN_POSITIVE, 1.0)?;
+        check("surprise_weight", self.surprise_weight, 0.0, f64::MAX)?;
+        check("epsilon", self.epsilon, 0.0, 1.0)?;
+        check("additive_floor", self.additive_floor, 0.0, f64::MAX)?;
+        check("zero_below", self.zero_below, 0.0, f64::MAX)
+    }
+}
+
+/// The uniform selector has no settings; the empty struct rejects stray keys.
+#[derive(Clone, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct UniformConfig {}
+
+/// Which selector to use.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum SelectorConfig {
+    /// The learned bandit of Suppl. A.3 (CWYC).
+    Bandit(BanditConfig),
+    /// Every task with probability `1/K` (the SAC baseline and the selector ablation).
+    Uniform(UniformConfig),
+}
+
+impl Default for SelectorConfig {
+    fn default() -> Self {
+        Self::Bandit(BanditConfig::default())
+    }
+}
+
+impl SelectorConfig {
+    /// Checks the values.
+    ///
+    /// # Errors
+    /// [`Error::Config`] naming the field.
+    pub fn validate(&self) -> Result<()> {
+        match self {
+            Self::Bandit(c) => c.validate(),
+            Self::Uniform(_) => Ok(()),
+        }
+    }
+}
+
+/// What the selector learns from one rollout.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SelectorObservation<'a> {
+    /// The final task of the rollout.
+    pub task: usize,
+    /// Learning progress `ρ` of every task after this rollout ([`crate::history::History`]).
+    pub progress: &'a [f64],
+    /// `max_t surprise_i(t)` of this rollout for every task.
+    pub surprised: &'a [bool],
+}
+
+/// The task selector. Its serialised form is its checkpoint state.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum TaskSelector {
+    /// The bandit of Suppl. A.3.
+    Bandit {
+        /// Its settings.
+        config: BanditConfig,
+        /// Action values `Q^Π`.
+        q: Vec<f64>,
+    },
+    /// Uniform selection.
+    Uniform {
+        /// Number of tasks.
+        n_tasks: usize,
+    },
+}
+
+impl TaskSelector {
+    /// A selector for `n_tasks` tasks; the bandit starts at `Q = 0` (uniform selection).
+    ///
+    /// # Errors
+    /// [`Error::Config`] for invalid settings or `n_tasks == 0`.
+    pub fn new(config: &SelectorConfig, n_tasks: usize) -> Result<Self> {
+        config.validate()?;
+        if n_tasks == 0 {
+            return Err(Error::Config {
+                field: "selector".into(),
+                reason: "needs at least one task".into(),
+            });
+        }
+        Ok(match config {
+            SelectorConfig::Bandit(c) => Self::Bandit {
+                config: c.clone(),
+                q: vec![0.0; n_tasks],
+            },
+            SelectorConfig::Uniform(_) => Self::Uniform { n_tasks },
+        })
+    }
+
+    /// Number of tasks.
+    pub fn n_tasks(&self) -> usize {
+        match self {
+            Self::Bandit { q, .. } => q.len(),
+            Self::Uniform { n_tasks } => *n_tasks,
+        }
+    }
+
+    /// Selection probabilities `p^Π` (sum to 1).
+    pub fn probabilities(&self) -> Vec<f64> {
+        let k = self.n_tasks();
+        match self {
+            Self::Uniform { .. } => vec![1.0 / k as f64; k],
+            Self::Bandit { config, q } => {
+                let w: Vec<f64> = q.iter().map(|q| q + config.additive_floor).collect();
+                let total: f64 = w.iter().sum();
+                if total <= 0.0 {
+                    return vec![1.0 / k as f64; k];
+                }
+                w.iter()
+                    .map(|w| (1.0 - config.epsilon) * w / total + config.epsilon / k as f64)
+                    .collect()
+            }
+        }
+    }
+
+    /// Action values `Q^Π` (all zero for the uniform selector).
+    pub fn values(&self) -> Vec<f64> {
+        match self {
+            Self::Bandit { q, .. } => q.clone(),
+            Self::Uniform { n_tasks } => vec![0.0; *n_tasks],
+        }
+    }
+
+    /// Draws the final task of the next rollout.
+    pub fn select(&self, rng: &mut Rng) -> usize {
+        rng.categorical(&self.probabilities())
+    }
+
+    /// Learns from one rollout (Eqs. S4–S5). No-op for the uniform selector.
+    ///
+    /// # Errors
+    /// [`Error::Dimension`] if the vectors do not have one entry per task or the task is out
+    /// of range; [`Error::NonFinite`] (naming `selector`) for a non-finite progress.
+    pub fn observe(&mut self, obs: &SelectorObservation<'_>) -> Result<()> {
+        let k = self.n_tasks();
+        for (what, got) in [
+            ("selector: progress", obs.progress.len()),
+            ("selector: surprised", obs.surprised.len()),
+        ] {
+            if got != k {
+                return Err(Error::Dimension {
+                    what: what.into(),
+                    expected: k,
+                    got,
+                });
+            }
+        }
+        if obs.task >= k {
+            return Err(Error::Dimension {
+                what: "selector: task index bound".into(),
+                expected: k,
+                got: obs.task,
+            });
+        }
+        if obs.progress.iter().any(|p| !p.is_finite()) {
+            return Err(Error::NonFinite {
+                what: "selector: learning progress".into(),
+            });
+        }
+        let Self::Bandit { config, q } = self else {
+            return Ok(());
+        };
+        let lp_total: f64 = obs.progress.iter().map(|p| p.abs()).sum();
+        let lp = |i: usize| -> f64 {
+            let a = if config.update_all_arms && i != obs.task {
+                0.0
+            } else {
+                obs.progress[i].abs()
+            };
+            match config.lp_scale {
+                LpScale::Absolute => a,
+                LpScale::Normalized if lp_total > 0.0 => a / lp_total,
+                LpScale::Normalized => 0.0,
+            }
+        };
+        for i in 0..k {
+            if !config.update_all_arms && i != obs.task {
+                continue;
+            }
+            let s = if obs.surprised[i] { 1.0 } else { 0.0 };
+            let r = lp(i) + config.surprise_weight * s;
+            q[i] += config.alpha * (r - q[i]);
+            if q[i] <= config.zero_below {
+                q[i] = 0.0;
+            }
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::history::{History, HistoryConfig};
+
+    /// Three tasks: 0 learnable (its success probability grows with its attempts), 1
+    /// unsolvable (success by chance, 5 %), 2 already mastered (always succeeds). Returns the
+    /// per-rollout probability vectors and the learnable task's success probability.
+    fn run(rollouts: usize, seed: u64) -> (Vec<Vec<f64>>, Vec<f64>) {
+        let mut sel = TaskSelector::new(&SelectorConfig::default(), 3).unwrap();
+        let mut hist = History::new(&HistoryConfig::default(), 3).unwrap();
+        let mut rng = Rng::seed_from_u64(seed);
+        let mut env_rng = Rng::seed_from_u64(seed + 1000);
+        let (mut probs, mut skill) = (Vec::new(), Vec::new());
+        for _ in 0..rollouts {
+            let task = sel.select(&mut rng);
+            // Task 0 improves by practice: success probability attempts/400, capped at 1.
+            let p0 = (hist.attempts(0) as f64 / 400.0).min(1.0);
+            let p = [p0, 0.05, 1.0][task];
+            let success = env_rng.bernoulli(p);
+            hist.record(task, success);
+            // Early on, only the learnable task shows surprising events (contacts).
+            let surprised = [task == 0 && hist.attempts(0) < 50, false, false];
+            sel.observe(&SelectorObservation {
+                task,
+                progress: hist.progresses(),
+                surprised: &surprised,
+            })
+            .unwrap();
+            probs.push(sel.probabilities());
+            skill.push(p0);
+        }
+        (probs, skill)
+    }
+
+    fn mean_prob(probs: &[Vec<f64>], range: std::ops::Range<usize>, task: usize) -> f64 {
+        let n = range.len() as f64;
+        probs[range].iter().map(|p| p[task]).sum::<f64>() / n
+    }
+
+    #[test]
+    fn attention_goes_to_the_learnable_task_while_it_improves() {
+        for seed in 0..3 {
+            let (probs, skill) = run(700, seed);
+            // The phase in which task 0 is improving: success probability in [0.2, 0.8].
+            let start = skill.iter().position(|&p| p >= 0.2).unwrap();
+            let end = skill.iter().position(|&p| p >= 0.8).unwrap();
+            let learn = mean_prob(&probs, start..end, 0);
+            let random = mean_prob(&probs, start..end, 1);
+            let mastered = mean_prob(&probs, start..end, 2);
+            eprintln!(
+                "seed {seed}: improving phase {start}..{end}: p(learnable) {learn:.3}, \
+                 p(random) {random:.3}, p(mastered) {mastered:.3}"
+            );
+            assert!(learn > 0.6, "learnable task got {learn:.3}");
+            assert!(learn > 3.0 * random && learn > 3.0 * mastered);
+            // The mastered task's window is full after its first ~50 attempts: from then on
+            // its progress is 0 and its probability decays towards the floor ε/K (its `Q` only
+            // decays when it is attempted, so slowly).
+            let early_mastered = mean_prob(&probs, 0..30, 2);
+            eprintln!("seed {seed}: p(mastered) in the first 30 rollouts {early_mastered:.3}");
+            assert!(mastered < 0.1, "mastered task kept {mastered:.3}");
+            assert!(mastered < 0.5 * early_mastered);
+        }
+    }
+
+    #[test]
+    fn uniform_selector_is_uniform_and_ignores_outcomes() {
+        let cfg: SelectorConfig = serde_json::from_str(r#"{"kind":"uniform"}"#).unwrap();
+        let mut sel = TaskSelector::new(&cfg, 4).unwrap();
+        sel.observe(&SelectorObservation {
+            task: 1,
+            progress: &[0.0, 1.0, 0.0, 0.0],
+            surprised: &[true; 4],
+        })
+        .unwrap();
+        assert_eq!(sel.probabilities(), vec![0.25; 4]);
+        assert!(serde_json::from_str::<SelectorConfig>(r#"{"kind":"uniform","x":1}"#).is_err());
+        assert!(
+            serde_json::from_str::<SelectorConfig>(r#"{"kind":"bandit","alpah":0.1}"#).is_err()
+        );
+        let b: SelectorConfig =
+            serde_json::from_str(r#"{"kind":"bandit","additive_floor":0.1}"#).unwrap();
+        assert_eq!(
+            b,
+            SelectorConfig::Bandit(BanditConfig {
+                additive_floor: 0.1,
+                ..BanditConfig::default()
+            })
+        );
+    }
+
+    #[test]
+    fn original_variant_normalizes_lp_and_updates_all_arms() {
+        let cfg = SelectorConfig::Bandit(BanditConfig {
+            lp_scale: LpScale::Normalized,
+            update_all_arms: true,
+            additive_floor: 0.1,
+            zero_below: 1e-3,
+            surprise_weight: 0.1,
+            ..BanditConfig::default()
+        });
+        let mut sel = TaskSelector::new(&cfg, 3).unwrap();
+        sel.observe(&SelectorObservation {
+            task: 0,
+            progress: &[0.1, 0.0, 0.3],
+            surprised: &[false, true, false],
+        })
+        .unwrap();
+        // Task 0: 0.1 (normalised by 0.4) → r = 0.25; task 1 only the surprise 0.1; task 2
+        // was not attempted, so its LP counts 0.
+        let q = sel.values();
+        assert!((q[0] - 0.025).abs() < 1e-12 && (q[1] - 0.01).abs() < 1e-12 && q[2] == 0.0);
+    }
+
+    #[test]
+    fn state_round_trips_and_bad_input_is_an_error() {
+        let mut a = TaskSelector::new(&SelectorConfig::default(), 3).unwrap();
+        let mut rng = Rng::seed_from_u64(3);
+        for i in 0..30 {
+            a.observe(&SelectorObservation {
+                task: i % 3,
+                progress: &[0.02 * (i % 2) as f64, 0.0, -0.02],
+                surprised: &[i % 5 == 0, false, true],
+            })
+            .unwrap();
+        }
+        let mut b: TaskSelector =
+            serde_json::from_str(&serde_json::to_string(&a).unwrap()).unwrap();
+        assert_eq!(a, b);
+        let mut rb = Rng::from_state(&rng.state());
+        for _ in 0..50 {
+            assert_eq!(a.select(&mut rng), b.select(&mut rb));
+        }
+        let obs = SelectorObservation {
+            task: 0,
+            progress: &[f64::NAN, 0.0, 0.0],
+            surprised: &[false; 3],
+        };
+        let err = a.observe(&obs).unwrap_err().to_string();
+        assert!(err.contains("selector"), "{err}");
+        b.observe(&SelectorObservation {
+            task: 0,
+            progress: &[0.1, 0.0, 0.0],
+            surprised: &[false; 3],
+        })
+        .unwrap();
+        assert_ne!(a, b);
+    }
+}
