@@ -269,15 +269,15 @@ impl TaskSelector {
                 LpScale::Normalized => 0.0,
             }
         };
-        for i in 0..k {
+        for (i, qi) in q.iter_mut().enumerate() {
             if !config.update_all_arms && i != obs.task {
                 continue;
             }
             let s = if obs.surprised[i] { 1.0 } else { 0.0 };
             let r = lp(i) + config.surprise_weight * s;
-            q[i] += config.alpha * (r - q[i]);
-            if q[i] <= config.zero_below {
-                q[i] = 0.0;
+            *qi += config.alpha * (r - *qi);
+            if *qi <= config.zero_below {
+                *qi = 0.0;
             }
         }
         Ok(())

@@ -1,0 +1,789 @@
+//! Task planner B (components [4] and [5] of Fig. 2; paper Suppl. A.4): which task to do
+//! before which, as a probabilistic task graph.
+//!
+//! - Eq. S7: `Q^B(i, j) = (T_T − ⟨T_{i,j}⟩) / T_T + β^B ⟨max_t surprise_i(t)⟩`, where `T_{i,j}`
+//!   is the time to solve task `i` when task `j` (or the start `S`) came directly before, `T_T`
+//!   if `i` was not solved, and `⟨·⟩` is a running average over the last `window` samples.
+//! - Eq. S6: `B(i, ·) = normalize(Q^B(i, ·))` over the predecessors `j ∈ {S, 1…K} \ {i}`.
+//! - The chain κ is built backwards from the final task by ε-greedy draws from `B(cur, ·)`
+//!   until `S` is drawn.
+//!
+//! Choices (paper vs original, reference §2.5 and §6):
+//! - `T_{i,j}`: paper, the time task `i` was active (default, [`TimeMeasure::Segment`]); the
+//!   original stored the absolute finish step since the rollout start ([`TimeMeasure::Absolute`]).
+//! - The start `S` is an explicit column (paper). It learns from every chain's first task; the
+//!   original only learned it from single-task chains.
+//! - `⟨max_t surprise_i(t)⟩` for the edge `j → i` averages, over rollouts in which `j` was
+//!   active, whether `i`'s goal space was surprised while `j` was active (as the original:
+//!   recorded for every pair, not only chain edges, so that bumping into the tool during
+//!   locomotion makes `loco → tool` attractive before any success). The `S` column has no
+//!   surprise term (no steps belong to the start). β^B: paper 0.1 (default), original 0.001.
+//! - No data yet: `⟨T⟩ = T_T` and no surprise, so `Q = 0` and `B` is uniform (the paper's
+//!   "initially uniform"). Greedy ties are broken uniformly at random (paper-neutral default)
+//!   or toward the lowest task index, which in the original made every early chain start with
+//!   locomotion ([`TieBreak::LowestIndex`]).
+//! - ε-greedy exploration draws uniformly among the allowed predecessors (the paper's implied
+//!   ε-greedy, default) or proportionally to `B` (original). ε is not given in the paper; the
+//!   original's 0.1 is the default.
+//! - Termination (paper silent): at most `max_chain_len` tasks (original 10), and no task twice
+//!   in a chain (default; the original only forbade a repeated transition,
+//!   [`Repeats::ForbidTransitions`]).
+//!
+//! Alternatives, chosen by `kind`: `learned` (CWYC), `crafted` (the upper baseline, Suppl. F,
+//! Fig. S2), `direct` (every task attempted from `S`: the SAC baseline), `random` (uniform
+//! predecessors until `S`: the planner ablation). An enum, not a trait: three of the four are
+//! a few lines without state, and one serde type keeps the checkpoint simple.
+
+use std::collections::VecDeque;
+
+use serde::{Deserialize, Serialize};
+
+use crate::episode::Rollout;
+use crate::error::{Error, Result};
+use crate::rng::Rng;
+
+/// What `T_{i,j}` measures.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TimeMeasure {
+    /// Steps during which task `i` was active (paper).
+    Segment,
+    /// The step at which `i` finished, counted from the rollout start (original).
+    Absolute,
+}
+
+/// How greedy ties are broken.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TieBreak {
+    /// Uniformly among the maximisers (default).
+    Random,
+    /// The lowest task index, with `S` at the current task's own index (original).
+    LowestIndex,
+}
+
+/// How the ε branch draws a predecessor.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Exploration {
+    /// Uniformly among the allowed predecessors (paper's ε-greedy, default).
+    Uniform,
+    /// Proportionally to `B` (original).
+    Proportional,
+}
+
+/// What a chain may not repeat.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Repeats {
+    /// No task occurs twice (default).
+    ForbidTasks,
+    /// No transition `j → i` occurs twice (original).
+    ForbidTransitions,
+}
+
+/// Settings of the learned planner.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LearnedPlannerConfig {
+    /// β^B of Eq. S7. Paper 0.1 (Suppl. D); original 0.001.
+    pub surprise_weight: f64,
+    /// Running-average window of `T_{i,j}` and of the surprise. Paper and original: 100.
+    pub window: usize,
+    /// ε of the ε-greedy chain construction. Paper: not given; original 0.1.
+    pub epsilon: f64,
+    /// The ε branch. Paper (implied): `uniform`; original `proportional`.
+    pub exploration: Exploration,
+    /// Greedy ties. Paper: silent, we use `random`; original `lowest_index`.
+    pub tie_break: TieBreak,
+    /// What `T_{i,j}` measures. Paper `segment`; original `absolute`.
+    pub time: TimeMeasure,
+    /// Longest chain, final task included. Paper: silent; original 10.
+    pub max_chain_len: usize,
+    /// What a chain may not repeat. Paper: silent; ours `forbid_tasks`; original
+    /// `forbid_transitions`.
+    pub repeats: Repeats,
+}
+
+impl Default for LearnedPlannerConfig {
+    fn default() -> Self {
+        Self {
+            surprise_weight: 0.1,
+            window: 100,
+            epsilon: 0.1,
+            exploration: Exploration::Uniform,
+            tie_break: TieBreak::Random,
+            time: TimeMeasure::Segment,
+            max_chain_len: 10,
+            repeats: Repeats::ForbidTasks,
+        }
+    }
+}
+
+/// The hand-crafted graph of the upper baseline (Suppl. F, Fig. S2).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct CraftedPlannerConfig {
+    /// `[predecessor, task]` pairs by task name, `"start"` for `S`. Tasks without an edge are
+    /// attempted from the start. Default: Fig. S2 for the tool-use arena (loco←start,
+    /// tool←loco, heavy←tool, 50 %←loco, random←loco).
+    pub edges: Vec<[String; 2]>,
+}
+
+impl Default for CraftedPlannerConfig {
+    fn default() -> Self {
+        let e = |a: &str, b: &str| [a.to_string(), b.to_string()];
+        Self {
+            edges: vec![
+                e(START, "locomotion"),
+                e("locomotion", "tool"),
+                e("tool", "heavy"),
+                e("locomotion", "unreliable"),
+                e("locomotion", "random"),
+            ],
+        }
+    }
+}
+
+/// Settings of the random planner (ablation).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RandomPlannerConfig {
+    /// Longest chain, final task included.
+    pub max_chain_len: usize,
+}
+
+impl Default for RandomPlannerConfig {
+    fn default() -> Self {
+        Self { max_chain_len: 10 }
+    }
+}
+
+/// The direct planner has no settings; the empty struct rejects stray keys.
+#[derive(Clone, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DirectPlannerConfig {}
+
+/// The name of the start `S` in crafted edges.
+pub const START: &str = "start";
+
+/// Which planner to use.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum PlannerConfig {
+    /// The learned planner of Suppl. A.4 (CWYC).
+    Learned(LearnedPlannerConfig),
+    /// A fixed task graph (upper baseline).
+    Crafted(CraftedPlannerConfig),
+    /// Every task directly from the start (SAC baseline).
+    Direct(DirectPlannerConfig),
+    /// Uniformly random predecessors (ablation).
+    Random(RandomPlannerConfig),
+}
+
+impl Default for PlannerConfig {
+    fn default() -> Self {
+        Self::Learned(LearnedPlannerConfig::default())
+    }
+}
+
+impl PlannerConfig {
+    /// Checks the values (task names are checked by [`TaskPlanner::new`]).
+    ///
+    /// # Errors
+    /// [`Error::Config`] naming the field.
+    pub fn validate(&self) -> Result<()> {
+        let bad = |field: &str, reason: &str| {
+            Err(Error::Config {
+                field: format!("planner.{field}"),
+                reason: reason.into(),
+            })
+        };
+        match self {
+            Self::Learned(c) => {
+                if !(c.surprise_weight.is_finite() && c.surprise_weight >= 0.0) {
+                    return bad("surprise_weight", "must be a non-negative number");
+                }
+                if c.window == 0 {
+                    return bad("window", "must be at least 1");
+                }
+                if !(0.0..=1.0).contains(&c.epsilon) {
+                    return bad("epsilon", "must be in [0, 1]");
+                }
+                if c.max_chain_len == 0 {
+                    return bad("max_chain_len", "must be at least 1");
+                }
+            }
+            Self::Random(c) if c.max_chain_len == 0 => {
+                return bad("max_chain_len", "must be at least 1");
+            }
+            _ => {}
+        }
+        Ok(())
+    }
+}
+
+/// Running statistics of the learned planner, `K × (K + 1)` (column 0 is `S`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct LearnedPlanner {
+    config: LearnedPlannerConfig,
+    n_tasks: usize,
+    max_steps: usize,
+    times: Vec<VecDeque<f64>>,
+    surprise: Vec<VecDeque<bool>>,
+}
+
+impl LearnedPlanner {
+    fn col(pred: Option<usize>) -> usize {
+        pred.map_or(0, |j| j + 1)
+    }
+
+    fn cell(&self, task: usize, pred: Option<usize>) -> usize {
+        task * (self.n_tasks + 1) + Self::col(pred)
+    }
+
+    fn push<T>(window: usize, q: &mut VecDeque<T>, v: T) {
+        if q.len() == window {
+            q.pop_front();
+        }
+        q.push_back(v);
+    }
+
+    /// `Q^B(task, pred)` of Eq. S7 (`pred = None` is the start `S`).
+    pub fn q(&self, task: usize, pred: Option<usize>) -> f64 {
+        let c = self.cell(task, pred);
+        let t_max = self.max_steps as f64;
+        let times = &self.times[c];
+        let mean_t = if times.is_empty() {
+            t_max
+        } else {
+            times.iter().sum::<f64>() / times.len() as f64
+        };
+        let s = &self.surprise[c];
+        let mean_s = if s.is_empty() {
+            0.0
+        } else {
+            s.iter().filter(|&&x| x).count() as f64 / s.len() as f64
+        };
+        (t_max - mean_t) / t_max + self.config.surprise_weight * mean_s
+    }
+
+    /// Mean recorded `T_{task,pred}` (`T_T` without data).
+    pub fn mean_time(&self, task: usize, pred: Option<usize>) -> f64 {
+        let t = &self.times[self.cell(task, pred)];
+        if t.is_empty() {
+            self.max_steps as f64
+        } else {
+            t.iter().sum::<f64>() / t.len() as f64
+        }
+    }
+
+    fn observe(&mut self, r: &Rollout) {
+        let w = self.config.window;
+        // Times of the chain's edges, up to and including the first unsolved task.
+        let mut start = 0usize;
+        for (m, &task) in r.chain.iter().enumerate() {
+            let pred = if m == 0 { None } else { Some(r.chain[m - 1]) };
+            let t = match (r.solved_at[m], self.config.time) {
+                (Some(s), TimeMeasure::Segment) => (s + 1 - start) as f64,
+                (Some(s), TimeMeasure::Absolute) => (s + 1) as f64,
+                (None, _) => self.max_steps as f64,
+            };
+            let c = self.cell(task, pred);
+            Self::push(w, &mut self.times[c], t);
+            match r.solved_at[m] {
+                Some(s) => start = s + 1,
+                None => break,
+            }
+        }
+        // Surprise of every task i while task j was active, for every active j.
+        for (m, &j) in r.chain.iter().enumerate() {
+            let seg = r.segment(m);
+            if seg.is_empty() {
+                continue;
+            }
+            for i in (0..self.n_tasks).filter(|&i| i != j) {
+                let s = r.surprise.any_in(i, seg.clone());
+                let c = self.cell(i, Some(j));
+                Self::push(w, &mut self.surprise[c], s);
+            }
+        }
+    }
+
+    fn plan(&self, final_task: usize, rng: &mut Rng) -> Vec<usize> {
+        let cfg = &self.config;
+        let mut chain = vec![final_task];
+        loop {
+            let cur = chain[0];
+            let cands = candidates(self.n_tasks, &chain, cfg.max_chain_len, cfg.repeats);
+            let pred = if rng.bernoulli(cfg.epsilon) {
+                match cfg.exploration {
+                    Exploration::Uniform => cands[rng.below(cands.len())],
+                    Exploration::Proportional => {
+                        let w: Vec<f64> = cands.iter().map(|&p| self.q(cur, p)).collect();
+                        cands[rng.categorical(&w)]
+                    }
+                }
+            } else {
+                let qs: Vec<f64> = cands.iter().map(|&p| self.q(cur, p)).collect();
+                let best = qs.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+                let ties: Vec<Option<usize>> = cands
+                    .iter()
+                    .zip(&qs)
+                    .filter(|(_, q)| **q == best)
+                    .map(|(p, _)| *p)
+                    .collect();
+                match cfg.tie_break {
+                    TieBreak::Random => ties[rng.below(ties.len())],
+                    TieBreak::LowestIndex => ties
+                        .iter()
+                        .copied()
+                        .min_by_key(|p| p.unwrap_or(cur))
+                        .unwrap_or(None),
+                }
+            };
+            match pred {
+                None => return chain,
+                Some(p) => chain.insert(0, p),
+            }
+        }
+    }
+}
+
+/// The allowed predecessors of `chain[0]`: `S` (as `None`) and every task that keeps the chain
+/// within `max_len` and does not repeat what `repeats` forbids.
+fn candidates(
+    n_tasks: usize,
+    chain: &[usize],
+    max_len: usize,
+    repeats: Repeats,
+) -> Vec<Option<usize>> {
+    let mut out = vec![None];
+    if chain.len() >= max_len {
+        return out;
+    }
+    let cur = chain[0];
+    for p in (0..n_tasks).filter(|&p| p != cur) {
+        let allowed = match repeats {
+            Repeats::ForbidTasks => !chain.contains(&p),
+            Repeats::ForbidTransitions => !chain.windows(2).any(|w| w[0] == p && w[1] == cur),
+        };
+        if allowed {
+            out.push(Some(p));
+        }
+    }
+    out
+}
+
+/// The task planner. Its serialised form is its checkpoint state.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum TaskPlanner {
+    /// Learned (Suppl. A.4).
+    Learned(LearnedPlanner),
+    /// Fixed graph: each task's predecessor (`None` = start).
+    Crafted {
+        /// `pred[i]` is the task done before `i`.
+        pred: Vec<Option<usize>>,
+    },
+    /// Every task from the start.
+    Direct {
+        /// Number of tasks.
+        n_tasks: usize,
+    },
+    /// Uniform predecessors.
+    Random {
+        /// Number of tasks.
+        n_tasks: usize,
+        /// Longest chain.
+        max_chain_len: usize,
+    },
+}
+
+impl TaskPlanner {
+    /// A planner for the tasks named `task_names` (index order), with rollouts of at most
+    /// `max_steps` steps (`T_T`).
+    ///
+    /// # Errors
+    /// [`Error::Config`] for invalid settings, `max_steps == 0`, an unknown task name in a
+    /// crafted edge, a task with two crafted predecessors or a cycle.
+    pub fn new(config: &PlannerConfig, task_names: &[&str], max_steps: usize) -> Result<Self> {
+        config.validate()?;
+        let k = task_names.len();
+        if k == 0 || max_steps == 0 {
+            return Err(Error::Config {
+                field: "planner".into(),
+                reason: "needs at least one task and T_T ≥ 1".into(),
+            });
+        }
+        Ok(match config {
+            PlannerConfig::Learned(c) => Self::Learned(LearnedPlanner {
+                config: c.clone(),
+                n_tasks: k,
+                max_steps,
+                times: vec![VecDeque::new(); k * (k + 1)],
+                surprise: vec![VecDeque::new(); k * (k + 1)],
+            }),
+            PlannerConfig::Crafted(c) => Self::Crafted {
+                pred: crafted_graph(c, task_names)?,
+            },
+            PlannerConfig::Direct(_) => Self::Direct { n_tasks: k },
+            PlannerConfig::Random(c) => Self::Random {
+                n_tasks: k,
+                max_chain_len: c.max_chain_len,
+            },
+        })
+    }
+
+    /// Number of tasks.
+    pub fn n_tasks(&self) -> usize {
+        match self {
+            Self::Learned(l) => l.n_tasks,
+            Self::Crafted { pred } => pred.len(),
+            Self::Direct { n_tasks } | Self::Random { n_tasks, .. } => *n_tasks,
+        }
+    }
+
+    /// The task chain κ for `final_task`, first task first, ending with `final_task`.
+    ///
+    /// # Panics
+    /// If `final_task` is out of range.
+    pub fn plan(&self, final_task: usize, rng: &mut Rng) -> Vec<usize> {
+        assert!(
+            final_task < self.n_tasks(),
+            "task {final_task} out of range"
+        );
+        match self {
+            Self::Learned(l) => l.plan(final_task, rng),
+            Self::Crafted { pred } => {
+                let mut chain = vec![final_task];
+                while let Some(p) = pred[chain[0]] {
+                    chain.insert(0, p);
+                }
+                chain
+            }
+            Self::Direct { .. } => vec![final_task],
+            Self::Random {
+                n_tasks,
+                max_chain_len,
+            } => {
+                let mut chain = vec![final_task];
+                loop {
+                    let c = candidates(*n_tasks, &chain, *max_chain_len, Repeats::ForbidTasks);
+                    match c[rng.below(c.len())] {
+                        None => return chain,
+                        Some(p) => chain.insert(0, p),
+                    }
+                }
+            }
+        }
+    }
+
+    /// The predecessor distribution `B(task, ·)` of Eq. S6 over `[S, task 0, …, task K−1]`
+    /// (the entry for `task` itself is 0). For the fixed planners, the distribution their
+    /// greedy rule or uniform draw follows from an empty chain.
+    pub fn b_row(&self, task: usize) -> Vec<f64> {
+        let k = self.n_tasks();
+        let mut row = vec![0.0; k + 1];
+        match self {
+            Self::Learned(l) => {
+                let preds: Vec<Option<usize>> = std::iter::once(None)
+                    .chain((0..k).filter(|&j| j != task).map(Some))
+                    .collect();
+                let qs: Vec<f64> = preds.iter().map(|&p| l.q(task, p)).collect();
+                let total: f64 = qs.iter().sum();
+                for (p, q) in preds.iter().zip(&qs) {
+                    row[LearnedPlanner::col(*p)] = if total > 0.0 {
+                        q / total
+                    } else {
+                        1.0 / preds.len() as f64
+                    };
+                }
+            }
+            Self::Crafted { pred } => row[LearnedPlanner::col(pred[task])] = 1.0,
+            Self::Direct { .. } => row[0] = 1.0,
+            Self::Random { .. } => {
+                for (c, r) in row.iter_mut().enumerate() {
+                    if c != task + 1 {
+                        *r = 1.0 / k as f64;
+                    }
+                }
+            }
+        }
+        row
+    }
+
+    /// The learned planner's statistics, if this is one.
+    pub fn learned(&self) -> Option<&LearnedPlanner> {
+        match self {
+            Self::Learned(l) => Some(l),
+            _ => None,
+        }
+    }
+
+    /// Learns from one rollout (running averages of Eq. S7). No-op for the fixed planners.
+    ///
+    /// # Errors
+    /// Whatever [`Rollout::validate`] reports, and [`Error::Config`] (naming `planner`) if the
+    /// rollout's `T_T` differs from the planner's.
+    pub fn observe(&mut self, rollout: &Rollout) -> Result<()> {
+        rollout.validate(self.n_tasks())?;
+        if let Self::Learned(l) = self {
+            if rollout.max_steps != l.max_steps {
+                return Err(Error::Config {
+                    field: "planner.max_steps".into(),
+                    reason: format!(
+                        "rollout has T_T = {}, the planner {}",
+                        rollout.max_steps, l.max_steps
+                    ),
+                });
+            }
+            l.observe(rollout);
+        }
+        Ok(())
+    }
+}
+
+fn crafted_graph(c: &CraftedPlannerConfig, names: &[&str]) -> Result<Vec<Option<usize>>> {
+    let find = |n: &str| -> Result<Option<usize>> {
+        if n == START {
+            return Ok(None);
+        }
+        names
+            .iter()
+            .position(|x| *x == n)
+            .map(Some)
+            .ok_or_else(|| Error::UnknownName {
+                kind: "task",
+                name: n.to_string(),
+                known: names.join(", "),
+            })
+    };
+    let mut pred: Vec<Option<usize>> = vec![None; names.len()];
+    let mut seen = vec![false; names.len()];
+    for [p, t] in &c.edges {
+        let bad = |reason: String| Error::Config {
+            field: "planner.edges".into(),
+            reason,
+        };
+        let t = find(t)?.ok_or_else(|| bad("the start cannot have a predecessor".into()))?;
+        if seen[t] {
+            return Err(bad(format!("task `{}` has two predecessors", names[t])));
+        }
+        seen[t] = true;
+        pred[t] = find(p)?;
+    }
+    for start in 0..names.len() {
+        let (mut cur, mut steps) = (start, 0);
+        while let Some(p) = pred[cur] {
+            cur = p;
+            steps += 1;
+            if steps > names.len() {
+                return Err(Error::Config {
+                    field: "planner.edges".into(),
+                    reason: format!("cycle through `{}`", names[start]),
+                });
+            }
+        }
+    }
+    Ok(pred)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::episode::Surprise;
+
+    const NAMES: [&str; 5] = ["locomotion", "tool", "heavy", "unreliable", "random"];
+
+    /// Simulates a chain on the synthetic dependency 2 ← 1 ← 0 ← S: task 0 is solvable only
+    /// first in the chain, task k > 0 only right after task k − 1 was solved (except by luck).
+    fn simulate(chain: &[usize], rng: &mut Rng, t_max: usize) -> Rollout {
+        let mut solved_at = Vec::new();
+        let mut t = 0usize;
+        let mut ok = true;
+        for (m, &task) in chain.iter().enumerate() {
+            let solvable = ok
+                && if m == 0 {
+                    task == 0
+                } else {
+                    chain[m - 1] + 1 == task
+                };
+            // The true edge takes 50–250 steps; any other edge succeeds by luck in 10 % of
+            // the attempts and slowly (400–1000 steps), so wrong edges keep a non-zero Q.
+            let lucky = ok && !solvable && rng.bernoulli(0.1);
+            let dur = if lucky {
+                400 + rng.below(600)
+            } else {
+                50 + rng.below(200)
+            };
+            if (solvable || lucky) && t + dur <= t_max {
+                t += dur;
+                solved_at.push(Some(t - 1));
+            } else {
+                ok = false;
+                solved_at.push(None);
+            }
+        }
+        let steps = if ok { t } else { t_max };
+        let mut r = Rollout {
+            obs_dim: 1,
+            action_dim: 1,
+            observations: vec![0.0; steps + 1],
+            actions: vec![0.0; steps],
+            active: vec![0; steps],
+            chain: chain.to_vec(),
+            final_success: ok,
+            solved_at,
+            max_steps: t_max,
+            surprise: Surprise::none(steps, 3),
+        };
+        for (m, &task) in chain.iter().enumerate() {
+            for s in r.segment(m) {
+                r.active[s] = task;
+            }
+        }
+        r
+    }
+
+    fn train(cfg: LearnedPlannerConfig, seed: u64, rollouts: usize) -> TaskPlanner {
+        let mut p = TaskPlanner::new(&PlannerConfig::Learned(cfg), &NAMES[..3], 1600).unwrap();
+        let mut rng = Rng::seed_from_u64(seed);
+        for _ in 0..rollouts {
+            let final_task = rng.below(3);
+            let chain = p.plan(final_task, &mut rng);
+            let r = simulate(&chain, &mut rng, 1600);
+            p.observe(&r).unwrap();
+        }
+        p
+    }
+
+    #[test]
+    fn learned_b_converges_to_the_true_dependency_chain() {
+        let original = LearnedPlannerConfig {
+            surprise_weight: 0.001,
+            exploration: Exploration::Proportional,
+            tie_break: TieBreak::LowestIndex,
+            time: TimeMeasure::Absolute,
+            repeats: Repeats::ForbidTransitions,
+            ..LearnedPlannerConfig::default()
+        };
+        // The original's proportional ε branch never draws an edge whose Q is exactly 0 once
+        // a sibling has Q > 0 (here: after a lucky `0 → 2`, `1 → 2` is never tried): it is
+        // measured and reported, not asserted; so is the original with a uniform ε branch
+        // (its absolute times blur the contrast between edges).
+        let mut stuck = 0;
+        for seed in 0..5 {
+            let p = train(original.clone(), seed, 300);
+            let (b0, b1, b2) = (p.b_row(0)[0], p.b_row(1)[1], p.b_row(2)[2]);
+            eprintln!("original seed {seed}: B(0|S) {b0:.3}, B(1|0) {b1:.3}, B(2|1) {b2:.3}");
+            stuck += usize::from(b0 < 0.8 || b1 < 0.8 || b2 < 0.8);
+        }
+        eprintln!("original: {stuck} of 5 seeds missed an edge");
+        let original_uniform = LearnedPlannerConfig {
+            exploration: Exploration::Uniform,
+            ..original
+        };
+        for seed in 0..5 {
+            let p = train(original_uniform.clone(), seed, 300);
+            let (b0, b1, b2) = (p.b_row(0)[0], p.b_row(1)[1], p.b_row(2)[2]);
+            eprintln!(
+                "original, uniform ε seed {seed}: B(0|S) {b0:.3}, B(1|0) {b1:.3}, B(2|1) {b2:.3}"
+            );
+        }
+        for (name, cfg) in [("paper", LearnedPlannerConfig::default())] {
+            for seed in 0..5 {
+                let p = train(cfg.clone(), seed, 300);
+                let (b0, b1, b2) = (p.b_row(0)[0], p.b_row(1)[1], p.b_row(2)[2]);
+                eprintln!("{name} seed {seed}: B(0|S) {b0:.3}, B(1|0) {b1:.3}, B(2|1) {b2:.3}");
+                assert!(b0 >= 0.8 && b1 >= 0.8 && b2 >= 0.8, "{name} seed {seed}");
+                let mut rng = Rng::seed_from_u64(99);
+                let greedy = TaskPlanner::Learned(LearnedPlanner {
+                    config: LearnedPlannerConfig {
+                        epsilon: 0.0,
+                        ..cfg.clone()
+                    },
+                    ..p.learned().unwrap().clone()
+                });
+                assert_eq!(greedy.plan(2, &mut rng), vec![0, 1, 2]);
+                assert_eq!(greedy.plan(1, &mut rng), vec![0, 1]);
+                assert_eq!(greedy.plan(0, &mut rng), vec![0]);
+            }
+        }
+    }
+
+    #[test]
+    fn surprise_makes_an_edge_attractive_before_any_success() {
+        let mut p = TaskPlanner::new(&PlannerConfig::default(), &NAMES[..3], 100).unwrap();
+        // Chain [0] fails, but task 1's coordinates were surprised while 0 was active.
+        let mut r = simulate(&[2], &mut Rng::seed_from_u64(0), 100);
+        r.chain = vec![0];
+        r.active = vec![0; r.len()];
+        r.surprise.set(10, 1, true);
+        p.observe(&r).unwrap();
+        let row = p.b_row(1);
+        assert!((row[1] - 1.0).abs() < 1e-12, "{row:?}");
+        assert!((p.learned().unwrap().q(1, Some(0)) - 0.1).abs() < 1e-12);
+        assert_eq!(p.learned().unwrap().mean_time(0, None), 100.0);
+    }
+
+    #[test]
+    fn fixed_planners() {
+        let mut rng = Rng::seed_from_u64(1);
+        let crafted =
+            TaskPlanner::new(&PlannerConfig::Crafted(Default::default()), &NAMES, 1600).unwrap();
+        assert_eq!(crafted.plan(2, &mut rng), vec![0, 1, 2]);
+        assert_eq!(crafted.plan(4, &mut rng), vec![0, 4]);
+        assert_eq!(crafted.plan(3, &mut rng), vec![0, 3]);
+        assert_eq!(crafted.plan(0, &mut rng), vec![0]);
+        assert_eq!(crafted.b_row(1)[1], 1.0);
+        let direct: PlannerConfig = serde_json::from_str(r#"{"kind":"direct"}"#).unwrap();
+        let direct = TaskPlanner::new(&direct, &NAMES, 1600).unwrap();
+        assert_eq!(direct.plan(2, &mut rng), vec![2]);
+        let random =
+            TaskPlanner::new(&PlannerConfig::Random(Default::default()), &NAMES, 1600).unwrap();
+        let mut lens = [0usize; 6];
+        for _ in 0..2000 {
+            let c = random.plan(2, &mut rng);
+            assert_eq!(*c.last().unwrap(), 2);
+            let mut u = c.clone();
+            u.sort_unstable();
+            u.dedup();
+            assert_eq!(u.len(), c.len(), "repeated task in {c:?}");
+            lens[c.len()] += 1;
+        }
+        assert!(lens[1] > 0 && lens[2] > 0 && lens[3] > 0, "{lens:?}");
+        let bad = CraftedPlannerConfig {
+            edges: vec![
+                ["tool".into(), "heavy".into()],
+                ["heavy".into(), "tool".into()],
+            ],
+        };
+        let err = TaskPlanner::new(&PlannerConfig::Crafted(bad), &NAMES, 1600).unwrap_err();
+        assert!(err.to_string().contains("cycle"), "{err}");
+        let bad = CraftedPlannerConfig {
+            edges: vec![["hammer".into(), "heavy".into()]],
+        };
+        assert!(TaskPlanner::new(&PlannerConfig::Crafted(bad), &NAMES, 1600).is_err());
+        assert!(serde_json::from_str::<PlannerConfig>(r#"{"kind":"learned","eps":0.1}"#).is_err());
+        assert!(serde_json::from_str::<PlannerConfig>(r#"{"kind":"direct","x":0}"#).is_err());
+    }
+
+    #[test]
+    fn state_round_trips_and_continues_identically() {
+        let a = train(LearnedPlannerConfig::default(), 5, 60);
+        let b: TaskPlanner = serde_json::from_str(&serde_json::to_string(&a).unwrap()).unwrap();
+        assert_eq!(a, b);
+        let (mut a, mut b) = (a, b);
+        let (mut ra, mut rb) = (Rng::seed_from_u64(8), Rng::seed_from_u64(8));
+        for _ in 0..40 {
+            let (ca, cb) = (a.plan(2, &mut ra), b.plan(2, &mut rb));
+            assert_eq!(ca, cb);
+            let r = simulate(&ca, &mut ra, 1600);
+            let _ = simulate(&cb, &mut rb, 1600);
+            a.observe(&r).unwrap();
+            b.observe(&r).unwrap();
+        }
+        assert_eq!(a, b);
+    }
+}
