@@ -11,6 +11,7 @@
 
 pub mod episode;
 pub mod error;
+pub mod forward_model;
 pub mod history;
 pub mod nn;
 pub mod optim;
@@ -21,6 +22,7 @@ pub mod task;
 
 pub use episode::{Rollout, Surprise};
 pub use error::{Error, Result};
+pub use forward_model::{ForwardModel, ForwardModelConfig, SurpriseConfig};
 pub use history::{History, HistoryConfig};
 pub use optim::{Adam, AdamConfig, AdamState};
 pub use planner::{PlannerConfig, TaskPlanner};

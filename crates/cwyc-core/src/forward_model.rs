@@ -1,0 +1,872 @@
+//! Forward model and surprise (components [2] and [8] of Fig. 2; paper Suppl. A.2 and G).
+//!
+//! - The model `f(s, a) → Δs` is an MLP trained with the square loss and Adam (Suppl. A.8).
+//! - Prediction error, Eq. S3: `e(t) = ‖(f(s_t, a_t) + s_t) − s_{t+1}‖²`, and per goal space
+//!   `e_i(t) = Σ_{d ∈ m_i} (ŝ_{t+1,d} − s_{t+1,d})²` (raw units).
+//! - Surprise, Eqs. S13–S14 ([`SurpriseConfig::Derivative`], the default): per rollout, fit
+//!   `μ_i, σ_i` of `ė_i(t) = e_i(t) − e_i(t−1)` and flag `surprise_i(t) = 1` if
+//!   `|ė_i(t)| > μ_i + 5 σ_i`. A contact makes `e` jump up and back down, so both `ė` steps
+//!   (`t` and `t + 1`) fire; smooth motion has a smooth error and fires none.
+//! - The original's variant ([`SurpriseConfig::RunningError`], reference §2.3): per dimension,
+//!   `|ŝ_{t+1,d} − s_{t+1,d}| ≥ μ_d + 5 σ_d` with all-time running statistics of the absolute
+//!   error over the training batches, no surprise during a burn-in, task flag = any of its
+//!   dimensions.
+//!
+//! Choices (paper vs original):
+//! - Architecture: paper 2 × 64 (default); the original 9 × 100. Activation: paper silent, the
+//!   original's tanh.
+//! - Inputs and target are normalised with running mean/std (std floor 0.01) of the stored
+//!   observations and actions, and the network predicts the normalised `Δs` (original; the
+//!   paper is silent). Without it, coordinates in ±10 next to flags in {0, 1} make the square
+//!   loss dominated by the large coordinates ([`ForwardModelConfig::normalize`]).
+//! - lr 1e-4, batch 64, 100 iterations per cycle (paper = original). Adam ε 1e-8 (PyTorch
+//!   default; the original used 1e-5).
+//! - The replay holds transitions FIFO (capacity 10⁶ as the original) and batches draw
+//!   transitions uniformly (the original drew an episode, then a step).
+//! - Surprise is computed with `&self` before the model trains on the rollout (reference §3.5).
+
+use candle_core::{Device, Tensor};
+use serde::{Deserialize, Serialize};
+
+use crate::episode::{Rollout, Surprise};
+use crate::error::{Error, Result};
+use crate::nn::{self, Activation, Mlp};
+use crate::optim::{Adam, AdamConfig, AdamState};
+use crate::rng::Rng;
+use crate::task::GoalSpace;
+
+const COMPONENT: &str = "forward_model";
+
+fn tensor_err(source: candle_core::Error) -> Error {
+    Error::Tensor {
+        component: COMPONENT.into(),
+        source,
+    }
+}
+
+/// How surprise is computed.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum SurpriseConfig {
+    /// Eqs. S13–S14 (paper): the error's derivative against a per-rollout Gaussian.
+    Derivative {
+        /// Width of the confidence interval in σ. Paper: 5.
+        sigmas: f64,
+        /// Smallest `|ė_i(t)|` (squared goal-space units) that can count as a surprise; ours,
+        /// not the paper's (which is 0). With a well-trained model the per-rollout `ė` of a
+        /// smoothly moving coordinate is heavy-tailed (a difference of squared small errors),
+        /// so `|ė| > μ + 5σ` alone fired 1–2 times per 400 smooth steps in our test at error
+        /// jumps of ~0.003; a contact moves an object by far more than 0.1 (`ė ≥ 0.01`).
+        /// Default 0.01.
+        min_jump: f64,
+    },
+    /// The original: absolute error against all-time running statistics per dimension.
+    RunningError {
+        /// Width in σ. Original: 5 (`surprise_std_scaling`).
+        sigmas: f64,
+        /// No surprise before this many [`ForwardModel::update`] calls (training cycles).
+        /// Original: 49 (50 rollouts per worker, one per cycle).
+        burn_in_updates: u64,
+    },
+    /// No surprise at all (the `woSurprises` ablation).
+    Off,
+}
+
+impl Default for SurpriseConfig {
+    fn default() -> Self {
+        Self::Derivative {
+            sigmas: 5.0,
+            min_jump: 0.01,
+        }
+    }
+}
+
+/// Settings of the forward model.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ForwardModelConfig {
+    /// Hidden layer widths. Paper: [64, 64] (Suppl. D); original: 9 × 100.
+    pub hidden: Vec<usize>,
+    /// Hidden activation. Paper: silent; original: tanh.
+    pub activation: Activation,
+    /// Adam learning rate. Paper and original: 1e-4.
+    pub lr: f64,
+    /// Adam ε. Paper: silent (we use PyTorch's 1e-8); original 1e-5.
+    pub adam_eps: f64,
+    /// Batch size. Paper and original: 64.
+    pub batch_size: usize,
+    /// Gradient steps per [`ForwardModel::update`] (training cycle). Paper and original: 100.
+    pub iterations: usize,
+    /// Transitions kept for training (FIFO). Paper: silent; original 10⁶.
+    pub capacity: usize,
+    /// Normalise inputs and the `Δs` target with running statistics. Paper: silent;
+    /// original: yes.
+    pub normalize: bool,
+    /// How surprise is computed. Paper: `derivative`; original: `running_error`.
+    pub surprise: SurpriseConfig,
+}
+
+impl Default for ForwardModelConfig {
+    fn default() -> Self {
+        Self {
+            hidden: vec![64, 64],
+            activation: Activation::Tanh,
+            lr: 1e-4,
+            adam_eps: 1e-8,
+            batch_size: 64,
+            iterations: 100,
+            capacity: 1_000_000,
+            normalize: true,
+            surprise: SurpriseConfig::default(),
+        }
+    }
+}
+
+impl ForwardModelConfig {
+    /// Checks the values.
+    ///
+    /// # Errors
+    /// [`Error::Config`] naming the field.
+    pub fn validate(&self) -> Result<()> {
+        let bad = |field: &str, reason: &str| {
+            Err(Error::Config {
+                field: format!("forward_model.{field}"),
+                reason: reason.into(),
+            })
+        };
+        if self.hidden.contains(&0) {
+            return bad("hidden", "layer widths must be positive");
+        }
+        if !(self.lr.is_finite() && self.lr > 0.0) {
+            return bad("lr", "must be positive");
+        }
+        if !(self.adam_eps.is_finite() && self.adam_eps > 0.0) {
+            return bad("adam_eps", "must be positive");
+        }
+        if self.batch_size == 0 || self.capacity == 0 {
+            return bad("batch_size", "batch size and capacity must be positive");
+        }
+        match &self.surprise {
+            SurpriseConfig::Derivative { sigmas, .. }
+            | SurpriseConfig::RunningError { sigmas, .. }
+                if !(sigmas.is_finite() && *sigmas > 0.0) =>
+            {
+                bad("surprise.sigmas", "must be positive")
+            }
+            _ => Ok(()),
+        }
+    }
+}
+
+/// Per-dimension running mean and variance (Welford), all-time.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RunningStats {
+    count: f64,
+    mean: Vec<f64>,
+    m2: Vec<f64>,
+}
+
+impl RunningStats {
+    /// Empty statistics of `dim` dimensions.
+    pub fn new(dim: usize) -> Self {
+        Self {
+            count: 0.0,
+            mean: vec![0.0; dim],
+            m2: vec![0.0; dim],
+        }
+    }
+
+    /// Adds one sample.
+    pub fn push(&mut self, x: &[f32]) {
+        self.count += 1.0;
+        for ((m, m2), &x) in self.mean.iter_mut().zip(&mut self.m2).zip(x) {
+            let d = f64::from(x) - *m;
+            *m += d / self.count;
+            *m2 += d * (f64::from(x) - *m);
+        }
+    }
+
+    /// Mean of dimension `d` (0 without samples).
+    pub fn mean(&self, d: usize) -> f64 {
+        self.mean[d]
+    }
+
+    /// Population standard deviation of dimension `d`, at least `floor`.
+    pub fn std(&self, d: usize, floor: f64) -> f64 {
+        if self.count == 0.0 {
+            return 1.0_f64.max(floor);
+        }
+        (self.m2[d] / self.count).sqrt().max(floor)
+    }
+
+    /// Number of samples.
+    pub fn count(&self) -> f64 {
+        self.count
+    }
+}
+
+const STD_FLOOR: f64 = 0.01;
+
+/// The checkpoint state of a [`ForwardModel`].
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ForwardModelState {
+    /// The settings it was built with.
+    pub config: ForwardModelConfig,
+    /// Observation and action widths.
+    pub dims: (usize, usize),
+    /// The tasks' goal spaces.
+    pub goal_spaces: Vec<GoalSpace>,
+    /// MLP parameters in [`Mlp::vars`] order.
+    pub weights: Vec<Vec<f32>>,
+    /// Adam moments.
+    pub adam: AdamState,
+    /// Observation normaliser.
+    pub obs_stats: RunningStats,
+    /// Action normaliser.
+    pub act_stats: RunningStats,
+    /// Running statistics of the absolute prediction error (original surprise).
+    pub err_stats: RunningStats,
+    /// Stored transitions `(s, a, s')`, row-major.
+    pub buffer: Vec<f32>,
+    /// Next ring position once the buffer is full.
+    pub next: usize,
+    /// Number of [`ForwardModel::update`] calls.
+    pub updates: u64,
+}
+
+/// The forward model with its replay, normalisers and optimiser.
+pub struct ForwardModel {
+    config: ForwardModelConfig,
+    obs_dim: usize,
+    act_dim: usize,
+    goal_spaces: Vec<GoalSpace>,
+    mlp: Mlp,
+    adam: Adam,
+    obs_stats: RunningStats,
+    act_stats: RunningStats,
+    err_stats: RunningStats,
+    buffer: Vec<f32>,
+    next: usize,
+    updates: u64,
+    dev: Device,
+}
+
+impl ForwardModel {
+    /// A fresh model for observations of `obs_dim`, actions of `act_dim` and the tasks' goal
+    /// spaces (surprise is reported per task), initialised from `rng`.
+    ///
+    /// # Errors
+    /// [`Error::Config`] for invalid settings or a goal space outside the observation.
+    pub fn new(
+        config: &ForwardModelConfig,
+        obs_dim: usize,
+        act_dim: usize,
+        goal_spaces: Vec<GoalSpace>,
+        rng: &mut Rng,
+    ) -> Result<Self> {
+        config.validate()?;
+        if goal_spaces
+            .iter()
+            .any(|g| g.indices.iter().any(|&i| i >= obs_dim))
+        {
+            return Err(Error::Config {
+                field: "forward_model.goal_spaces".into(),
+                reason: format!("a coordinate lies outside the observation of {obs_dim}"),
+            });
+        }
+        let dev = Device::Cpu;
+        let mlp = Mlp::init(
+            obs_dim + act_dim,
+            &config.hidden,
+            obs_dim,
+            config.activation,
+            rng,
+            &dev,
+        )
+        .map_err(tensor_err)?;
+        let adam = Adam::new(
+            mlp.vars(),
+            AdamConfig {
+                lr: config.lr,
+                eps: config.adam_eps,
+                ..AdamConfig::default()
+            },
+        );
+        Ok(Self {
+            config: config.clone(),
+            obs_dim,
+            act_dim,
+            goal_spaces,
+            mlp,
+            adam,
+            obs_stats: RunningStats::new(obs_dim),
+            act_stats: RunningStats::new(act_dim),
+            err_stats: RunningStats::new(obs_dim),
+            buffer: Vec::new(),
+            next: 0,
+            updates: 0,
+            dev,
+        })
+    }
+
+    fn row(&self) -> usize {
+        2 * self.obs_dim + self.act_dim
+    }
+
+    /// Number of stored transitions.
+    pub fn len(&self) -> usize {
+        self.buffer.len() / self.row()
+    }
+
+    /// Whether no transition is stored.
+    pub fn is_empty(&self) -> bool {
+        self.buffer.is_empty()
+    }
+
+    /// Number of [`ForwardModel::update`] calls so far.
+    pub fn updates(&self) -> u64 {
+        self.updates
+    }
+
+    /// Stores the rollout's transitions and updates the normalisers.
+    ///
+    /// # Errors
+    /// [`Error::Dimension`] for a rollout of other widths; [`Error::NonFinite`] naming
+    /// `forward_model` for a non-finite observation or action (nothing is stored).
+    pub fn observe(&mut self, r: &Rollout) -> Result<()> {
+        self.check_dims(r)?;
+        if r.observations
+            .iter()
+            .chain(&r.actions)
+            .any(|x| !x.is_finite())
+        {
+            return Err(Error::NonFinite {
+                what: format!("{COMPONENT}: rollout observations or actions"),
+            });
+        }
+        let cap = self.config.capacity * self.row();
+        for t in 0..r.len() {
+            self.obs_stats.push(r.obs(t));
+            self.act_stats.push(r.action(t));
+            let row: Vec<f32> = [r.obs(t), r.action(t), r.obs(t + 1)].concat();
+            if self.buffer.len() < cap {
+                self.buffer.extend_from_slice(&row);
+            } else {
+                let at = self.next * self.row();
+                self.buffer[at..at + row.len()].copy_from_slice(&row);
+                self.next = (self.next + 1) % self.config.capacity;
+            }
+        }
+        Ok(())
+    }
+
+    fn check_dims(&self, r: &Rollout) -> Result<()> {
+        for (what, expected, got) in [
+            ("forward_model: observation width", self.obs_dim, r.obs_dim),
+            ("forward_model: action width", self.act_dim, r.action_dim),
+        ] {
+            if expected != got {
+                return Err(Error::Dimension {
+                    what: what.into(),
+                    expected,
+                    got,
+                });
+            }
+        }
+        Ok(())
+    }
+
+    /// Network input `[norm(s), norm(a)]` for `n` rows.
+    fn input(&self, s: &[f32], a: &[f32], n: usize) -> Result<Tensor> {
+        let (od, ad) = (self.obs_dim, self.act_dim);
+        let mut x = Vec::with_capacity(n * (od + ad));
+        for i in 0..n {
+            for d in 0..od {
+                x.push(self.norm(&self.obs_stats, d, s[i * od + d]));
+            }
+            for d in 0..ad {
+                x.push(self.norm(&self.act_stats, d, a[i * ad + d]));
+            }
+        }
+        nn::matrix(&x, n, od + ad, &self.dev).map_err(tensor_err)
+    }
+
+    fn norm(&self, st: &RunningStats, d: usize, x: f32) -> f32 {
+        if self.config.normalize {
+            ((f64::from(x) - st.mean(d)) / st.std(d, STD_FLOOR)) as f32
+        } else {
+            x
+        }
+    }
+
+    fn delta_scale(&self, d: usize) -> f32 {
+        if self.config.normalize {
+            self.obs_stats.std(d, STD_FLOOR) as f32
+        } else {
+            1.0
+        }
+    }
+
+    /// Predicted next observations `ŝ_{t+1} = s_t + scale · f(s_t, a_t)` for `n` rows of
+    /// observations `s` and actions `a` (row-major).
+    ///
+    /// # Errors
+    /// [`Error::Dimension`] for wrong lengths; [`Error::Tensor`] if candle fails.
+    pub fn predict(&self, s: &[f32], a: &[f32]) -> Result<Vec<f32>> {
+        let n = s.len() / self.obs_dim.max(1);
+        if s.len() != n * self.obs_dim || a.len() != n * self.act_dim {
+            return Err(Error::Dimension {
+                what: "forward_model: actions for the observations".into(),
+                expected: n * self.act_dim,
+                got: a.len(),
+            });
+        }
+        if n == 0 {
+            return Ok(Vec::new());
+        }
+        let out = self
+            .mlp
+            .forward(&self.input(s, a, n)?)
+            .and_then(|t| t.flatten_all()?.to_vec1::<f32>())
+            .map_err(tensor_err)?;
+        Ok(out
+            .iter()
+            .enumerate()
+            .map(|(k, dlt)| s[k] + self.delta_scale(k % self.obs_dim) * dlt)
+            .collect())
+    }
+
+    /// Per-task prediction errors `e_i(t)` (Eq. S3 restricted to `m_i`) of a rollout,
+    /// row-major `T × K`, and the per-dimension absolute errors, row-major `T × n`.
+    ///
+    /// # Errors
+    /// As [`ForwardModel::predict`].
+    pub fn errors(&self, r: &Rollout) -> Result<(Vec<f32>, Vec<f32>)> {
+        self.check_dims(r)?;
+        let t = r.len();
+        let n = self.obs_dim;
+        let pred = self.predict(&r.observations[..t * n], &r.actions)?;
+        let abs: Vec<f32> = pred
+            .iter()
+            .zip(&r.observations[n..])
+            .map(|(p, o)| (p - o).abs())
+            .collect();
+        let k = self.goal_spaces.len();
+        let mut e = vec![0.0f32; t * k];
+        for step in 0..t {
+            for (i, g) in self.goal_spaces.iter().enumerate() {
+                e[step * k + i] = g
+                    .indices
+                    .iter()
+                    .map(|&d| abs[step * n + d] * abs[step * n + d])
+                    .sum();
+            }
+        }
+        Ok((e, abs))
+    }
+
+    /// The surprise mask of a rollout (`T × K`), following [`ForwardModelConfig::surprise`].
+    ///
+    /// # Errors
+    /// As [`ForwardModel::predict`]; [`Error::NonFinite`] naming `forward_model` if the
+    /// model's prediction is not finite.
+    pub fn surprise(&self, r: &Rollout) -> Result<Surprise> {
+        let (t, k) = (r.len(), self.goal_spaces.len());
+        let mut mask = Surprise::none(t, k);
+        match &self.config.surprise {
+            SurpriseConfig::Off => {}
+            SurpriseConfig::Derivative { sigmas, min_jump } => {
+                let (e, _) = self.errors(r)?;
+                check_finite(&e)?;
+                for i in 0..k {
+                    let series: Vec<f64> = (0..t).map(|s| f64::from(e[s * k + i])).collect();
+                    for s in derivative_surprise(&series, *sigmas, *min_jump) {
+                        mask.set(s, i, true);
+                    }
+                }
+            }
+            SurpriseConfig::RunningError {
+                sigmas,
+                burn_in_updates,
+            } => {
+                if self.updates < *burn_in_updates || self.err_stats.count() == 0.0 {
+                    return Ok(mask);
+                }
+                let (_, abs) = self.errors(r)?;
+                check_finite(&abs)?;
+                let n = self.obs_dim;
+                for s in 0..t {
+                    for (i, g) in self.goal_spaces.iter().enumerate() {
+                        let hit = g.indices.iter().any(|&d| {
+                            let thr =
+                                self.err_stats.mean(d) + sigmas * self.err_stats.std(d, STD_FLOOR);
+                            f64::from(abs[s * n + d]) >= thr
+                        });
+                        mask.set(s, i, hit);
+                    }
+                }
+            }
+        }
+        Ok(mask)
+    }
+
+    /// Trains for [`ForwardModelConfig::iterations`] batches; returns the mean loss, or
+    /// `None` while nothing is stored.
+    ///
+    /// # Errors
+    /// [`Error::NonFiniteLoss`] naming `forward_model` (the parameters are left as they were
+    /// before that batch), [`Error::Optim`] for a non-finite gradient, [`Error::Tensor`].
+    pub fn update(&mut self, rng: &mut Rng) -> Result<Option<f32>> {
+        if self.is_empty() {
+            return Ok(None);
+        }
+        let (od, ad, row) = (self.obs_dim, self.act_dim, self.row());
+        let bs = self.config.batch_size;
+        let mut total = 0.0f32;
+        for _ in 0..self.config.iterations {
+            let (mut s, mut a, mut target, mut next) = (
+                Vec::with_capacity(bs * od),
+                Vec::with_capacity(bs * ad),
+                Vec::with_capacity(bs * od),
+                Vec::with_capacity(bs * od),
+            );
+            for _ in 0..bs {
+                let i = rng.below(self.len()) * row;
+                let tr = &self.buffer[i..i + row];
+                s.extend_from_slice(&tr[..od]);
+                a.extend_from_slice(&tr[od..od + ad]);
+                next.extend_from_slice(&tr[od + ad..]);
+                for d in 0..od {
+                    target.push((tr[od + ad + d] - tr[d]) / self.delta_scale(d));
+                }
+            }
+            let x = self.input(&s, &a, bs)?;
+            let y = nn::matrix(&target, bs, od, &self.dev).map_err(tensor_err)?;
+            let pred = self.mlp.forward(&x).map_err(tensor_err)?;
+            let loss = nn::mse(&pred, &y).map_err(tensor_err)?;
+            let l = loss.to_scalar::<f32>().map_err(tensor_err)?;
+            if !l.is_finite() {
+                return Err(Error::NonFiniteLoss {
+                    component: COMPONENT.into(),
+                    loss: l,
+                });
+            }
+            if matches!(self.config.surprise, SurpriseConfig::RunningError { .. }) {
+                let p = pred
+                    .flatten_all()
+                    .and_then(|t| t.to_vec1::<f32>())
+                    .map_err(tensor_err)?;
+                for b in 0..bs {
+                    let err: Vec<f32> = (0..od)
+                        .map(|d| {
+                            let k = b * od + d;
+                            (s[k] + self.delta_scale(d) * p[k] - next[k]).abs()
+                        })
+                        .collect();
+                    self.err_stats.push(&err);
+                }
+            }
+            let grads = loss.backward().map_err(tensor_err)?;
+            self.adam.step(&grads).map_err(|source| Error::Optim {
+                component: COMPONENT.into(),
+                source,
+            })?;
+            total += l;
+        }
+        self.updates += 1;
+        Ok(Some(total / self.config.iterations.max(1) as f32))
+    }
+
+    /// The checkpoint state.
+    ///
+    /// # Errors
+    /// [`Error::Tensor`] if the weights cannot be read.
+    pub fn state(&self) -> Result<ForwardModelState> {
+        Ok(ForwardModelState {
+            config: self.config.clone(),
+            dims: (self.obs_dim, self.act_dim),
+            goal_spaces: self.goal_spaces.clone(),
+            weights: nn::export_vars(&self.mlp.vars()).map_err(tensor_err)?,
+            adam: self.adam.state(),
+            obs_stats: self.obs_stats.clone(),
+            act_stats: self.act_stats.clone(),
+            err_stats: self.err_stats.clone(),
+            buffer: self.buffer.clone(),
+            next: self.next,
+            updates: self.updates,
+        })
+    }
+
+    /// Rebuilds a model from a checkpoint state; it continues exactly where the saved one was.
+    ///
+    /// # Errors
+    /// [`Error::State`] naming `forward_model` if weights or moments do not fit the settings.
+    pub fn from_state(state: ForwardModelState) -> Result<Self> {
+        let mut m = Self::new(
+            &state.config,
+            state.dims.0,
+            state.dims.1,
+            state.goal_spaces,
+            &mut Rng::seed_from_u64(0),
+        )?;
+        let bad = |reason: String| Error::State {
+            component: COMPONENT.into(),
+            reason,
+        };
+        nn::import_vars(&m.mlp.vars(), &state.weights).map_err(|e| bad(e.to_string()))?;
+        m.adam
+            .load_state(state.adam)
+            .map_err(|e| bad(e.to_string()))?;
+        if !state.buffer.len().is_multiple_of(m.row()) {
+            return Err(bad(
+                "buffer length is not a whole number of transitions".into()
+            ));
+        }
+        m.obs_stats = state.obs_stats;
+        m.act_stats = state.act_stats;
+        m.err_stats = state.err_stats;
+        m.buffer = state.buffer;
+        m.next = state.next;
+        m.updates = state.updates;
+        Ok(m)
+    }
+}
+
+fn check_finite(x: &[f32]) -> Result<()> {
+    if x.iter().all(|v| v.is_finite()) {
+        Ok(())
+    } else {
+        Err(Error::NonFinite {
+            what: format!("{COMPONENT}: prediction error"),
+        })
+    }
+}
+
+/// Eqs. S13–S14 on one error series `e(0..T)`: the steps `t ≥ 1` with
+/// `|e(t) − e(t−1)| > max(μ + sigmas·σ, min_jump)`, where `μ, σ` are the mean and (population) standard
+/// deviation of the derivative over this series. Returns nothing for fewer than 3 steps or a
+/// constant derivative (`σ = 0`).
+pub fn derivative_surprise(e: &[f64], sigmas: f64, min_jump: f64) -> Vec<usize> {
+    if e.len() < 3 {
+        return Vec::new();
+    }
+    let d: Vec<f64> = e.windows(2).map(|w| w[1] - w[0]).collect();
+    let n = d.len() as f64;
+    let mu = d.iter().sum::<f64>() / n;
+    let sigma = (d.iter().map(|x| (x - mu).powi(2)).sum::<f64>() / n).sqrt();
+    if sigma <= 0.0 {
+        return Vec::new();
+    }
+    d.iter()
+        .enumerate()
+        .filter(|(_, x)| x.abs() > (mu + sigmas * sigma).max(min_jump))
+        .map(|(i, _)| i + 1)
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const LAYOUT: [&str; 16] = [
+        "agent.x",
+        "agent.y",
+        "tool.x",
+        "tool.y",
+        "heavy.x",
+        "heavy.y",
+        "unreliable.x",
+        "unreliable.y",
+        "random.x",
+        "random.y",
+        "agent.vx",
+        "agent.vy",
+        "tool.held",
+        "heavy.held",
+        "unreliable.held",
+        "random.held",
+    ];
+
+    fn goal_spaces() -> Vec<GoalSpace> {
+        let layout: Vec<String> = LAYOUT.iter().map(|s| s.to_string()).collect();
+        [
+            ["agent.x", "agent.y"],
+            ["tool.x", "tool.y"],
+            ["heavy.x", "heavy.y"],
+            ["unreliable.x", "unreliable.y"],
+            ["random.x", "random.y"],
+        ]
+        .iter()
+        .map(|n| GoalSpace::resolve(n, &layout).unwrap())
+        .collect()
+    }
+
+    /// A synthetic arena rollout: the agent moves by `0.3·a` with random actions (turning back
+    /// before the walls), the random
+    /// object circles smoothly, the others rest; optionally the tool jumps by 2 at `jump`.
+    fn rollout(steps: usize, rng: &mut Rng, jump: Option<usize>) -> Rollout {
+        let mut s = vec![0.0f32; 16];
+        for v in s.iter_mut().take(8) {
+            *v = rng.uniform_range(-8.0, 8.0);
+        }
+        let phase = rng.uniform_range(0.0, std::f32::consts::TAU);
+        s[8] = 5.0 * phase.cos();
+        s[9] = 5.0 * phase.sin();
+        let (mut obs, mut act) = (s.clone(), Vec::new());
+        for t in 0..steps {
+            let mut a = [rng.uniform_range(-1.0, 1.0), rng.uniform_range(-1.0, 1.0)];
+            // Turn back before the walls (a wall contact would be a genuine surprise).
+            for d in 0..2 {
+                if (s[d] + 0.3 * a[d]).abs() > 9.0 {
+                    a[d] = -a[d];
+                }
+                s[d] += 0.3 * a[d];
+            }
+            s[10] = 0.3 * a[0];
+            s[11] = 0.3 * a[1];
+            let ang = phase + 0.02 * (t + 1) as f32;
+            s[8] = 5.0 * ang.cos();
+            s[9] = 5.0 * ang.sin();
+            if jump == Some(t) {
+                s[2] += 2.0;
+                s[3] -= 1.0;
+            }
+            obs.extend_from_slice(&s);
+            act.extend_from_slice(&a);
+        }
+        Rollout {
+            obs_dim: 16,
+            action_dim: 2,
+            observations: obs,
+            actions: act,
+            active: vec![0; steps],
+            chain: vec![0],
+            solved_at: vec![None],
+            final_success: false,
+            max_steps: steps,
+            surprise: Surprise::none(steps, 5),
+        }
+    }
+
+    fn trained(surprise: SurpriseConfig) -> (ForwardModel, Rng) {
+        let cfg = ForwardModelConfig {
+            lr: 3e-3,
+            iterations: 1000,
+            surprise,
+            ..ForwardModelConfig::default()
+        };
+        let mut rng = Rng::seed_from_u64(4);
+        let mut fm = ForwardModel::new(&cfg, 16, 2, goal_spaces(), &mut rng).unwrap();
+        for _ in 0..50 {
+            let r = rollout(100, &mut rng, None);
+            fm.observe(&r).unwrap();
+        }
+        let l0 = fm.update(&mut rng).unwrap().unwrap();
+        let l1 = fm.update(&mut rng).unwrap().unwrap();
+        eprintln!("forward model loss: {l0:.4} then {l1:.4}");
+        assert!(l1 < l0);
+        (fm, rng)
+    }
+
+    fn check_contact_fires_only_there(fm: &ForwardModel, rng: &mut Rng, name: &str) {
+        for trial in 0..3 {
+            let smooth = rollout(400, rng, None);
+            let m = fm.surprise(&smooth).unwrap();
+            let counts: Vec<usize> = (0..5).map(|k| m.count(k)).collect();
+            eprintln!("{name} trial {trial}: smooth rollout surprises per task {counts:?}");
+            assert_eq!(counts, vec![0; 5], "{name}: smooth motion fired");
+            let bump = rollout(400, rng, Some(200));
+            let m = fm.surprise(&bump).unwrap();
+            let counts: Vec<usize> = (0..5).map(|k| m.count(k)).collect();
+            eprintln!("{name} trial {trial}: tool jump at 200, surprises per task {counts:?}");
+            assert!(
+                m.get(200, 1),
+                "{name}: the contact did not fire in the tool space"
+            );
+            assert!((0..400).all(|t| !m.get(t, 1) || (200..=201).contains(&t)));
+            assert_eq!(counts[0] + counts[2] + counts[3] + counts[4], 0);
+        }
+    }
+
+    #[test]
+    fn a_contact_fires_surprise_in_its_goal_space_only() {
+        let (fm, mut rng) = trained(SurpriseConfig::default());
+        check_contact_fires_only_there(&fm, &mut rng, "derivative (paper)");
+    }
+
+    #[test]
+    fn original_running_error_surprise_fires_on_the_contact_too() {
+        let (mut fm, mut rng) = trained(SurpriseConfig::RunningError {
+            sigmas: 5.0,
+            burn_in_updates: 3,
+        });
+        let bump = rollout(400, &mut rng, Some(200));
+        // Burn-in: two updates so far, so no surprise yet.
+        assert_eq!(fm.surprise(&bump).unwrap().count(1), 0);
+        fm.update(&mut rng).unwrap();
+        check_contact_fires_only_there(&fm, &mut rng, "running error (original)");
+    }
+
+    #[test]
+    fn derivative_rule_on_series() {
+        let mut e: Vec<f64> = (0..100).map(|t| 0.01 * (t as f64 * 0.3).sin()).collect();
+        assert!(derivative_surprise(&e, 5.0, 0.0).is_empty());
+        e[40] += 1.0;
+        assert_eq!(derivative_surprise(&e, 5.0, 0.0), vec![40, 41]);
+        assert!(derivative_surprise(&e, 5.0, 2.0).is_empty());
+        assert!(derivative_surprise(&[1.0, 2.0, 3.0, 4.0], 5.0, 0.0).is_empty());
+    }
+
+    #[test]
+    fn state_round_trips_and_continues_identically() {
+        let cfg = ForwardModelConfig {
+            iterations: 5,
+            ..ForwardModelConfig::default()
+        };
+        let mut rng = Rng::seed_from_u64(1);
+        let mut a = ForwardModel::new(&cfg, 16, 2, goal_spaces(), &mut rng).unwrap();
+        a.observe(&rollout(50, &mut rng, None)).unwrap();
+        a.update(&mut rng).unwrap();
+        let json = serde_json::to_string(&a.state().unwrap()).unwrap();
+        let mut b = ForwardModel::from_state(serde_json::from_str(&json).unwrap()).unwrap();
+        assert_eq!(a.state().unwrap(), b.state().unwrap());
+        let r = rollout(50, &mut rng, Some(20));
+        let mut rb = Rng::from_state(&rng.state());
+        for fm in [&mut a, &mut b] {
+            fm.observe(&r).unwrap();
+        }
+        let la = a.update(&mut rng).unwrap();
+        let lb = b.update(&mut rb).unwrap();
+        assert_eq!(la, lb);
+        assert_eq!(a.state().unwrap(), b.state().unwrap());
+        assert_eq!(a.surprise(&r).unwrap(), b.surprise(&r).unwrap());
+        assert_eq!(a.errors(&r).unwrap(), b.errors(&r).unwrap());
+    }
+
+    #[test]
+    fn nan_is_an_error_naming_the_forward_model() {
+        let mut rng = Rng::seed_from_u64(2);
+        let mut fm = ForwardModel::new(
+            &ForwardModelConfig::default(),
+            16,
+            2,
+            goal_spaces(),
+            &mut rng,
+        )
+        .unwrap();
+        let mut r = rollout(10, &mut rng, None);
+        r.observations[5] = f32::NAN;
+        let err = fm.observe(&r).unwrap_err().to_string();
+        assert!(err.contains("forward_model"), "{err}");
+        assert!(fm.is_empty());
+        // A NaN that reached the replay (e.g. from an old checkpoint) makes the loss NaN.
+        fm.observe(&rollout(10, &mut rng, None)).unwrap();
+        let before = fm.state().unwrap().weights;
+        fm.buffer[3] = f32::NAN;
+        fm.config.batch_size = 4096;
+        let err = fm.update(&mut rng).unwrap_err();
+        assert!(matches!(err, Error::NonFiniteLoss { .. }), "{err}");
+        assert!(err.to_string().contains("forward_model"), "{err}");
+        assert_eq!(fm.state().unwrap().weights, before);
+    }
+}
