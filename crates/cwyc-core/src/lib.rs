@@ -12,6 +12,7 @@
 pub mod episode;
 pub mod error;
 pub mod forward_model;
+pub mod goal_proposal;
 pub mod history;
 pub mod nn;
 pub mod optim;
@@ -23,6 +24,7 @@ pub mod task;
 pub use episode::{Rollout, Surprise};
 pub use error::{Error, Result};
 pub use forward_model::{ForwardModel, ForwardModelConfig, SurpriseConfig};
+pub use goal_proposal::{GoalProposal, GoalProposalConfig};
 pub use history::{History, HistoryConfig};
 pub use optim::{Adam, AdamConfig, AdamState};
 pub use planner::{PlannerConfig, TaskPlanner};

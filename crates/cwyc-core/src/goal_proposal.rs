@@ -1,0 +1,1498 @@
+//! Goal proposal networks `G_{i,j}` (component [6] of Fig. 2; paper Suppl. A.5, A.6, E).
+//!
+//! Naming: the paper's `G_{i,j}` proposes the goal of task `j` (the *current* task) so that
+//! task `i` (the *next* one) becomes solvable; the original code called it `G[j][i]`. Here
+//! the network is addressed by `(current, next)` to avoid both conventions.
+//!
+//! - Eq. S8: `G(s) = exp(−γ Σ_{k<l} ‖w¹_kl s_k + w²_kl s_l + w³_kl‖²)` over all coordinate pairs
+//!   of the observation (trainable `w¹, w², w³`; γ as configured).
+//! - Eq. S9, target: `r^G(s_t) = min(1, succ_next · Γ(s_t) + surprise_next(t))` for the states
+//!   `s_t` during the current task; `Γ(s) = 1` for the switching state (the state in which the
+//!   current task succeeded and the chain moved on to `next`), counted only if `next` then
+//!   succeeded. A surprise at transition `t` labels the state `s_t` it started from.
+//! - Suppl. E data rules: undetermined (label-0) states after the first positive of a rollout
+//!   are discarded; in each batch the undetermined candidates are scored with the current
+//!   network and the 20 % most positive-like are dropped (PU learning); positives and
+//!   negatives are balanced (half a batch each); L1 and L2 penalties on `w`.
+//! - Eq. S10, subgoal: `s* = argmax G(s')` subject to fixed coordinates. Maximising `G` is
+//!   minimising `Σ_p (w¹_p s_k + w²_p s_l + w³_p)²`, linear least squares in the free
+//!   coordinates: stack one row per pair, move the fixed coordinates to the right-hand side,
+//!   solve with the SVD pseudo-inverse (minimum norm; γ drops out). The goal is `s*` at the
+//!   current task's coordinates.
+//!
+//! Choices (paper vs original, reference §2.7, §6), see the field docs of
+//! [`LearnedGoalConfig`]; the defaults marked "measured" were chosen by the tests below
+//! (numbers in `docs/components.md`).
+//!
+//! Alternatives (`kind`): `learned` (CWYC), `crafted` (the upper baseline, Suppl. F: the goal
+//! is the next task's current coordinates `s_{m_next}`), `random` (ablation: a uniform point
+//! in a box). An enum, not a trait: the alternatives have no state and no training, and one
+//! serde type keeps the checkpoint simple.
+
+use candle_core::{Device, Tensor, Var};
+use nalgebra::{DMatrix, DVector};
+use serde::{Deserialize, Serialize};
+
+use crate::episode::Rollout;
+use crate::error::{Error, Result};
+use crate::nn;
+use crate::optim::{Adam, AdamConfig, AdamState};
+use crate::rng::Rng;
+use crate::task::GoalSpace;
+
+/// Initialisation of `w¹, w², w³`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum GoalInit {
+    /// Normal with this standard deviation ("all components are initialized randomly", A.8;
+    /// the paper gives no scale).
+    Normal {
+        /// Standard deviation.
+        std: f64,
+    },
+    /// Zero, plus fresh normal noise of this σ added to `w¹, w²` in every forward pass and at
+    /// every proposal (original: σ = 1e-5). A plain zero is a stationary point of Eq. S8.
+    ZeroNoise {
+        /// Noise σ.
+        sigma: f64,
+    },
+}
+
+/// Which coordinates the argmax of Eq. S10 may move.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FreeCoordinates {
+    /// Paper: the coordinates of the tasks in `κ(next+)` (next task and later) are fixed,
+    /// every other coordinate is free.
+    Paper,
+    /// Original: the current task's and earlier chain tasks' coordinates are free, everything
+    /// else (later tasks, other objects, velocities, flags) fixed at its current value.
+    Original,
+}
+
+/// Where the undetermined (negative) states come from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum NegativeSource {
+    /// States during the current task (paper, Eq. S9 "for all s_t that occurred during task j").
+    CurrentTask,
+    /// All states of the rollout before the first positive, whatever task was active
+    /// (original).
+    WholeRollout,
+}
+
+/// Settings of the learned goal proposal networks.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LearnedGoalConfig {
+    /// Adam learning rate. Paper 1e-3 (Suppl. D); original 1e-4.
+    pub lr: f64,
+    /// Batch size, half positives and half negatives. Paper 64; original 64 + 64.
+    pub batch_size: usize,
+    /// Gradient steps per [`GoalProposal::update`]. Paper 30; original 100.
+    pub iterations: usize,
+    /// L1 penalty on `w`. Paper 1e-5; original 0.
+    pub l1: f64,
+    /// L2 penalty on `w`. Paper 1e-5; original 0.
+    pub l2: f64,
+    /// Initial (or fixed) γ. Paper and original 1.
+    pub gamma: f64,
+    /// Train γ as `exp(β)`, β clipped to [−2, 3] after each step. Paper: false; original:
+    /// true (clip inside the forward pass).
+    pub train_gamma: bool,
+    /// Use `exp(−½ γ Σ …)` (original) instead of `exp(−γ Σ …)` (paper, default).
+    pub half: bool,
+    /// Initialisation (measured default: `zero_noise` σ = 1e-5, see the module docs).
+    pub init: GoalInit,
+    /// Re-initialise a network whenever new positives arrive while it holds fewer than this
+    /// many. Paper: none (0); original 20.
+    pub reset_below_positives: usize,
+    /// Fraction of the most positive-like undetermined candidates dropped per batch.
+    /// Paper 0.2 (Suppl. E); original 0 (not implemented).
+    pub pu_discard: f64,
+    /// Keep only the first positive of a rollout (original) instead of all (paper, default).
+    pub only_first_positive: bool,
+    /// Negatives. Paper `current_task`; original `whole_rollout`.
+    pub negatives: NegativeSource,
+    /// Free coordinates of the argmax. Paper `paper` (default); original `original`.
+    pub free_coordinates: FreeCoordinates,
+    /// Positive buffer per network (FIFO). Paper: silent; original 1000.
+    pub positive_capacity: usize,
+    /// Negative buffer per network (FIFO). Paper: silent; original 10⁵; ours 10⁴ to keep
+    /// checkpoints of 20 networks small.
+    pub negative_capacity: usize,
+}
+
+impl Default for LearnedGoalConfig {
+    fn default() -> Self {
+        Self {
+            lr: 1e-3,
+            batch_size: 64,
+            iterations: 30,
+            l1: 1e-5,
+            l2: 1e-5,
+            gamma: 1.0,
+            train_gamma: false,
+            half: false,
+            init: GoalInit::ZeroNoise { sigma: 1e-5 },
+            reset_below_positives: 0,
+            pu_discard: 0.2,
+            only_first_positive: false,
+            negatives: NegativeSource::CurrentTask,
+            free_coordinates: FreeCoordinates::Paper,
+            positive_capacity: 1000,
+            negative_capacity: 10_000,
+        }
+    }
+}
+
+/// Settings of the random goal proposal (ablation).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RandomGoalConfig {
+    /// Lower bound of every goal coordinate. Ours: −10 (the arena interior); the original drew
+    /// from an annulus of radius 5–10 in its 30 × 30 arena.
+    pub low: f32,
+    /// Upper bound of every goal coordinate. Ours: 10.
+    pub high: f32,
+}
+
+impl Default for RandomGoalConfig {
+    fn default() -> Self {
+        Self {
+            low: -10.0,
+            high: 10.0,
+        }
+    }
+}
+
+/// The crafted proposal has no settings; the empty struct rejects stray keys.
+#[derive(Clone, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CraftedGoalConfig {}
+
+/// Which goal proposal to use.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum GoalProposalConfig {
+    /// Learned networks (CWYC).
+    Learned(LearnedGoalConfig),
+    /// The next task's current coordinates (upper baseline).
+    Crafted(CraftedGoalConfig),
+    /// Uniform random points (ablation).
+    Random(RandomGoalConfig),
+}
+
+impl Default for GoalProposalConfig {
+    fn default() -> Self {
+        Self::Learned(LearnedGoalConfig::default())
+    }
+}
+
+impl GoalProposalConfig {
+    /// Checks the values.
+    ///
+    /// # Errors
+    /// [`Error::Config`] naming the field.
+    pub fn validate(&self) -> Result<()> {
+        let bad = |field: &str, reason: &str| {
+            Err(Error::Config {
+                field: format!("goal_proposal.{field}"),
+                reason: reason.into(),
+            })
+        };
+        let pos = |v: f64| v.is_finite() && v > 0.0;
+        let nonneg = |v: f64| v.is_finite() && v >= 0.0;
+        match self {
+            Self::Learned(c) => {
+                if !pos(c.lr) {
+                    return bad("lr", "must be positive");
+                }
+                if c.batch_size < 2 {
+                    return bad("batch_size", "must be at least 2");
+                }
+                if !(nonneg(c.l1) && nonneg(c.l2)) {
+                    return bad("l1", "penalties must be non-negative");
+                }
+                if !pos(c.gamma) {
+                    return bad("gamma", "must be positive");
+                }
+                if !(0.0..1.0).contains(&c.pu_discard) {
+                    return bad("pu_discard", "must be in [0, 1)");
+                }
+                if c.positive_capacity == 0 || c.negative_capacity == 0 {
+                    return bad("positive_capacity", "capacities must be positive");
+                }
+                match c.init {
+                    GoalInit::Normal { std: v } | GoalInit::ZeroNoise { sigma: v } if !pos(v) => {
+                        bad("init", "scale must be positive")
+                    }
+                    _ => Ok(()),
+                }
+            }
+            Self::Random(c) if !(c.low.is_finite() && c.high.is_finite() && c.low < c.high) => {
+                bad("low", "needs finite low < high")
+            }
+            _ => Ok(()),
+        }
+    }
+}
+
+/// A FIFO buffer of fixed-width rows.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RowBuffer {
+    width: usize,
+    capacity: usize,
+    data: Vec<f32>,
+    next: usize,
+}
+
+impl RowBuffer {
+    fn new(width: usize, capacity: usize) -> Self {
+        Self {
+            width,
+            capacity,
+            data: Vec::new(),
+            next: 0,
+        }
+    }
+
+    /// Number of rows.
+    pub fn len(&self) -> usize {
+        self.data.len() / self.width.max(1)
+    }
+
+    /// Whether the buffer is empty.
+    pub fn is_empty(&self) -> bool {
+        self.data.is_empty()
+    }
+
+    fn push(&mut self, row: &[f32]) {
+        if self.len() < self.capacity {
+            self.data.extend_from_slice(row);
+        } else {
+            let at = self.next * self.width;
+            self.data[at..at + self.width].copy_from_slice(row);
+            self.next = (self.next + 1) % self.capacity;
+        }
+    }
+
+    fn row(&self, i: usize) -> &[f32] {
+        &self.data[i * self.width..(i + 1) * self.width]
+    }
+}
+
+/// The checkpoint state of one network `G_{current→next}`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct NetState {
+    /// `w¹` per pair.
+    pub w1: Vec<f32>,
+    /// `w²` per pair.
+    pub w2: Vec<f32>,
+    /// `w³` per pair.
+    pub w3: Vec<f32>,
+    /// `β = ln γ`.
+    pub beta: f32,
+    /// Adam moments (over `w¹, w², w³, β`).
+    pub adam: AdamState,
+    /// Positive states.
+    pub positives: RowBuffer,
+    /// Undetermined states.
+    pub negatives: RowBuffer,
+    /// Whether new positives arrived while below [`LearnedGoalConfig::reset_below_positives`].
+    pub needs_reset: bool,
+}
+
+struct Net {
+    w1: Var,
+    w2: Var,
+    w3: Var,
+    beta: Var,
+    adam: Adam,
+    positives: RowBuffer,
+    negatives: RowBuffer,
+    needs_reset: bool,
+}
+
+/// The learned networks for every ordered pair of distinct tasks.
+pub struct LearnedGoals {
+    config: LearnedGoalConfig,
+    obs_dim: usize,
+    goal_spaces: Vec<GoalSpace>,
+    /// `(k, l)` per pair, `k < l`, lexicographic.
+    pairs: Vec<(usize, usize)>,
+    /// Selection matrices `(n, P)`: `S·e1` gathers `s_k`, `S·e2` gathers `s_l`.
+    e1: Tensor,
+    e2: Tensor,
+    nets: Vec<Option<Net>>,
+    dev: Device,
+}
+
+fn component(current: usize, next: usize) -> String {
+    format!("goal_proposal[{current}->{next}]")
+}
+
+fn tensor_err(c: usize, n: usize) -> impl Fn(candle_core::Error) -> Error {
+    move |source| Error::Tensor {
+        component: component(c, n),
+        source,
+    }
+}
+
+impl LearnedGoals {
+    fn new(
+        config: &LearnedGoalConfig,
+        obs_dim: usize,
+        goal_spaces: Vec<GoalSpace>,
+        rng: &mut Rng,
+    ) -> Result<Self> {
+        let dev = Device::Cpu;
+        let pairs: Vec<(usize, usize)> = (0..obs_dim)
+            .flat_map(|k| (k + 1..obs_dim).map(move |l| (k, l)))
+            .collect();
+        let p = pairs.len();
+        let (mut e1, mut e2) = (vec![0.0f32; obs_dim * p], vec![0.0f32; obs_dim * p]);
+        for (i, &(k, l)) in pairs.iter().enumerate() {
+            e1[k * p + i] = 1.0;
+            e2[l * p + i] = 1.0;
+        }
+        let terr = |source| Error::Tensor {
+            component: "goal_proposal".into(),
+            source,
+        };
+        let e1 = nn::matrix(&e1, obs_dim, p, &dev).map_err(terr)?;
+        let e2 = nn::matrix(&e2, obs_dim, p, &dev).map_err(terr)?;
+        let k = goal_spaces.len();
+        let mut me = Self {
+            config: config.clone(),
+            obs_dim,
+            goal_spaces,
+            pairs,
+            e1,
+            e2,
+            nets: Vec::with_capacity(k * k),
+            dev,
+        };
+        for c in 0..k {
+            for n in 0..k {
+                me.nets.push(if c == n {
+                    None
+                } else {
+                    Some(me.fresh_net(c, n, rng)?)
+                });
+            }
+        }
+        Ok(me)
+    }
+
+    fn fresh_params(&self, rng: &mut Rng) -> [Vec<f32>; 3] {
+        let p = self.pairs.len();
+        let mut draw = || -> Vec<f32> {
+            match self.config.init {
+                GoalInit::Normal { std } => (0..p).map(|_| rng.normal() * std as f32).collect(),
+                GoalInit::ZeroNoise { .. } => vec![0.0; p],
+            }
+        };
+        [draw(), draw(), draw()]
+    }
+
+    fn fresh_net(&self, c: usize, n: usize, rng: &mut Rng) -> Result<Net> {
+        let p = self.pairs.len();
+        let [w1, w2, w3] = self.fresh_params(rng);
+        let terr = tensor_err(c, n);
+        let var = |v: Vec<f32>| Var::from_vec(v, (1, p), &self.dev).map_err(&terr);
+        let (w1, w2, w3) = (var(w1)?, var(w2)?, var(w3)?);
+        let beta =
+            Var::from_vec(vec![self.config.gamma.ln() as f32], (1, 1), &self.dev).map_err(&terr)?;
+        let mut vars = vec![w1.clone(), w2.clone(), w3.clone()];
+        if self.config.train_gamma {
+            vars.push(beta.clone());
+        }
+        let adam = Adam::new(
+            vars,
+            AdamConfig {
+                lr: self.config.lr,
+                ..AdamConfig::default()
+            },
+        );
+        Ok(Net {
+            w1,
+            w2,
+            w3,
+            beta,
+            adam,
+            positives: RowBuffer::new(self.obs_dim, self.config.positive_capacity),
+            negatives: RowBuffer::new(self.obs_dim, self.config.negative_capacity),
+            needs_reset: false,
+        })
+    }
+
+    fn noise(&self, rng: &mut Rng) -> Option<(Vec<f32>, Vec<f32>)> {
+        match self.config.init {
+            GoalInit::ZeroNoise { sigma } => {
+                let p = self.pairs.len();
+                let mut a = vec![0.0f32; p];
+                let mut b = vec![0.0f32; p];
+                rng.fill_normal(&mut a);
+                rng.fill_normal(&mut b);
+                let s = sigma as f32;
+                a.iter_mut().chain(b.iter_mut()).for_each(|x| *x *= s);
+                Some((a, b))
+            }
+            GoalInit::Normal { .. } => None,
+        }
+    }
+
+    /// `G(s)` for a batch `s: (N, n)`, with optional additive noise on `w¹, w²`.
+    fn forward(
+        &self,
+        net: &Net,
+        s: &Tensor,
+        noise: Option<&(Vec<f32>, Vec<f32>)>,
+    ) -> candle_core::Result<Tensor> {
+        let p = self.pairs.len();
+        let (mut w1, mut w2) = (net.w1.as_tensor().clone(), net.w2.as_tensor().clone());
+        if let Some((a, b)) = noise {
+            w1 = w1.add(&Tensor::from_slice(a, (1, p), &self.dev)?)?;
+            w2 = w2.add(&Tensor::from_slice(b, (1, p), &self.dev)?)?;
+        }
+        let h = s
+            .matmul(&self.e1)?
+            .broadcast_mul(&w1)?
+            .add(&s.matmul(&self.e2)?.broadcast_mul(&w2)?)?
+            .broadcast_add(net.w3.as_tensor())?;
+        let c = if self.config.half { 0.5 } else { 1.0 };
+        let gamma = net.beta.as_tensor().exp()?;
+        let e = nn::row_sum(&h.sqr()?)?.broadcast_mul(&gamma)?;
+        (e * (-c))?.exp()
+    }
+
+    fn net(&self, c: usize, n: usize) -> Option<&Net> {
+        self.nets
+            .get(c * self.goal_spaces.len() + n)
+            .and_then(Option::as_ref)
+    }
+
+    fn observe(&mut self, r: &Rollout) {
+        let k = self.goal_spaces.len();
+        let cfg = self.config.clone();
+        for c in 0..k {
+            let steps: Vec<usize> = (0..r.len()).filter(|&t| r.active[t] == c).collect();
+            if steps.is_empty() && cfg.negatives == NegativeSource::CurrentTask {
+                continue;
+            }
+            for n in (0..k).filter(|&n| n != c) {
+                // Positives as (ordering key, state index): a surprise of `next` at transition
+                // t labels s_t; a successful switch c → n after transition t labels s_{t+1}.
+                let mut pos: Vec<(f64, usize)> = steps
+                    .iter()
+                    .filter(|&&t| r.surprise.get(t, n))
+                    .map(|&t| (t as f64, t))
+                    .collect();
+                for m in 0..r.chain.len().saturating_sub(1) {
+                    if r.chain[m] == c
+                        && r.chain[m + 1] == n
+                        && r.solved_at[m + 1].is_some()
+                        && let Some(ts) = r.solved_at[m]
+                    {
+                        pos.push((ts as f64 + 0.5, ts + 1));
+                    }
+                }
+                pos.sort_by(|a, b| a.0.total_cmp(&b.0));
+                let first = pos.first().map_or(f64::INFINITY, |p| p.0);
+                if cfg.only_first_positive {
+                    pos.truncate(1);
+                }
+                let is_pos = |t: usize| pos.iter().any(|p| p.1 == t);
+                let negatives: Vec<usize> = match cfg.negatives {
+                    NegativeSource::CurrentTask => steps
+                        .iter()
+                        .copied()
+                        .filter(|&t| (t as f64) < first && !is_pos(t))
+                        .collect(),
+                    NegativeSource::WholeRollout => (0..r.len())
+                        .filter(|&t| (t as f64) < first && !is_pos(t))
+                        .collect(),
+                };
+                let Some(net) = self.nets[c * k + n].as_mut() else {
+                    continue;
+                };
+                for &t in &negatives {
+                    net.negatives.push(r.obs(t));
+                }
+                for &(_, t) in &pos {
+                    net.positives.push(r.obs(t));
+                }
+                if !pos.is_empty() && net.positives.len() < cfg.reset_below_positives {
+                    net.needs_reset = true;
+                }
+            }
+        }
+    }
+
+    fn batch(&self, buf: &RowBuffer, idx: &[usize]) -> Vec<f32> {
+        idx.iter().flat_map(|&i| buf.row(i).to_vec()).collect()
+    }
+
+    fn train_net(&mut self, c: usize, n: usize, rng: &mut Rng) -> Result<Option<f32>> {
+        let k = self.goal_spaces.len();
+        let ready = self.nets[c * k + n]
+            .as_ref()
+            .is_some_and(|net| !net.positives.is_empty() && !net.negatives.is_empty());
+        if !ready {
+            return Ok(None);
+        }
+        if self.nets[c * k + n].as_ref().is_some_and(|n| n.needs_reset) {
+            let mut fresh = self.fresh_net(c, n, rng)?;
+            if let Some(old) = self.nets[c * k + n].take() {
+                fresh.positives = old.positives;
+                fresh.negatives = old.negatives;
+            }
+            self.nets[c * k + n] = Some(fresh);
+        }
+        let terr = tensor_err(c, n);
+        let cfg = self.config.clone();
+        let half = cfg.batch_size / 2;
+        let n_cand = ((half as f64) / (1.0 - cfg.pu_discard)).ceil() as usize;
+        let nd = self.obs_dim;
+        let mut total = 0.0;
+        for _ in 0..cfg.iterations {
+            let Some(net) = self.net(c, n) else {
+                return Ok(None);
+            };
+            let noise = self.noise(rng);
+            let pi: Vec<usize> = (0..half).map(|_| rng.below(net.positives.len())).collect();
+            let ci: Vec<usize> = (0..n_cand)
+                .map(|_| rng.below(net.negatives.len()))
+                .collect();
+            // PU step (Suppl. E): drop the most positive-like undetermined candidates.
+            let cand = nn::matrix(&self.batch(&net.negatives, &ci), n_cand, nd, &self.dev)
+                .map_err(&terr)?;
+            let scores = self
+                .forward(net, &cand, noise.as_ref())
+                .and_then(|t| t.flatten_all()?.to_vec1::<f32>())
+                .map_err(&terr)?;
+            let mut order: Vec<usize> = (0..n_cand).collect();
+            order.sort_by(|&a, &b| scores[a].total_cmp(&scores[b]).then(a.cmp(&b)));
+            let ni: Vec<usize> = order[..half].iter().map(|&j| ci[j]).collect();
+            let mut rows = self.batch(&net.positives, &pi);
+            rows.extend(self.batch(&net.negatives, &ni));
+            let mut labels = vec![1.0f32; half];
+            labels.extend(vec![0.0f32; half]);
+            let s = nn::matrix(&rows, 2 * half, nd, &self.dev).map_err(&terr)?;
+            let y = nn::matrix(&labels, 2 * half, 1, &self.dev).map_err(&terr)?;
+            let g = self.forward(net, &s, noise.as_ref()).map_err(&terr)?;
+            let mut loss = nn::mse(&g, &y).map_err(&terr)?;
+            let penalty = |w: &Var| -> candle_core::Result<Tensor> {
+                (w.as_tensor().abs()?.sum_all()? * cfg.l1)?
+                    .add(&(w.as_tensor().sqr()?.sum_all()? * cfg.l2)?)
+            };
+            for w in [&net.w1, &net.w2, &net.w3] {
+                loss = loss.add(&penalty(w).map_err(&terr)?).map_err(&terr)?;
+            }
+            let l = loss.to_scalar::<f32>().map_err(&terr)?;
+            if !l.is_finite() {
+                return Err(Error::NonFiniteLoss {
+                    component: component(c, n),
+                    loss: l,
+                });
+            }
+            let grads = loss.backward().map_err(&terr)?;
+            let net = self.nets[c * k + n].as_mut().ok_or_else(|| Error::State {
+                component: component(c, n),
+                reason: "network missing".into(),
+            })?;
+            net.adam.step(&grads).map_err(|source| Error::Optim {
+                component: component(c, n),
+                source,
+            })?;
+            if cfg.train_gamma {
+                let b = net.beta.as_tensor().clamp(-2.0f32, 3.0f32).map_err(&terr)?;
+                net.beta.set(&b).map_err(&terr)?;
+            }
+            total += l;
+        }
+        if let Some(net) = self.nets[c * k + n].as_mut() {
+            net.needs_reset = false;
+        }
+        Ok(Some(total / cfg.iterations.max(1) as f32))
+    }
+
+    /// The full maximiser `s*` of Eq. S10 for the network `(current, next)`.
+    fn argmax(&self, chain: &[usize], pos: usize, obs: &[f32], rng: &mut Rng) -> Result<Vec<f32>> {
+        let (c, n) = (chain[pos], chain[pos + 1]);
+        let net = self.net(c, n).ok_or_else(|| Error::State {
+            component: component(c, n),
+            reason: "no network for a task to itself".into(),
+        })?;
+        let terr = tensor_err(c, n);
+        let read = |v: &Var| -> Result<Vec<f32>> {
+            v.as_tensor()
+                .flatten_all()
+                .and_then(|t| t.to_vec1::<f32>())
+                .map_err(&terr)
+        };
+        let (mut w1, mut w2, w3) = (read(&net.w1)?, read(&net.w2)?, read(&net.w3)?);
+        if let Some((a, b)) = self.noise(rng) {
+            w1.iter_mut().zip(&a).for_each(|(w, x)| *w += x);
+            w2.iter_mut().zip(&b).for_each(|(w, x)| *w += x);
+        }
+        let coords = |tasks: &[usize]| -> Vec<usize> {
+            tasks
+                .iter()
+                .flat_map(|&t| self.goal_spaces[t].indices.iter().copied())
+                .collect()
+        };
+        let free: Vec<bool> = match self.config.free_coordinates {
+            FreeCoordinates::Paper => {
+                let fixed = coords(&chain[pos + 1..]);
+                (0..self.obs_dim).map(|d| !fixed.contains(&d)).collect()
+            }
+            FreeCoordinates::Original => {
+                let var = coords(&chain[..=pos]);
+                (0..self.obs_dim).map(|d| var.contains(&d)).collect()
+            }
+        };
+        let free_idx: Vec<usize> = (0..self.obs_dim).filter(|&d| free[d]).collect();
+        let col = |d: usize| free_idx.iter().position(|&f| f == d);
+        let mut rows: Vec<(Vec<(usize, f64)>, f64)> = Vec::new();
+        for (p, &(k, l)) in self.pairs.iter().enumerate() {
+            if !free[k] && !free[l] {
+                continue;
+            }
+            let (a, b, c3) = (f64::from(w1[p]), f64::from(w2[p]), f64::from(w3[p]));
+            let mut coef = Vec::new();
+            let mut rhs = -c3;
+            match col(k) {
+                Some(ck) => coef.push((ck, a)),
+                None => rhs -= a * f64::from(obs[k]),
+            }
+            match col(l) {
+                Some(cl) => coef.push((cl, b)),
+                None => rhs -= b * f64::from(obs[l]),
+            }
+            rows.push((coef, rhs));
+        }
+        let mut out: Vec<f32> = obs.to_vec();
+        if rows.is_empty() || free_idx.is_empty() {
+            return Ok(out);
+        }
+        let mut a = DMatrix::<f64>::zeros(rows.len(), free_idx.len());
+        let mut b = DVector::<f64>::zeros(rows.len());
+        for (r, (coef, rhs)) in rows.iter().enumerate() {
+            for &(cidx, v) in coef {
+                a[(r, cidx)] = v;
+            }
+            b[r] = *rhs;
+        }
+        let svd = a.svd(true, true);
+        let smax = svd.singular_values.iter().copied().fold(0.0, f64::max);
+        if smax <= 0.0 {
+            return Ok(out);
+        }
+        let x = svd.solve(&b, smax * 1e-9).map_err(|reason| Error::State {
+            component: component(c, n),
+            reason: reason.into(),
+        })?;
+        for (j, &d) in free_idx.iter().enumerate() {
+            out[d] = x[j] as f32;
+        }
+        if out.iter().any(|v| !v.is_finite()) {
+            return Err(Error::NonFinite {
+                what: format!("{}: subgoal", component(c, n)),
+            });
+        }
+        Ok(out)
+    }
+}
+
+/// The checkpoint state of a [`GoalProposal`].
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct GoalProposalState {
+    /// The settings.
+    pub config: GoalProposalConfig,
+    /// Observation width.
+    pub obs_dim: usize,
+    /// The tasks' goal spaces.
+    pub goal_spaces: Vec<GoalSpace>,
+    /// Per network `current * K + next` (`None` on the diagonal and for the fixed kinds).
+    pub nets: Vec<Option<NetState>>,
+}
+
+/// The goal proposal component.
+pub enum GoalProposal {
+    /// Learned networks.
+    Learned(LearnedGoals),
+    /// The next task's current coordinates.
+    Crafted {
+        /// Observation width.
+        obs_dim: usize,
+        /// The tasks' goal spaces.
+        goal_spaces: Vec<GoalSpace>,
+    },
+    /// Uniform random goals.
+    Random {
+        /// The box.
+        config: RandomGoalConfig,
+        /// Observation width.
+        obs_dim: usize,
+        /// The tasks' goal spaces.
+        goal_spaces: Vec<GoalSpace>,
+    },
+}
+
+impl GoalProposal {
+    /// Builds the component for observations of `obs_dim` and the tasks' goal spaces.
+    ///
+    /// # Errors
+    /// [`Error::Config`] for invalid settings or a goal space outside the observation.
+    pub fn new(
+        config: &GoalProposalConfig,
+        obs_dim: usize,
+        goal_spaces: Vec<GoalSpace>,
+        rng: &mut Rng,
+    ) -> Result<Self> {
+        config.validate()?;
+        if goal_spaces
+            .iter()
+            .any(|g| g.indices.iter().any(|&i| i >= obs_dim))
+        {
+            return Err(Error::Config {
+                field: "goal_proposal.goal_spaces".into(),
+                reason: format!("a coordinate lies outside the observation of {obs_dim}"),
+            });
+        }
+        Ok(match config {
+            GoalProposalConfig::Learned(c) => {
+                Self::Learned(LearnedGoals::new(c, obs_dim, goal_spaces, rng)?)
+            }
+            GoalProposalConfig::Crafted(_) => Self::Crafted {
+                obs_dim,
+                goal_spaces,
+            },
+            GoalProposalConfig::Random(c) => Self::Random {
+                config: c.clone(),
+                obs_dim,
+                goal_spaces,
+            },
+        })
+    }
+
+    fn spaces(&self) -> (&[GoalSpace], usize) {
+        match self {
+            Self::Learned(l) => (&l.goal_spaces, l.obs_dim),
+            Self::Crafted {
+                goal_spaces,
+                obs_dim,
+            }
+            | Self::Random {
+                goal_spaces,
+                obs_dim,
+                ..
+            } => (goal_spaces, *obs_dim),
+        }
+    }
+
+    fn check(&self, chain: &[usize], pos: usize, obs: &[f32]) -> Result<()> {
+        let (gs, obs_dim) = self.spaces();
+        if obs.len() != obs_dim {
+            return Err(Error::Dimension {
+                what: "goal_proposal: observation".into(),
+                expected: obs_dim,
+                got: obs.len(),
+            });
+        }
+        if pos + 1 >= chain.len() || chain.iter().any(|&t| t >= gs.len()) {
+            return Err(Error::Config {
+                field: "goal_proposal.chain".into(),
+                reason: format!(
+                    "position {pos} of chain {chain:?} has no next task (the final task's goal \
+                     comes from the environment)"
+                ),
+            });
+        }
+        Ok(())
+    }
+
+    /// The subgoal for chain position `pos` (the current task `chain[pos]`, whose successor
+    /// `chain[pos + 1]` is to be enabled) in state `obs`, in the current task's goal space.
+    ///
+    /// # Errors
+    /// [`Error::Config`] if `pos` is the last chain position; [`Error::Dimension`] for a wrong
+    /// observation or a crafted goal of another width; [`Error::NonFinite`] for a non-finite
+    /// solution.
+    pub fn propose(
+        &self,
+        chain: &[usize],
+        pos: usize,
+        obs: &[f32],
+        rng: &mut Rng,
+    ) -> Result<Vec<f32>> {
+        self.check(chain, pos, obs)?;
+        let (c, n) = (chain[pos], chain[pos + 1]);
+        match self {
+            Self::Learned(l) => {
+                let s = l.argmax(chain, pos, obs, rng)?;
+                Ok(l.goal_spaces[c].achieved(&s))
+            }
+            Self::Crafted { goal_spaces, .. } => {
+                let (gc, gn) = (&goal_spaces[c], &goal_spaces[n]);
+                if gc.dim() != gn.dim() {
+                    return Err(Error::Dimension {
+                        what: "goal_proposal: crafted goal (next task's coordinates)".into(),
+                        expected: gc.dim(),
+                        got: gn.dim(),
+                    });
+                }
+                Ok(gn.achieved(obs))
+            }
+            Self::Random {
+                config,
+                goal_spaces,
+                ..
+            } => Ok((0..goal_spaces[c].dim())
+                .map(|_| rng.uniform_range(config.low, config.high))
+                .collect()),
+        }
+    }
+
+    /// The whole maximiser `s*` of Eq. S10 (learned kind only; `None` otherwise), for
+    /// inspection: which coordinates the network wants where.
+    ///
+    /// # Errors
+    /// As [`GoalProposal::propose`].
+    pub fn argmax_state(
+        &self,
+        chain: &[usize],
+        pos: usize,
+        obs: &[f32],
+        rng: &mut Rng,
+    ) -> Result<Option<Vec<f32>>> {
+        self.check(chain, pos, obs)?;
+        match self {
+            Self::Learned(l) => l.argmax(chain, pos, obs, rng).map(Some),
+            _ => Ok(None),
+        }
+    }
+
+    /// `G_{current→next}(s)` for one state without noise (learned kind only).
+    ///
+    /// # Errors
+    /// [`Error::Tensor`] if candle fails.
+    pub fn value(&self, current: usize, next: usize, obs: &[f32]) -> Result<Option<f32>> {
+        let Self::Learned(l) = self else {
+            return Ok(None);
+        };
+        let Some(net) = l.net(current, next) else {
+            return Ok(None);
+        };
+        let terr = tensor_err(current, next);
+        let s = nn::matrix(obs, 1, l.obs_dim, &l.dev).map_err(&terr)?;
+        l.forward(net, &s, None)
+            .and_then(|t| t.flatten_all()?.to_vec1::<f32>())
+            .map(|v| v.first().copied())
+            .map_err(terr)
+    }
+
+    /// Number of stored positives of `(current, next)` (0 for the fixed kinds).
+    pub fn positives(&self, current: usize, next: usize) -> usize {
+        match self {
+            Self::Learned(l) => l.net(current, next).map_or(0, |n| n.positives.len()),
+            _ => 0,
+        }
+    }
+
+    /// Ingests one rollout's training data (Eq. S9 and the rules of Suppl. E).
+    ///
+    /// # Errors
+    /// What [`Rollout::validate`] reports, and [`Error::Dimension`] for another width.
+    pub fn observe(&mut self, r: &Rollout) -> Result<()> {
+        let (gs, obs_dim) = self.spaces();
+        r.validate(gs.len())?;
+        if r.obs_dim != obs_dim {
+            return Err(Error::Dimension {
+                what: "goal_proposal: rollout observation width".into(),
+                expected: obs_dim,
+                got: r.obs_dim,
+            });
+        }
+        if let Self::Learned(l) = self {
+            l.observe(r);
+        }
+        Ok(())
+    }
+
+    /// Trains every network that has positives and negatives; returns `(current, next, mean
+    /// loss)` per trained network.
+    ///
+    /// # Errors
+    /// [`Error::NonFiniteLoss`] naming the network (`goal_proposal[c->n]`), [`Error::Optim`],
+    /// [`Error::Tensor`].
+    pub fn update(&mut self, rng: &mut Rng) -> Result<Vec<(usize, usize, f32)>> {
+        let Self::Learned(l) = self else {
+            return Ok(Vec::new());
+        };
+        let k = l.goal_spaces.len();
+        let mut out = Vec::new();
+        for c in 0..k {
+            for n in (0..k).filter(|&n| n != c) {
+                if let Some(loss) = l.train_net(c, n, rng)? {
+                    out.push((c, n, loss));
+                }
+            }
+        }
+        Ok(out)
+    }
+
+    /// The checkpoint state.
+    ///
+    /// # Errors
+    /// [`Error::Tensor`] if parameters cannot be read.
+    pub fn state(&self) -> Result<GoalProposalState> {
+        let (gs, obs_dim) = self.spaces();
+        let (config, nets) = match self {
+            Self::Learned(l) => {
+                let mut nets = Vec::new();
+                for (i, net) in l.nets.iter().enumerate() {
+                    nets.push(match net {
+                        None => None,
+                        Some(net) => {
+                            let terr = tensor_err(i / gs.len(), i % gs.len());
+                            let v = nn::export_vars(&[
+                                net.w1.clone(),
+                                net.w2.clone(),
+                                net.w3.clone(),
+                                net.beta.clone(),
+                            ])
+                            .map_err(terr)?;
+                            Some(NetState {
+                                w1: v[0].clone(),
+                                w2: v[1].clone(),
+                                w3: v[2].clone(),
+                                beta: v[3][0],
+                                adam: net.adam.state(),
+                                positives: net.positives.clone(),
+                                negatives: net.negatives.clone(),
+                                needs_reset: net.needs_reset,
+                            })
+                        }
+                    });
+                }
+                (GoalProposalConfig::Learned(l.config.clone()), nets)
+            }
+            Self::Crafted { .. } => (GoalProposalConfig::Crafted(CraftedGoalConfig {}), vec![]),
+            Self::Random { config, .. } => (GoalProposalConfig::Random(config.clone()), vec![]),
+        };
+        Ok(GoalProposalState {
+            config,
+            obs_dim,
+            goal_spaces: gs.to_vec(),
+            nets,
+        })
+    }
+
+    /// Rebuilds the component from a checkpoint state; it continues exactly where it was.
+    ///
+    /// # Errors
+    /// [`Error::State`] naming the network if a saved network does not fit.
+    pub fn from_state(state: GoalProposalState) -> Result<Self> {
+        let mut me = Self::new(
+            &state.config,
+            state.obs_dim,
+            state.goal_spaces,
+            &mut Rng::seed_from_u64(0),
+        )?;
+        if let Self::Learned(l) = &mut me {
+            if state.nets.len() != l.nets.len() {
+                return Err(Error::State {
+                    component: "goal_proposal".into(),
+                    reason: format!(
+                        "{} networks saved, {} expected",
+                        state.nets.len(),
+                        l.nets.len()
+                    ),
+                });
+            }
+            let k = l.goal_spaces.len();
+            for (i, (net, saved)) in l.nets.iter_mut().zip(state.nets).enumerate() {
+                let bad = |reason: String| Error::State {
+                    component: component(i / k, i % k),
+                    reason,
+                };
+                match (net.as_mut(), saved) {
+                    (None, None) => {}
+                    (Some(net), Some(s)) => {
+                        nn::import_vars(
+                            &[
+                                net.w1.clone(),
+                                net.w2.clone(),
+                                net.w3.clone(),
+                                net.beta.clone(),
+                            ],
+                            &[s.w1, s.w2, s.w3, vec![s.beta]],
+                        )
+                        .map_err(|e| bad(e.to_string()))?;
+                        net.adam
+                            .load_state(s.adam)
+                            .map_err(|e| bad(e.to_string()))?;
+                        net.positives = s.positives;
+                        net.negatives = s.negatives;
+                        net.needs_reset = s.needs_reset;
+                    }
+                    _ => {
+                        return Err(bad(
+                            "network present in only one of state and settings".into()
+                        ));
+                    }
+                }
+            }
+        }
+        Ok(me)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::episode::Surprise;
+
+    const LAYOUT: [&str; 16] = [
+        "agent.x",
+        "agent.y",
+        "tool.x",
+        "tool.y",
+        "heavy.x",
+        "heavy.y",
+        "unreliable.x",
+        "unreliable.y",
+        "random.x",
+        "random.y",
+        "agent.vx",
+        "agent.vy",
+        "tool.held",
+        "heavy.held",
+        "unreliable.held",
+        "random.held",
+    ];
+    const DELTA: f32 = 1.0;
+
+    fn goal_spaces() -> Vec<GoalSpace> {
+        let layout: Vec<String> = LAYOUT.iter().map(|s| s.to_string()).collect();
+        [
+            ["agent.x", "agent.y"],
+            ["tool.x", "tool.y"],
+            ["heavy.x", "heavy.y"],
+            ["unreliable.x", "unreliable.y"],
+            ["random.x", "random.y"],
+        ]
+        .iter()
+        .map(|n| GoalSpace::resolve(n, &layout).unwrap())
+        .collect()
+    }
+
+    /// A random arena state: positions uniform in the interior, small velocities, no flags.
+    fn random_state(rng: &mut Rng) -> Vec<f32> {
+        let mut s = vec![0.0f32; 16];
+        for v in s.iter_mut().take(10) {
+            *v = rng.uniform_range(-9.0, 9.0);
+        }
+        s[10] = 0.3 * rng.normal();
+        s[11] = 0.3 * rng.normal();
+        s
+    }
+
+    fn near(rng: &mut Rng, x: f32, r: f32) -> f32 {
+        x + rng.uniform_range(-r, r)
+    }
+
+    /// The stage of the synthetic problem.
+    #[derive(Clone, Copy)]
+    enum Stage {
+        /// Locomotion; a contact with the tool (surprise in `tool`) ends the useful part.
+        LocoTool,
+        /// The agent carries the tool; a contact of the tool with the heavy object.
+        ToolHeavy,
+    }
+
+    /// One rollout of 60 steps with static objects. `LocoTool`: chain [0], the agent wanders,
+    /// and at step 40 it is at the tool and the tool is surprised. `ToolHeavy`: chain [1, 2],
+    /// the agent holds the tool (tool at the agent), and at step 40 both are at the heavy
+    /// object and the heavy object is surprised.
+    fn rollout(stage: Stage, rng: &mut Rng) -> Rollout {
+        let steps = 60;
+        let base = random_state(rng);
+        let mut obs = Vec::new();
+        for t in 0..=steps {
+            let mut s = base.clone();
+            s[0] = rng.uniform_range(-9.0, 9.0);
+            s[1] = rng.uniform_range(-9.0, 9.0);
+            s[10] = 0.3 * rng.normal();
+            s[11] = 0.3 * rng.normal();
+            if t == 40 {
+                let (tx, ty) = match stage {
+                    Stage::LocoTool => (s[2], s[3]),
+                    Stage::ToolHeavy => (s[4], s[5]),
+                };
+                s[0] = near(rng, tx, 0.3);
+                s[1] = near(rng, ty, 0.3);
+            }
+            if let Stage::ToolHeavy = stage {
+                s[2] = near(rng, s[0], 0.2);
+                s[3] = near(rng, s[1], 0.2);
+                s[12] = 1.0;
+            }
+            obs.extend_from_slice(&s);
+        }
+        let (chain, task, other) = match stage {
+            Stage::LocoTool => (vec![0], 0, 1),
+            Stage::ToolHeavy => (vec![1, 2], 1, 2),
+        };
+        let mut surprise = Surprise::none(steps, 5);
+        surprise.set(40, other, true);
+        Rollout {
+            obs_dim: 16,
+            action_dim: 2,
+            observations: obs,
+            actions: vec![0.0; 2 * steps],
+            active: vec![task; steps],
+            solved_at: vec![None; chain.len()],
+            chain,
+            final_success: false,
+            max_steps: steps,
+            surprise,
+        }
+    }
+
+    /// Fraction of fresh random states whose subgoal is within δ of the target; for
+    /// `ToolHeavy` also the argmax's agent must be there.
+    fn accuracy(g: &GoalProposal, stage: Stage, rng: &mut Rng) -> f64 {
+        let mut ok = 0;
+        for _ in 0..100 {
+            let mut s = random_state(rng);
+            let (chain, pos, target, check_agent) = match stage {
+                Stage::LocoTool => (vec![0, 1], 0, [s[2], s[3]], false),
+                Stage::ToolHeavy => {
+                    s[2] = s[0];
+                    s[3] = s[1];
+                    s[12] = 1.0;
+                    (vec![0, 1, 2], 1, [s[4], s[5]], true)
+                }
+            };
+            let goal = g.propose(&chain, pos, &s, rng).unwrap();
+            let d = |x: f32, y: f32| ((x - target[0]).powi(2) + (y - target[1]).powi(2)).sqrt();
+            let mut good = d(goal[0], goal[1]) <= DELTA;
+            if check_agent {
+                let full = g.argmax_state(&chain, pos, &s, rng).unwrap().unwrap();
+                good &= d(full[0], full[1]) <= DELTA;
+            }
+            ok += usize::from(good);
+        }
+        ok as f64 / 100.0
+    }
+
+    /// Feeds rollouts one by one (one positive each), trains after each, and returns the
+    /// number of positives after which ≥ 95 % of fresh states got a subgoal within δ (and the
+    /// accuracy then), or `None` within `max` positives.
+    fn positives_needed(
+        cfg: &LearnedGoalConfig,
+        stage: Stage,
+        seed: u64,
+        max: usize,
+    ) -> (Option<usize>, f64) {
+        let mut rng = Rng::seed_from_u64(seed);
+        let mut g = GoalProposal::new(
+            &GoalProposalConfig::Learned(cfg.clone()),
+            16,
+            goal_spaces(),
+            &mut rng,
+        )
+        .unwrap();
+        let (c, n) = match stage {
+            Stage::LocoTool => (0, 1),
+            Stage::ToolHeavy => (1, 2),
+        };
+        let mut last = 0.0;
+        for _ in 0..max {
+            g.observe(&rollout(stage, &mut rng)).unwrap();
+            g.update(&mut rng).unwrap();
+            last = accuracy(&g, stage, &mut rng);
+            if last >= 0.95 {
+                return (Some(g.positives(c, n)), last);
+            }
+        }
+        (None, last)
+    }
+
+    #[test]
+    fn loco_to_tool_subgoal_is_the_tool_after_few_positives() {
+        let cfg = LearnedGoalConfig::default();
+        let mut needed = Vec::new();
+        for seed in 0..3 {
+            let (n, acc) = positives_needed(&cfg, Stage::LocoTool, seed, 30);
+            eprintln!("loco→tool default seed {seed}: positives needed {n:?} (accuracy {acc})");
+            needed.push(n.expect("not learned within 30 positives"));
+        }
+        assert!(needed.iter().all(|&n| n <= 30), "{needed:?}");
+    }
+
+    #[test]
+    fn tool_to_heavy_puts_agent_and_tool_at_the_heavy_object() {
+        let cfg = LearnedGoalConfig::default();
+        for seed in 0..2 {
+            let (n, acc) = positives_needed(&cfg, Stage::ToolHeavy, seed, 30);
+            eprintln!("tool→heavy default seed {seed}: positives needed {n:?} (accuracy {acc})");
+            assert!(
+                n.is_some_and(|n| n <= 30),
+                "seed {seed}: {n:?}, accuracy {acc}"
+            );
+        }
+    }
+
+    /// The alternatives measured in `docs/components.md` also learn both relations.
+    #[test]
+    fn variants_learn_too() {
+        let variants: Vec<(&str, LearnedGoalConfig)> = vec![
+            (
+                "normal init σ=0.01",
+                LearnedGoalConfig {
+                    init: GoalInit::Normal { std: 0.01 },
+                    ..LearnedGoalConfig::default()
+                },
+            ),
+            (
+                "original (γ trainable, ½, lr 1e-4, 100 iters, reset < 20, no PU, first \
+                 positive, whole rollout, original free coordinates, no L1/L2)",
+                LearnedGoalConfig {
+                    lr: 1e-4,
+                    iterations: 100,
+                    l1: 0.0,
+                    l2: 0.0,
+                    train_gamma: true,
+                    half: true,
+                    reset_below_positives: 20,
+                    pu_discard: 0.0,
+                    only_first_positive: true,
+                    negatives: NegativeSource::WholeRollout,
+                    free_coordinates: FreeCoordinates::Original,
+                    ..LearnedGoalConfig::default()
+                },
+            ),
+        ];
+        for (name, cfg) in variants {
+            // The original's small steps and its reset below 20 positives need more than 30
+            // (one update per positive here; the original also trained in cycles without
+            // new positives).
+            let max = if cfg.reset_below_positives > 0 {
+                80
+            } else {
+                30
+            };
+            for (st, stage) in [
+                ("loco→tool", Stage::LocoTool),
+                ("tool→heavy", Stage::ToolHeavy),
+            ] {
+                let (n, acc) = positives_needed(&cfg, stage, 10, max);
+                eprintln!("variant {name}: {st}: positives needed {n:?} (accuracy {acc})");
+                assert!(n.is_some(), "{name} {st}: accuracy {acc}");
+            }
+        }
+    }
+
+    fn rule_rollout() -> Rollout {
+        // Chain [0, 1] over 20 steps: task 0 solved in step 9, task 1 in step 19; task 1's
+        // coordinates are surprised in step 5 (while task 0 is active).
+        let steps = 20;
+        let mut surprise = Surprise::none(steps, 5);
+        surprise.set(5, 1, true);
+        let mut active = vec![0; 10];
+        active.extend(vec![1; 10]);
+        Rollout {
+            obs_dim: 16,
+            action_dim: 2,
+            observations: (0..=steps)
+                .flat_map(|t| {
+                    let mut s = vec![0.0f32; 16];
+                    s[0] = t as f32;
+                    s
+                })
+                .collect(),
+            actions: vec![0.0; 2 * steps],
+            active,
+            chain: vec![0, 1],
+            solved_at: vec![Some(9), Some(19)],
+            final_success: true,
+            max_steps: 100,
+            surprise,
+        }
+    }
+
+    fn stored(g: &GoalProposal, c: usize, n: usize) -> (Vec<f32>, Vec<f32>) {
+        let GoalProposal::Learned(l) = g else {
+            unreachable!()
+        };
+        let net = l.net(c, n).unwrap();
+        let col0 = |b: &RowBuffer| (0..b.len()).map(|i| b.row(i)[0]).collect();
+        (col0(&net.positives), col0(&net.negatives))
+    }
+
+    #[test]
+    fn training_data_follows_suppl_e() {
+        let mut rng = Rng::seed_from_u64(0);
+        let mk = |cfg: LearnedGoalConfig, rng: &mut Rng| {
+            let mut g =
+                GoalProposal::new(&GoalProposalConfig::Learned(cfg), 16, goal_spaces(), rng)
+                    .unwrap();
+            g.observe(&rule_rollout()).unwrap();
+            g
+        };
+        let g = mk(LearnedGoalConfig::default(), &mut rng);
+        // 0 → 1: the surprise state s_5 and the switching state s_10 are positives; the
+        // undetermined states after the first positive (s_6 … s_9) are discarded.
+        let (pos, neg) = stored(&g, 0, 1);
+        assert_eq!(pos, vec![5.0, 10.0]);
+        assert_eq!(neg, vec![0.0, 1.0, 2.0, 3.0, 4.0]);
+        // 0 → 2: no positive, so every state of task 0 is undetermined.
+        let (pos, neg) = stored(&g, 0, 2);
+        assert!(pos.is_empty());
+        assert_eq!(neg, (0..10).map(|t| t as f32).collect::<Vec<_>>());
+        // 1 → 0: the states of task 1; 2 → 0: task 2 never ran.
+        assert_eq!(stored(&g, 1, 0).1.len(), 10);
+        assert_eq!(stored(&g, 2, 0).1.len(), 0);
+        // The original's rules: first positive only, negatives from the whole rollout.
+        let g = mk(
+            LearnedGoalConfig {
+                only_first_positive: true,
+                negatives: NegativeSource::WholeRollout,
+                ..LearnedGoalConfig::default()
+            },
+            &mut rng,
+        );
+        let (pos, neg) = stored(&g, 0, 1);
+        assert_eq!(pos, vec![5.0]);
+        assert_eq!(neg.len(), 5);
+        assert_eq!(stored(&g, 2, 0).1.len(), 20);
+    }
+
+    #[test]
+    fn reset_below_positives_reinitialises() {
+        let mut rng = Rng::seed_from_u64(1);
+        let cfg = LearnedGoalConfig {
+            reset_below_positives: 20,
+            init: GoalInit::Normal { std: 0.01 },
+            ..LearnedGoalConfig::default()
+        };
+        let mut g = GoalProposal::new(
+            &GoalProposalConfig::Learned(cfg),
+            16,
+            goal_spaces(),
+            &mut rng,
+        )
+        .unwrap();
+        g.observe(&rollout(Stage::LocoTool, &mut rng)).unwrap();
+        let before = g.state().unwrap().nets[1].clone().unwrap();
+        assert!(before.needs_reset);
+        g.update(&mut rng).unwrap();
+        let after = g.state().unwrap().nets[1].clone().unwrap();
+        assert!(!after.needs_reset);
+        assert_eq!(after.positives, before.positives);
+        // A fresh init plus 30 steps: the Adam step count restarted.
+        assert_eq!(after.adam.t, 30);
+        g.update(&mut rng).unwrap();
+        assert_eq!(g.state().unwrap().nets[1].as_ref().unwrap().adam.t, 60);
+    }
+
+    #[test]
+    fn state_round_trips_and_continues_identically() {
+        let mut rng = Rng::seed_from_u64(2);
+        let mut a =
+            GoalProposal::new(&GoalProposalConfig::default(), 16, goal_spaces(), &mut rng).unwrap();
+        for _ in 0..3 {
+            a.observe(&rollout(Stage::LocoTool, &mut rng)).unwrap();
+            a.update(&mut rng).unwrap();
+        }
+        let json = serde_json::to_string(&a.state().unwrap()).unwrap();
+        let mut b = GoalProposal::from_state(serde_json::from_str(&json).unwrap()).unwrap();
+        assert_eq!(a.state().unwrap(), b.state().unwrap());
+        let r = rollout(Stage::LocoTool, &mut rng);
+        let mut rb = Rng::from_state(&rng.state());
+        a.observe(&r).unwrap();
+        b.observe(&r).unwrap();
+        assert_eq!(a.update(&mut rng).unwrap(), b.update(&mut rb).unwrap());
+        assert_eq!(a.state().unwrap(), b.state().unwrap());
+        let s = random_state(&mut rng);
+        let mut rb = Rng::from_state(&rng.state());
+        assert_eq!(
+            a.propose(&[0, 1], 0, &s, &mut rng).unwrap(),
+            b.propose(&[0, 1], 0, &s, &mut rb).unwrap()
+        );
+    }
+
+    #[test]
+    fn nan_loss_is_an_error_naming_the_network() {
+        let mut rng = Rng::seed_from_u64(3);
+        let mut g =
+            GoalProposal::new(&GoalProposalConfig::default(), 16, goal_spaces(), &mut rng).unwrap();
+        g.observe(&rollout(Stage::LocoTool, &mut rng)).unwrap();
+        let before = g.state().unwrap();
+        if let GoalProposal::Learned(l) = &mut g {
+            l.nets[1].as_mut().unwrap().positives.data[0] = f32::NAN;
+        }
+        let err = g.update(&mut rng).unwrap_err();
+        assert!(matches!(err, Error::NonFiniteLoss { .. }), "{err}");
+        assert!(err.to_string().contains("goal_proposal[0->1]"), "{err}");
+        let after = g.state().unwrap();
+        assert_eq!(
+            after.nets[1].as_ref().unwrap().w1,
+            before.nets[1].as_ref().unwrap().w1
+        );
+    }
+
+    #[test]
+    fn crafted_and_random_alternatives() {
+        let mut rng = Rng::seed_from_u64(4);
+        let cfg: GoalProposalConfig = serde_json::from_str(r#"{"kind":"crafted"}"#).unwrap();
+        let g = GoalProposal::new(&cfg, 16, goal_spaces(), &mut rng).unwrap();
+        let s = random_state(&mut rng);
+        assert_eq!(
+            g.propose(&[0, 1, 2], 0, &s, &mut rng).unwrap(),
+            vec![s[2], s[3]]
+        );
+        assert_eq!(
+            g.propose(&[0, 1, 2], 1, &s, &mut rng).unwrap(),
+            vec![s[4], s[5]]
+        );
+        assert!(g.propose(&[0, 1, 2], 2, &s, &mut rng).is_err());
+        let cfg: GoalProposalConfig =
+            serde_json::from_str(r#"{"kind":"random","low":-2,"high":3}"#).unwrap();
+        let g = GoalProposal::new(&cfg, 16, goal_spaces(), &mut rng).unwrap();
+        for _ in 0..100 {
+            let p = g.propose(&[0, 1], 0, &s, &mut rng).unwrap();
+            assert!(p.iter().all(|x| (-2.0..3.0).contains(x)), "{p:?}");
+        }
+        assert!(serde_json::from_str::<GoalProposalConfig>(r#"{"kind":"crafted","a":1}"#).is_err());
+        assert!(
+            serde_json::from_str::<GoalProposalConfig>(r#"{"kind":"learned","gama":1}"#).is_err()
+        );
+        let l: GoalProposalConfig =
+            serde_json::from_str(r#"{"kind":"learned","init":{"kind":"normal","std":0.1}}"#)
+                .unwrap();
+        assert!(matches!(
+            l,
+            GoalProposalConfig::Learned(LearnedGoalConfig {
+                init: GoalInit::Normal { .. },
+                ..
+            })
+        ));
+    }
+
+    #[test]
+    fn untrained_zero_noise_network_proposes_finite_points() {
+        let mut rng = Rng::seed_from_u64(5);
+        let g =
+            GoalProposal::new(&GoalProposalConfig::default(), 16, goal_spaces(), &mut rng).unwrap();
+        let s = random_state(&mut rng);
+        let p = g.propose(&[0, 1], 0, &s, &mut rng).unwrap();
+        assert!(p.iter().all(|x| x.is_finite()), "{p:?}");
+        assert_eq!(g.value(0, 1, &s).unwrap(), Some(1.0));
+    }
+}
