@@ -98,11 +98,17 @@ pub struct LearnedGoalConfig {
     /// Initial (or fixed) γ. Paper and original 1.
     pub gamma: f64,
     /// Train γ as `exp(β)`, β clipped to [−2, 3] after each step. Paper: false; original:
-    /// true (clip inside the forward pass).
+    /// true (clip inside the forward pass). Measured: no difference (9/7–8 positives either
+    /// way), so the paper's fixed γ is the default.
     pub train_gamma: bool,
     /// Use `exp(−½ γ Σ …)` (original) instead of `exp(−γ Σ …)` (paper, default).
     pub half: bool,
-    /// Initialisation (measured default: `zero_noise` σ = 1e-5, see the module docs).
+    /// Initialisation. Paper: "randomly" (no scale); original: zero + 1e-5 noise. Measured
+    /// on the tests below (positives needed for ≥ 95 % of subgoals within δ): zero + noise
+    /// 7–10, normal σ = 0.01 7–9, σ = 0.1 6–8, i.e. no difference; the default is the
+    /// original's zero + noise because it needs no scale and an untrained network then
+    /// proposes points near the origin with random jitter (the original's early exploration),
+    /// whereas a random init proposes a fixed arbitrary point per state.
     pub init: GoalInit,
     /// Re-initialise a network whenever new positives arrive while it holds fewer than this
     /// many. Paper: none (0); original 20.
@@ -115,6 +121,10 @@ pub struct LearnedGoalConfig {
     /// Negatives. Paper `current_task`; original `whole_rollout`.
     pub negatives: NegativeSource,
     /// Free coordinates of the argmax. Paper `paper` (default); original `original`.
+    /// Measured: paper 7–10 positives, original 8–14. With the paper's rule, a spurious
+    /// relation to an object outside the chain is absorbed by moving that (free) object in
+    /// `s*` instead of pulling the subgoal; both give "agent and tool at the heavy object"
+    /// for tool → heavy.
     pub free_coordinates: FreeCoordinates,
     /// Positive buffer per network (FIFO). Paper: silent; original 1000.
     pub positive_capacity: usize,
@@ -572,9 +582,10 @@ impl LearnedGoals {
                 .forward(net, &cand, noise.as_ref())
                 .and_then(|t| t.flatten_all()?.to_vec1::<f32>())
                 .map_err(&terr)?;
-            let mut order: Vec<usize> = (0..n_cand).collect();
-            order.sort_by(|&a, &b| scores[a].total_cmp(&scores[b]).then(a.cmp(&b)));
-            let ni: Vec<usize> = order[..half].iter().map(|&j| ci[j]).collect();
+            let ni: Vec<usize> = least_positive(&scores, half)
+                .into_iter()
+                .map(|j| ci[j])
+                .collect();
             let mut rows = self.batch(&net.positives, &pi);
             rows.extend(self.batch(&net.negatives, &ni));
             let mut labels = vec![1.0f32; half];
@@ -704,6 +715,15 @@ impl LearnedGoals {
         }
         Ok(out)
     }
+}
+
+/// The PU rule of Suppl. E: the indices of the `keep` candidates with the lowest `G` (the
+/// least positive-like), ties by index; the others are discarded.
+fn least_positive(scores: &[f32], keep: usize) -> Vec<usize> {
+    let mut order: Vec<usize> = (0..scores.len()).collect();
+    order.sort_by(|&a, &b| scores[a].total_cmp(&scores[b]).then(a.cmp(&b)));
+    order.truncate(keep);
+    order
 }
 
 /// The checkpoint state of a [`GoalProposal`].
@@ -1371,6 +1391,15 @@ mod tests {
         assert_eq!(pos, vec![5.0]);
         assert_eq!(neg.len(), 5);
         assert_eq!(stored(&g, 2, 0).1.len(), 20);
+    }
+
+    #[test]
+    fn pu_rule_drops_the_most_positive_like_candidates() {
+        // 10 candidates, keep 8 (20 % discarded): the two highest G go.
+        let scores = [0.1, 0.9, 0.2, 0.0, 0.95, 0.3, 0.1, 0.05, 0.4, 0.2];
+        let mut kept = least_positive(&scores, 8);
+        kept.sort_unstable();
+        assert_eq!(kept, vec![0, 2, 3, 5, 6, 7, 8, 9]);
     }
 
     #[test]
