@@ -1,4 +1,4 @@
-//! Forward model and surprise (components [2] and [8] of Fig. 2; paper Suppl. A.2 and G).
+//! Forward model and surprise (components \[2\] and \[8\] of Fig. 2; paper Suppl. A.2 and G).
 //!
 //! - The model `f(s, a) → Δs` is an MLP trained with the square loss and Adam (Suppl. A.8).
 //! - Prediction error, Eq. S3: `e(t) = ‖(f(s_t, a_t) + s_t) − s_{t+1}‖²`, and per goal space
@@ -68,8 +68,9 @@ pub enum SurpriseConfig {
         /// Original: 49 (50 rollouts per worker, one per cycle).
         burn_in_updates: u64,
     },
-    /// No surprise at all (the `woSurprises` ablation).
-    Off,
+    /// No surprise at all (the `woSurprises` ablation). A struct variant so that stray keys
+    /// are rejected (a unit variant would accept them).
+    Off {},
 }
 
 impl Default for SurpriseConfig {
@@ -474,7 +475,7 @@ impl ForwardModel {
         let (t, k) = (r.len(), self.goal_spaces.len());
         let mut mask = Surprise::none(t, k);
         match &self.config.surprise {
-            SurpriseConfig::Off => {}
+            SurpriseConfig::Off {} => {}
             SurpriseConfig::Derivative { sigmas, min_jump } => {
                 let (e, _) = self.errors(r)?;
                 check_finite(&e)?;
@@ -805,6 +806,39 @@ mod tests {
         assert_eq!(fm.surprise(&bump).unwrap().count(1), 0);
         fm.update(&mut rng).unwrap();
         check_contact_fires_only_there(&fm, &mut rng, "running error (original)");
+    }
+
+    #[test]
+    fn surprise_config_parses_and_rejects_stray_keys() {
+        let c: ForwardModelConfig = serde_json::from_str(
+            r#"{"surprise":{"kind":"running_error","sigmas":5,"burn_in_updates":49}}"#,
+        )
+        .unwrap();
+        assert_eq!(
+            c.surprise,
+            SurpriseConfig::RunningError {
+                sigmas: 5.0,
+                burn_in_updates: 49
+            }
+        );
+        assert_eq!(c.hidden, vec![64, 64]);
+        for bad in [
+            r#"{"surprise":{"kind":"derivative","sigmas":5,"min_jump":0,"x":1}}"#,
+            r#"{"surprise":{"kind":"off","sigmas":5}}"#,
+            r#"{"hiden":[64]}"#,
+        ] {
+            assert!(
+                serde_json::from_str::<ForwardModelConfig>(bad).is_err(),
+                "{bad}"
+            );
+        }
+        let c: ForwardModelConfig = serde_json::from_str(r#"{"lr":-1}"#).unwrap();
+        assert!(
+            c.validate()
+                .unwrap_err()
+                .to_string()
+                .contains("forward_model.lr")
+        );
     }
 
     #[test]

@@ -1,4 +1,4 @@
-//! Goal proposal networks `G_{i,j}` (component [6] of Fig. 2; paper Suppl. A.5, A.6, E).
+//! Goal proposal networks `G_{i,j}` (component \[6\] of Fig. 2; paper Suppl. A.5, A.6, E).
 //!
 //! Naming: the paper's `G_{i,j}` proposes the goal of task `j` (the *current* task) so that
 //! task `i` (the *next* one) becomes solvable; the original code called it `G[j][i]`. Here

@@ -1,4 +1,4 @@
-//! History buffers (component [8] of Fig. 2; paper Suppl. A.2 and G): per-task success rate
+//! History buffers (component \[8\] of Fig. 2; paper Suppl. A.2 and G): per-task success rate
 //! and learning progress.
 //!
 //! - Success rate, Eq. S12: `sr_i = (1/Z) Σ_{z=0}^{Z} succ_i(−z)` over the last `Z` rollouts in

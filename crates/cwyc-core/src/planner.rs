@@ -1,4 +1,4 @@
-//! Task planner B (components [4] and [5] of Fig. 2; paper Suppl. A.4): which task to do
+//! Task planner B (components \[4\] and \[5\] of Fig. 2; paper Suppl. A.4): which task to do
 //! before which, as a probabilistic task graph.
 //!
 //! - Eq. S7: `Q^B(i, j) = (T_T − ⟨T_{i,j}⟩) / T_T + β^B ⟨max_t surprise_i(t)⟩`, where `T_{i,j}`

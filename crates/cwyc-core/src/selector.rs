@@ -1,4 +1,4 @@
-//! Task selector Π (component [3] of Fig. 2; paper Suppl. A.3): a non-stationary multi-armed
+//! Task selector Π (component \[3\] of Fig. 2; paper Suppl. A.3): a non-stationary multi-armed
 //! bandit that picks the final task of each rollout.
 //!
 //! - Reward, Eq. S4: `r^Π(i) = |ρ_i| + β^Π max_t surprise_i(t)`.

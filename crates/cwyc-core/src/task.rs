@@ -1,4 +1,4 @@
-//! Tasks and goal spaces (paper Suppl. A.1, component [1] of Fig. 2).
+//! Tasks and goal spaces (paper Suppl. A.1, component \[1\] of Fig. 2).
 //!
 //! A task is reaching a goal `g_i` in a subset `m_i` of the observation's coordinates (its goal
 //! space). The low-level reward is `r_i = -‖s_{m_i} - g_i‖` and success is
