@@ -83,6 +83,11 @@ impl Surprise {
         (0..self.steps()).any(|t| self.get(t, task))
     }
 
+    /// `max_t surprise_k(t)` for every task `k` (the selector's input, Eq. S4).
+    pub fn any_per_task(&self) -> Vec<bool> {
+        (0..self.n_tasks).map(|k| self.any(k)).collect()
+    }
+
     /// `max_t surprise_task(t)` over the steps `t` in `steps`.
     pub fn any_in(&self, task: usize, steps: std::ops::Range<usize>) -> bool {
         steps.into_iter().any(|t| self.get(t, task))
@@ -330,6 +335,7 @@ pub(crate) mod tests {
         let mut s = Surprise::none(5, 2);
         s.set(3, 1, true);
         assert!(s.any(1) && !s.any(0));
+        assert_eq!(s.any_per_task(), vec![false, true]);
         assert!(s.any_in(1, 2..4) && !s.any_in(1, 0..3));
         assert_eq!(s.count(1), 1);
         assert!(Surprise::from_flags(vec![true; 5], 2).is_err());
