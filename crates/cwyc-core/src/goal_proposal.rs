@@ -1514,6 +1514,98 @@ mod tests {
         ));
     }
 
+    /// A bump rollout for the end-to-end test: the agent random-walks from 1–4 away from the
+    /// tool; whenever it comes within 0.8 of the tool, the tool is pushed 1.5 along the action.
+    fn bump_rollout(rng: &mut Rng, steps: usize) -> Rollout {
+        let mut s = random_state(rng);
+        s[10] = 0.0;
+        s[11] = 0.0;
+        let ang = rng.uniform_range(0.0, std::f32::consts::TAU);
+        let r0 = rng.uniform_range(1.0, 4.0);
+        s[0] = (s[2] + r0 * ang.cos()).clamp(-9.0, 9.0);
+        s[1] = (s[3] + r0 * ang.sin()).clamp(-9.0, 9.0);
+        let (mut obs, mut act) = (s.clone(), Vec::new());
+        for _ in 0..steps {
+            let mut a = [rng.uniform_range(-1.0, 1.0), rng.uniform_range(-1.0, 1.0)];
+            for d in 0..2 {
+                if (s[d] + 0.5 * a[d]).abs() > 9.0 {
+                    a[d] = -a[d];
+                }
+            }
+            let contact = ((s[0] - s[2]).powi(2) + (s[1] - s[3]).powi(2)).sqrt() < 0.8;
+            if contact {
+                s[2] = (s[2] + 1.5 * a[0]).clamp(-9.5, 9.5);
+                s[3] = (s[3] + 1.5 * a[1]).clamp(-9.5, 9.5);
+            }
+            s[0] += 0.5 * a[0];
+            s[1] += 0.5 * a[1];
+            s[10] = 0.5 * a[0];
+            s[11] = 0.5 * a[1];
+            obs.extend_from_slice(&s);
+            act.extend_from_slice(&a);
+        }
+        Rollout {
+            obs_dim: 16,
+            action_dim: 2,
+            observations: obs,
+            actions: act,
+            active: vec![0; steps],
+            chain: vec![0],
+            solved_at: vec![None],
+            final_success: false,
+            max_steps: steps,
+            surprise: Surprise::none(steps, 5),
+        }
+    }
+
+    /// The pipeline of Fig. 2 on bumps: the forward model's surprise labels the contacts, and
+    /// G(loco → tool) learns "go to the tool" from those positives alone.
+    #[test]
+    fn surprise_from_the_forward_model_teaches_loco_to_tool() {
+        use crate::forward_model::{ForwardModel, ForwardModelConfig};
+        let mut rng = Rng::seed_from_u64(21);
+        let fm_cfg = ForwardModelConfig {
+            lr: 3e-3,
+            iterations: 1000,
+            ..ForwardModelConfig::default()
+        };
+        let mut fm = ForwardModel::new(&fm_cfg, 16, 2, goal_spaces(), &mut rng).unwrap();
+        for _ in 0..40 {
+            fm.observe(&bump_rollout(&mut rng, 100)).unwrap();
+        }
+        fm.update(&mut rng).unwrap();
+        fm.update(&mut rng).unwrap();
+        let mut g =
+            GoalProposal::new(&GoalProposalConfig::default(), 16, goal_spaces(), &mut rng).unwrap();
+        let (mut rollouts, mut learned_at, mut acc) = (0, None, 0.0);
+        let mut counts = [0usize; 5];
+        while rollouts < 60 {
+            let mut r = bump_rollout(&mut rng, 100);
+            r.surprise = fm.surprise(&r).unwrap();
+            rollouts += 1;
+            for (k, c) in counts.iter_mut().enumerate() {
+                *c += r.surprise.count(k);
+            }
+            g.observe(&r).unwrap();
+            g.update(&mut rng).unwrap();
+            if g.positives(0, 1) > 0 {
+                acc = accuracy(&g, Stage::LocoTool, &mut rng);
+                if acc >= 0.95 {
+                    learned_at = Some((rollouts, g.positives(0, 1)));
+                    break;
+                }
+            }
+        }
+        eprintln!(
+            "end to end: learned after (rollouts, positives) {learned_at:?}, accuracy {acc}, \
+             surprises per task {counts:?}"
+        );
+        assert!(
+            learned_at.is_some(),
+            "accuracy {acc} after {rollouts} rollouts"
+        );
+    }
+
     #[test]
     fn untrained_zero_noise_network_proposes_finite_points() {
         let mut rng = Rng::seed_from_u64(5);
