@@ -23,7 +23,8 @@
 //!   default; the original used 1e-5).
 //! - The replay holds transitions FIFO (capacity 10⁶ as the original) and batches draw
 //!   transitions uniformly (the original drew an episode, then a step).
-//! - Surprise is computed with `&self` before the model trains on the rollout (`guides/architecture.md` §3.5).
+//! - Surprise is computed with `&self` before the model trains on the rollout
+//!   (`guides/architecture.md` §3.5).
 
 use candle_core::{Device, Tensor};
 use serde::{Deserialize, Serialize};
