@@ -6,9 +6,15 @@
 //! - Policy: `p^Π(i) = Q^Π(i) / Σ_j Q^Π(j)`, mixed with an exploration floor (below).
 //!
 //! Paper vs original (reference §2.4, §6), and what we do:
-//! - Which arms are updated: paper, one rollout = one reward for the attempted task (default);
-//!   the original updated every arm every cycle, the unattempted ones with LP 0
-//!   ([`BanditConfig::update_all_arms`]).
+//! - Which arms are updated: S4 gives "the reward per rollout" for every task `i` without
+//!   saying whether only the attempted arm learns. We update every arm after each rollout
+//!   (default, [`BanditConfig::update_all_arms`]): the attempted task with `|ρ_i|`, every other
+//!   task with `ρ = 0` (its success rate did not change) plus its surprise in this rollout. The
+//!   original did the same once per cycle. Measured (tests below): updating only the attempted
+//!   arm lets a surprise outside the final task (bumping into the tool during locomotion)
+//!   never reach Π, and a stale `Q` decays only when its task happens to be drawn; the
+//!   unsolvable task then kept p = 0.18 in one of three seeds while the learnable task improved
+//!   (0.017 with all arms), and the mastered task 0.05–0.07 (0.017).
 //! - LP scale: paper `|ρ_i|` (default); the original normalised `|ρ|` across tasks to sum 1
 //!   ([`LpScale::Normalized`]).
 //! - Policy: the paper's `p ∝ Q` starves every task whose `Q` decays to 0 and is undefined
@@ -49,8 +55,9 @@ pub struct BanditConfig {
     pub surprise_weight: f64,
     /// Scale of the LP term. Paper `absolute`; original `normalized`.
     pub lp_scale: LpScale,
-    /// Update every arm after each rollout (unattempted ones with `ρ = 0`, as the original
-    /// did once per cycle) instead of only the attempted one (paper, default `false`).
+    /// Update every arm after each rollout (unattempted ones with `ρ = 0` plus their surprise,
+    /// as the original did once per cycle; default `true`, chosen by measurement, see the
+    /// module docs) instead of only the attempted one. Paper: ambiguous.
     pub update_all_arms: bool,
     /// Probability of a uniformly random task. Paper: none (p ∝ Q); ours and original: 0.05.
     pub epsilon: f64,
@@ -66,7 +73,7 @@ impl Default for BanditConfig {
             alpha: 0.1,
             surprise_weight: 0.01,
             lp_scale: LpScale::Absolute,
-            update_all_arms: false,
+            update_all_arms: true,
             epsilon: 0.05,
             additive_floor: 0.0,
             zero_below: 0.0,
@@ -292,8 +299,8 @@ mod tests {
     /// Three tasks: 0 learnable (its success probability grows with its attempts), 1
     /// unsolvable (success by chance, 5 %), 2 already mastered (always succeeds). Returns the
     /// per-rollout probability vectors and the learnable task's success probability.
-    fn run(rollouts: usize, seed: u64) -> (Vec<Vec<f64>>, Vec<f64>) {
-        let mut sel = TaskSelector::new(&SelectorConfig::default(), 3).unwrap();
+    fn run(cfg: &BanditConfig, rollouts: usize, seed: u64) -> (Vec<Vec<f64>>, Vec<f64>) {
+        let mut sel = TaskSelector::new(&SelectorConfig::Bandit(cfg.clone()), 3).unwrap();
         let mut hist = History::new(&HistoryConfig::default(), 3).unwrap();
         let mut rng = Rng::seed_from_u64(seed);
         let mut env_rng = Rng::seed_from_u64(seed + 1000);
@@ -305,8 +312,9 @@ mod tests {
             let p = [p0, 0.05, 1.0][task];
             let success = env_rng.bernoulli(p);
             hist.record(task, success);
-            // Early on, only the learnable task shows surprising events (contacts).
-            let surprised = [task == 0 && hist.attempts(0) < 50, false, false];
+            // Early on, the learnable task (contacts) and the random object (it moves by
+            // itself before the forward model has learned that) show surprising events.
+            let surprised = [task == 0 && hist.attempts(0) < 50, probs.len() < 60, false];
             sel.observe(&SelectorObservation {
                 task,
                 progress: hist.progresses(),
@@ -327,7 +335,7 @@ mod tests {
     #[test]
     fn attention_goes_to_the_learnable_task_while_it_improves() {
         for seed in 0..3 {
-            let (probs, skill) = run(700, seed);
+            let (probs, skill) = run(&BanditConfig::default(), 700, seed);
             // The phase in which task 0 is improving: success probability in [0.2, 0.8].
             let start = skill.iter().position(|&p| p >= 0.2).unwrap();
             let end = skill.iter().position(|&p| p >= 0.8).unwrap();
@@ -343,10 +351,38 @@ mod tests {
             // The mastered task's window is full after its first ~50 attempts: from then on
             // its progress is 0 and its probability decays towards the floor ε/K (its `Q` only
             // decays when it is attempted, so slowly).
+            // The unsolvable task got attention from its early surprises, then lost it.
+            let early_random = mean_prob(&probs, 0..60, 1);
+            eprintln!("seed {seed}: p(random) in the first 60 rollouts {early_random:.3}");
+            assert!(random < 0.5 * early_random);
             let early_mastered = mean_prob(&probs, 0..30, 2);
             eprintln!("seed {seed}: p(mastered) in the first 30 rollouts {early_mastered:.3}");
             assert!(mastered < 0.1, "mastered task kept {mastered:.3}");
             assert!(mastered < 0.5 * early_mastered);
+        }
+    }
+
+    /// Updating only the attempted arm (the other reading of S4–S5): surprises outside the
+    /// final task never reach Π, and a stale `Q` decays only when its task is drawn. Measured
+    /// for `docs/components.md`; it still concentrates on the learnable task.
+    #[test]
+    fn attempted_arm_only_variant() {
+        let cfg = BanditConfig {
+            update_all_arms: false,
+            ..BanditConfig::default()
+        };
+        for seed in 0..3 {
+            let (probs, skill) = run(&cfg, 700, seed);
+            let start = skill.iter().position(|&p| p >= 0.2).unwrap();
+            let end = skill.iter().position(|&p| p >= 0.8).unwrap();
+            let [learn, random, mastered] = [0, 1, 2].map(|k| mean_prob(&probs, start..end, k));
+            let early_random = mean_prob(&probs, 0..60, 1);
+            eprintln!(
+                "attempted-only seed {seed}: improving phase {start}..{end}: p(learnable) \
+                 {learn:.3}, p(random) {random:.3} (first 60: {early_random:.3}), p(mastered) \
+                 {mastered:.3}"
+            );
+            assert!(learn > 0.6 && learn > 3.0 * random && learn > 3.0 * mastered);
         }
     }
 
