@@ -9,13 +9,25 @@
 //! arena (crate `cwyc-env`) produces observations with named coordinates, and tasks here turn
 //! them into goals, rewards and success.
 
+pub mod episode;
 pub mod error;
+pub mod forward_model;
+pub mod goal_proposal;
+pub mod history;
 pub mod nn;
 pub mod optim;
+pub mod planner;
 pub mod rng;
+pub mod selector;
 pub mod task;
 
+pub use episode::{Rollout, Surprise};
 pub use error::{Error, Result};
+pub use forward_model::{ForwardModel, ForwardModelConfig, SurpriseConfig};
+pub use goal_proposal::{GoalProposal, GoalProposalConfig};
+pub use history::{History, HistoryConfig};
 pub use optim::{Adam, AdamConfig, AdamState};
+pub use planner::{PlannerConfig, TaskPlanner};
 pub use rng::{Rng, RngState};
+pub use selector::{SelectorConfig, TaskSelector};
 pub use task::{GoalSpace, SuccessTracker, TaskSpec};
