@@ -17,20 +17,43 @@ use pyo3::types::PyDict;
 use cwyc_env::render::render;
 use cwyc_env::{Arena, ArenaConfig, ArenaError, PRESETS};
 
-pyo3::create_exception!(_cwyc, CwycError, PyException, "Base class of every error raised by cwyc.");
-pyo3::create_exception!(_cwyc, ConfigError, CwycError, "An invalid configuration: unknown key, value out of range, unknown preset.");
-pyo3::create_exception!(_cwyc, ActionError, CwycError, "An invalid action: wrong length or a non-finite component.");
-pyo3::create_exception!(_cwyc, SpawnError, CwycError, "No start arrangement or goal could be sampled.");
+pyo3::create_exception!(
+    _cwyc,
+    CwycError,
+    PyException,
+    "Base class of every error raised by cwyc."
+);
+pyo3::create_exception!(
+    _cwyc,
+    ConfigError,
+    CwycError,
+    "An invalid configuration: unknown key, value out of range, unknown preset."
+);
+pyo3::create_exception!(
+    _cwyc,
+    ActionError,
+    CwycError,
+    "An invalid action: wrong length or a non-finite component."
+);
+pyo3::create_exception!(
+    _cwyc,
+    SpawnError,
+    CwycError,
+    "No start arrangement or goal could be sampled."
+);
 
 /// Maps an arena error to the matching Python exception class.
 fn to_py(err: ArenaError) -> PyErr {
     let msg = err.to_string();
     match err {
-        ArenaError::ActionLength { .. } | ArenaError::NonFiniteAction { .. } => ActionError::new_err(msg),
-        ArenaError::Spawn { .. } => SpawnError::new_err(msg),
-        ArenaError::Config { .. } | ArenaError::Toml(_) | ArenaError::UnknownPreset { .. } | ArenaError::UnknownTask { .. } => {
-            ConfigError::new_err(msg)
+        ArenaError::ActionLength { .. } | ArenaError::NonFiniteAction { .. } => {
+            ActionError::new_err(msg)
         }
+        ArenaError::Spawn { .. } => SpawnError::new_err(msg),
+        ArenaError::Config { .. }
+        | ArenaError::Toml(_)
+        | ArenaError::UnknownPreset { .. }
+        | ArenaError::UnknownTask { .. } => ConfigError::new_err(msg),
         _ => CwycError::new_err(msg),
     }
 }
@@ -60,18 +83,28 @@ impl PyArena {
             None => ArenaConfig::preset(preset),
         }
         .map_err(to_py)?;
-        Ok(Self { inner: Mutex::new(Arena::new(cfg).map_err(to_py)?) })
+        Ok(Self {
+            inner: Mutex::new(Arena::new(cfg).map_err(to_py)?),
+        })
     }
 
     /// Starts an episode from `seed`; returns the observation (float32).
     fn reset<'py>(&self, py: Python<'py>, seed: u64) -> PyResult<Bound<'py, PyArray1<f32>>> {
-        self.with(|a| a.reset(seed).map(|o| PyArray1::from_slice(py, o))).map_err(to_py)
+        self.with(|a| a.reset(seed).map(|o| PyArray1::from_slice(py, o)))
+            .map_err(to_py)
     }
 
     /// Applies the force `(F_x, F_y)` (clipped to [-1, 1]) for one step; returns the observation.
-    fn step<'py>(&self, py: Python<'py>, action: PyReadonlyArray1<'py, f32>) -> PyResult<Bound<'py, PyArray1<f32>>> {
-        let action = action.as_slice().map_err(|e| ActionError::new_err(format!("action must be contiguous: {e}")))?;
-        self.with(|a| a.step(action).map(|o| PyArray1::from_slice(py, o))).map_err(to_py)
+    fn step<'py>(
+        &self,
+        py: Python<'py>,
+        action: PyReadonlyArray1<'py, f32>,
+    ) -> PyResult<Bound<'py, PyArray1<f32>>> {
+        let action = action
+            .as_slice()
+            .map_err(|e| ActionError::new_err(format!("action must be contiguous: {e}")))?;
+        self.with(|a| a.step(action).map(|o| PyArray1::from_slice(py, o)))
+            .map_err(to_py)
     }
 
     /// The current observation.
@@ -80,7 +113,11 @@ impl PyArena {
     }
 
     /// The goal of task `task` (index or name) drawn at the last reset.
-    fn goal<'py>(&self, py: Python<'py>, task: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyArray1<f32>>> {
+    fn goal<'py>(
+        &self,
+        py: Python<'py>,
+        task: &Bound<'py, PyAny>,
+    ) -> PyResult<Bound<'py, PyArray1<f32>>> {
         self.with(|a| {
             let i = task_index(a, task)?;
             Ok(PyArray1::from_slice(py, a.goal(i)))
@@ -89,13 +126,19 @@ impl PyArena {
 
     /// An RGB frame of the arena, shape `(size, size, 3)`, dtype uint8.
     #[pyo3(signature = (size = 320, highlight = None))]
-    fn render<'py>(&self, py: Python<'py>, size: u32, highlight: Option<usize>) -> PyResult<Bound<'py, PyArray3<u8>>> {
+    fn render<'py>(
+        &self,
+        py: Python<'py>,
+        size: u32,
+        highlight: Option<usize>,
+    ) -> PyResult<Bound<'py, PyArray3<u8>>> {
         if size < 16 {
             return Err(ConfigError::new_err("size must be at least 16 pixels"));
         }
         let frame = self.with(|a| render(a, size, highlight));
-        let arr = Array3::from_shape_vec((frame.height as usize, frame.width as usize, 3), frame.rgb)
-            .map_err(|e| CwycError::new_err(e.to_string()))?;
+        let arr =
+            Array3::from_shape_vec((frame.height as usize, frame.width as usize, 3), frame.rgb)
+                .map_err(|e| CwycError::new_err(e.to_string()))?;
         Ok(arr.into_pyarray(py))
     }
 
@@ -165,16 +208,24 @@ fn task_index(a: &Arena, task: &Bound<'_, PyAny>) -> PyResult<usize> {
         if i < a.tasks().len() {
             return Ok(i);
         }
-        return Err(ConfigError::new_err(format!("task index {i} out of range (there are {} tasks)", a.tasks().len())));
+        return Err(ConfigError::new_err(format!(
+            "task index {i} out of range (there are {} tasks)",
+            a.tasks().len()
+        )));
     }
-    let name: String = task.extract().map_err(|_| ConfigError::new_err("task must be an index or a name"))?;
+    let name: String = task
+        .extract()
+        .map_err(|_| ConfigError::new_err("task must be an index or a name"))?;
     a.task_index(&name).map_err(to_py)
 }
 
 /// The built-in arena presets with a one-line description each.
 #[pyfunction]
 fn arena_presets() -> Vec<(String, String)> {
-    PRESETS.iter().map(|(n, d)| (n.to_string(), d.to_string())).collect()
+    PRESETS
+        .iter()
+        .map(|(n, d)| (n.to_string(), d.to_string()))
+        .collect()
 }
 
 /// The native module.
