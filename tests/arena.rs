@@ -16,7 +16,7 @@ fn tool_use() -> Arena {
 
 /// A uniform random force held for 10 steps.
 fn random_action(rng: &mut Rng, t: usize, a: &mut [f32; 2]) {
-    if t % 10 == 0 {
+    if t.is_multiple_of(10) {
         *a = [rng.uniform_range(-1.0, 1.0), rng.uniform_range(-1.0, 1.0)];
     }
 }
