@@ -9,7 +9,8 @@
 //! * `one_learner_1_thread`: one gradient step (median over rounds of 200 steps after 30
 //!   warm-up steps; batches pre-sampled, as the torch peer `bench/torch_sac.py`);
 //! * `cycle_5x200_2_threads`: one training cycle, 5 task learners × 200 steps on 2 OS threads
-//!   via `train_parallel` (replay sampling included);
+//!   via `train_parallel` (replay sampling included); `cycle_5x200_1_thread` the same on one
+//!   thread, to show the scaling;
 //! * `infer_batch1`: one deterministic `act` call (host slice → tensor → host);
 //! * `matmul_64x256x256` / `matmul_512`: candle's matmul alone on one thread, the attainable
 //!   matmul rate to compare the step's GFLOP/s with.
@@ -128,23 +129,28 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     for r in train_parallel(&mut learners, 30, 2) {
         r?;
     }
-    let mut cycles = Vec::new();
-    for _ in 0..rounds {
-        let t = Instant::now();
-        for r in train_parallel(&mut learners, cfg.train_iterations, 2) {
-            r?;
-        }
-        cycles.push(t.elapsed().as_secs_f64());
-    }
-    let cycle = median(cycles);
     let steps = 5.0 * cfg.train_iterations as f64;
-    line(
-        "cycle_5x200_2_threads",
-        Some(cycle * 1e3 / steps),
-        Some(cycle),
-        None,
-        Some(flops * steps / cycle / 1e9),
-    );
+    for threads in [2, 1] {
+        let mut cycles = Vec::new();
+        for _ in 0..rounds {
+            let t = Instant::now();
+            for r in train_parallel(&mut learners, cfg.train_iterations, threads) {
+                r?;
+            }
+            cycles.push(t.elapsed().as_secs_f64());
+        }
+        let cycle = median(cycles);
+        line(
+            &format!(
+                "cycle_5x200_{threads}_thread{}",
+                if threads > 1 { "s" } else { "" }
+            ),
+            Some(cycle * 1e3 / steps),
+            Some(cycle),
+            None,
+            Some(flops * steps / cycle / 1e9),
+        );
+    }
 
     // Batch-1 inference.
     let obs: Vec<f32> = (0..OBS).map(|i| (i as f32 * 0.1).sin()).collect();
