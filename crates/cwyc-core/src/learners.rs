@@ -158,7 +158,7 @@ struct Job {
 /// `1..=learners.len()`), and returns each learner's mean losses in order.
 ///
 /// Scheduling: the threads repeatedly take the idle learner with the most remaining steps and
-/// run a chunk of [`CHUNK`] steps on it. A learner may thus move between threads, but its
+/// run a chunk of 10 steps on it. A learner may thus move between threads, but its
 /// steps always run in order on its own buffer and stream, so the results are independent of
 /// `threads` and of timing, bit for bit. Chunking balances the load: 5 learners on 2 threads
 /// take ≈ 2.5 learner-runs instead of the 3 of a static 3 + 2 split.
