@@ -66,10 +66,18 @@ fn filled_replay(rng: &mut Rng, n: usize) -> ReplayBuffer {
     r
 }
 
-fn line(name: &str, ms: Option<f64>, cycle: Option<f64>, us: Option<f64>, gflops: Option<f64>) {
+fn line(
+    name: &str,
+    ms: Option<f64>,
+    cycle: Option<f64>,
+    us: Option<f64>,
+    gflops: Option<f64>,
+    per_round: &[f64],
+) {
     println!(
         "{}",
-        serde_json::json!({"name": name, "ms_per_step": ms, "cycle_s": cycle, "infer_us": us, "gflops": gflops})
+        serde_json::json!({"peer": "cwyc", "name": name, "ms_per_step": ms, "cycle_s": cycle,
+            "infer_us": us, "gflops": gflops, "per_round": per_round})
     );
 }
 
@@ -109,13 +117,14 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         }
         per_step.push(t.elapsed().as_secs_f64() * 1e3 / batches.len() as f64);
     }
-    let ms = median(per_step);
+    let ms = median(per_step.clone());
     line(
         "one_learner_1_thread",
         Some(ms),
         None,
         None,
         Some(flops / ms / 1e6),
+        &per_step,
     );
 
     // The real case: 5 task learners × 200 steps on 2 OS threads.
@@ -139,7 +148,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             }
             cycles.push(t.elapsed().as_secs_f64());
         }
-        let cycle = median(cycles);
+        let cycle = median(cycles.clone());
         line(
             &format!(
                 "cycle_5x200_{threads}_thread{}",
@@ -149,6 +158,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             Some(cycle),
             None,
             Some(flops * steps / cycle / 1e9),
+            &cycles,
         );
     }
 
@@ -164,7 +174,14 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         }
         lat.push(t.elapsed().as_secs_f64() * 1e6 / n as f64);
     }
-    line("infer_batch1", None, None, Some(median(lat)), None);
+    line(
+        "infer_batch1",
+        None,
+        None,
+        Some(median(lat.clone())),
+        None,
+        &lat,
+    );
 
     // candle's matmul alone (the attainable rate on this machine with this build).
     for (name, m, k, n, reps) in [
@@ -183,7 +200,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             }
             rates.push(2.0 * (m * k * n * reps) as f64 / t.elapsed().as_secs_f64() / 1e9);
         }
-        line(name, None, None, None, Some(median(rates)));
+        line(name, None, None, None, Some(median(rates.clone())), &rates);
     }
     Ok(())
 }
