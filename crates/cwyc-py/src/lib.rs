@@ -8,8 +8,11 @@
 
 use std::sync::Mutex;
 
-use numpy::ndarray::Array3;
-use numpy::{IntoPyArray, PyArray1, PyArray3, PyReadonlyArray1};
+use numpy::ndarray::{Array2, Array3};
+use numpy::{
+    IntoPyArray, PyArray1, PyArray2, PyArray3, PyReadonlyArray1, PyReadonlyArray2,
+    PyUntypedArrayMethods,
+};
 use pyo3::exceptions::PyException;
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
@@ -203,6 +206,139 @@ impl PyArena {
     }
 }
 
+/// Many arenas stepped in one call, with the GIL released (for vectorised envs).
+///
+/// `VecArena(n, preset="tool-use", config=None)`. Observations come back as one
+/// `(n, obs_dim)` float32 array.
+#[pyclass(name = "VecArena", module = "cwyc._cwyc")]
+pub struct PyVecArena {
+    inner: Mutex<Vec<Arena>>,
+    obs_dim: usize,
+}
+
+impl PyVecArena {
+    fn gather<'py>(
+        py: Python<'py>,
+        arenas: &[Arena],
+        obs_dim: usize,
+    ) -> PyResult<Bound<'py, PyArray2<f32>>> {
+        let flat: Vec<f32> = arenas
+            .iter()
+            .flat_map(|a| a.obs().iter().copied())
+            .collect();
+        let arr = Array2::from_shape_vec((arenas.len(), obs_dim), flat)
+            .map_err(|e| CwycError::new_err(e.to_string()))?;
+        Ok(arr.into_pyarray(py))
+    }
+}
+
+#[pymethods]
+impl PyVecArena {
+    #[new]
+    #[pyo3(signature = (n, preset = "tool-use", config = None))]
+    fn new(n: usize, preset: &str, config: Option<&str>) -> PyResult<Self> {
+        if n == 0 {
+            return Err(ConfigError::new_err("a VecArena needs at least one arena"));
+        }
+        let cfg = match config {
+            Some(text) => ArenaConfig::from_toml_str(text),
+            None => ArenaConfig::preset(preset),
+        }
+        .map_err(to_py)?;
+        let arenas = (0..n)
+            .map(|_| Arena::new(cfg.clone()))
+            .collect::<Result<Vec<_>, _>>()
+            .map_err(to_py)?;
+        let obs_dim = arenas[0].obs_dim();
+        Ok(Self {
+            inner: Mutex::new(arenas),
+            obs_dim,
+        })
+    }
+
+    /// Number of arenas.
+    fn __len__(&self) -> usize {
+        self.inner.lock().unwrap_or_else(|e| e.into_inner()).len()
+    }
+
+    /// Resets arena `i` with `seed`; returns its observation.
+    fn reset_one<'py>(
+        &self,
+        py: Python<'py>,
+        i: usize,
+        seed: u64,
+    ) -> PyResult<Bound<'py, PyArray1<f32>>> {
+        let mut arenas = self.inner.lock().unwrap_or_else(|e| e.into_inner());
+        let n = arenas.len();
+        let a = arenas.get_mut(i).ok_or_else(|| {
+            ConfigError::new_err(format!("arena index {i} out of range ({n} arenas)"))
+        })?;
+        a.reset(seed)
+            .map(|o| PyArray1::from_slice(py, o))
+            .map_err(to_py)
+    }
+
+    /// Steps every arena with its row of `actions` (shape `(n, 2)`); returns `(n, obs_dim)`.
+    /// All actions are checked before any arena moves.
+    fn step<'py>(
+        &self,
+        py: Python<'py>,
+        actions: PyReadonlyArray2<'py, f32>,
+    ) -> PyResult<Bound<'py, PyArray2<f32>>> {
+        let mut arenas = self.inner.lock().unwrap_or_else(|e| e.into_inner());
+        let shape = actions.shape().to_vec();
+        if shape != [arenas.len(), cwyc_env::ACTION_DIM] {
+            return Err(ActionError::new_err(format!(
+                "actions must have shape ({}, {}), got {:?}",
+                arenas.len(),
+                cwyc_env::ACTION_DIM,
+                shape
+            )));
+        }
+        let flat: Vec<f32> = actions.as_array().iter().copied().collect();
+        for (i, row) in flat.chunks_exact(cwyc_env::ACTION_DIM).enumerate() {
+            Arena::check_action(row)
+                .map_err(|e| ActionError::new_err(format!("arena {i}: {e}")))?;
+        }
+        let arenas_ref: &mut Vec<Arena> = &mut arenas;
+        py.detach(|| {
+            for (a, row) in arenas_ref
+                .iter_mut()
+                .zip(flat.chunks_exact(cwyc_env::ACTION_DIM))
+            {
+                a.step(row).map(|_| ())?;
+            }
+            Ok::<(), ArenaError>(())
+        })
+        .map_err(to_py)?;
+        Self::gather(py, &arenas, self.obs_dim)
+    }
+
+    /// The current observations, `(n, obs_dim)`.
+    fn observations<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray2<f32>>> {
+        let arenas = self.inner.lock().unwrap_or_else(|e| e.into_inner());
+        Self::gather(py, &arenas, self.obs_dim)
+    }
+
+    /// The goals of task `task` (index) in every arena, `(n, 2)`.
+    fn goals<'py>(&self, py: Python<'py>, task: usize) -> PyResult<Bound<'py, PyArray2<f32>>> {
+        let arenas = self.inner.lock().unwrap_or_else(|e| e.into_inner());
+        let k = arenas[0].tasks().len();
+        if task >= k {
+            return Err(ConfigError::new_err(format!(
+                "task index {task} out of range (there are {k} tasks)"
+            )));
+        }
+        let flat: Vec<f32> = arenas
+            .iter()
+            .flat_map(|a| a.goal(task).iter().copied())
+            .collect();
+        let arr = Array2::from_shape_vec((arenas.len(), 2), flat)
+            .map_err(|e| CwycError::new_err(e.to_string()))?;
+        Ok(arr.into_pyarray(py))
+    }
+}
+
 fn task_index(a: &Arena, task: &Bound<'_, PyAny>) -> PyResult<usize> {
     if let Ok(i) = task.extract::<usize>() {
         if i < a.tasks().len() {
@@ -233,6 +369,7 @@ fn arena_presets() -> Vec<(String, String)> {
 fn _cwyc(m: &Bound<'_, PyModule>) -> PyResult<()> {
     let py = m.py();
     m.add_class::<PyArena>()?;
+    m.add_class::<PyVecArena>()?;
     m.add_function(wrap_pyfunction!(arena_presets, m)?)?;
     m.add("CwycError", py.get_type::<CwycError>())?;
     m.add("ConfigError", py.get_type::<ConfigError>())?;
