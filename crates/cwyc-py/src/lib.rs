@@ -61,6 +61,15 @@ fn to_py(err: ArenaError) -> PyErr {
     }
 }
 
+/// The arena config from a TOML text if given, else from a preset name.
+fn load_config(preset: &str, config: Option<&str>) -> PyResult<ArenaConfig> {
+    match config {
+        Some(text) => ArenaConfig::from_toml_str(text),
+        None => ArenaConfig::preset(preset),
+    }
+    .map_err(to_py)
+}
+
 /// The tool-use arena (paper Sec. 3.1): a reward-free physics world.
 ///
 /// `Arena(preset="tool-use", config=None)`: `config` is a TOML string that replaces the preset.
@@ -81,11 +90,7 @@ impl PyArena {
     #[new]
     #[pyo3(signature = (preset = "tool-use", config = None))]
     fn new(preset: &str, config: Option<&str>) -> PyResult<Self> {
-        let cfg = match config {
-            Some(text) => ArenaConfig::from_toml_str(text),
-            None => ArenaConfig::preset(preset),
-        }
-        .map_err(to_py)?;
+        let cfg = load_config(preset, config)?;
         Ok(Self {
             inner: Mutex::new(Arena::new(cfg).map_err(to_py)?),
         })
@@ -240,11 +245,7 @@ impl PyVecArena {
         if n == 0 {
             return Err(ConfigError::new_err("a VecArena needs at least one arena"));
         }
-        let cfg = match config {
-            Some(text) => ArenaConfig::from_toml_str(text),
-            None => ArenaConfig::preset(preset),
-        }
-        .map_err(to_py)?;
+        let cfg = load_config(preset, config)?;
         let arenas = (0..n)
             .map(|_| Arena::new(cfg.clone()))
             .collect::<Result<Vec<_>, _>>()
