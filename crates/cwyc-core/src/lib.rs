@@ -17,6 +17,7 @@ pub mod history;
 pub mod nn;
 pub mod optim;
 pub mod planner;
+pub mod record;
 pub mod rng;
 pub mod selector;
 pub mod task;

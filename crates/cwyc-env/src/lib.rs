@@ -23,6 +23,7 @@ pub mod arena;
 pub mod config;
 pub mod error;
 pub mod render;
+pub mod scene;
 pub mod scripted;
 
 pub use arena::{ACTION_DIM, Arena};

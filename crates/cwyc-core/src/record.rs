@@ -1,0 +1,389 @@
+//! Run logs as MCAP files with JSON-schema channels (readable by Foxglove and by Python's `mcap`).
+//!
+//! A [`McapLog`] owns one `.mcap` file. Every topic is a channel whose messages are JSON
+//! (message encoding `json`) described by a JSON schema (schema encoding `jsonschema`) that is
+//! generated from the Rust type with `schemars`, so a reader knows every field without this
+//! code. Log times are chosen by the caller; the training loop uses simulated time (env steps ×
+//! dt), so two seeded runs produce identical message streams.
+//!
+//! # Crash safety
+//! Messages go into chunks; [`McapLog::flush`] closes the current chunk and flushes the file.
+//! A process killed before [`McapLog::finish`] leaves a file without summary and footer whose
+//! flushed chunks are intact: [`read_messages`] (and Python's
+//! `mcap.reader.NonSeekingReader(..., log_time_order=False)`) recover every message up to the
+//! last flush. [`McapLog`] flushes by itself every `flush_every` messages.
+
+use std::collections::BTreeMap;
+use std::fs::File;
+use std::io::BufWriter;
+use std::path::{Path, PathBuf};
+
+use schemars::JsonSchema;
+use serde::Serialize;
+
+/// Errors of the run log.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum RecordError {
+    /// Creating or writing the file failed.
+    #[error("log {path}: {source}")]
+    Io {
+        /// The log file.
+        path: PathBuf,
+        /// The I/O error.
+        source: std::io::Error,
+    },
+    /// The MCAP writer or reader failed.
+    #[error("log {path}: {source}")]
+    Mcap {
+        /// The log file.
+        path: PathBuf,
+        /// The MCAP error.
+        source: mcap::McapError,
+    },
+    /// A message could not be serialised.
+    #[error("log {path}: topic {topic}: {source}")]
+    Json {
+        /// The log file.
+        path: PathBuf,
+        /// The topic.
+        topic: String,
+        /// The serde error.
+        source: serde_json::Error,
+    },
+    /// A topic was written before it was declared with [`McapLog::channel`].
+    #[error("log {path}: unknown channel {channel}")]
+    UnknownChannel {
+        /// The log file.
+        path: PathBuf,
+        /// The channel id.
+        channel: u16,
+    },
+}
+
+/// A channel of a [`McapLog`], returned by [`McapLog::channel`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub struct Channel(u16);
+
+/// A run log: one MCAP file with JSON-schema channels.
+pub struct McapLog {
+    path: PathBuf,
+    writer: Option<mcap::Writer<BufWriter<File>>>,
+    topics: BTreeMap<u16, String>,
+    sequence: u32,
+    since_flush: usize,
+    flush_every: usize,
+}
+
+impl McapLog {
+    /// Creates (truncating) the log at `path`. `flush_every` messages close a chunk and flush
+    /// the file (at least 1).
+    ///
+    /// # Errors
+    /// [`RecordError::Io`] or [`RecordError::Mcap`] if the file cannot be created.
+    pub fn create(path: &Path, flush_every: usize) -> Result<Self, RecordError> {
+        let io = |source| RecordError::Io {
+            path: path.to_path_buf(),
+            source,
+        };
+        let file = File::create(path).map_err(io)?;
+        let opts = mcap::WriteOptions::new()
+            .compression(None)
+            .profile("")
+            .library(concat!("cwyc ", env!("CARGO_PKG_VERSION")));
+        let writer = mcap::Writer::with_options(BufWriter::new(file), opts).map_err(|source| {
+            RecordError::Mcap {
+                path: path.to_path_buf(),
+                source,
+            }
+        })?;
+        Ok(Self {
+            path: path.to_path_buf(),
+            writer: Some(writer),
+            topics: BTreeMap::new(),
+            sequence: 0,
+            since_flush: 0,
+            flush_every: flush_every.max(1),
+        })
+    }
+
+    /// The file this log writes.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    fn mcap_err(&self, source: mcap::McapError) -> RecordError {
+        RecordError::Mcap {
+            path: self.path.clone(),
+            source,
+        }
+    }
+
+    fn writer(&mut self) -> &mut mcap::Writer<BufWriter<File>> {
+        self.writer
+            .as_mut()
+            .expect("invariant: the writer exists until finish() consumes the log")
+    }
+
+    /// Declares topic `topic` carrying messages of type `T`, with `schema_name` (e.g.
+    /// `cwyc.Competence`, or `foxglove.SceneUpdate` for a channel Foxglove's 3D panel draws).
+    ///
+    /// # Errors
+    /// [`RecordError::Mcap`] if the schema or channel record cannot be written.
+    pub fn channel<T: JsonSchema>(
+        &mut self,
+        topic: &str,
+        schema_name: &str,
+    ) -> Result<Channel, RecordError> {
+        let schema =
+            serde_json::to_vec(&schemars::schema_for!(T)).map_err(|source| RecordError::Json {
+                path: self.path.clone(),
+                topic: topic.into(),
+                source,
+            })?;
+        let sid = self
+            .writer()
+            .add_schema(schema_name, "jsonschema", &schema)
+            .map_err(|e| self.mcap_err(e))?;
+        let cid = self
+            .writer()
+            .add_channel(sid, topic, "json", &BTreeMap::new())
+            .map_err(|e| self.mcap_err(e))?;
+        self.topics.insert(cid, topic.to_string());
+        Ok(Channel(cid))
+    }
+
+    /// Writes one message at `log_time_ns`.
+    ///
+    /// # Errors
+    /// [`RecordError::UnknownChannel`], [`RecordError::Json`] or [`RecordError::Mcap`].
+    pub fn write<T: Serialize>(
+        &mut self,
+        channel: Channel,
+        log_time_ns: u64,
+        msg: &T,
+    ) -> Result<(), RecordError> {
+        let Some(topic) = self.topics.get(&channel.0) else {
+            return Err(RecordError::UnknownChannel {
+                path: self.path.clone(),
+                channel: channel.0,
+            });
+        };
+        let data = serde_json::to_vec(msg).map_err(|source| RecordError::Json {
+            path: self.path.clone(),
+            topic: topic.clone(),
+            source,
+        })?;
+        let header = mcap::records::MessageHeader {
+            channel_id: channel.0,
+            sequence: self.sequence,
+            log_time: log_time_ns,
+            publish_time: log_time_ns,
+        };
+        self.sequence = self.sequence.wrapping_add(1);
+        self.writer()
+            .write_to_known_channel(&header, &data)
+            .map_err(|e| self.mcap_err(e))?;
+        self.since_flush += 1;
+        if self.since_flush >= self.flush_every {
+            self.flush()?;
+        }
+        Ok(())
+    }
+
+    /// Closes the current chunk and flushes it to the file: everything written so far survives
+    /// a crash.
+    ///
+    /// # Errors
+    /// [`RecordError::Mcap`] if writing fails.
+    pub fn flush(&mut self) -> Result<(), RecordError> {
+        self.since_flush = 0;
+        self.writer().flush().map_err(|e| self.mcap_err(e))
+    }
+
+    /// Writes the summary and footer and closes the file.
+    ///
+    /// # Errors
+    /// [`RecordError::Mcap`] if writing fails.
+    pub fn finish(mut self) -> Result<(), RecordError> {
+        let mut w = self.writer.take().expect("invariant: finish() runs once");
+        w.finish().map_err(|e| self.mcap_err(e))?;
+        Ok(())
+    }
+}
+
+impl Drop for McapLog {
+    fn drop(&mut self) {
+        // Dropped without finish() (an error path): close the file properly anyway. The mcap
+        // writer's own Drop would do the same but panics on an I/O error.
+        if let Some(mut w) = self.writer.take() {
+            let _ = w.finish();
+        }
+    }
+}
+
+/// One message read back from a log.
+#[derive(Clone, Debug, PartialEq)]
+pub struct LoggedMessage {
+    /// The channel's topic.
+    pub topic: String,
+    /// The schema's name.
+    pub schema: String,
+    /// Log time in ns.
+    pub log_time: u64,
+    /// The decoded JSON message.
+    pub json: serde_json::Value,
+}
+
+/// Reads every message of a log in file order, including a log whose writer was killed: then
+/// the messages up to the last flush are returned and `complete` is `false`.
+///
+/// # Errors
+/// [`RecordError::Io`] if the file cannot be read, [`RecordError::Mcap`] if it is not an MCAP
+/// file at all.
+pub fn read_messages(path: &Path) -> Result<(Vec<LoggedMessage>, bool), RecordError> {
+    let bytes = std::fs::read(path).map_err(|source| RecordError::Io {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    if !bytes.starts_with(mcap::MAGIC) {
+        return Err(RecordError::Mcap {
+            path: path.to_path_buf(),
+            source: mcap::McapError::BadMagic,
+        });
+    }
+    let stream = mcap::MessageStream::new(&bytes).map_err(|source| RecordError::Mcap {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    let mut out = Vec::new();
+    let mut complete = true;
+    for m in stream {
+        match m {
+            Ok(m) => {
+                let json = serde_json::from_slice(&m.data).unwrap_or(serde_json::Value::Null);
+                let schema = m
+                    .channel
+                    .schema
+                    .as_ref()
+                    .map(|s| s.name.clone())
+                    .unwrap_or_default();
+                out.push(LoggedMessage {
+                    topic: m.channel.topic.clone(),
+                    schema,
+                    log_time: m.log_time,
+                    json,
+                });
+            }
+            Err(_) => {
+                complete = false;
+                break;
+            }
+        }
+    }
+    Ok((out, complete))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[derive(Serialize, JsonSchema)]
+    struct Competence {
+        env_steps: u64,
+        per_task: Vec<f64>,
+    }
+
+    #[derive(Serialize, JsonSchema)]
+    struct Note {
+        text: String,
+    }
+
+    fn tmp(name: &str) -> PathBuf {
+        let d = std::env::temp_dir().join(format!("cwyc-record-{}-{name}", std::process::id()));
+        std::fs::create_dir_all(&d).unwrap();
+        d.join("log.mcap")
+    }
+
+    #[test]
+    fn messages_and_schemas_round_trip() {
+        let path = tmp("round-trip");
+        let mut log = McapLog::create(&path, 100).unwrap();
+        let c = log
+            .channel::<Competence>("/competence", "cwyc.Competence")
+            .unwrap();
+        let n = log.channel::<Note>("/note", "cwyc.Note").unwrap();
+        for i in 0..10u64 {
+            log.write(
+                c,
+                i * 1000,
+                &Competence {
+                    env_steps: i,
+                    per_task: vec![0.1 * i as f64, 0.5],
+                },
+            )
+            .unwrap();
+        }
+        log.write(
+            n,
+            10_000,
+            &Note {
+                text: "done".into(),
+            },
+        )
+        .unwrap();
+        log.finish().unwrap();
+        let (msgs, complete) = read_messages(&path).unwrap();
+        assert!(complete);
+        assert_eq!(msgs.len(), 11);
+        assert_eq!(msgs[3].topic, "/competence");
+        assert_eq!(msgs[3].schema, "cwyc.Competence");
+        assert_eq!(msgs[3].log_time, 3000);
+        assert_eq!(msgs[3].json["env_steps"], 3);
+        assert_eq!(msgs[10].json["text"], "done");
+        // The schema is a real JSON schema naming the fields.
+        let bytes = std::fs::read(&path).unwrap();
+        let summary = mcap::Summary::read(&bytes).unwrap().unwrap();
+        let schema = summary
+            .schemas
+            .values()
+            .find(|s| s.name == "cwyc.Competence")
+            .unwrap();
+        let v: serde_json::Value = serde_json::from_slice(&schema.data).unwrap();
+        assert!(v["properties"]["per_task"].is_object(), "{v}");
+        assert_eq!(schema.encoding, "jsonschema");
+    }
+
+    #[test]
+    fn a_killed_writer_leaves_every_flushed_message_readable() {
+        let path = tmp("killed");
+        let mut log = McapLog::create(&path, 7).unwrap();
+        let c = log.channel::<Note>("/note", "cwyc.Note").unwrap();
+        for i in 0..30 {
+            log.write(
+                c,
+                i,
+                &Note {
+                    text: format!("m{i}"),
+                },
+            )
+            .unwrap();
+        }
+        // Simulate SIGKILL: the writer never finishes and never drops.
+        std::mem::forget(log);
+        let (msgs, complete) = read_messages(&path).unwrap();
+        assert!(!complete, "the file has no footer");
+        assert_eq!(msgs.len(), 28, "four flushes of 7 messages each survive");
+        assert_eq!(msgs[27].json["text"], "m27");
+    }
+
+    #[test]
+    fn errors_name_the_file() {
+        let bad = std::env::temp_dir().join("cwyc-record-no-such-dir/x/log.mcap");
+        let e = McapLog::create(&bad, 1).err().unwrap().to_string();
+        assert!(e.contains("cwyc-record-no-such-dir"), "{e}");
+        let junk = tmp("junk");
+        std::fs::write(&junk, b"not an mcap file").unwrap();
+        assert!(read_messages(&junk).is_err());
+    }
+}
