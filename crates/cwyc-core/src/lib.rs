@@ -25,7 +25,10 @@ pub use episode::{Rollout, Surprise};
 pub use error::{Error, Result};
 pub use forward_model::{ForwardModel, ForwardModelConfig, SurpriseConfig};
 pub use goal_proposal::{GoalProposal, GoalProposalConfig};
-pub use history::{History, HistoryConfig};
+pub use history::{
+    Denominator, FiniteDifferenceConfig, History, HistoryConfig, ProgressConfig,
+    WindowedDifferenceConfig,
+};
 pub use optim::{Adam, AdamConfig, AdamState};
 pub use planner::{PlannerConfig, TaskPlanner};
 pub use rng::{Rng, RngState};

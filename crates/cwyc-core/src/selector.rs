@@ -7,14 +7,24 @@
 //!
 //! Paper vs original (reference §2.4, §6), and what we do:
 //! - Which arms are updated: S4 gives "the reward per rollout" for every task `i` without
-//!   saying whether only the attempted arm learns. We update every arm after each rollout
-//!   (default, [`BanditConfig::update_all_arms`]): the attempted task with `|ρ_i|`, every other
-//!   task with `ρ = 0` (its success rate did not change) plus its surprise in this rollout. The
-//!   original did the same once per cycle. Measured (tests below): updating only the attempted
-//!   arm lets a surprise outside the final task (bumping into the tool during locomotion)
-//!   never reach Π, and a stale `Q` decays only when its task happens to be drawn; the
-//!   unsolvable task then kept p = 0.18 in one of three seeds while the learnable task improved
-//!   (0.017 with all arms), and the mastered task 0.05–0.07 (0.017).
+//!   saying whether only the attempted arm learns. Default (`decouple_rewards = true`, ours):
+//!   `Q^Π(i) = Q_lp(i) + β^Π Q_s(i)`, two S5 averages: `Q_lp` of `|ρ_i|` updated only for the
+//!   attempted arm (so it estimates the progress *per attempt*), `Q_s` of
+//!   `max_t surprise_i(t)` updated for every arm after each rollout (so a surprise outside the
+//!   final task — bumping into the tool during locomotion — reaches Π and stale surprise
+//!   decays). Measured (tests below, with a fourth task that succeeds with p = 0.5, the
+//!   arena's unreliable object): with the coupled update of every arm (`ρ = 0` for the
+//!   unattempted ones, as the original did per cycle; `decouple_rewards = false`,
+//!   `update_all_arms = true`) `Q` estimates `p_select · E|ρ|`, which feeds back into
+//!   `p ∝ Q` winner-take-all on whichever arm is ahead; with Suppl. G's finite-difference LP
+//!   the 50 % task then took p = 0.96 over the last 1000 of 3000 rollouts in all 3 seeds.
+//!   `decouple_rewards = false, update_all_arms = false` updates only the attempted arm with
+//!   both terms: a surprise outside the final task never reaches Π and the unsolvable task
+//!   kept p = 0.18 in one of three seeds (3-task test).
+//! - Zeroing: `Q_lp` and `β^Π Q_s` at or below `zero_below` are set to 0. Since `p ∝ Q` is
+//!   scale-free, an exponentially decaying leftover (say 1e-12) would otherwise still beat
+//!   arms at exactly 0 by any factor. Ours 1e-6 (original 1e-3 on its normalised scale;
+//!   paper none).
 //! - LP scale: paper `|ρ_i|` (default); the original normalised `|ρ|` across tasks to sum 1
 //!   ([`LpScale::Normalized`]).
 //! - Policy: the paper's `p ∝ Q` starves every task whose `Q` decays to 0 and is undefined
@@ -55,15 +65,21 @@ pub struct BanditConfig {
     pub surprise_weight: f64,
     /// Scale of the LP term. Paper `absolute`; original `normalized`.
     pub lp_scale: LpScale,
-    /// Update every arm after each rollout (unattempted ones with `ρ = 0` plus their surprise,
-    /// as the original did once per cycle; default `true`, chosen by measurement, see the
-    /// module docs) instead of only the attempted one. Paper: ambiguous.
+    /// Keep the two terms of S4 as separate averages: `|ρ|` for the attempted arm only, the
+    /// surprise for every arm after each rollout (ours, default `true`; module docs). When
+    /// `false`, one average per arm of the whole S4 reward, updated as `update_all_arms`
+    /// says. Paper: ambiguous.
+    pub decouple_rewards: bool,
+    /// Only with `decouple_rewards = false`: update every arm after each rollout (unattempted
+    /// ones with `ρ = 0` plus their surprise, as the original did once per cycle) instead of
+    /// only the attempted one. Paper: ambiguous.
     pub update_all_arms: bool,
     /// Probability of a uniformly random task. Paper: none (p ∝ Q); ours and original: 0.05.
     pub epsilon: f64,
     /// Added to every `Q` before normalising. Paper: 0; original 0.1.
     pub additive_floor: f64,
-    /// `Q` values at or below this are set to 0 after an update. Paper: none (0); original 1e-3.
+    /// `Q` values (with `decouple_rewards`: `Q_lp` and `β^Π Q_s` separately) at or below this
+    /// are set to 0 after an update. Paper: none (0); original 1e-3; ours 1e-6 (module docs).
     pub zero_below: f64,
 }
 
@@ -73,10 +89,11 @@ impl Default for BanditConfig {
             alpha: 0.1,
             surprise_weight: 0.01,
             lp_scale: LpScale::Absolute,
+            decouple_rewards: true,
             update_all_arms: true,
             epsilon: 0.05,
             additive_floor: 0.0,
-            zero_below: 0.0,
+            zero_below: 1e-6,
         }
     }
 }
@@ -158,8 +175,10 @@ pub enum TaskSelector {
     Bandit {
         /// Its settings.
         config: BanditConfig,
-        /// Action values `Q^Π`.
+        /// Action values: `Q_lp` with `decouple_rewards`, otherwise `Q^Π`.
         q: Vec<f64>,
+        /// Surprise averages `Q_s` (with `decouple_rewards`; zeros otherwise).
+        q_surprise: Vec<f64>,
     },
     /// Uniform selection.
     Uniform {
@@ -185,9 +204,45 @@ impl TaskSelector {
             SelectorConfig::Bandit(c) => Self::Bandit {
                 config: c.clone(),
                 q: vec![0.0; n_tasks],
+                q_surprise: vec![0.0; n_tasks],
             },
             SelectorConfig::Uniform(_) => Self::Uniform { n_tasks },
         })
+    }
+
+    /// Checks a deserialised state: settings, `n_tasks ≥ 1`, both value vectors of equal
+    /// length, values finite and non-negative.
+    ///
+    /// # Errors
+    /// [`Error::Config`] for bad settings, [`Error::State`] naming `selector` otherwise.
+    pub fn validate(&self) -> Result<()> {
+        let bad = |reason: &str| {
+            Err(Error::State {
+                component: "selector".into(),
+                reason: reason.into(),
+            })
+        };
+        match self {
+            Self::Uniform { n_tasks } if *n_tasks == 0 => bad("no tasks"),
+            Self::Uniform { .. } => Ok(()),
+            Self::Bandit {
+                config,
+                q,
+                q_surprise,
+            } => {
+                config.validate()?;
+                if q.is_empty() || q.len() != q_surprise.len() {
+                    return bad("value vectors empty or of different lengths");
+                }
+                if q.iter()
+                    .chain(q_surprise)
+                    .any(|v| !(v.is_finite() && *v >= 0.0))
+                {
+                    return bad("values must be finite and non-negative");
+                }
+                Ok(())
+            }
+        }
     }
 
     /// Number of tasks.
@@ -203,8 +258,12 @@ impl TaskSelector {
         let k = self.n_tasks();
         match self {
             Self::Uniform { .. } => vec![1.0 / k as f64; k],
-            Self::Bandit { config, q } => {
-                let w: Vec<f64> = q.iter().map(|q| q + config.additive_floor).collect();
+            Self::Bandit { config, .. } => {
+                let w: Vec<f64> = self
+                    .values()
+                    .iter()
+                    .map(|q| q + config.additive_floor)
+                    .collect();
                 let total: f64 = w.iter().sum();
                 if total <= 0.0 {
                     return vec![1.0 / k as f64; k];
@@ -216,10 +275,17 @@ impl TaskSelector {
         }
     }
 
-    /// Action values `Q^Π` (all zero for the uniform selector).
+    /// Action values `Q^Π` (`Q_lp + β^Π Q_s` with `decouple_rewards`; all zero for the
+    /// uniform selector).
     pub fn values(&self) -> Vec<f64> {
         match self {
-            Self::Bandit { q, .. } => q.clone(),
+            Self::Bandit {
+                config,
+                q,
+                q_surprise,
+            } => (0..q.len())
+                .map(|i| q[i] + config.surprise_weight * q_surprise.get(i).copied().unwrap_or(0.0))
+                .collect(),
             Self::Uniform { n_tasks } => vec![0.0; *n_tasks],
         }
     }
@@ -233,8 +299,10 @@ impl TaskSelector {
     ///
     /// # Errors
     /// [`Error::Dimension`] if the vectors do not have one entry per task or the task is out
-    /// of range; [`Error::NonFinite`] (naming `selector`) for a non-finite progress.
+    /// of range; [`Error::NonFinite`] (naming `selector`) for a non-finite progress;
+    /// [`Error::State`] from [`TaskSelector::validate`].
     pub fn observe(&mut self, obs: &SelectorObservation<'_>) -> Result<()> {
+        self.validate()?;
         let k = self.n_tasks();
         for (what, got) in [
             ("selector: progress", obs.progress.len()),
@@ -260,12 +328,17 @@ impl TaskSelector {
                 what: "selector: learning progress".into(),
             });
         }
-        let Self::Bandit { config, q } = self else {
+        let Self::Bandit {
+            config,
+            q,
+            q_surprise,
+        } = self
+        else {
             return Ok(());
         };
         let lp_total: f64 = obs.progress.iter().map(|p| p.abs()).sum();
         let lp = |i: usize| -> f64 {
-            let a = if config.update_all_arms && i != obs.task {
+            let a = if config.update_all_arms && !config.decouple_rewards && i != obs.task {
                 0.0
             } else {
                 obs.progress[i].abs()
@@ -276,6 +349,21 @@ impl TaskSelector {
                 LpScale::Normalized => 0.0,
             }
         };
+        if config.decouple_rewards {
+            let t = obs.task;
+            q[t] += config.alpha * (lp(t) - q[t]);
+            if q[t] <= config.zero_below {
+                q[t] = 0.0;
+            }
+            for (qs, &s) in q_surprise.iter_mut().zip(obs.surprised) {
+                let s = if s { 1.0 } else { 0.0 };
+                *qs += config.alpha * (s - *qs);
+                if config.surprise_weight * *qs <= config.zero_below {
+                    *qs = 0.0;
+                }
+            }
+            return Ok(());
+        }
         for (i, qi) in q.iter_mut().enumerate() {
             if !config.update_all_arms && i != obs.task {
                 continue;
@@ -300,8 +388,21 @@ mod tests {
     /// unsolvable (success by chance, 5 %), 2 already mastered (always succeeds). Returns the
     /// per-rollout probability vectors and the learnable task's success probability.
     fn run(cfg: &BanditConfig, rollouts: usize, seed: u64) -> (Vec<Vec<f64>>, Vec<f64>) {
-        let mut sel = TaskSelector::new(&SelectorConfig::Bandit(cfg.clone()), 3).unwrap();
-        let mut hist = History::new(&HistoryConfig::default(), 3).unwrap();
+        run_with(cfg, &HistoryConfig::default(), false, rollouts, seed)
+    }
+
+    /// [`run`], with `coin` a fourth task that succeeds with probability 0.5 whatever is done
+    /// (the arena's unreliable object: its success rate is stalled).
+    fn run_with(
+        cfg: &BanditConfig,
+        hist_cfg: &HistoryConfig,
+        coin: bool,
+        rollouts: usize,
+        seed: u64,
+    ) -> (Vec<Vec<f64>>, Vec<f64>) {
+        let k = if coin { 4 } else { 3 };
+        let mut sel = TaskSelector::new(&SelectorConfig::Bandit(cfg.clone()), k).unwrap();
+        let mut hist = History::new(hist_cfg, k).unwrap();
         let mut rng = Rng::seed_from_u64(seed);
         let mut env_rng = Rng::seed_from_u64(seed + 1000);
         let (mut probs, mut skill) = (Vec::new(), Vec::new());
@@ -309,16 +410,21 @@ mod tests {
             let task = sel.select(&mut rng);
             // Task 0 improves by practice: success probability attempts/400, capped at 1.
             let p0 = (hist.attempts(0) as f64 / 400.0).min(1.0);
-            let p = [p0, 0.05, 1.0][task];
+            let p = [p0, 0.05, 1.0, 0.5][task];
             let success = env_rng.bernoulli(p);
             hist.record(task, success);
             // Early on, the learnable task (contacts) and the random object (it moves by
             // itself before the forward model has learned that) show surprising events.
-            let surprised = [task == 0 && hist.attempts(0) < 50, probs.len() < 60, false];
+            let surprised = [
+                task == 0 && hist.attempts(0) < 50,
+                probs.len() < 60,
+                false,
+                false,
+            ];
             sel.observe(&SelectorObservation {
                 task,
                 progress: hist.progresses(),
-                surprised: &surprised,
+                surprised: &surprised[..k],
             })
             .unwrap();
             probs.push(sel.probabilities());
@@ -332,10 +438,14 @@ mod tests {
         probs[range].iter().map(|p| p[task]).sum::<f64>() / n
     }
 
+    /// Run with Suppl. G's finite-difference LP (whose filling window gives the mastered task
+    /// early attention, asserted below); the default LP is asserted in
+    /// [`stalled_coin_task_loses_attention`].
     #[test]
     fn attention_goes_to_the_learnable_task_while_it_improves() {
         for seed in 0..3 {
-            let (probs, skill) = run(&BanditConfig::default(), 700, seed);
+            let paper = HistoryConfig::paper(50);
+            let (probs, skill) = run_with(&BanditConfig::default(), &paper, false, 700, seed);
             // The phase in which task 0 is improving: success probability in [0.2, 0.8].
             let start = skill.iter().position(|&p| p >= 0.2).unwrap();
             let end = skill.iter().position(|&p| p >= 0.8).unwrap();
@@ -368,6 +478,7 @@ mod tests {
     #[test]
     fn attempted_arm_only_variant() {
         let cfg = BanditConfig {
+            decouple_rewards: false,
             update_all_arms: false,
             ..BanditConfig::default()
         };
@@ -383,6 +494,70 @@ mod tests {
                  {mastered:.3}"
             );
             assert!(learn > 0.6 && learn > 3.0 * random && learn > 3.0 * mastered);
+        }
+    }
+
+    /// Probabilities of the 4-task run: (improving phase range, its mean p per task, mean p
+    /// per task over the last 1000 rollouts). `None` if task 0 never reached 0.8.
+    type Phases = (std::ops::Range<usize>, [f64; 4], [f64; 4]);
+    fn phases(cfg: &BanditConfig, hist: &HistoryConfig, seed: u64) -> Option<Phases> {
+        let (probs, skill) = run_with(cfg, hist, true, 3000, seed);
+        let start = skill.iter().position(|&p| p >= 0.2)?;
+        let end = skill.iter().position(|&p| p >= 0.8)?;
+        let during = [0, 1, 2, 3].map(|k| mean_prob(&probs, start..end, k));
+        let last = [0, 1, 2, 3].map(|k| mean_prob(&probs, 2000..3000, k));
+        Some((start..end, during, last))
+    }
+
+    /// The review's case: a fourth task stuck at success probability 0.5. Its success rate is
+    /// stalled, so it must lose attention to the learnable task while that one improves, and
+    /// must not take over once nothing progresses any more.
+    #[test]
+    fn stalled_coin_task_loses_attention() {
+        for seed in 0..8 {
+            let (range, during, last) =
+                phases(&BanditConfig::default(), &HistoryConfig::default(), seed)
+                    .expect("the learnable task must reach 0.8 within 3000 rollouts");
+            let [learn, random, mastered, coin] = during;
+            eprintln!(
+                "coin seed {seed}: improving phase {range:?}: p = {during:.3?}; last 1000: \
+                 p = {last:.3?}"
+            );
+            assert!(learn > 0.6, "learnable task got {learn:.3}");
+            assert!(learn > 3.0 * random && learn > 3.0 * mastered && learn > 3.0 * coin);
+            assert!(
+                coin < 0.15,
+                "the 50 % task kept {coin:.3} while the other improved"
+            );
+            assert!(
+                last[3] < 0.6,
+                "the 50 % task took {:.3} at the end",
+                last[3]
+            );
+        }
+    }
+
+    /// Why the default is not Suppl. G's finite difference with the coupled update: the 50 %
+    /// task earns `E|ρ| = 1/(2Z)` per attempt from outcome noise alone and Π locks onto it.
+    #[test]
+    fn finite_difference_lp_locks_onto_the_coin_task() {
+        let coupled = BanditConfig {
+            decouple_rewards: false,
+            zero_below: 0.0,
+            ..BanditConfig::default()
+        };
+        let paper = HistoryConfig::paper(50);
+        for (name, cfg) in [
+            ("coupled", &coupled),
+            ("decoupled", &BanditConfig::default()),
+        ] {
+            let mut coins = Vec::new();
+            for seed in 0..3 {
+                let (probs, _) = run_with(cfg, &paper, true, 3000, seed);
+                coins.push(mean_prob(&probs, 2000..3000, 3));
+            }
+            eprintln!("finite difference, {name}: p(coin) over the last 1000 = {coins:.3?}");
+            assert!(coins.iter().all(|&c| c > 0.5), "{name}: {coins:?}");
         }
     }
 
