@@ -362,10 +362,23 @@ impl ForwardModel {
         Ok(())
     }
 
+    /// Widths and lengths of a rollout (`T + 1` observation rows, `T` action rows, `T` from
+    /// `active`), so that a malformed rollout is an error, not a slice panic.
     fn check_dims(&self, r: &Rollout) -> Result<()> {
+        let t = r.len();
         for (what, expected, got) in [
             ("forward_model: observation width", self.obs_dim, r.obs_dim),
             ("forward_model: action width", self.act_dim, r.action_dim),
+            (
+                "forward_model: observation values (T + 1 rows)",
+                (t + 1) * self.obs_dim,
+                r.observations.len(),
+            ),
+            (
+                "forward_model: action values (T rows)",
+                t * self.act_dim,
+                r.actions.len(),
+            ),
         ] {
             if expected != got {
                 return Err(Error::Dimension {
@@ -615,7 +628,13 @@ impl ForwardModel {
             component: COMPONENT.into(),
             reason,
         };
+        if !state.weights.iter().flatten().all(|x| x.is_finite()) {
+            return Err(bad("non-finite weight".into()));
+        }
         nn::import_vars(&m.mlp.vars(), &state.weights).map_err(|e| bad(e.to_string()))?;
+        if !nn::all_finite(&m.mlp.vars()).map_err(|e| bad(e.to_string()))? {
+            return Err(bad("non-finite weight".into()));
+        }
         m.adam
             .load_state(state.adam)
             .map_err(|e| bad(e.to_string()))?;
@@ -623,6 +642,38 @@ impl ForwardModel {
             return Err(bad(
                 "buffer length is not a whole number of transitions".into()
             ));
+        }
+        if !state.buffer.iter().all(|x| x.is_finite()) {
+            return Err(bad("non-finite value in the replay buffer".into()));
+        }
+        let cap = m.config.capacity.saturating_mul(m.row());
+        if state.buffer.len() > cap {
+            return Err(bad(format!(
+                "buffer holds {} values, capacity is {cap}",
+                state.buffer.len()
+            )));
+        }
+        if state.next >= m.config.capacity {
+            return Err(bad(format!(
+                "write position {} not below capacity {}",
+                state.next, m.config.capacity
+            )));
+        }
+        for (what, stats, dim) in [
+            ("obs_stats", &state.obs_stats, m.obs_dim),
+            ("act_stats", &state.act_stats, m.act_dim),
+            ("err_stats", &state.err_stats, m.obs_dim),
+        ] {
+            if stats.mean.len() != dim || stats.m2.len() != dim {
+                return Err(bad(format!(
+                    "{what} has width {}, expected {dim}",
+                    stats.mean.len()
+                )));
+            }
+            let finite = stats.mean.iter().chain(&stats.m2).all(|x| x.is_finite());
+            if !(finite && stats.count.is_finite() && stats.count >= 0.0) {
+                return Err(bad(format!("{what} holds non-finite or negative values")));
+            }
         }
         m.obs_stats = state.obs_stats;
         m.act_stats = state.act_stats;
@@ -903,5 +954,59 @@ mod tests {
         assert!(matches!(err, Error::NonFiniteLoss { .. }), "{err}");
         assert!(err.to_string().contains("forward_model"), "{err}");
         assert_eq!(fm.state().unwrap().weights, before);
+    }
+
+    #[test]
+    fn corrupt_state_and_malformed_rollouts_are_errors() {
+        let cfg = ForwardModelConfig {
+            iterations: 1,
+            capacity: 100,
+            ..ForwardModelConfig::default()
+        };
+        let mut rng = Rng::seed_from_u64(4);
+        let mut fm = ForwardModel::new(&cfg, 16, 2, goal_spaces(), &mut rng).unwrap();
+        fm.observe(&rollout(30, &mut rng, None)).unwrap();
+        let good = fm.state().unwrap();
+        let row = fm.row();
+        let mut corrupt = Vec::new();
+        let mut s = good.clone();
+        s.buffer = vec![0.0; 101 * row];
+        corrupt.push(("buffer over capacity", s));
+        let mut s = good.clone();
+        s.next = 100;
+        corrupt.push(("write position", s));
+        let mut s = good.clone();
+        s.obs_stats.mean.pop();
+        corrupt.push(("obs_stats width", s));
+        let mut s = good.clone();
+        s.act_stats.m2.push(0.0);
+        corrupt.push(("act_stats width", s));
+        let mut s = good.clone();
+        s.err_stats.count = f64::NAN;
+        corrupt.push(("err_stats count", s));
+        let mut s = good.clone();
+        s.weights[0][0] = f32::INFINITY;
+        corrupt.push(("weight", s));
+        let mut s = good.clone();
+        s.buffer[0] = f32::NAN;
+        corrupt.push(("buffer value", s));
+        for (what, s) in corrupt {
+            let err = ForwardModel::from_state(s).err();
+            assert!(matches!(err, Some(Error::State { .. })), "{what}: {err:?}");
+        }
+        ForwardModel::from_state(good).unwrap();
+
+        let r = rollout(20, &mut rng, None);
+        let mut short_obs = r.clone();
+        short_obs.observations.truncate(10 * 16);
+        let mut short_act = r.clone();
+        short_act.actions.pop();
+        let mut long_active = r.clone();
+        long_active.active.push(0);
+        for bad in [short_obs, short_act, long_active] {
+            assert!(matches!(fm.observe(&bad), Err(Error::Dimension { .. })));
+            assert!(matches!(fm.errors(&bad), Err(Error::Dimension { .. })));
+            assert!(matches!(fm.surprise(&bad), Err(Error::Dimension { .. })));
+        }
     }
 }
