@@ -290,6 +290,31 @@ impl RowBuffer {
     fn row(&self, i: usize) -> &[f32] {
         &self.data[i * self.width..(i + 1) * self.width]
     }
+
+    /// Checks a deserialised buffer against the width and capacity it must have.
+    fn validate(&self, width: usize, capacity: usize) -> std::result::Result<(), String> {
+        if self.width != width || self.capacity != capacity {
+            return Err(format!(
+                "buffer of width {} and capacity {}, expected {width} and {capacity}",
+                self.width, self.capacity
+            ));
+        }
+        if !self.data.len().is_multiple_of(width.max(1))
+            || self.data.len() > capacity.saturating_mul(width)
+        {
+            return Err(format!(
+                "buffer holds {} values: not whole rows of {width} within capacity {capacity}",
+                self.data.len()
+            ));
+        }
+        if self.next >= capacity {
+            return Err(format!("write position {} not below {capacity}", self.next));
+        }
+        if !self.data.iter().all(|x| x.is_finite()) {
+            return Err("non-finite value in a buffer".into());
+        }
+        Ok(())
+    }
 }
 
 /// The checkpoint state of one network `G_{current→next}`.
@@ -696,7 +721,20 @@ impl LearnedGoals {
             }
             b[r] = *rhs;
         }
-        let svd = a.svd(true, true);
+        // nalgebra's `svd()` iterates until convergence, which never comes for a NaN/inf entry
+        // (a corrupt checkpoint or a diverged network); check, and cap the iterations.
+        if a.iter().chain(b.iter()).any(|v| !v.is_finite()) {
+            return Err(Error::NonFinite {
+                what: format!("{}: weights or observation in Eq. S10", component(c, n)),
+            });
+        }
+        let max_niter = 100 * (a.nrows() + a.ncols()).max(10);
+        let svd = a
+            .try_svd(true, true, f64::EPSILON, max_niter)
+            .ok_or_else(|| Error::State {
+                component: component(c, n),
+                reason: format!("SVD for Eq. S10 did not converge in {max_niter} iterations"),
+            })?;
         let smax = svd.singular_values.iter().copied().fold(0.0, f64::max);
         if smax <= 0.0 {
             return Ok(out);
@@ -1042,6 +1080,16 @@ impl GoalProposal {
                 match (net.as_mut(), saved) {
                     (None, None) => {}
                     (Some(net), Some(s)) => {
+                        if !s
+                            .w1
+                            .iter()
+                            .chain(&s.w2)
+                            .chain(&s.w3)
+                            .chain(std::iter::once(&s.beta))
+                            .all(|x| x.is_finite())
+                        {
+                            return Err(bad("non-finite weight".into()));
+                        }
                         nn::import_vars(
                             &[
                                 net.w1.clone(),
@@ -1052,9 +1100,19 @@ impl GoalProposal {
                             &[s.w1, s.w2, s.w3, vec![s.beta]],
                         )
                         .map_err(|e| bad(e.to_string()))?;
+                        let vars = [&net.w1, &net.w2, &net.w3, &net.beta].map(|v| v.clone());
+                        if !nn::all_finite(&vars).map_err(|e| bad(e.to_string()))? {
+                            return Err(bad("non-finite weight".into()));
+                        }
                         net.adam
                             .load_state(s.adam)
                             .map_err(|e| bad(e.to_string()))?;
+                        s.positives
+                            .validate(l.obs_dim, l.config.positive_capacity)
+                            .map_err(|r| bad(format!("positives: {r}")))?;
+                        s.negatives
+                            .validate(l.obs_dim, l.config.negative_capacity)
+                            .map_err(|r| bad(format!("negatives: {r}")))?;
                         net.positives = s.positives;
                         net.negatives = s.negatives;
                         net.needs_reset = s.needs_reset;
@@ -1615,5 +1673,69 @@ mod tests {
         let p = g.propose(&[0, 1], 0, &s, &mut rng).unwrap();
         assert!(p.iter().all(|x| x.is_finite()), "{p:?}");
         assert_eq!(g.value(0, 1, &s).unwrap(), Some(1.0));
+    }
+
+    /// A non-finite weight must be an error, not an endless SVD (nalgebra's `svd()` has no
+    /// iteration limit); corrupt buffers are errors, not panics. The test terminates because
+    /// the code rejects the input.
+    #[test]
+    fn corrupt_state_is_an_error_not_a_hang() {
+        let mut rng = Rng::seed_from_u64(4);
+        let mut g =
+            GoalProposal::new(&GoalProposalConfig::default(), 16, goal_spaces(), &mut rng).unwrap();
+        g.observe(&rollout(Stage::LocoTool, &mut rng)).unwrap();
+        g.update(&mut rng).unwrap();
+        let good = g.state().unwrap();
+        GoalProposal::from_state(good.clone()).unwrap();
+        let net = |s: &mut GoalProposalState| s.nets[1].as_mut().unwrap().clone();
+        let mut corrupt = Vec::new();
+        for v in [f32::NAN, f32::INFINITY] {
+            let mut s = good.clone();
+            s.nets[1].as_mut().unwrap().w1[0] = v;
+            corrupt.push(s);
+        }
+        let mut s = good.clone();
+        s.nets[1].as_mut().unwrap().beta = f32::NAN;
+        corrupt.push(s);
+        let mut s = good.clone();
+        let mut n = net(&mut s);
+        n.positives.width = 15;
+        s.nets[1] = Some(n);
+        corrupt.push(s);
+        let mut s = good.clone();
+        let mut n = net(&mut s);
+        n.negatives.next = n.negatives.capacity;
+        s.nets[1] = Some(n);
+        corrupt.push(s);
+        let mut s = good.clone();
+        let mut n = net(&mut s);
+        n.positives.data.push(0.0);
+        s.nets[1] = Some(n);
+        corrupt.push(s);
+        let mut s = good.clone();
+        let mut n = net(&mut s);
+        n.negatives.capacity = 1;
+        s.nets[1] = Some(n);
+        corrupt.push(s);
+        for s in corrupt {
+            let err = GoalProposal::from_state(s).err();
+            match err {
+                Some(Error::State { component, .. }) => {
+                    assert_eq!(component, "goal_proposal[0->1]")
+                }
+                other => panic!("corrupt state gave {other:?}"),
+            }
+        }
+        // A network that diverged in memory: propose reports it instead of looping.
+        if let GoalProposal::Learned(l) = &mut g {
+            let w = l.nets[1].as_ref().unwrap().w1.clone();
+            let bad = w.as_tensor().affine(0.0, f64::NAN).unwrap();
+            w.set(&bad).unwrap();
+        }
+        let err = g
+            .propose(&[0, 1], 0, &random_state(&mut rng), &mut rng)
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("goal_proposal[0->1]"), "{err}");
     }
 }

@@ -435,6 +435,88 @@ impl TaskPlanner {
         })
     }
 
+    /// Checks a deserialised state (call it after loading a checkpoint): settings, at least
+    /// one task, every array length (`times.len() == surprise.len() == K (K + 1)`, windows
+    /// within `window`), finite times in `[0, T_T]`, and for the crafted graph predecessors
+    /// in range, none its own, and no cycle.
+    ///
+    /// # Errors
+    /// [`Error::Config`] for bad settings, [`Error::State`] naming `planner` otherwise.
+    pub fn validate(&self) -> Result<()> {
+        let bad = |reason: String| {
+            Err(Error::State {
+                component: "planner".into(),
+                reason,
+            })
+        };
+        if self.n_tasks() == 0 {
+            return bad("no tasks".into());
+        }
+        match self {
+            Self::Learned(l) => {
+                PlannerConfig::Learned(l.config.clone()).validate()?;
+                let cells = l.n_tasks.saturating_mul(l.n_tasks + 1);
+                if l.max_steps == 0 {
+                    return bad("T_T = 0".into());
+                }
+                if l.times.len() != cells || l.surprise.len() != cells {
+                    return bad(format!(
+                        "{} time and {} surprise windows, expected K (K + 1) = {cells}",
+                        l.times.len(),
+                        l.surprise.len()
+                    ));
+                }
+                let w = l.config.window;
+                if l.times.iter().any(|q| q.len() > w) || l.surprise.iter().any(|q| q.len() > w) {
+                    return bad(format!("a window holds more than {w} entries"));
+                }
+                let t_max = l.max_steps as f64;
+                if l.times
+                    .iter()
+                    .flatten()
+                    .any(|t| !(t.is_finite() && (0.0..=t_max).contains(t)))
+                {
+                    return bad(format!("a recorded time is not in [0, {t_max}]"));
+                }
+            }
+            Self::Crafted { pred } => {
+                let k = pred.len();
+                for (i, p) in pred.iter().enumerate() {
+                    if let Some(p) = *p
+                        && (p >= k || p == i)
+                    {
+                        return bad(format!("task {i} has predecessor {p} (of {k} tasks)"));
+                    }
+                }
+                for start in 0..k {
+                    let (mut cur, mut steps) = (start, 0);
+                    while let Some(p) = pred[cur] {
+                        cur = p;
+                        steps += 1;
+                        if steps > k {
+                            return bad(format!("cycle through task {start}"));
+                        }
+                    }
+                }
+            }
+            Self::Random { max_chain_len, .. } if *max_chain_len == 0 => {
+                return bad("max_chain_len = 0".into());
+            }
+            _ => {}
+        }
+        Ok(())
+    }
+
+    /// Rebuilds a planner from a deserialised checkpoint state, checked by
+    /// [`TaskPlanner::validate`].
+    ///
+    /// # Errors
+    /// As [`TaskPlanner::validate`].
+    pub fn from_state(state: Self) -> Result<Self> {
+        state.validate()?;
+        Ok(state)
+    }
+
     /// Number of tasks.
     pub fn n_tasks(&self) -> usize {
         match self {
@@ -456,8 +538,13 @@ impl TaskPlanner {
         match self {
             Self::Learned(l) => l.plan(final_task, rng),
             Self::Crafted { pred } => {
+                // At most `n_tasks` steps, so that even an unvalidated `pred` with a cycle
+                // (see [`TaskPlanner::validate`]) cannot hang.
                 let mut chain = vec![final_task];
-                while let Some(p) = pred[chain[0]] {
+                while let Some(p) = pred.get(chain[0]).copied().flatten() {
+                    if chain.len() >= pred.len() || p >= pred.len() {
+                        break;
+                    }
                     chain.insert(0, p);
                 }
                 chain
@@ -785,5 +872,49 @@ mod tests {
             b.observe(&r).unwrap();
         }
         assert_eq!(a, b);
+    }
+
+    /// Corrupt states are rejected by `from_state`; the crafted `plan` terminates even on an
+    /// unvalidated cycle (this test would hang otherwise).
+    #[test]
+    fn corrupt_state_is_an_error_and_plan_cannot_hang() {
+        let cyc: TaskPlanner =
+            serde_json::from_str(r#"{"kind":"crafted","pred":[1,0,null]}"#).unwrap();
+        let err = TaskPlanner::from_state(cyc.clone())
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("planner") && err.contains("cycle"), "{err}");
+        let chain = cyc.plan(0, &mut Rng::seed_from_u64(0));
+        assert!(chain.len() <= 3 && chain.last() == Some(&0), "{chain:?}");
+        for bad in [
+            r#"{"kind":"crafted","pred":[5,null]}"#,
+            r#"{"kind":"crafted","pred":[0,null]}"#,
+            r#"{"kind":"crafted","pred":[]}"#,
+            r#"{"kind":"direct","n_tasks":0}"#,
+            r#"{"kind":"random","n_tasks":3,"max_chain_len":0}"#,
+        ] {
+            let p: TaskPlanner = serde_json::from_str(bad).unwrap();
+            assert!(TaskPlanner::from_state(p).is_err(), "{bad}");
+        }
+        let good = train(LearnedPlannerConfig::default(), 5, 20);
+        TaskPlanner::from_state(good.clone()).unwrap();
+        let json = serde_json::to_value(&good).unwrap();
+        let mut short = json.clone();
+        short["times"].as_array_mut().unwrap().pop();
+        let mut short_s = json.clone();
+        short_s["surprise"].as_array_mut().unwrap().pop();
+        let mut long_window = json.clone();
+        long_window["times"][0] = serde_json::Value::Array(vec![1.0.into(); 101]);
+        let mut bad_time = json.clone();
+        bad_time["times"][0] = serde_json::json!([1e9]);
+        let mut zero_steps = json;
+        zero_steps["max_steps"] = 0.into();
+        for bad in [short, short_s, long_window, bad_time, zero_steps] {
+            let p: TaskPlanner = serde_json::from_value(bad).unwrap();
+            assert!(
+                matches!(TaskPlanner::from_state(p), Err(Error::State { .. })),
+                "corrupt state accepted"
+            );
+        }
     }
 }

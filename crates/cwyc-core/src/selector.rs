@@ -644,4 +644,29 @@ mod tests {
         .unwrap();
         assert_ne!(a, b);
     }
+
+    #[test]
+    fn corrupt_state_is_an_error() {
+        let good = TaskSelector::new(&SelectorConfig::default(), 3).unwrap();
+        good.validate().unwrap();
+        let json = serde_json::to_value(&good).unwrap();
+        let mut short = json.clone();
+        short["q_surprise"] = serde_json::json!([0.0]);
+        let mut negative = json.clone();
+        negative["q"][0] = (-1.0).into();
+        let mut alpha = json;
+        alpha["config"]["alpha"] = 2.0.into();
+        for bad in [short, negative, alpha] {
+            let mut sel: TaskSelector = serde_json::from_value(bad).unwrap();
+            assert!(sel.validate().is_err());
+            let obs = SelectorObservation {
+                task: 0,
+                progress: &[0.0; 3],
+                surprised: &[false; 3],
+            };
+            assert!(sel.observe(&obs).is_err());
+        }
+        let u: TaskSelector = serde_json::from_str(r#"{"kind":"uniform","n_tasks":0}"#).unwrap();
+        assert!(u.validate().is_err());
+    }
 }
