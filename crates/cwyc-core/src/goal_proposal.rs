@@ -20,6 +20,12 @@
 //!   solve with the SVD pseudo-inverse (minimum norm; γ drops out). The goal is `s*` at the
 //!   current task's coordinates.
 //!
+//! Subgoals are **not clipped** by [`GoalProposal::propose`] (paper: Eq. S10 is unconstrained;
+//! the original had the same gap, reference §6 item 13): trained offsets `w³` can put `s*`
+//! outside the arena, where the current task cannot reach it. [`GoalProposal::propose_within`]
+//! clamps every goal coordinate to [`GoalBounds`] (ours; e.g. the arena's half size minus the
+//! object's half size), so the training loop can keep subgoals inside the walls.
+//!
 //! Choices (paper vs original, reference §2.7, §6), see the field docs of
 //! [`LearnedGoalConfig`]; the defaults marked "measured" were chosen by the tests below
 //! (numbers in `docs/components.md`).
@@ -755,6 +761,71 @@ impl LearnedGoals {
     }
 }
 
+/// Per observation coordinate box `[lower_d, upper_d]` that subgoals are clamped to by
+/// [`GoalProposal::propose_within`] (ours; Eq. S10 is unconstrained).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GoalBounds {
+    lower: Vec<f32>,
+    upper: Vec<f32>,
+}
+
+impl GoalBounds {
+    /// Bounds for every observation coordinate (`±∞` leaves a coordinate free).
+    ///
+    /// # Errors
+    /// [`Error::Config`] naming `goal_bounds` for different lengths, a NaN or `lower > upper`.
+    pub fn new(lower: Vec<f32>, upper: Vec<f32>) -> Result<Self> {
+        let me = Self { lower, upper };
+        me.validate()?;
+        Ok(me)
+    }
+
+    /// Checks the values (also for a deserialised one).
+    ///
+    /// # Errors
+    /// As [`GoalBounds::new`].
+    pub fn validate(&self) -> Result<()> {
+        let bad = |reason: String| {
+            Err(Error::Config {
+                field: "goal_bounds".into(),
+                reason,
+            })
+        };
+        if self.lower.len() != self.upper.len() {
+            return bad(format!(
+                "{} lower and {} upper bounds",
+                self.lower.len(),
+                self.upper.len()
+            ));
+        }
+        let ordered = |d: usize| {
+            matches!(
+                self.lower[d].partial_cmp(&self.upper[d]),
+                Some(std::cmp::Ordering::Less | std::cmp::Ordering::Equal)
+            )
+        };
+        if let Some(d) = (0..self.lower.len()).find(|&d| !ordered(d)) {
+            return bad(format!("coordinate {d}: needs lower <= upper, no NaN"));
+        }
+        Ok(())
+    }
+
+    /// Number of observation coordinates covered.
+    pub fn dim(&self) -> usize {
+        self.lower.len()
+    }
+
+    /// Clamps `goal`, whose entry `j` is observation coordinate `indices[j]`.
+    fn clamp(&self, goal: &mut [f32], indices: &[usize]) {
+        for (g, &d) in goal.iter_mut().zip(indices) {
+            if let (Some(&lo), Some(&hi)) = (self.lower.get(d), self.upper.get(d)) {
+                *g = g.clamp(lo, hi);
+            }
+        }
+    }
+}
+
 /// The PU rule of Suppl. E: the indices of the `keep` candidates with the lowest `G` (the
 /// least positive-like), ties by index; the others are discarded.
 fn least_positive(scores: &[f32], keep: usize) -> Vec<usize> {
@@ -874,6 +945,8 @@ impl GoalProposal {
 
     /// The subgoal for chain position `pos` (the current task `chain[pos]`, whose successor
     /// `chain[pos + 1]` is to be enabled) in state `obs`, in the current task's goal space.
+    /// **Not clipped**: Eq. S10 is unconstrained and a trained network can put it outside the
+    /// arena; use [`GoalProposal::propose_within`] to clamp it.
     ///
     /// # Errors
     /// [`Error::Config`] if `pos` is the last chain position; [`Error::Dimension`] for a wrong
@@ -912,6 +985,34 @@ impl GoalProposal {
                 .map(|_| rng.uniform_range(config.low, config.high))
                 .collect()),
         }
+    }
+
+    /// [`GoalProposal::propose`], then every goal coordinate clamped to `bounds` (ours; the
+    /// paper and the original leave subgoals unclipped). Applies to every kind.
+    ///
+    /// # Errors
+    /// As [`GoalProposal::propose`]; [`Error::Config`] from [`GoalBounds::validate`] and
+    /// [`Error::Dimension`] if `bounds` does not cover the observation.
+    pub fn propose_within(
+        &self,
+        chain: &[usize],
+        pos: usize,
+        obs: &[f32],
+        bounds: &GoalBounds,
+        rng: &mut Rng,
+    ) -> Result<Vec<f32>> {
+        bounds.validate()?;
+        let (gs, obs_dim) = self.spaces();
+        if bounds.dim() != obs_dim {
+            return Err(Error::Dimension {
+                what: "goal_proposal: goal bounds (one per observation coordinate)".into(),
+                expected: obs_dim,
+                got: bounds.dim(),
+            });
+        }
+        let mut goal = self.propose(chain, pos, obs, rng)?;
+        bounds.clamp(&mut goal, &gs[chain[pos]].indices);
+        Ok(goal)
     }
 
     /// The whole maximiser `s*` of Eq. S10 (learned kind only; `None` otherwise), for
@@ -1737,5 +1838,74 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(err.contains("goal_proposal[0->1]"), "{err}");
+    }
+
+    /// `propose` leaves a subgoal outside the arena when the network's offsets say so;
+    /// `propose_within` clamps it, for every kind.
+    #[test]
+    fn goal_bounds_clamp_subgoals() {
+        let mut rng = Rng::seed_from_u64(6);
+        let (lo, hi) = (vec![-9.0f32; 16], vec![9.0f32; 16]);
+        let bounds = GoalBounds::new(lo.clone(), hi.clone()).unwrap();
+        // Learned: only the pair (agent.x, tool.x) with agent.x − 20 = 0, i.e. s*_agent.x = 20.
+        let mut g =
+            GoalProposal::new(&GoalProposalConfig::default(), 16, goal_spaces(), &mut rng).unwrap();
+        if let GoalProposal::Learned(l) = &mut g {
+            let p = l.pairs.iter().position(|&pr| pr == (0, 2)).unwrap();
+            let net = l.nets[1].as_ref().unwrap();
+            for (var, value) in [(&net.w1, 1.0f32), (&net.w3, -20.0)] {
+                let mut v = vec![0.0f32; var.elem_count()];
+                v[p] = value;
+                var.set(&Tensor::from_vec(v, var.shape(), var.device()).unwrap())
+                    .unwrap();
+            }
+        }
+        let s = random_state(&mut rng);
+        let free = g
+            .propose(&[0, 1], 0, &s, &mut Rng::seed_from_u64(1))
+            .unwrap();
+        assert!((free[0] - 20.0).abs() < 1e-3, "{free:?}");
+        let held = g
+            .propose_within(&[0, 1], 0, &s, &bounds, &mut Rng::seed_from_u64(1))
+            .unwrap();
+        assert_eq!(held[0], 9.0);
+        assert_eq!(held[1], free[1].clamp(-9.0, 9.0));
+
+        // Random kind: every coordinate inside a narrower box.
+        let cfg = GoalProposalConfig::Random(RandomGoalConfig::default());
+        let r = GoalProposal::new(&cfg, 16, goal_spaces(), &mut rng).unwrap();
+        let narrow = GoalBounds::new(vec![-3.0; 16], vec![3.0; 16]).unwrap();
+        let mut at_edge = 0;
+        for _ in 0..50 {
+            let goal = r.propose_within(&[0, 1], 0, &s, &narrow, &mut rng).unwrap();
+            assert!(goal.iter().all(|v| (-3.0..=3.0).contains(v)), "{goal:?}");
+            at_edge += goal.iter().filter(|v| v.abs() == 3.0).count();
+        }
+        assert!(at_edge > 0);
+
+        // Crafted kind: the tool at x = 15 (outside) gives the agent the goal x = 15. The goal
+        // lives in the current task's space (agent.x), so only that coordinate's bound applies.
+        let mut s2 = s.clone();
+        s2[2] = 15.0;
+        let c = GoalProposal::new(
+            &GoalProposalConfig::Crafted(CraftedGoalConfig {}),
+            16,
+            goal_spaces(),
+            &mut rng,
+        )
+        .unwrap();
+        let mut b = GoalBounds::new(vec![f32::NEG_INFINITY; 16], vec![f32::INFINITY; 16]).unwrap();
+        let mut x = |b: &GoalBounds| c.propose_within(&[0, 1], 0, &s2, b, &mut rng).unwrap()[0];
+        assert_eq!(x(&b), 15.0);
+        b.upper[2] = 9.0;
+        assert_eq!(x(&b), 15.0);
+        b.upper[0] = 9.0;
+        assert_eq!(x(&b), 9.0);
+
+        assert!(GoalBounds::new(vec![1.0], vec![0.0]).is_err());
+        assert!(GoalBounds::new(vec![f32::NAN], vec![0.0]).is_err());
+        assert!(GoalBounds::new(vec![0.0; 2], vec![1.0; 3]).is_err());
+        let short = GoalBounds::new(vec![0.0; 15], vec![1.0; 15]).unwrap();
+        assert!(g.propose_within(&[0, 1], 0, &s, &short, &mut rng).is_err());
     }
 }

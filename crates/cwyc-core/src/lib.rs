@@ -24,7 +24,7 @@ pub mod task;
 pub use episode::{Rollout, Surprise};
 pub use error::{Error, Result};
 pub use forward_model::{ForwardModel, ForwardModelConfig, SurpriseConfig};
-pub use goal_proposal::{GoalProposal, GoalProposalConfig};
+pub use goal_proposal::{GoalBounds, GoalProposal, GoalProposalConfig};
 pub use history::{
     Denominator, FiniteDifferenceConfig, History, HistoryConfig, ProgressConfig,
     WindowedDifferenceConfig,
