@@ -134,9 +134,26 @@ pub struct LearnedGoalConfig {
     pub free_coordinates: FreeCoordinates,
     /// Positive buffer per network (FIFO). Paper: silent; original 1000.
     pub positive_capacity: usize,
-    /// Negative buffer per network (FIFO). Paper: silent; original 10⁵; ours 10⁴ to keep
+    /// Negative buffer per network. Paper: silent; original 10⁵; ours 10⁴ to keep
     /// checkpoints of 20 networks small.
     pub negative_capacity: usize,
+    /// What a new negative replaces once the negative buffer is full. Original and default
+    /// `random` (its `SimpleBuffer`: a uniformly drawn slot, from the caller's RNG); `fifo`
+    /// the oldest. Paper: silent. Why not FIFO: a network can be fed up to ~8000 correlated
+    /// negatives per training cycle (all states of the current task), so a FIFO of 10⁴ would
+    /// hold about one cycle while the positives span hundreds; random replacement keeps an
+    /// exponentially decaying sample of all cycles. (The positive buffer stays FIFO.)
+    pub negative_replacement: Replacement,
+}
+
+/// Which stored row a new one replaces once a buffer is full.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Replacement {
+    /// A uniformly drawn row (original `SimpleBuffer`).
+    Random,
+    /// The oldest row.
+    Fifo,
 }
 
 impl Default for LearnedGoalConfig {
@@ -158,6 +175,7 @@ impl Default for LearnedGoalConfig {
             free_coordinates: FreeCoordinates::Paper,
             positive_capacity: 1000,
             negative_capacity: 10_000,
+            negative_replacement: Replacement::Random,
         }
     }
 }
@@ -290,6 +308,16 @@ impl RowBuffer {
             let at = self.next * self.width;
             self.data[at..at + self.width].copy_from_slice(row);
             self.next = (self.next + 1) % self.capacity;
+        }
+    }
+
+    /// Appends while not full, then overwrites a uniformly drawn row (draws only then).
+    fn push_random(&mut self, row: &[f32], rng: &mut Rng) {
+        if self.len() < self.capacity {
+            self.data.extend_from_slice(row);
+        } else {
+            let at = rng.below(self.capacity) * self.width;
+            self.data[at..at + self.width].copy_from_slice(row);
         }
     }
 
@@ -514,7 +542,7 @@ impl LearnedGoals {
             .and_then(Option::as_ref)
     }
 
-    fn observe(&mut self, r: &Rollout) {
+    fn observe(&mut self, r: &Rollout, rng: &mut Rng) {
         let k = self.goal_spaces.len();
         let cfg = self.config.clone();
         for c in 0..k {
@@ -559,7 +587,10 @@ impl LearnedGoals {
                     continue;
                 };
                 for &t in &negatives {
-                    net.negatives.push(r.obs(t));
+                    match cfg.negative_replacement {
+                        Replacement::Random => net.negatives.push_random(r.obs(t), rng),
+                        Replacement::Fifo => net.negatives.push(r.obs(t)),
+                    }
                 }
                 for &(_, t) in &pos {
                     net.positives.push(r.obs(t));
@@ -1061,11 +1092,13 @@ impl GoalProposal {
         }
     }
 
-    /// Ingests one rollout's training data (Eq. S9 and the rules of Suppl. E).
+    /// Ingests one rollout's training data (Eq. S9 and the rules of Suppl. E). `rng` picks
+    /// the slot a negative replaces once its buffer is full
+    /// ([`LearnedGoalConfig::negative_replacement`]); nothing is drawn before.
     ///
     /// # Errors
     /// What [`Rollout::validate`] reports, and [`Error::Dimension`] for another width.
-    pub fn observe(&mut self, r: &Rollout) -> Result<()> {
+    pub fn observe(&mut self, r: &Rollout, rng: &mut Rng) -> Result<()> {
         let (gs, obs_dim) = self.spaces();
         r.validate(gs.len())?;
         if r.obs_dim != obs_dim {
@@ -1076,7 +1109,7 @@ impl GoalProposal {
             });
         }
         if let Self::Learned(l) = self {
-            l.observe(r);
+            l.observe(r, rng);
         }
         Ok(())
     }
@@ -1392,7 +1425,8 @@ mod tests {
         };
         let mut last = 0.0;
         for _ in 0..max {
-            g.observe(&rollout(stage, &mut rng)).unwrap();
+            let r = rollout(stage, &mut rng);
+            g.observe(&r, &mut rng).unwrap();
             g.update(&mut rng).unwrap();
             last = accuracy(&g, stage, &mut rng);
             if last >= 0.95 {
@@ -1521,7 +1555,7 @@ mod tests {
             let mut g =
                 GoalProposal::new(&GoalProposalConfig::Learned(cfg), 16, goal_spaces(), rng)
                     .unwrap();
-            g.observe(&rule_rollout()).unwrap();
+            g.observe(&rule_rollout(), rng).unwrap();
             g
         };
         let g = mk(LearnedGoalConfig::default(), &mut rng);
@@ -1576,7 +1610,8 @@ mod tests {
             &mut rng,
         )
         .unwrap();
-        g.observe(&rollout(Stage::LocoTool, &mut rng)).unwrap();
+        let r = rollout(Stage::LocoTool, &mut rng);
+        g.observe(&r, &mut rng).unwrap();
         let before = g.state().unwrap().nets[1].clone().unwrap();
         assert!(before.needs_reset);
         g.update(&mut rng).unwrap();
@@ -1595,7 +1630,8 @@ mod tests {
         let mut a =
             GoalProposal::new(&GoalProposalConfig::default(), 16, goal_spaces(), &mut rng).unwrap();
         for _ in 0..3 {
-            a.observe(&rollout(Stage::LocoTool, &mut rng)).unwrap();
+            let r = rollout(Stage::LocoTool, &mut rng);
+            a.observe(&r, &mut rng).unwrap();
             a.update(&mut rng).unwrap();
         }
         let json = serde_json::to_string(&a.state().unwrap()).unwrap();
@@ -1603,8 +1639,8 @@ mod tests {
         assert_eq!(a.state().unwrap(), b.state().unwrap());
         let r = rollout(Stage::LocoTool, &mut rng);
         let mut rb = Rng::from_state(&rng.state());
-        a.observe(&r).unwrap();
-        b.observe(&r).unwrap();
+        a.observe(&r, &mut rng).unwrap();
+        b.observe(&r, &mut rb).unwrap();
         assert_eq!(a.update(&mut rng).unwrap(), b.update(&mut rb).unwrap());
         assert_eq!(a.state().unwrap(), b.state().unwrap());
         let s = random_state(&mut rng);
@@ -1620,7 +1656,8 @@ mod tests {
         let mut rng = Rng::seed_from_u64(3);
         let mut g =
             GoalProposal::new(&GoalProposalConfig::default(), 16, goal_spaces(), &mut rng).unwrap();
-        g.observe(&rollout(Stage::LocoTool, &mut rng)).unwrap();
+        let r = rollout(Stage::LocoTool, &mut rng);
+        g.observe(&r, &mut rng).unwrap();
         let before = g.state().unwrap();
         if let GoalProposal::Learned(l) = &mut g {
             l.nets[1].as_mut().unwrap().positives.data[0] = f32::NAN;
@@ -1745,7 +1782,7 @@ mod tests {
             for (k, c) in counts.iter_mut().enumerate() {
                 *c += r.surprise.count(k);
             }
-            g.observe(&r).unwrap();
+            g.observe(&r, &mut rng).unwrap();
             g.update(&mut rng).unwrap();
             if g.positives(0, 1) > 0 {
                 acc = accuracy(&g, Stage::LocoTool, &mut rng);
@@ -1784,7 +1821,8 @@ mod tests {
         let mut rng = Rng::seed_from_u64(4);
         let mut g =
             GoalProposal::new(&GoalProposalConfig::default(), 16, goal_spaces(), &mut rng).unwrap();
-        g.observe(&rollout(Stage::LocoTool, &mut rng)).unwrap();
+        let r = rollout(Stage::LocoTool, &mut rng);
+        g.observe(&r, &mut rng).unwrap();
         g.update(&mut rng).unwrap();
         let good = g.state().unwrap();
         GoalProposal::from_state(good.clone()).unwrap();
@@ -1907,5 +1945,48 @@ mod tests {
         assert!(GoalBounds::new(vec![0.0; 2], vec![1.0; 3]).is_err());
         let short = GoalBounds::new(vec![0.0; 15], vec![1.0; 15]).unwrap();
         assert!(g.propose_within(&[0, 1], 0, &s, &short, &mut rng).is_err());
+    }
+
+    /// Once the negative buffer is full, random replacement keeps negatives of old rollouts
+    /// (original `SimpleBuffer`); FIFO keeps only the latest.
+    #[test]
+    fn full_negative_buffer_replaces_at_random() {
+        let survivors = |replacement: Replacement| {
+            let cfg = LearnedGoalConfig {
+                negative_capacity: 100,
+                negative_replacement: replacement,
+                ..LearnedGoalConfig::default()
+            };
+            let mut rng = Rng::seed_from_u64(9);
+            let mut g = GoalProposal::new(
+                &GoalProposalConfig::Learned(cfg),
+                16,
+                goal_spaces(),
+                &mut rng,
+            )
+            .unwrap();
+            let first = rollout(Stage::LocoTool, &mut rng);
+            g.observe(&first, &mut rng).unwrap();
+            for _ in 0..4 {
+                let r = rollout(Stage::LocoTool, &mut rng);
+                g.observe(&r, &mut rng).unwrap();
+            }
+            let GoalProposal::Learned(l) = &g else {
+                unreachable!()
+            };
+            let neg = &l.net(0, 1).unwrap().negatives;
+            assert_eq!(neg.len(), 100);
+            neg.validate(16, 100).unwrap();
+            let old = (0..first.len() + 1)
+                .map(|t| first.obs(t))
+                .collect::<Vec<_>>();
+            (0..neg.len())
+                .filter(|&i| old.contains(&neg.row(i)))
+                .count()
+        };
+        let (random, fifo) = (survivors(Replacement::Random), survivors(Replacement::Fifo));
+        eprintln!("negatives of the first of 5 rollouts kept: random {random}, fifo {fifo}");
+        assert_eq!(fifo, 0);
+        assert!(random >= 5, "random replacement kept {random}");
     }
 }
