@@ -381,6 +381,17 @@ struct Net {
     positives: RowBuffer,
     negatives: RowBuffer,
     needs_reset: bool,
+    /// Host copies of `w¹, w², w³`, refreshed whenever the parameters change (creation,
+    /// `update`, `from_state`), so that `propose` does not copy tensors every call.
+    host: [Vec<f32>; 3],
+}
+
+impl Net {
+    fn refresh_host(&mut self) -> candle_core::Result<()> {
+        let read = |v: &Var| v.as_tensor().flatten_all()?.to_vec1::<f32>();
+        self.host = [read(&self.w1)?, read(&self.w2)?, read(&self.w3)?];
+        Ok(())
+    }
 }
 
 /// The learned networks for every ordered pair of distinct tasks.
@@ -468,6 +479,7 @@ impl LearnedGoals {
     fn fresh_net(&self, c: usize, n: usize, rng: &mut Rng) -> Result<Net> {
         let p = self.pairs.len();
         let [w1, w2, w3] = self.fresh_params(rng);
+        let host = [w1.clone(), w2.clone(), w3.clone()];
         let terr = tensor_err(c, n);
         let var = |v: Vec<f32>| Var::from_vec(v, (1, p), &self.dev).map_err(&terr);
         let (w1, w2, w3) = (var(w1)?, var(w2)?, var(w3)?);
@@ -493,6 +505,7 @@ impl LearnedGoals {
             positives: RowBuffer::new(self.obs_dim, self.config.positive_capacity),
             negatives: RowBuffer::new(self.obs_dim, self.config.negative_capacity),
             needs_reset: false,
+            host,
         })
     }
 
@@ -687,6 +700,7 @@ impl LearnedGoals {
         }
         if let Some(net) = self.nets[c * k + n].as_mut() {
             net.needs_reset = false;
+            net.refresh_host().map_err(&terr)?;
         }
         Ok(Some(total / cfg.iterations.max(1) as f32))
     }
@@ -698,14 +712,8 @@ impl LearnedGoals {
             component: component(c, n),
             reason: "no network for a task to itself".into(),
         })?;
-        let terr = tensor_err(c, n);
-        let read = |v: &Var| -> Result<Vec<f32>> {
-            v.as_tensor()
-                .flatten_all()
-                .and_then(|t| t.to_vec1::<f32>())
-                .map_err(&terr)
-        };
-        let (mut w1, mut w2, w3) = (read(&net.w1)?, read(&net.w2)?, read(&net.w3)?);
+        let [w1, w2, w3] = &net.host;
+        let (mut w1, mut w2, w3) = (w1.clone(), w2.clone(), w3);
         if let Some((a, b)) = self.noise(rng) {
             w1.iter_mut().zip(&a).for_each(|(w, x)| *w += x);
             w2.iter_mut().zip(&b).for_each(|(w, x)| *w += x);
@@ -1115,12 +1123,15 @@ impl GoalProposal {
     }
 
     /// Trains every network that has positives and negatives; returns `(current, next, mean
-    /// loss)` per trained network.
+    /// loss)` per trained network. Network `(c, n)` draws from its own stream
+    /// `Rng::derive(base, &[c, n])` (ours; the original trained all on one stream), so the
+    /// networks can be trained in parallel later with results independent of the thread
+    /// count; pass fresh seed material per call (e.g. `rng.next_u64()`).
     ///
     /// # Errors
     /// [`Error::NonFiniteLoss`] naming the network (`goal_proposal[c->n]`), [`Error::Optim`],
     /// [`Error::Tensor`].
-    pub fn update(&mut self, rng: &mut Rng) -> Result<Vec<(usize, usize, f32)>> {
+    pub fn update(&mut self, base: u64) -> Result<Vec<(usize, usize, f32)>> {
         let Self::Learned(l) = self else {
             return Ok(Vec::new());
         };
@@ -1128,7 +1139,8 @@ impl GoalProposal {
         let mut out = Vec::new();
         for c in 0..k {
             for n in (0..k).filter(|&n| n != c) {
-                if let Some(loss) = l.train_net(c, n, rng)? {
+                let mut rng = Rng::derive(base, &[c as u64, n as u64]);
+                if let Some(loss) = l.train_net(c, n, &mut rng)? {
                     out.push((c, n, loss));
                 }
             }
@@ -1250,6 +1262,7 @@ impl GoalProposal {
                         net.positives = s.positives;
                         net.negatives = s.negatives;
                         net.needs_reset = s.needs_reset;
+                        net.refresh_host().map_err(|e| bad(e.to_string()))?;
                     }
                     _ => {
                         return Err(bad(
@@ -1427,7 +1440,7 @@ mod tests {
         for _ in 0..max {
             let r = rollout(stage, &mut rng);
             g.observe(&r, &mut rng).unwrap();
-            g.update(&mut rng).unwrap();
+            g.update(rng.next_u64()).unwrap();
             last = accuracy(&g, stage, &mut rng);
             if last >= 0.95 {
                 return (Some(g.positives(c, n)), last);
@@ -1614,13 +1627,13 @@ mod tests {
         g.observe(&r, &mut rng).unwrap();
         let before = g.state().unwrap().nets[1].clone().unwrap();
         assert!(before.needs_reset);
-        g.update(&mut rng).unwrap();
+        g.update(rng.next_u64()).unwrap();
         let after = g.state().unwrap().nets[1].clone().unwrap();
         assert!(!after.needs_reset);
         assert_eq!(after.positives, before.positives);
         // A fresh init plus 30 steps: the Adam step count restarted.
         assert_eq!(after.adam.t, 30);
-        g.update(&mut rng).unwrap();
+        g.update(rng.next_u64()).unwrap();
         assert_eq!(g.state().unwrap().nets[1].as_ref().unwrap().adam.t, 60);
     }
 
@@ -1632,7 +1645,7 @@ mod tests {
         for _ in 0..3 {
             let r = rollout(Stage::LocoTool, &mut rng);
             a.observe(&r, &mut rng).unwrap();
-            a.update(&mut rng).unwrap();
+            a.update(rng.next_u64()).unwrap();
         }
         let json = serde_json::to_string(&a.state().unwrap()).unwrap();
         let mut b = GoalProposal::from_state(serde_json::from_str(&json).unwrap()).unwrap();
@@ -1641,7 +1654,10 @@ mod tests {
         let mut rb = Rng::from_state(&rng.state());
         a.observe(&r, &mut rng).unwrap();
         b.observe(&r, &mut rb).unwrap();
-        assert_eq!(a.update(&mut rng).unwrap(), b.update(&mut rb).unwrap());
+        assert_eq!(
+            a.update(rng.next_u64()).unwrap(),
+            b.update(rb.next_u64()).unwrap()
+        );
         assert_eq!(a.state().unwrap(), b.state().unwrap());
         let s = random_state(&mut rng);
         let mut rb = Rng::from_state(&rng.state());
@@ -1662,7 +1678,7 @@ mod tests {
         if let GoalProposal::Learned(l) = &mut g {
             l.nets[1].as_mut().unwrap().positives.data[0] = f32::NAN;
         }
-        let err = g.update(&mut rng).unwrap_err();
+        let err = g.update(rng.next_u64()).unwrap_err();
         assert!(matches!(err, Error::NonFiniteLoss { .. }), "{err}");
         assert!(err.to_string().contains("goal_proposal[0->1]"), "{err}");
         let after = g.state().unwrap();
@@ -1783,7 +1799,7 @@ mod tests {
                 *c += r.surprise.count(k);
             }
             g.observe(&r, &mut rng).unwrap();
-            g.update(&mut rng).unwrap();
+            g.update(rng.next_u64()).unwrap();
             if g.positives(0, 1) > 0 {
                 acc = accuracy(&g, Stage::LocoTool, &mut rng);
                 if acc >= 0.95 {
@@ -1823,7 +1839,7 @@ mod tests {
             GoalProposal::new(&GoalProposalConfig::default(), 16, goal_spaces(), &mut rng).unwrap();
         let r = rollout(Stage::LocoTool, &mut rng);
         g.observe(&r, &mut rng).unwrap();
-        g.update(&mut rng).unwrap();
+        g.update(rng.next_u64()).unwrap();
         let good = g.state().unwrap();
         GoalProposal::from_state(good.clone()).unwrap();
         let net = |s: &mut GoalProposalState| s.nets[1].as_mut().unwrap().clone();
@@ -1867,9 +1883,10 @@ mod tests {
         }
         // A network that diverged in memory: propose reports it instead of looping.
         if let GoalProposal::Learned(l) = &mut g {
-            let w = l.nets[1].as_ref().unwrap().w1.clone();
-            let bad = w.as_tensor().affine(0.0, f64::NAN).unwrap();
-            w.set(&bad).unwrap();
+            let net = l.nets[1].as_mut().unwrap();
+            let bad = net.w1.as_tensor().affine(0.0, f64::NAN).unwrap();
+            net.w1.set(&bad).unwrap();
+            net.refresh_host().unwrap();
         }
         let err = g
             .propose(&[0, 1], 0, &random_state(&mut rng), &mut rng)
@@ -1890,13 +1907,14 @@ mod tests {
             GoalProposal::new(&GoalProposalConfig::default(), 16, goal_spaces(), &mut rng).unwrap();
         if let GoalProposal::Learned(l) = &mut g {
             let p = l.pairs.iter().position(|&pr| pr == (0, 2)).unwrap();
-            let net = l.nets[1].as_ref().unwrap();
+            let net = l.nets[1].as_mut().unwrap();
             for (var, value) in [(&net.w1, 1.0f32), (&net.w3, -20.0)] {
                 let mut v = vec![0.0f32; var.elem_count()];
                 v[p] = value;
                 var.set(&Tensor::from_vec(v, var.shape(), var.device()).unwrap())
                     .unwrap();
             }
+            net.refresh_host().unwrap();
         }
         let s = random_state(&mut rng);
         let free = g
@@ -1988,5 +2006,42 @@ mod tests {
         eprintln!("negatives of the first of 5 rollouts kept: random {random}, fifo {fifo}");
         assert_eq!(fifo, 0);
         assert!(random >= 5, "random replacement kept {random}");
+    }
+
+    /// Each network trains on its own stream `Rng::derive(base, &[c, n])`: training
+    /// `(1, 2)` alone gives exactly what the full `update` gave it, although `(0, 1)` was
+    /// trained before it there (with one shared stream it would see other batches).
+    #[test]
+    fn each_network_trains_on_its_own_stream() {
+        let build = || {
+            let mut rng = Rng::seed_from_u64(7);
+            let mut g =
+                GoalProposal::new(&GoalProposalConfig::default(), 16, goal_spaces(), &mut rng)
+                    .unwrap();
+            for stage in [Stage::LocoTool, Stage::ToolHeavy] {
+                let r = rollout(stage, &mut rng);
+                g.observe(&r, &mut rng).unwrap();
+            }
+            g
+        };
+        let mut all = build();
+        let trained = all.update(123).unwrap();
+        let nets: Vec<(usize, usize)> = trained.iter().map(|&(c, n, _)| (c, n)).collect();
+        assert!(nets.contains(&(0, 1)) && nets.contains(&(1, 2)), "{nets:?}");
+        let mut alone = build();
+        if let GoalProposal::Learned(l) = &mut alone {
+            l.train_net(1, 2, &mut Rng::derive(123, &[1, 2])).unwrap();
+        }
+        let w = |g: &GoalProposal| {
+            let n = g.state().unwrap().nets[7].clone().unwrap();
+            (n.w1, n.w2, n.w3)
+        };
+        assert_eq!(w(&all), w(&alone));
+        // The host cache used by `propose` follows the trained weights.
+        let GoalProposal::Learned(l) = &all else {
+            unreachable!()
+        };
+        let net = l.net(1, 2).unwrap();
+        assert_eq!(net.host[0], w(&all).0);
     }
 }
