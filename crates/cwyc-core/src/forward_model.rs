@@ -7,6 +7,11 @@
 //!   `μ_i, σ_i` of `ė_i(t) = e_i(t) − e_i(t−1)` and flag `surprise_i(t) = 1` if
 //!   `|ė_i(t)| > μ_i + 5 σ_i`. A contact makes `e` jump up and back down, so both `ė` steps
 //!   (`t` and `t + 1`) fire; smooth motion has a smooth error and fires none.
+//!   **Short rollouts can hardly fire:** `μ, σ` come from the same `n = T − 1` derivatives as
+//!   the spike, so a contact's pair `±X` alone gives `σ ≈ X √(2/n)`, and `X > 5σ` needs
+//!   `n > 50` steps (a single spike needs `n > ~27`). A rollout that ends at its first contact
+//!   after 30 steps never reports it. [`SurpriseConfig::RobustDerivative`] (ours) uses the
+//!   median and the MAD instead, which one spike does not move.
 //! - The original's variant ([`SurpriseConfig::RunningError`], reference §2.3): per dimension,
 //!   `|ŝ_{t+1,d} − s_{t+1,d}| ≥ μ_d + 5 σ_d` with all-time running statistics of the absolute
 //!   error over the training batches, no surprise during a burn-in, task flag = any of its
@@ -59,6 +64,16 @@ pub enum SurpriseConfig {
         /// so `|ė| > μ + 5σ` alone fired 1–2 times per 400 smooth steps in our test at error
         /// jumps of ~0.003; a contact moves an object by far more than 0.1 (`ė ≥ 0.01`).
         /// Default 0.01.
+        min_jump: f64,
+    },
+    /// Eqs. S13–S14 with robust statistics (ours): `|ė_i(t) − med| > max(sigmas · 1.4826 ·
+    /// MAD, min_jump)` with the median and median absolute deviation of this rollout's `ė_i`,
+    /// so a spike does not widen its own interval and short rollouts can fire (module docs).
+    /// `min_jump` matters more here: on a resting object most `ė` are 0 and the MAD is 0.
+    RobustDerivative {
+        /// Width in (MAD-estimated) σ. Ours: 5, as the paper's Gaussian rule.
+        sigmas: f64,
+        /// As in [`SurpriseConfig::Derivative`]. Default 0.01.
         min_jump: f64,
     },
     /// The original: absolute error against all-time running statistics per dimension.
@@ -150,6 +165,7 @@ impl ForwardModelConfig {
         }
         match &self.surprise {
             SurpriseConfig::Derivative { sigmas, .. }
+            | SurpriseConfig::RobustDerivative { sigmas, .. }
             | SurpriseConfig::RunningError { sigmas, .. }
                 if !(sigmas.is_finite() && *sigmas > 0.0) =>
             {
@@ -490,12 +506,22 @@ impl ForwardModel {
         let mut mask = Surprise::none(t, k);
         match &self.config.surprise {
             SurpriseConfig::Off {} => {}
-            SurpriseConfig::Derivative { sigmas, min_jump } => {
+            SurpriseConfig::Derivative { sigmas, min_jump }
+            | SurpriseConfig::RobustDerivative { sigmas, min_jump } => {
+                let robust = matches!(
+                    self.config.surprise,
+                    SurpriseConfig::RobustDerivative { .. }
+                );
                 let (e, _) = self.errors(r)?;
                 check_finite(&e)?;
                 for i in 0..k {
                     let series: Vec<f64> = (0..t).map(|s| f64::from(e[s * k + i])).collect();
-                    for s in derivative_surprise(&series, *sigmas, *min_jump) {
+                    let fired = if robust {
+                        robust_derivative_surprise(&series, *sigmas, *min_jump)
+                    } else {
+                        derivative_surprise(&series, *sigmas, *min_jump)
+                    };
+                    for s in fired {
                         mask.set(s, i, true);
                     }
                 }
@@ -717,6 +743,33 @@ pub fn derivative_surprise(e: &[f64], sigmas: f64, min_jump: f64) -> Vec<usize> 
         .collect()
 }
 
+/// The robust variant of [`derivative_surprise`]: the steps `t ≥ 1` with
+/// `|ė(t) − med(ė)| > max(sigmas · 1.4826 · MAD(ė), min_jump)`. Returns nothing for fewer than
+/// 3 steps.
+pub fn robust_derivative_surprise(e: &[f64], sigmas: f64, min_jump: f64) -> Vec<usize> {
+    if e.len() < 3 {
+        return Vec::new();
+    }
+    let d: Vec<f64> = e.windows(2).map(|w| w[1] - w[0]).collect();
+    let median = |v: &mut Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        let m = v.len() / 2;
+        if v.len() % 2 == 1 {
+            v[m]
+        } else {
+            0.5 * (v[m - 1] + v[m])
+        }
+    };
+    let med = median(&mut d.clone());
+    let mad = median(&mut d.iter().map(|x| (x - med).abs()).collect());
+    let bound = (sigmas * 1.4826 * mad).max(min_jump);
+    d.iter()
+        .enumerate()
+        .filter(|(_, x)| (*x - med).abs() > bound)
+        .map(|(i, _)| i + 1)
+        .collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -901,6 +954,36 @@ mod tests {
         assert_eq!(derivative_surprise(&e, 5.0, 0.0), vec![40, 41]);
         assert!(derivative_surprise(&e, 5.0, 2.0).is_empty());
         assert!(derivative_surprise(&[1.0, 2.0, 3.0, 4.0], 5.0, 0.0).is_empty());
+    }
+
+    /// The Gaussian rule cannot flag a contact in a 30-step rollout (`σ ≈ X √(2/n)`); the
+    /// median/MAD rule can, and stays quiet on the smooth part.
+    #[test]
+    fn robust_derivative_fires_in_short_rollouts() {
+        for n in [20usize, 30, 45, 100] {
+            let mut e: Vec<f64> = (0..n).map(|t| 0.01 * (t as f64 * 0.3).sin()).collect();
+            let smooth = e.clone();
+            e[n / 2] += 1.0;
+            let gauss = derivative_surprise(&e, 5.0, 0.01);
+            let robust = robust_derivative_surprise(&e, 5.0, 0.01);
+            eprintln!("{n} steps: gaussian {gauss:?}, robust {robust:?}");
+            assert_eq!(robust, vec![n / 2, n / 2 + 1]);
+            assert!(robust_derivative_surprise(&smooth, 5.0, 0.01).is_empty());
+            if n <= 45 {
+                assert!(gauss.is_empty(), "{n}: {gauss:?}");
+            } else {
+                assert_eq!(gauss, vec![n / 2, n / 2 + 1]);
+            }
+        }
+        // A resting object: MAD 0, only `min_jump` guards.
+        let mut rest = vec![0.5; 30];
+        assert!(robust_derivative_surprise(&rest, 5.0, 0.01).is_empty());
+        rest[10] = 0.505;
+        assert!(robust_derivative_surprise(&rest, 5.0, 0.01).is_empty());
+        let cfg: SurpriseConfig =
+            serde_json::from_str(r#"{"kind":"robust_derivative","sigmas":5,"min_jump":0.01}"#)
+                .unwrap();
+        assert!(matches!(cfg, SurpriseConfig::RobustDerivative { .. }));
     }
 
     #[test]
