@@ -669,4 +669,64 @@ mod tests {
         let u: TaskSelector = serde_json::from_str(r#"{"kind":"uniform","n_tasks":0}"#).unwrap();
         assert!(u.validate().is_err());
     }
+
+    /// The measurement behind the defaults (`docs/components.md`): half window `h`,
+    /// shrinkage `c`, decoupled or coupled updates, 4-task run, 8 seeds. The default must have
+    /// the lowest worst-seed p(coin) while the learnable task improves; a seed in which the
+    /// learnable task never reaches 0.8 within 3000 rollouts counts as p(coin) = 1.
+    #[test]
+    fn lp_estimator_and_update_alternatives() {
+        use crate::history::{ProgressConfig, WindowedDifferenceConfig};
+        let coupled = BanditConfig {
+            decouple_rewards: false,
+            ..BanditConfig::default()
+        };
+        let mut worst = Vec::new();
+        for (h, c) in [(25usize, 0.0), (50, 0.0), (100, 0.0), (50, 2.0), (100, 2.0)] {
+            let hist = HistoryConfig {
+                progress: ProgressConfig::WindowedDifference(WindowedDifferenceConfig {
+                    half_window: h,
+                    significance: c,
+                }),
+                ..HistoryConfig::default()
+            };
+            for (name, cfg) in [
+                ("decoupled", BanditConfig::default()),
+                ("coupled", coupled.clone()),
+            ] {
+                let mut cells = Vec::new();
+                let mut max_coin = 0.0f64;
+                for seed in 0..8 {
+                    match phases(&cfg, &hist, seed) {
+                        Some((_, d, l)) => {
+                            cells.push(format!("{:.2}/{:.2}|{:.2}", d[0], d[3], l[3]));
+                            max_coin = max_coin.max(d[3]);
+                        }
+                        None => {
+                            cells.push("never".into());
+                            max_coin = 1.0;
+                        }
+                    }
+                }
+                eprintln!(
+                    "h {h}, c {c}, {name}: p(learnable)/p(coin) improving | p(coin) last 1000: {}",
+                    cells.join("  ")
+                );
+                worst.push(((h, c, name), max_coin));
+            }
+        }
+        let default = worst
+            .iter()
+            .find(|(k, _)| *k == (100, 2.0, "decoupled"))
+            .map(|w| w.1)
+            .unwrap();
+        for (k, w) in &worst {
+            if *k != (100, 2.0, "decoupled") {
+                assert!(
+                    default < *w,
+                    "{k:?}: worst p(coin) {w:.3} vs default {default:.3}"
+                );
+            }
+        }
+    }
 }
