@@ -7,6 +7,11 @@
 //!   `μ_i, σ_i` of `ė_i(t) = e_i(t) − e_i(t−1)` and flag `surprise_i(t) = 1` if
 //!   `|ė_i(t)| > μ_i + 5 σ_i`. A contact makes `e` jump up and back down, so both `ė` steps
 //!   (`t` and `t + 1`) fire; smooth motion has a smooth error and fires none.
+//!   **Short rollouts can hardly fire:** `μ, σ` come from the same `n = T − 1` derivatives as
+//!   the spike, so a contact's pair `±X` alone gives `σ ≈ X √(2/n)`, and `X > 5σ` needs
+//!   `n > 50` steps (a single spike needs `n > ~27`). A rollout that ends at its first contact
+//!   after 30 steps never reports it. [`SurpriseConfig::RobustDerivative`] (ours) uses the
+//!   median and the MAD instead, which one spike does not move.
 //! - The original's variant ([`SurpriseConfig::RunningError`], reference §2.3): per dimension,
 //!   `|ŝ_{t+1,d} − s_{t+1,d}| ≥ μ_d + 5 σ_d` with all-time running statistics of the absolute
 //!   error over the training batches, no surprise during a burn-in, task flag = any of its
@@ -59,6 +64,16 @@ pub enum SurpriseConfig {
         /// so `|ė| > μ + 5σ` alone fired 1–2 times per 400 smooth steps in our test at error
         /// jumps of ~0.003; a contact moves an object by far more than 0.1 (`ė ≥ 0.01`).
         /// Default 0.01.
+        min_jump: f64,
+    },
+    /// Eqs. S13–S14 with robust statistics (ours): `|ė_i(t) − med| > max(sigmas · 1.4826 ·
+    /// MAD, min_jump)` with the median and median absolute deviation of this rollout's `ė_i`,
+    /// so a spike does not widen its own interval and short rollouts can fire (module docs).
+    /// `min_jump` matters more here: on a resting object most `ė` are 0 and the MAD is 0.
+    RobustDerivative {
+        /// Width in (MAD-estimated) σ. Ours: 5, as the paper's Gaussian rule.
+        sigmas: f64,
+        /// As in [`SurpriseConfig::Derivative`]. Default 0.01.
         min_jump: f64,
     },
     /// The original: absolute error against all-time running statistics per dimension.
@@ -150,6 +165,7 @@ impl ForwardModelConfig {
         }
         match &self.surprise {
             SurpriseConfig::Derivative { sigmas, .. }
+            | SurpriseConfig::RobustDerivative { sigmas, .. }
             | SurpriseConfig::RunningError { sigmas, .. }
                 if !(sigmas.is_finite() && *sigmas > 0.0) =>
             {
@@ -362,10 +378,23 @@ impl ForwardModel {
         Ok(())
     }
 
+    /// Widths and lengths of a rollout (`T + 1` observation rows, `T` action rows, `T` from
+    /// `active`), so that a malformed rollout is an error, not a slice panic.
     fn check_dims(&self, r: &Rollout) -> Result<()> {
+        let t = r.len();
         for (what, expected, got) in [
             ("forward_model: observation width", self.obs_dim, r.obs_dim),
             ("forward_model: action width", self.act_dim, r.action_dim),
+            (
+                "forward_model: observation values (T + 1 rows)",
+                (t + 1) * self.obs_dim,
+                r.observations.len(),
+            ),
+            (
+                "forward_model: action values (T rows)",
+                t * self.act_dim,
+                r.actions.len(),
+            ),
         ] {
             if expected != got {
                 return Err(Error::Dimension {
@@ -477,12 +506,22 @@ impl ForwardModel {
         let mut mask = Surprise::none(t, k);
         match &self.config.surprise {
             SurpriseConfig::Off {} => {}
-            SurpriseConfig::Derivative { sigmas, min_jump } => {
+            SurpriseConfig::Derivative { sigmas, min_jump }
+            | SurpriseConfig::RobustDerivative { sigmas, min_jump } => {
+                let robust = matches!(
+                    self.config.surprise,
+                    SurpriseConfig::RobustDerivative { .. }
+                );
                 let (e, _) = self.errors(r)?;
                 check_finite(&e)?;
                 for i in 0..k {
                     let series: Vec<f64> = (0..t).map(|s| f64::from(e[s * k + i])).collect();
-                    for s in derivative_surprise(&series, *sigmas, *min_jump) {
+                    let fired = if robust {
+                        robust_derivative_surprise(&series, *sigmas, *min_jump)
+                    } else {
+                        derivative_surprise(&series, *sigmas, *min_jump)
+                    };
+                    for s in fired {
                         mask.set(s, i, true);
                     }
                 }
@@ -615,7 +654,13 @@ impl ForwardModel {
             component: COMPONENT.into(),
             reason,
         };
+        if !state.weights.iter().flatten().all(|x| x.is_finite()) {
+            return Err(bad("non-finite weight".into()));
+        }
         nn::import_vars(&m.mlp.vars(), &state.weights).map_err(|e| bad(e.to_string()))?;
+        if !nn::all_finite(&m.mlp.vars()).map_err(|e| bad(e.to_string()))? {
+            return Err(bad("non-finite weight".into()));
+        }
         m.adam
             .load_state(state.adam)
             .map_err(|e| bad(e.to_string()))?;
@@ -623,6 +668,38 @@ impl ForwardModel {
             return Err(bad(
                 "buffer length is not a whole number of transitions".into()
             ));
+        }
+        if !state.buffer.iter().all(|x| x.is_finite()) {
+            return Err(bad("non-finite value in the replay buffer".into()));
+        }
+        let cap = m.config.capacity.saturating_mul(m.row());
+        if state.buffer.len() > cap {
+            return Err(bad(format!(
+                "buffer holds {} values, capacity is {cap}",
+                state.buffer.len()
+            )));
+        }
+        if state.next >= m.config.capacity {
+            return Err(bad(format!(
+                "write position {} not below capacity {}",
+                state.next, m.config.capacity
+            )));
+        }
+        for (what, stats, dim) in [
+            ("obs_stats", &state.obs_stats, m.obs_dim),
+            ("act_stats", &state.act_stats, m.act_dim),
+            ("err_stats", &state.err_stats, m.obs_dim),
+        ] {
+            if stats.mean.len() != dim || stats.m2.len() != dim {
+                return Err(bad(format!(
+                    "{what} has width {}, expected {dim}",
+                    stats.mean.len()
+                )));
+            }
+            let finite = stats.mean.iter().chain(&stats.m2).all(|x| x.is_finite());
+            if !(finite && stats.count.is_finite() && stats.count >= 0.0) {
+                return Err(bad(format!("{what} holds non-finite or negative values")));
+            }
         }
         m.obs_stats = state.obs_stats;
         m.act_stats = state.act_stats;
@@ -662,6 +739,33 @@ pub fn derivative_surprise(e: &[f64], sigmas: f64, min_jump: f64) -> Vec<usize> 
     d.iter()
         .enumerate()
         .filter(|(_, x)| x.abs() > (mu + sigmas * sigma).max(min_jump))
+        .map(|(i, _)| i + 1)
+        .collect()
+}
+
+/// The robust variant of [`derivative_surprise`]: the steps `t ≥ 1` with
+/// `|ė(t) − med(ė)| > max(sigmas · 1.4826 · MAD(ė), min_jump)`. Returns nothing for fewer than
+/// 3 steps.
+pub fn robust_derivative_surprise(e: &[f64], sigmas: f64, min_jump: f64) -> Vec<usize> {
+    if e.len() < 3 {
+        return Vec::new();
+    }
+    let d: Vec<f64> = e.windows(2).map(|w| w[1] - w[0]).collect();
+    let median = |v: &mut Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        let m = v.len() / 2;
+        if v.len() % 2 == 1 {
+            v[m]
+        } else {
+            0.5 * (v[m - 1] + v[m])
+        }
+    };
+    let med = median(&mut d.clone());
+    let mad = median(&mut d.iter().map(|x| (x - med).abs()).collect());
+    let bound = (sigmas * 1.4826 * mad).max(min_jump);
+    d.iter()
+        .enumerate()
+        .filter(|(_, x)| (*x - med).abs() > bound)
         .map(|(i, _)| i + 1)
         .collect()
 }
@@ -852,6 +956,36 @@ mod tests {
         assert!(derivative_surprise(&[1.0, 2.0, 3.0, 4.0], 5.0, 0.0).is_empty());
     }
 
+    /// The Gaussian rule cannot flag a contact in a 30-step rollout (`σ ≈ X √(2/n)`); the
+    /// median/MAD rule can, and stays quiet on the smooth part.
+    #[test]
+    fn robust_derivative_fires_in_short_rollouts() {
+        for n in [20usize, 30, 45, 100] {
+            let mut e: Vec<f64> = (0..n).map(|t| 0.01 * (t as f64 * 0.3).sin()).collect();
+            let smooth = e.clone();
+            e[n / 2] += 1.0;
+            let gauss = derivative_surprise(&e, 5.0, 0.01);
+            let robust = robust_derivative_surprise(&e, 5.0, 0.01);
+            eprintln!("{n} steps: gaussian {gauss:?}, robust {robust:?}");
+            assert_eq!(robust, vec![n / 2, n / 2 + 1]);
+            assert!(robust_derivative_surprise(&smooth, 5.0, 0.01).is_empty());
+            if n <= 45 {
+                assert!(gauss.is_empty(), "{n}: {gauss:?}");
+            } else {
+                assert_eq!(gauss, vec![n / 2, n / 2 + 1]);
+            }
+        }
+        // A resting object: MAD 0, only `min_jump` guards.
+        let mut rest = vec![0.5; 30];
+        assert!(robust_derivative_surprise(&rest, 5.0, 0.01).is_empty());
+        rest[10] = 0.505;
+        assert!(robust_derivative_surprise(&rest, 5.0, 0.01).is_empty());
+        let cfg: SurpriseConfig =
+            serde_json::from_str(r#"{"kind":"robust_derivative","sigmas":5,"min_jump":0.01}"#)
+                .unwrap();
+        assert!(matches!(cfg, SurpriseConfig::RobustDerivative { .. }));
+    }
+
     #[test]
     fn state_round_trips_and_continues_identically() {
         let cfg = ForwardModelConfig {
@@ -903,5 +1037,59 @@ mod tests {
         assert!(matches!(err, Error::NonFiniteLoss { .. }), "{err}");
         assert!(err.to_string().contains("forward_model"), "{err}");
         assert_eq!(fm.state().unwrap().weights, before);
+    }
+
+    #[test]
+    fn corrupt_state_and_malformed_rollouts_are_errors() {
+        let cfg = ForwardModelConfig {
+            iterations: 1,
+            capacity: 100,
+            ..ForwardModelConfig::default()
+        };
+        let mut rng = Rng::seed_from_u64(4);
+        let mut fm = ForwardModel::new(&cfg, 16, 2, goal_spaces(), &mut rng).unwrap();
+        fm.observe(&rollout(30, &mut rng, None)).unwrap();
+        let good = fm.state().unwrap();
+        let row = fm.row();
+        let mut corrupt = Vec::new();
+        let mut s = good.clone();
+        s.buffer = vec![0.0; 101 * row];
+        corrupt.push(("buffer over capacity", s));
+        let mut s = good.clone();
+        s.next = 100;
+        corrupt.push(("write position", s));
+        let mut s = good.clone();
+        s.obs_stats.mean.pop();
+        corrupt.push(("obs_stats width", s));
+        let mut s = good.clone();
+        s.act_stats.m2.push(0.0);
+        corrupt.push(("act_stats width", s));
+        let mut s = good.clone();
+        s.err_stats.count = f64::NAN;
+        corrupt.push(("err_stats count", s));
+        let mut s = good.clone();
+        s.weights[0][0] = f32::INFINITY;
+        corrupt.push(("weight", s));
+        let mut s = good.clone();
+        s.buffer[0] = f32::NAN;
+        corrupt.push(("buffer value", s));
+        for (what, s) in corrupt {
+            let err = ForwardModel::from_state(s).err();
+            assert!(matches!(err, Some(Error::State { .. })), "{what}: {err:?}");
+        }
+        ForwardModel::from_state(good).unwrap();
+
+        let r = rollout(20, &mut rng, None);
+        let mut short_obs = r.clone();
+        short_obs.observations.truncate(10 * 16);
+        let mut short_act = r.clone();
+        short_act.actions.pop();
+        let mut long_active = r.clone();
+        long_active.active.push(0);
+        for bad in [short_obs, short_act, long_active] {
+            assert!(matches!(fm.observe(&bad), Err(Error::Dimension { .. })));
+            assert!(matches!(fm.errors(&bad), Err(Error::Dimension { .. })));
+            assert!(matches!(fm.surprise(&bad), Err(Error::Dimension { .. })));
+        }
     }
 }

@@ -20,6 +20,12 @@
 //!   solve with the SVD pseudo-inverse (minimum norm; γ drops out). The goal is `s*` at the
 //!   current task's coordinates.
 //!
+//! Subgoals are **not clipped** by [`GoalProposal::propose`] (paper: Eq. S10 is unconstrained;
+//! the original had the same gap, reference §6 item 13): trained offsets `w³` can put `s*`
+//! outside the arena, where the current task cannot reach it. [`GoalProposal::propose_within`]
+//! clamps every goal coordinate to [`GoalBounds`] (ours; e.g. the arena's half size minus the
+//! object's half size), so the training loop can keep subgoals inside the walls.
+//!
 //! Choices (paper vs original, reference §2.7, §6), see the field docs of
 //! [`LearnedGoalConfig`]; the defaults marked "measured" were chosen by the tests below
 //! (numbers in `docs/components.md`).
@@ -128,9 +134,26 @@ pub struct LearnedGoalConfig {
     pub free_coordinates: FreeCoordinates,
     /// Positive buffer per network (FIFO). Paper: silent; original 1000.
     pub positive_capacity: usize,
-    /// Negative buffer per network (FIFO). Paper: silent; original 10⁵; ours 10⁴ to keep
+    /// Negative buffer per network. Paper: silent; original 10⁵; ours 10⁴ to keep
     /// checkpoints of 20 networks small.
     pub negative_capacity: usize,
+    /// What a new negative replaces once the negative buffer is full. Original and default
+    /// `random` (its `SimpleBuffer`: a uniformly drawn slot, from the caller's RNG); `fifo`
+    /// the oldest. Paper: silent. Why not FIFO: a network can be fed up to ~8000 correlated
+    /// negatives per training cycle (all states of the current task), so a FIFO of 10⁴ would
+    /// hold about one cycle while the positives span hundreds; random replacement keeps an
+    /// exponentially decaying sample of all cycles. (The positive buffer stays FIFO.)
+    pub negative_replacement: Replacement,
+}
+
+/// Which stored row a new one replaces once a buffer is full.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Replacement {
+    /// A uniformly drawn row (original `SimpleBuffer`).
+    Random,
+    /// The oldest row.
+    Fifo,
 }
 
 impl Default for LearnedGoalConfig {
@@ -152,6 +175,7 @@ impl Default for LearnedGoalConfig {
             free_coordinates: FreeCoordinates::Paper,
             positive_capacity: 1000,
             negative_capacity: 10_000,
+            negative_replacement: Replacement::Random,
         }
     }
 }
@@ -287,8 +311,43 @@ impl RowBuffer {
         }
     }
 
+    /// Appends while not full, then overwrites a uniformly drawn row (draws only then).
+    fn push_random(&mut self, row: &[f32], rng: &mut Rng) {
+        if self.len() < self.capacity {
+            self.data.extend_from_slice(row);
+        } else {
+            let at = rng.below(self.capacity) * self.width;
+            self.data[at..at + self.width].copy_from_slice(row);
+        }
+    }
+
     fn row(&self, i: usize) -> &[f32] {
         &self.data[i * self.width..(i + 1) * self.width]
+    }
+
+    /// Checks a deserialised buffer against the width and capacity it must have.
+    fn validate(&self, width: usize, capacity: usize) -> std::result::Result<(), String> {
+        if self.width != width || self.capacity != capacity {
+            return Err(format!(
+                "buffer of width {} and capacity {}, expected {width} and {capacity}",
+                self.width, self.capacity
+            ));
+        }
+        if !self.data.len().is_multiple_of(width.max(1))
+            || self.data.len() > capacity.saturating_mul(width)
+        {
+            return Err(format!(
+                "buffer holds {} values: not whole rows of {width} within capacity {capacity}",
+                self.data.len()
+            ));
+        }
+        if self.next >= capacity {
+            return Err(format!("write position {} not below {capacity}", self.next));
+        }
+        if !self.data.iter().all(|x| x.is_finite()) {
+            return Err("non-finite value in a buffer".into());
+        }
+        Ok(())
     }
 }
 
@@ -322,6 +381,17 @@ struct Net {
     positives: RowBuffer,
     negatives: RowBuffer,
     needs_reset: bool,
+    /// Host copies of `w¹, w², w³`, refreshed whenever the parameters change (creation,
+    /// `update`, `from_state`), so that `propose` does not copy tensors every call.
+    host: [Vec<f32>; 3],
+}
+
+impl Net {
+    fn refresh_host(&mut self) -> candle_core::Result<()> {
+        let read = |v: &Var| v.as_tensor().flatten_all()?.to_vec1::<f32>();
+        self.host = [read(&self.w1)?, read(&self.w2)?, read(&self.w3)?];
+        Ok(())
+    }
 }
 
 /// The learned networks for every ordered pair of distinct tasks.
@@ -409,6 +479,7 @@ impl LearnedGoals {
     fn fresh_net(&self, c: usize, n: usize, rng: &mut Rng) -> Result<Net> {
         let p = self.pairs.len();
         let [w1, w2, w3] = self.fresh_params(rng);
+        let host = [w1.clone(), w2.clone(), w3.clone()];
         let terr = tensor_err(c, n);
         let var = |v: Vec<f32>| Var::from_vec(v, (1, p), &self.dev).map_err(&terr);
         let (w1, w2, w3) = (var(w1)?, var(w2)?, var(w3)?);
@@ -434,6 +505,7 @@ impl LearnedGoals {
             positives: RowBuffer::new(self.obs_dim, self.config.positive_capacity),
             negatives: RowBuffer::new(self.obs_dim, self.config.negative_capacity),
             needs_reset: false,
+            host,
         })
     }
 
@@ -483,7 +555,7 @@ impl LearnedGoals {
             .and_then(Option::as_ref)
     }
 
-    fn observe(&mut self, r: &Rollout) {
+    fn observe(&mut self, r: &Rollout, rng: &mut Rng) {
         let k = self.goal_spaces.len();
         let cfg = self.config.clone();
         for c in 0..k {
@@ -528,7 +600,10 @@ impl LearnedGoals {
                     continue;
                 };
                 for &t in &negatives {
-                    net.negatives.push(r.obs(t));
+                    match cfg.negative_replacement {
+                        Replacement::Random => net.negatives.push_random(r.obs(t), rng),
+                        Replacement::Fifo => net.negatives.push(r.obs(t)),
+                    }
                 }
                 for &(_, t) in &pos {
                     net.positives.push(r.obs(t));
@@ -625,6 +700,7 @@ impl LearnedGoals {
         }
         if let Some(net) = self.nets[c * k + n].as_mut() {
             net.needs_reset = false;
+            net.refresh_host().map_err(&terr)?;
         }
         Ok(Some(total / cfg.iterations.max(1) as f32))
     }
@@ -636,14 +712,8 @@ impl LearnedGoals {
             component: component(c, n),
             reason: "no network for a task to itself".into(),
         })?;
-        let terr = tensor_err(c, n);
-        let read = |v: &Var| -> Result<Vec<f32>> {
-            v.as_tensor()
-                .flatten_all()
-                .and_then(|t| t.to_vec1::<f32>())
-                .map_err(&terr)
-        };
-        let (mut w1, mut w2, w3) = (read(&net.w1)?, read(&net.w2)?, read(&net.w3)?);
+        let [w1, w2, w3] = &net.host;
+        let (mut w1, mut w2, w3) = (w1.clone(), w2.clone(), w3);
         if let Some((a, b)) = self.noise(rng) {
             w1.iter_mut().zip(&a).for_each(|(w, x)| *w += x);
             w2.iter_mut().zip(&b).for_each(|(w, x)| *w += x);
@@ -696,7 +766,20 @@ impl LearnedGoals {
             }
             b[r] = *rhs;
         }
-        let svd = a.svd(true, true);
+        // nalgebra's `svd()` iterates until convergence, which never comes for a NaN/inf entry
+        // (a corrupt checkpoint or a diverged network); check, and cap the iterations.
+        if a.iter().chain(b.iter()).any(|v| !v.is_finite()) {
+            return Err(Error::NonFinite {
+                what: format!("{}: weights or observation in Eq. S10", component(c, n)),
+            });
+        }
+        let max_niter = 100 * (a.nrows() + a.ncols()).max(10);
+        let svd = a
+            .try_svd(true, true, f64::EPSILON, max_niter)
+            .ok_or_else(|| Error::State {
+                component: component(c, n),
+                reason: format!("SVD for Eq. S10 did not converge in {max_niter} iterations"),
+            })?;
         let smax = svd.singular_values.iter().copied().fold(0.0, f64::max);
         if smax <= 0.0 {
             return Ok(out);
@@ -714,6 +797,71 @@ impl LearnedGoals {
             });
         }
         Ok(out)
+    }
+}
+
+/// Per observation coordinate box `[lower_d, upper_d]` that subgoals are clamped to by
+/// [`GoalProposal::propose_within`] (ours; Eq. S10 is unconstrained).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GoalBounds {
+    lower: Vec<f32>,
+    upper: Vec<f32>,
+}
+
+impl GoalBounds {
+    /// Bounds for every observation coordinate (`±∞` leaves a coordinate free).
+    ///
+    /// # Errors
+    /// [`Error::Config`] naming `goal_bounds` for different lengths, a NaN or `lower > upper`.
+    pub fn new(lower: Vec<f32>, upper: Vec<f32>) -> Result<Self> {
+        let me = Self { lower, upper };
+        me.validate()?;
+        Ok(me)
+    }
+
+    /// Checks the values (also for a deserialised one).
+    ///
+    /// # Errors
+    /// As [`GoalBounds::new`].
+    pub fn validate(&self) -> Result<()> {
+        let bad = |reason: String| {
+            Err(Error::Config {
+                field: "goal_bounds".into(),
+                reason,
+            })
+        };
+        if self.lower.len() != self.upper.len() {
+            return bad(format!(
+                "{} lower and {} upper bounds",
+                self.lower.len(),
+                self.upper.len()
+            ));
+        }
+        let ordered = |d: usize| {
+            matches!(
+                self.lower[d].partial_cmp(&self.upper[d]),
+                Some(std::cmp::Ordering::Less | std::cmp::Ordering::Equal)
+            )
+        };
+        if let Some(d) = (0..self.lower.len()).find(|&d| !ordered(d)) {
+            return bad(format!("coordinate {d}: needs lower <= upper, no NaN"));
+        }
+        Ok(())
+    }
+
+    /// Number of observation coordinates covered.
+    pub fn dim(&self) -> usize {
+        self.lower.len()
+    }
+
+    /// Clamps `goal`, whose entry `j` is observation coordinate `indices[j]`.
+    fn clamp(&self, goal: &mut [f32], indices: &[usize]) {
+        for (g, &d) in goal.iter_mut().zip(indices) {
+            if let (Some(&lo), Some(&hi)) = (self.lower.get(d), self.upper.get(d)) {
+                *g = g.clamp(lo, hi);
+            }
+        }
     }
 }
 
@@ -836,6 +984,8 @@ impl GoalProposal {
 
     /// The subgoal for chain position `pos` (the current task `chain[pos]`, whose successor
     /// `chain[pos + 1]` is to be enabled) in state `obs`, in the current task's goal space.
+    /// **Not clipped**: Eq. S10 is unconstrained and a trained network can put it outside the
+    /// arena; use [`GoalProposal::propose_within`] to clamp it.
     ///
     /// # Errors
     /// [`Error::Config`] if `pos` is the last chain position; [`Error::Dimension`] for a wrong
@@ -874,6 +1024,34 @@ impl GoalProposal {
                 .map(|_| rng.uniform_range(config.low, config.high))
                 .collect()),
         }
+    }
+
+    /// [`GoalProposal::propose`], then every goal coordinate clamped to `bounds` (ours; the
+    /// paper and the original leave subgoals unclipped). Applies to every kind.
+    ///
+    /// # Errors
+    /// As [`GoalProposal::propose`]; [`Error::Config`] from [`GoalBounds::validate`] and
+    /// [`Error::Dimension`] if `bounds` does not cover the observation.
+    pub fn propose_within(
+        &self,
+        chain: &[usize],
+        pos: usize,
+        obs: &[f32],
+        bounds: &GoalBounds,
+        rng: &mut Rng,
+    ) -> Result<Vec<f32>> {
+        bounds.validate()?;
+        let (gs, obs_dim) = self.spaces();
+        if bounds.dim() != obs_dim {
+            return Err(Error::Dimension {
+                what: "goal_proposal: goal bounds (one per observation coordinate)".into(),
+                expected: obs_dim,
+                got: bounds.dim(),
+            });
+        }
+        let mut goal = self.propose(chain, pos, obs, rng)?;
+        bounds.clamp(&mut goal, &gs[chain[pos]].indices);
+        Ok(goal)
     }
 
     /// The whole maximiser `s*` of Eq. S10 (learned kind only; `None` otherwise), for
@@ -922,11 +1100,13 @@ impl GoalProposal {
         }
     }
 
-    /// Ingests one rollout's training data (Eq. S9 and the rules of Suppl. E).
+    /// Ingests one rollout's training data (Eq. S9 and the rules of Suppl. E). `rng` picks
+    /// the slot a negative replaces once its buffer is full
+    /// ([`LearnedGoalConfig::negative_replacement`]); nothing is drawn before.
     ///
     /// # Errors
     /// What [`Rollout::validate`] reports, and [`Error::Dimension`] for another width.
-    pub fn observe(&mut self, r: &Rollout) -> Result<()> {
+    pub fn observe(&mut self, r: &Rollout, rng: &mut Rng) -> Result<()> {
         let (gs, obs_dim) = self.spaces();
         r.validate(gs.len())?;
         if r.obs_dim != obs_dim {
@@ -937,18 +1117,21 @@ impl GoalProposal {
             });
         }
         if let Self::Learned(l) = self {
-            l.observe(r);
+            l.observe(r, rng);
         }
         Ok(())
     }
 
     /// Trains every network that has positives and negatives; returns `(current, next, mean
-    /// loss)` per trained network.
+    /// loss)` per trained network. Network `(c, n)` draws from its own stream
+    /// `Rng::derive(base, &[c, n])` (ours; the original trained all on one stream), so the
+    /// networks can be trained in parallel later with results independent of the thread
+    /// count; pass fresh seed material per call (e.g. `rng.next_u64()`).
     ///
     /// # Errors
     /// [`Error::NonFiniteLoss`] naming the network (`goal_proposal[c->n]`), [`Error::Optim`],
     /// [`Error::Tensor`].
-    pub fn update(&mut self, rng: &mut Rng) -> Result<Vec<(usize, usize, f32)>> {
+    pub fn update(&mut self, base: u64) -> Result<Vec<(usize, usize, f32)>> {
         let Self::Learned(l) = self else {
             return Ok(Vec::new());
         };
@@ -956,7 +1139,8 @@ impl GoalProposal {
         let mut out = Vec::new();
         for c in 0..k {
             for n in (0..k).filter(|&n| n != c) {
-                if let Some(loss) = l.train_net(c, n, rng)? {
+                let mut rng = Rng::derive(base, &[c as u64, n as u64]);
+                if let Some(loss) = l.train_net(c, n, &mut rng)? {
                     out.push((c, n, loss));
                 }
             }
@@ -1042,6 +1226,16 @@ impl GoalProposal {
                 match (net.as_mut(), saved) {
                     (None, None) => {}
                     (Some(net), Some(s)) => {
+                        if !s
+                            .w1
+                            .iter()
+                            .chain(&s.w2)
+                            .chain(&s.w3)
+                            .chain(std::iter::once(&s.beta))
+                            .all(|x| x.is_finite())
+                        {
+                            return Err(bad("non-finite weight".into()));
+                        }
                         nn::import_vars(
                             &[
                                 net.w1.clone(),
@@ -1052,12 +1246,23 @@ impl GoalProposal {
                             &[s.w1, s.w2, s.w3, vec![s.beta]],
                         )
                         .map_err(|e| bad(e.to_string()))?;
+                        let vars = [&net.w1, &net.w2, &net.w3, &net.beta].map(|v| v.clone());
+                        if !nn::all_finite(&vars).map_err(|e| bad(e.to_string()))? {
+                            return Err(bad("non-finite weight".into()));
+                        }
                         net.adam
                             .load_state(s.adam)
                             .map_err(|e| bad(e.to_string()))?;
+                        s.positives
+                            .validate(l.obs_dim, l.config.positive_capacity)
+                            .map_err(|r| bad(format!("positives: {r}")))?;
+                        s.negatives
+                            .validate(l.obs_dim, l.config.negative_capacity)
+                            .map_err(|r| bad(format!("negatives: {r}")))?;
                         net.positives = s.positives;
                         net.negatives = s.negatives;
                         net.needs_reset = s.needs_reset;
+                        net.refresh_host().map_err(|e| bad(e.to_string()))?;
                     }
                     _ => {
                         return Err(bad(
@@ -1233,8 +1438,9 @@ mod tests {
         };
         let mut last = 0.0;
         for _ in 0..max {
-            g.observe(&rollout(stage, &mut rng)).unwrap();
-            g.update(&mut rng).unwrap();
+            let r = rollout(stage, &mut rng);
+            g.observe(&r, &mut rng).unwrap();
+            g.update(rng.next_u64()).unwrap();
             last = accuracy(&g, stage, &mut rng);
             if last >= 0.95 {
                 return (Some(g.positives(c, n)), last);
@@ -1362,7 +1568,7 @@ mod tests {
             let mut g =
                 GoalProposal::new(&GoalProposalConfig::Learned(cfg), 16, goal_spaces(), rng)
                     .unwrap();
-            g.observe(&rule_rollout()).unwrap();
+            g.observe(&rule_rollout(), rng).unwrap();
             g
         };
         let g = mk(LearnedGoalConfig::default(), &mut rng);
@@ -1417,16 +1623,17 @@ mod tests {
             &mut rng,
         )
         .unwrap();
-        g.observe(&rollout(Stage::LocoTool, &mut rng)).unwrap();
+        let r = rollout(Stage::LocoTool, &mut rng);
+        g.observe(&r, &mut rng).unwrap();
         let before = g.state().unwrap().nets[1].clone().unwrap();
         assert!(before.needs_reset);
-        g.update(&mut rng).unwrap();
+        g.update(rng.next_u64()).unwrap();
         let after = g.state().unwrap().nets[1].clone().unwrap();
         assert!(!after.needs_reset);
         assert_eq!(after.positives, before.positives);
         // A fresh init plus 30 steps: the Adam step count restarted.
         assert_eq!(after.adam.t, 30);
-        g.update(&mut rng).unwrap();
+        g.update(rng.next_u64()).unwrap();
         assert_eq!(g.state().unwrap().nets[1].as_ref().unwrap().adam.t, 60);
     }
 
@@ -1436,17 +1643,21 @@ mod tests {
         let mut a =
             GoalProposal::new(&GoalProposalConfig::default(), 16, goal_spaces(), &mut rng).unwrap();
         for _ in 0..3 {
-            a.observe(&rollout(Stage::LocoTool, &mut rng)).unwrap();
-            a.update(&mut rng).unwrap();
+            let r = rollout(Stage::LocoTool, &mut rng);
+            a.observe(&r, &mut rng).unwrap();
+            a.update(rng.next_u64()).unwrap();
         }
         let json = serde_json::to_string(&a.state().unwrap()).unwrap();
         let mut b = GoalProposal::from_state(serde_json::from_str(&json).unwrap()).unwrap();
         assert_eq!(a.state().unwrap(), b.state().unwrap());
         let r = rollout(Stage::LocoTool, &mut rng);
         let mut rb = Rng::from_state(&rng.state());
-        a.observe(&r).unwrap();
-        b.observe(&r).unwrap();
-        assert_eq!(a.update(&mut rng).unwrap(), b.update(&mut rb).unwrap());
+        a.observe(&r, &mut rng).unwrap();
+        b.observe(&r, &mut rb).unwrap();
+        assert_eq!(
+            a.update(rng.next_u64()).unwrap(),
+            b.update(rb.next_u64()).unwrap()
+        );
         assert_eq!(a.state().unwrap(), b.state().unwrap());
         let s = random_state(&mut rng);
         let mut rb = Rng::from_state(&rng.state());
@@ -1461,12 +1672,13 @@ mod tests {
         let mut rng = Rng::seed_from_u64(3);
         let mut g =
             GoalProposal::new(&GoalProposalConfig::default(), 16, goal_spaces(), &mut rng).unwrap();
-        g.observe(&rollout(Stage::LocoTool, &mut rng)).unwrap();
+        let r = rollout(Stage::LocoTool, &mut rng);
+        g.observe(&r, &mut rng).unwrap();
         let before = g.state().unwrap();
         if let GoalProposal::Learned(l) = &mut g {
             l.nets[1].as_mut().unwrap().positives.data[0] = f32::NAN;
         }
-        let err = g.update(&mut rng).unwrap_err();
+        let err = g.update(rng.next_u64()).unwrap_err();
         assert!(matches!(err, Error::NonFiniteLoss { .. }), "{err}");
         assert!(err.to_string().contains("goal_proposal[0->1]"), "{err}");
         let after = g.state().unwrap();
@@ -1586,8 +1798,8 @@ mod tests {
             for (k, c) in counts.iter_mut().enumerate() {
                 *c += r.surprise.count(k);
             }
-            g.observe(&r).unwrap();
-            g.update(&mut rng).unwrap();
+            g.observe(&r, &mut rng).unwrap();
+            g.update(rng.next_u64()).unwrap();
             if g.positives(0, 1) > 0 {
                 acc = accuracy(&g, Stage::LocoTool, &mut rng);
                 if acc >= 0.95 {
@@ -1615,5 +1827,221 @@ mod tests {
         let p = g.propose(&[0, 1], 0, &s, &mut rng).unwrap();
         assert!(p.iter().all(|x| x.is_finite()), "{p:?}");
         assert_eq!(g.value(0, 1, &s).unwrap(), Some(1.0));
+    }
+
+    /// A non-finite weight must be an error, not an endless SVD (nalgebra's `svd()` has no
+    /// iteration limit); corrupt buffers are errors, not panics. The test terminates because
+    /// the code rejects the input.
+    #[test]
+    fn corrupt_state_is_an_error_not_a_hang() {
+        let mut rng = Rng::seed_from_u64(4);
+        let mut g =
+            GoalProposal::new(&GoalProposalConfig::default(), 16, goal_spaces(), &mut rng).unwrap();
+        let r = rollout(Stage::LocoTool, &mut rng);
+        g.observe(&r, &mut rng).unwrap();
+        g.update(rng.next_u64()).unwrap();
+        let good = g.state().unwrap();
+        GoalProposal::from_state(good.clone()).unwrap();
+        let net = |s: &mut GoalProposalState| s.nets[1].as_mut().unwrap().clone();
+        let mut corrupt = Vec::new();
+        for v in [f32::NAN, f32::INFINITY] {
+            let mut s = good.clone();
+            s.nets[1].as_mut().unwrap().w1[0] = v;
+            corrupt.push(s);
+        }
+        let mut s = good.clone();
+        s.nets[1].as_mut().unwrap().beta = f32::NAN;
+        corrupt.push(s);
+        let mut s = good.clone();
+        let mut n = net(&mut s);
+        n.positives.width = 15;
+        s.nets[1] = Some(n);
+        corrupt.push(s);
+        let mut s = good.clone();
+        let mut n = net(&mut s);
+        n.negatives.next = n.negatives.capacity;
+        s.nets[1] = Some(n);
+        corrupt.push(s);
+        let mut s = good.clone();
+        let mut n = net(&mut s);
+        n.positives.data.push(0.0);
+        s.nets[1] = Some(n);
+        corrupt.push(s);
+        let mut s = good.clone();
+        let mut n = net(&mut s);
+        n.negatives.capacity = 1;
+        s.nets[1] = Some(n);
+        corrupt.push(s);
+        for s in corrupt {
+            let err = GoalProposal::from_state(s).err();
+            match err {
+                Some(Error::State { component, .. }) => {
+                    assert_eq!(component, "goal_proposal[0->1]")
+                }
+                other => panic!("corrupt state gave {other:?}"),
+            }
+        }
+        // A network that diverged in memory: propose reports it instead of looping.
+        if let GoalProposal::Learned(l) = &mut g {
+            let net = l.nets[1].as_mut().unwrap();
+            let bad = net.w1.as_tensor().affine(0.0, f64::NAN).unwrap();
+            net.w1.set(&bad).unwrap();
+            net.refresh_host().unwrap();
+        }
+        let err = g
+            .propose(&[0, 1], 0, &random_state(&mut rng), &mut rng)
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("goal_proposal[0->1]"), "{err}");
+    }
+
+    /// `propose` leaves a subgoal outside the arena when the network's offsets say so;
+    /// `propose_within` clamps it, for every kind.
+    #[test]
+    fn goal_bounds_clamp_subgoals() {
+        let mut rng = Rng::seed_from_u64(6);
+        let (lo, hi) = (vec![-9.0f32; 16], vec![9.0f32; 16]);
+        let bounds = GoalBounds::new(lo.clone(), hi.clone()).unwrap();
+        // Learned: only the pair (agent.x, tool.x) with agent.x − 20 = 0, i.e. s*_agent.x = 20.
+        let mut g =
+            GoalProposal::new(&GoalProposalConfig::default(), 16, goal_spaces(), &mut rng).unwrap();
+        if let GoalProposal::Learned(l) = &mut g {
+            let p = l.pairs.iter().position(|&pr| pr == (0, 2)).unwrap();
+            let net = l.nets[1].as_mut().unwrap();
+            for (var, value) in [(&net.w1, 1.0f32), (&net.w3, -20.0)] {
+                let mut v = vec![0.0f32; var.elem_count()];
+                v[p] = value;
+                var.set(&Tensor::from_vec(v, var.shape(), var.device()).unwrap())
+                    .unwrap();
+            }
+            net.refresh_host().unwrap();
+        }
+        let s = random_state(&mut rng);
+        let free = g
+            .propose(&[0, 1], 0, &s, &mut Rng::seed_from_u64(1))
+            .unwrap();
+        assert!((free[0] - 20.0).abs() < 1e-3, "{free:?}");
+        let held = g
+            .propose_within(&[0, 1], 0, &s, &bounds, &mut Rng::seed_from_u64(1))
+            .unwrap();
+        assert_eq!(held[0], 9.0);
+        assert_eq!(held[1], free[1].clamp(-9.0, 9.0));
+
+        // Random kind: every coordinate inside a narrower box.
+        let cfg = GoalProposalConfig::Random(RandomGoalConfig::default());
+        let r = GoalProposal::new(&cfg, 16, goal_spaces(), &mut rng).unwrap();
+        let narrow = GoalBounds::new(vec![-3.0; 16], vec![3.0; 16]).unwrap();
+        let mut at_edge = 0;
+        for _ in 0..50 {
+            let goal = r.propose_within(&[0, 1], 0, &s, &narrow, &mut rng).unwrap();
+            assert!(goal.iter().all(|v| (-3.0..=3.0).contains(v)), "{goal:?}");
+            at_edge += goal.iter().filter(|v| v.abs() == 3.0).count();
+        }
+        assert!(at_edge > 0);
+
+        // Crafted kind: the tool at x = 15 (outside) gives the agent the goal x = 15. The goal
+        // lives in the current task's space (agent.x), so only that coordinate's bound applies.
+        let mut s2 = s.clone();
+        s2[2] = 15.0;
+        let c = GoalProposal::new(
+            &GoalProposalConfig::Crafted(CraftedGoalConfig {}),
+            16,
+            goal_spaces(),
+            &mut rng,
+        )
+        .unwrap();
+        let mut b = GoalBounds::new(vec![f32::NEG_INFINITY; 16], vec![f32::INFINITY; 16]).unwrap();
+        let mut x = |b: &GoalBounds| c.propose_within(&[0, 1], 0, &s2, b, &mut rng).unwrap()[0];
+        assert_eq!(x(&b), 15.0);
+        b.upper[2] = 9.0;
+        assert_eq!(x(&b), 15.0);
+        b.upper[0] = 9.0;
+        assert_eq!(x(&b), 9.0);
+
+        assert!(GoalBounds::new(vec![1.0], vec![0.0]).is_err());
+        assert!(GoalBounds::new(vec![f32::NAN], vec![0.0]).is_err());
+        assert!(GoalBounds::new(vec![0.0; 2], vec![1.0; 3]).is_err());
+        let short = GoalBounds::new(vec![0.0; 15], vec![1.0; 15]).unwrap();
+        assert!(g.propose_within(&[0, 1], 0, &s, &short, &mut rng).is_err());
+    }
+
+    /// Once the negative buffer is full, random replacement keeps negatives of old rollouts
+    /// (original `SimpleBuffer`); FIFO keeps only the latest.
+    #[test]
+    fn full_negative_buffer_replaces_at_random() {
+        let survivors = |replacement: Replacement| {
+            let cfg = LearnedGoalConfig {
+                negative_capacity: 100,
+                negative_replacement: replacement,
+                ..LearnedGoalConfig::default()
+            };
+            let mut rng = Rng::seed_from_u64(9);
+            let mut g = GoalProposal::new(
+                &GoalProposalConfig::Learned(cfg),
+                16,
+                goal_spaces(),
+                &mut rng,
+            )
+            .unwrap();
+            let first = rollout(Stage::LocoTool, &mut rng);
+            g.observe(&first, &mut rng).unwrap();
+            for _ in 0..4 {
+                let r = rollout(Stage::LocoTool, &mut rng);
+                g.observe(&r, &mut rng).unwrap();
+            }
+            let GoalProposal::Learned(l) = &g else {
+                unreachable!()
+            };
+            let neg = &l.net(0, 1).unwrap().negatives;
+            assert_eq!(neg.len(), 100);
+            neg.validate(16, 100).unwrap();
+            let old = (0..first.len() + 1)
+                .map(|t| first.obs(t))
+                .collect::<Vec<_>>();
+            (0..neg.len())
+                .filter(|&i| old.contains(&neg.row(i)))
+                .count()
+        };
+        let (random, fifo) = (survivors(Replacement::Random), survivors(Replacement::Fifo));
+        eprintln!("negatives of the first of 5 rollouts kept: random {random}, fifo {fifo}");
+        assert_eq!(fifo, 0);
+        assert!(random >= 5, "random replacement kept {random}");
+    }
+
+    /// Each network trains on its own stream `Rng::derive(base, &[c, n])`: training
+    /// `(1, 2)` alone gives exactly what the full `update` gave it, although `(0, 1)` was
+    /// trained before it there (with one shared stream it would see other batches).
+    #[test]
+    fn each_network_trains_on_its_own_stream() {
+        let build = || {
+            let mut rng = Rng::seed_from_u64(7);
+            let mut g =
+                GoalProposal::new(&GoalProposalConfig::default(), 16, goal_spaces(), &mut rng)
+                    .unwrap();
+            for stage in [Stage::LocoTool, Stage::ToolHeavy] {
+                let r = rollout(stage, &mut rng);
+                g.observe(&r, &mut rng).unwrap();
+            }
+            g
+        };
+        let mut all = build();
+        let trained = all.update(123).unwrap();
+        let nets: Vec<(usize, usize)> = trained.iter().map(|&(c, n, _)| (c, n)).collect();
+        assert!(nets.contains(&(0, 1)) && nets.contains(&(1, 2)), "{nets:?}");
+        let mut alone = build();
+        if let GoalProposal::Learned(l) = &mut alone {
+            l.train_net(1, 2, &mut Rng::derive(123, &[1, 2])).unwrap();
+        }
+        let w = |g: &GoalProposal| {
+            let n = g.state().unwrap().nets[7].clone().unwrap();
+            (n.w1, n.w2, n.w3)
+        };
+        assert_eq!(w(&all), w(&alone));
+        // The host cache used by `propose` follows the trained weights.
+        let GoalProposal::Learned(l) = &all else {
+            unreachable!()
+        };
+        let net = l.net(1, 2).unwrap();
+        assert_eq!(net.host[0], w(&all).0);
     }
 }

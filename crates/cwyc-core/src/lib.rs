@@ -18,6 +18,7 @@ pub mod learners;
 pub mod nn;
 pub mod optim;
 pub mod planner;
+pub mod record;
 pub mod replay;
 pub mod rng;
 pub mod sac;
@@ -27,8 +28,11 @@ pub mod task;
 pub use episode::{Rollout, Surprise};
 pub use error::{Error, Result};
 pub use forward_model::{ForwardModel, ForwardModelConfig, SurpriseConfig};
-pub use goal_proposal::{GoalProposal, GoalProposalConfig};
-pub use history::{History, HistoryConfig};
+pub use goal_proposal::{GoalBounds, GoalProposal, GoalProposalConfig};
+pub use history::{
+    Denominator, FiniteDifferenceConfig, History, HistoryConfig, ProgressConfig,
+    WindowedDifferenceConfig,
+};
 pub use learners::{TaskLearner, train_parallel};
 pub use optim::{Adam, AdamConfig, AdamState};
 pub use planner::{PlannerConfig, TaskPlanner};
