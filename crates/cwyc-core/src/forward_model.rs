@@ -773,39 +773,9 @@ pub fn robust_derivative_surprise(e: &[f64], sigmas: f64, min_jump: f64) -> Vec<
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::test_support::goal_spaces;
 
-    const LAYOUT: [&str; 16] = [
-        "agent.x",
-        "agent.y",
-        "tool.x",
-        "tool.y",
-        "heavy.x",
-        "heavy.y",
-        "unreliable.x",
-        "unreliable.y",
-        "random.x",
-        "random.y",
-        "agent.vx",
-        "agent.vy",
-        "tool.held",
-        "heavy.held",
-        "unreliable.held",
-        "random.held",
-    ];
 
-    fn goal_spaces() -> Vec<GoalSpace> {
-        let layout: Vec<String> = LAYOUT.iter().map(|s| s.to_string()).collect();
-        [
-            ["agent.x", "agent.y"],
-            ["tool.x", "tool.y"],
-            ["heavy.x", "heavy.y"],
-            ["unreliable.x", "unreliable.y"],
-            ["random.x", "random.y"],
-        ]
-        .iter()
-        .map(|n| GoalSpace::resolve(n, &layout).unwrap())
-        .collect()
-    }
 
     /// A synthetic arena rollout: the agent moves by `0.3·a` with random actions (turning back
     /// before the walls), the random

@@ -1279,41 +1279,11 @@ impl GoalProposal {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::test_support::goal_spaces;
     use crate::episode::Surprise;
 
-    const LAYOUT: [&str; 16] = [
-        "agent.x",
-        "agent.y",
-        "tool.x",
-        "tool.y",
-        "heavy.x",
-        "heavy.y",
-        "unreliable.x",
-        "unreliable.y",
-        "random.x",
-        "random.y",
-        "agent.vx",
-        "agent.vy",
-        "tool.held",
-        "heavy.held",
-        "unreliable.held",
-        "random.held",
-    ];
     const DELTA: f32 = 1.0;
 
-    fn goal_spaces() -> Vec<GoalSpace> {
-        let layout: Vec<String> = LAYOUT.iter().map(|s| s.to_string()).collect();
-        [
-            ["agent.x", "agent.y"],
-            ["tool.x", "tool.y"],
-            ["heavy.x", "heavy.y"],
-            ["unreliable.x", "unreliable.y"],
-            ["random.x", "random.y"],
-        ]
-        .iter()
-        .map(|n| GoalSpace::resolve(n, &layout).unwrap())
-        .collect()
-    }
 
     /// A random arena state: positions uniform in the interior, small velocities, no flags.
     fn random_state(rng: &mut Rng) -> Vec<f32> {

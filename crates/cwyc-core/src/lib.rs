@@ -24,6 +24,8 @@ pub mod rng;
 pub mod sac;
 pub mod selector;
 pub mod task;
+#[cfg(test)]
+mod test_support;
 
 pub use episode::{Rollout, Surprise};
 pub use error::{Error, Result};
