@@ -775,8 +775,6 @@ mod tests {
     use super::*;
     use crate::test_support::goal_spaces;
 
-
-
     /// A synthetic arena rollout: the agent moves by `0.3·a` with random actions (turning back
     /// before the walls), the random
     /// object circles smoothly, the others rest; optionally the tool jumps by 2 at `jump`.

@@ -1279,11 +1279,10 @@ impl GoalProposal {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::test_support::goal_spaces;
     use crate::episode::Surprise;
+    use crate::test_support::goal_spaces;
 
     const DELTA: f32 = 1.0;
-
 
     /// A random arena state: positions uniform in the interior, small velocities, no flags.
     fn random_state(rng: &mut Rng) -> Vec<f32> {
