@@ -773,7 +773,7 @@ pub fn robust_derivative_surprise(e: &[f64], sigmas: f64, min_jump: f64) -> Vec<
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::test_support::goal_spaces;
+    use crate::test_support::{goal_spaces, locomotion_rollout};
 
     /// A synthetic arena rollout: the agent moves by `0.3·a` with random actions (turning back
     /// before the walls), the random
@@ -808,18 +808,7 @@ mod tests {
             obs.extend_from_slice(&s);
             act.extend_from_slice(&a);
         }
-        Rollout {
-            obs_dim: 16,
-            action_dim: 2,
-            observations: obs,
-            actions: act,
-            active: vec![0; steps],
-            chain: vec![0],
-            solved_at: vec![None],
-            final_success: false,
-            max_steps: steps,
-            surprise: Surprise::none(steps, 5),
-        }
+        locomotion_rollout(obs, act, steps)
     }
 
     fn trained(surprise: SurpriseConfig) -> (ForwardModel, Rng) {

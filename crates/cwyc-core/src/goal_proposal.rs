@@ -1280,7 +1280,7 @@ impl GoalProposal {
 mod tests {
     use super::*;
     use crate::episode::Surprise;
-    use crate::test_support::goal_spaces;
+    use crate::test_support::{goal_spaces, locomotion_rollout};
 
     const DELTA: f32 = 1.0;
 
@@ -1725,18 +1725,7 @@ mod tests {
             obs.extend_from_slice(&s);
             act.extend_from_slice(&a);
         }
-        Rollout {
-            obs_dim: 16,
-            action_dim: 2,
-            observations: obs,
-            actions: act,
-            active: vec![0; steps],
-            chain: vec![0],
-            solved_at: vec![None],
-            final_success: false,
-            max_steps: steps,
-            surprise: Surprise::none(steps, 5),
-        }
+        locomotion_rollout(obs, act, steps)
     }
 
     /// The pipeline of Fig. 2 on bumps: the forward model's surprise labels the contacts, and

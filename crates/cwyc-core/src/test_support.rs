@@ -37,3 +37,24 @@ pub fn goal_spaces() -> Vec<GoalSpace> {
     .map(|n| GoalSpace::resolve(n, &layout).expect("the fixture's names are in its layout"))
     .collect()
 }
+
+/// A rollout of `steps` transitions in the tool-use layout where only locomotion (task 0) was
+/// attempted and not solved, from row-major observations (`steps + 1` rows) and actions.
+pub fn locomotion_rollout(
+    observations: Vec<f32>,
+    actions: Vec<f32>,
+    steps: usize,
+) -> crate::episode::Rollout {
+    crate::episode::Rollout {
+        obs_dim: LAYOUT.len(),
+        action_dim: 2,
+        observations,
+        actions,
+        active: vec![0; steps],
+        chain: vec![0],
+        solved_at: vec![None],
+        final_success: false,
+        max_steps: steps,
+        surprise: crate::episode::Surprise::none(steps, 5),
+    }
+}
