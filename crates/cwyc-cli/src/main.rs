@@ -1,6 +1,8 @@
 //! `cwyc`: the command-line program of the CWYC reimplementation.
 //!
-//! Subcommands: `env` (inspect and render the arena) and `bench` (throughput measurements).
+//! Subcommands: `train`, `eval`, `reachability`, `graph`, `config`, `presets` (the training
+//! side, library `cwyc_cli`), `env` (inspect and render the arena) and `bench` (throughput
+//! measurements).
 //! Errors are printed with their whole cause chain and exit with code 2.
 
 use std::process::ExitCode;
@@ -9,6 +11,7 @@ use clap::Parser;
 
 mod bench;
 mod env_cmd;
+mod train_cmd;
 
 // mimalloc: candle's training step allocates many short-lived 256 KiB tensors; with glibc malloc
 // each is freshly mmapped and page-faulted (guides/perf-candle.md §6.1, −25 to −33 % per step).
@@ -25,6 +28,18 @@ struct Cli {
 
 #[derive(clap::Subcommand, Debug)]
 enum Command {
+    /// Train an agent (writes config.toml, log.mcap, checkpoints/, summary.json).
+    Train(train_cmd::TrainArgs),
+    /// Per-task success of a run's newest checkpoint.
+    Eval(train_cmd::EvalArgs),
+    /// Success of bringing a task's object to every point of a grid (Fig. 4b).
+    Reachability(train_cmd::ReachabilityArgs),
+    /// The learned task graph B (Fig. 3b/c).
+    Graph(train_cmd::GraphArgs),
+    /// Print the merged, validated config.
+    Config(train_cmd::ConfigArgs),
+    /// List the agent and arena presets.
+    Presets,
     /// Inspect and render the arena.
     #[command(subcommand)]
     Env(env_cmd::EnvCommand),
@@ -33,9 +48,31 @@ enum Command {
     Bench(bench::BenchCommand),
 }
 
+/// Learners and rollouts run on our own threads (one learner per thread at a time), so candle's
+/// intra-op parallelism must be off: it reads `RAYON_NUM_THREADS` (matmuls) and
+/// `CANDLE_NUM_THREADS` (elementwise) from the environment (docs/sac.md). A user's explicit
+/// setting is kept.
+#[allow(unsafe_code)]
+fn single_threaded_kernels() {
+    for var in ["RAYON_NUM_THREADS", "CANDLE_NUM_THREADS"] {
+        if std::env::var_os(var).is_none() {
+            // SAFETY: called at the start of `main`, before this program starts any thread, so
+            // nothing reads the environment concurrently.
+            unsafe { std::env::set_var(var, "1") };
+        }
+    }
+}
+
 fn main() -> ExitCode {
     let cli = Cli::parse();
+    single_threaded_kernels();
     let result = match cli.command {
+        Command::Train(a) => train_cmd::run_train(a),
+        Command::Eval(a) => train_cmd::run_eval(a),
+        Command::Reachability(a) => train_cmd::run_reachability(a),
+        Command::Graph(a) => train_cmd::run_graph(a),
+        Command::Config(a) => train_cmd::run_config(a),
+        Command::Presets => train_cmd::run_presets(),
         Command::Env(cmd) => env_cmd::run(cmd),
         Command::Bench(cmd) => bench::run(cmd),
     };

@@ -1092,6 +1092,24 @@ impl GoalProposal {
             .map_err(terr)
     }
 
+    /// `min(|w¹_kl|, |w²_kl|)` of network `(current, next)` for every coordinate pair `k < l`
+    /// (pairs in row-major order: `(0,1), (0,2), …, (1,2), …`), the quantity drawn in the paper's
+    /// Fig. 4a / S1: a pair matters to `G` only if both of its coordinates do. `None` for the
+    /// fixed kinds and for `current == next`.
+    pub fn pair_weights(&self, current: usize, next: usize) -> Option<Vec<f32>> {
+        let Self::Learned(l) = self else {
+            return None;
+        };
+        let net = l.net(current, next)?;
+        Some(
+            net.host[0]
+                .iter()
+                .zip(&net.host[1])
+                .map(|(a, b)| a.abs().min(b.abs()))
+                .collect(),
+        )
+    }
+
     /// Number of stored positives of `(current, next)` (0 for the fixed kinds).
     pub fn positives(&self, current: usize, next: usize) -> usize {
         match self {

@@ -1,0 +1,227 @@
+//! Checkpoints of a training run: everything needed to continue exactly.
+//!
+//! A checkpoint is a directory `checkpoints/cycle-NNNNNNNN/` holding
+//! - `state.bin`: a header (magic `CWYC-RUN`, format version, payload length, CRC-32) and the
+//!   MessagePack encoding of [`RunState`]: the counters, the agent's component states (history,
+//!   selector, planner, G with its buffers, forward model with its replay) and the learning
+//!   stream;
+//! - `learner-<i>.bin`: each task's SAC learner with its Adam moments, replay buffer and stream
+//!   (`cwyc_core::sac::checkpoint`, its own versioned format);
+//! - `graph.dot` and `graph.json`: the task graph B at that point (for people, not for resume).
+//!
+//! Atomicity: the directory is written as `.tmp-cycle-NNNNNNNN`, every file is synced, and the
+//! directory is renamed into place, so a checkpoint directory either is complete or does not
+//! exist; a crash leaves at worst a `.tmp-*` directory, which is ignored and removed by the next
+//! checkpoint. Rollout arenas need no state: each episode is rebuilt from its seed.
+
+use std::fs;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use cwyc_core::TaskLearner;
+use serde::{Deserialize, Serialize};
+
+use crate::agent::{Agent, AgentState};
+use crate::error::{Error, Result};
+use crate::experiment::ExperimentConfig;
+
+const MAGIC: &[u8; 8] = b"CWYC-RUN";
+/// Version of `state.bin`; bump on any change of [`RunState`] or the component states.
+pub const FORMAT_VERSION: u32 = 1;
+const HEADER: usize = 8 + 4 + 8 + 4;
+
+/// Counters of a run (part of every checkpoint).
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Progress {
+    /// Completed cycles.
+    pub cycle: u64,
+    /// Environment steps so far.
+    pub env_steps: u64,
+    /// Wall-clock seconds over all sessions.
+    pub wall_time_s: f64,
+    /// Best success rate seen per task.
+    pub best: Vec<f64>,
+    /// Best overall competence seen.
+    pub best_overall: f64,
+    /// Messages in `log.mcap` at this point.
+    pub log_messages: u64,
+}
+
+/// Everything in `state.bin`.
+#[derive(Serialize, Deserialize)]
+pub struct RunState {
+    /// The run's config as TOML (checked against the run directory's `config.toml`).
+    pub config: String,
+    /// Counters.
+    pub progress: Progress,
+    /// The agent's components.
+    pub agent: AgentState,
+}
+
+/// The checkpoint directories of `run_dir`, oldest first.
+///
+/// # Errors
+/// [`Error::Io`] if the directory cannot be listed.
+pub fn list(run_dir: &Path) -> Result<Vec<(u64, PathBuf)>> {
+    let dir = run_dir.join("checkpoints");
+    if !dir.exists() {
+        return Ok(Vec::new());
+    }
+    let mut out = Vec::new();
+    for entry in fs::read_dir(&dir).map_err(Error::io(&dir))? {
+        let entry = entry.map_err(Error::io(&dir))?;
+        let name = entry.file_name();
+        let Some(n) = name
+            .to_str()
+            .and_then(|s| s.strip_prefix("cycle-"))
+            .and_then(|s| s.parse::<u64>().ok())
+        else {
+            continue;
+        };
+        out.push((n, entry.path()));
+    }
+    out.sort();
+    Ok(out)
+}
+
+/// The newest checkpoint of `run_dir`, if any.
+///
+/// # Errors
+/// As [`list`].
+pub fn latest(run_dir: &Path) -> Result<Option<PathBuf>> {
+    Ok(list(run_dir)?.pop().map(|(_, p)| p))
+}
+
+fn write_synced(path: &Path, bytes: &[u8]) -> Result<()> {
+    let mut f = fs::File::create(path).map_err(Error::io(path))?;
+    f.write_all(bytes).map_err(Error::io(path))?;
+    f.sync_all().map_err(Error::io(path))
+}
+
+/// Writes a checkpoint of `agent` and `progress` into `run_dir/checkpoints/`, then deletes all
+/// but the newest `keep`. Returns the new directory.
+///
+/// # Errors
+/// [`Error::Io`], [`Error::Sac`], [`Error::Core`] if something cannot be written or read.
+pub fn save(
+    run_dir: &Path,
+    config: &ExperimentConfig,
+    agent: &Agent,
+    progress: &Progress,
+    keep: usize,
+) -> Result<PathBuf> {
+    let root = run_dir.join("checkpoints");
+    fs::create_dir_all(&root).map_err(Error::io(&root))?;
+    let name = format!("cycle-{:08}", progress.cycle);
+    let tmp = root.join(format!(".tmp-{name}"));
+    let dst = root.join(&name);
+    if tmp.exists() {
+        fs::remove_dir_all(&tmp).map_err(Error::io(&tmp))?;
+    }
+    fs::create_dir_all(&tmp).map_err(Error::io(&tmp))?;
+    let state = RunState {
+        config: config.to_toml_string()?,
+        progress: progress.clone(),
+        agent: agent.state()?,
+    };
+    let payload = rmp_serde::to_vec_named(&state)
+        .map_err(|e| Error::config("checkpoint", format!("cannot encode the state: {e}")))?;
+    let mut bytes = Vec::with_capacity(HEADER + payload.len());
+    bytes.extend_from_slice(MAGIC);
+    bytes.extend_from_slice(&FORMAT_VERSION.to_le_bytes());
+    bytes.extend_from_slice(&(payload.len() as u64).to_le_bytes());
+    bytes.extend_from_slice(&crc32fast::hash(&payload).to_le_bytes());
+    bytes.extend_from_slice(&payload);
+    write_synced(&tmp.join("state.bin"), &bytes)?;
+    for (i, l) in agent.learners.iter().enumerate() {
+        l.save(tmp.join(format!("learner-{i}.bin")))?;
+    }
+    let graph = crate::graph::Graph::of(agent);
+    write_synced(&tmp.join("graph.dot"), graph.to_dot().as_bytes())?;
+    write_synced(&tmp.join("graph.json"), graph.to_json().as_bytes())?;
+    if dst.exists() {
+        fs::remove_dir_all(&dst).map_err(Error::io(&dst))?;
+    }
+    fs::rename(&tmp, &dst).map_err(Error::io(&dst))?;
+    if let Ok(d) = fs::File::open(&root) {
+        // Make the rename durable; failure only weakens crash safety, so it is not an error.
+        let _ = d.sync_all();
+    }
+    let all = list(run_dir)?;
+    for (_, old) in all.iter().take(all.len().saturating_sub(keep.max(1))) {
+        fs::remove_dir_all(old).map_err(Error::io(old))?;
+    }
+    Ok(dst)
+}
+
+/// Reads `state.bin` of checkpoint directory `dir`.
+///
+/// # Errors
+/// [`Error::Checkpoint`] naming the file for a missing, truncated, corrupt or foreign file or
+/// another format version.
+pub fn read_state(dir: &Path) -> Result<RunState> {
+    let path = dir.join("state.bin");
+    let bad = |reason: String| Error::Checkpoint {
+        path: path.clone(),
+        reason,
+    };
+    let bytes = fs::read(&path).map_err(|e| bad(format!("cannot read: {e}")))?;
+    if bytes.len() < HEADER || &bytes[..8] != MAGIC {
+        return Err(bad("not a cwyc run checkpoint (bad magic)".into()));
+    }
+    let version = u32::from_le_bytes(bytes[8..12].try_into().expect("4 bytes"));
+    if version != FORMAT_VERSION {
+        return Err(bad(format!(
+            "format version {version}, this build reads version {FORMAT_VERSION}"
+        )));
+    }
+    let len = u64::from_le_bytes(bytes[12..20].try_into().expect("8 bytes"));
+    let crc = u32::from_le_bytes(bytes[20..24].try_into().expect("4 bytes"));
+    let payload = &bytes[HEADER..];
+    if payload.len() as u64 != len {
+        return Err(bad(format!(
+            "truncated: {} of {len} payload bytes",
+            payload.len()
+        )));
+    }
+    if crc32fast::hash(payload) != crc {
+        return Err(bad("corrupt: checksum mismatch".into()));
+    }
+    rmp_serde::from_slice(payload).map_err(|e| bad(format!("cannot decode: {e}")))
+}
+
+/// Loads checkpoint directory `dir` for `config`.
+///
+/// # Errors
+/// As [`read_state`]; [`Error::Checkpoint`] if the checkpoint belongs to another config or a
+/// learner file is bad; the components' state checks.
+pub fn load(dir: &Path, config: &ExperimentConfig) -> Result<(Agent, Progress)> {
+    let state = read_state(dir)?;
+    let saved = ExperimentConfig::from_toml_str(&state.config, "checkpoint config")?;
+    if !saved.same_run_as(config) {
+        return Err(Error::Checkpoint {
+            path: dir.to_path_buf(),
+            reason: "written by a run with another config".into(),
+        });
+    }
+    let k = cwyc_env::arena::task_specs(&config.env).len();
+    let mut learners = Vec::with_capacity(k);
+    for i in 0..k {
+        let path = dir.join(format!("learner-{i}.bin"));
+        learners.push(TaskLearner::load(&path).map_err(|e| Error::Checkpoint {
+            path: path.clone(),
+            reason: e.to_string(),
+        })?);
+    }
+    let agent = Agent::from_state(config, state.agent, learners)?;
+    if state.progress.best.len() != k {
+        return Err(Error::Checkpoint {
+            path: dir.to_path_buf(),
+            reason: format!(
+                "{} best competences for {k} tasks",
+                state.progress.best.len()
+            ),
+        });
+    }
+    Ok((agent, state.progress))
+}

@@ -1,0 +1,89 @@
+//! Errors of the training driver (`cwyc_cli`): one enum, each variant naming what went wrong and
+//! where (config key, file, component).
+
+use std::path::PathBuf;
+
+/// Everything the training, evaluation and analysis commands can fail with.
+#[derive(Debug, thiserror::Error)]
+pub enum Error {
+    /// A config key is unknown, has the wrong type, or an invalid value.
+    #[error("config: {key}: {reason}")]
+    Config {
+        /// Dotted path of the key (`agent.sac.lr`), or the source (`--set`, a file).
+        key: String,
+        /// What is wrong.
+        reason: String,
+    },
+    /// No preset of that name.
+    #[error("unknown preset `{name}` (known: {known})")]
+    UnknownPreset {
+        /// The requested name.
+        name: String,
+        /// The known names.
+        known: String,
+    },
+    /// A file could not be read or written.
+    #[error("{}: {source}", path.display())]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The cause.
+        #[source]
+        source: std::io::Error,
+    },
+    /// A checkpoint is missing, truncated, corrupt, of another version, or does not belong to
+    /// this run.
+    #[error("checkpoint {}: {reason}", path.display())]
+    Checkpoint {
+        /// The checkpoint file or directory.
+        path: PathBuf,
+        /// What is wrong.
+        reason: String,
+    },
+    /// A run directory is missing something or holds another run.
+    #[error("run directory {}: {reason}", path.display())]
+    RunDir {
+        /// The run directory.
+        path: PathBuf,
+        /// What is wrong.
+        reason: String,
+    },
+    /// A learning component failed (non-finite loss, bad state, dimension mismatch).
+    #[error(transparent)]
+    Core(#[from] cwyc_core::Error),
+    /// A SAC learner failed (the error names the learner).
+    #[error(transparent)]
+    Sac(#[from] cwyc_core::SacError),
+    /// The arena rejected a config or an action.
+    #[error(transparent)]
+    Arena(#[from] cwyc_env::ArenaError),
+    /// The MCAP log could not be written or read.
+    #[error(transparent)]
+    Record(#[from] cwyc_core::record::RecordError),
+    /// Training stopped on request (SIGINT/SIGTERM or Ctrl-C in Python) after writing a
+    /// checkpoint.
+    #[error("interrupted after cycle {cycle}; checkpoint written, resume with --resume auto")]
+    Interrupted {
+        /// The last completed cycle.
+        cycle: u64,
+    },
+}
+
+/// `Result` with [`Error`].
+pub type Result<T, E = Error> = std::result::Result<T, E>;
+
+impl Error {
+    /// An [`Error::Io`] for `path`.
+    pub fn io(path: impl Into<PathBuf>) -> impl FnOnce(std::io::Error) -> Self {
+        let path = path.into();
+        move |source| Self::Io { path, source }
+    }
+
+    /// An [`Error::Config`].
+    pub fn config(key: impl Into<String>, reason: impl Into<String>) -> Self {
+        Self::Config {
+            key: key.into(),
+            reason: reason.into(),
+        }
+    }
+}

@@ -1,0 +1,21 @@
+//! The training side of `cwyc`: the agent on the arena (rollouts and learning, paper
+//! Algorithm 1), experiment configs and presets, the training driver with checkpoints, resume
+//! and MCAP logs, and the analyses (`eval`, `reachability`, `graph`).
+//!
+//! The `cwyc` binary (`src/main.rs`) and the Python wheel (`crates/cwyc-py`) are thin front ends
+//! over this library.
+
+pub mod agent;
+pub mod checkpoint;
+pub mod error;
+pub mod eval;
+pub mod experiment;
+pub mod graph;
+pub mod logging;
+pub mod reachability;
+pub mod train;
+
+pub use agent::{Agent, Episode, RolloutSpec};
+pub use error::{Error, Result};
+pub use experiment::{ConfigLayers, ExperimentConfig, PRESETS};
+pub use train::{Report, Resume, Summary, TrainOptions, train};

@@ -1,0 +1,382 @@
+//! The run log `log.mcap`: one JSON-schema channel per topic, readable in Foxglove and from
+//! Python (`cwyc.read_log`).
+//!
+//! Log times are *simulated* time, `env_steps · dt` (0.05 s per env step), so that the same
+//! seed gives the same log byte for byte apart from the `/timing` topic (wall-clock seconds),
+//! and so that Foxglove's timeline is the agent's experience. A cycle's messages carry the time
+//! at its end; a logged rollout's scenes start at the cycle's start and advance by `dt` per
+//! step.
+//!
+//! | topic | message | when |
+//! |---|---|---|
+//! | `/meta` | [`RunMeta`] | once, at time 0 |
+//! | `/competence` | [`Competence`] | every cycle (Fig. 3a) |
+//! | `/allocation` | [`Allocation`] | every cycle (Fig. 1c) |
+//! | `/planner` | [`PlannerMatrix`] | every cycle (Fig. 3b/c) |
+//! | `/rollouts` | [`RolloutRecord`] | every rollout |
+//! | `/surprise` | [`SurpriseEvent`] | per rollout and task with a surprise |
+//! | `/losses` | [`Losses`] | every cycle |
+//! | `/goal_proposal/weights` | [`GoalWeights`] | every `run.weights_every` cycles (Fig. 4a / S1) |
+//! | `/timing` | [`Timing`] | every cycle (wall clock: not reproducible) |
+//! | `/arena` | `foxglove.SceneUpdate` | one rollout every `run.scene_every` cycles |
+
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use cwyc_core::record::{Channel, McapLog, read_messages};
+use cwyc_env::scene::SceneUpdate;
+use schemars::JsonSchema;
+use serde::Serialize;
+
+use crate::error::Result;
+
+/// Describes the run: written once at the start of the log.
+#[derive(Clone, Debug, Serialize, JsonSchema)]
+pub struct RunMeta {
+    /// Version of `cwyc` that wrote the log.
+    pub version: String,
+    /// Agent preset.
+    pub preset: String,
+    /// Arena preset.
+    pub env_preset: String,
+    /// Seed.
+    pub seed: u64,
+    /// Task names in index order.
+    pub tasks: Vec<String>,
+    /// Observation coordinate names in order.
+    pub coordinates: Vec<String>,
+    /// The coordinate pairs `(k, l)` of G's weights, in the order of [`GoalWeights`].
+    pub pairs: Vec<[usize; 2]>,
+    /// The best overall competence this arena allows (Sec. 3.2: 0.7 in tool-use: the 50 %
+    /// object counts 0.5, the random object 0).
+    pub max_competence: f64,
+    /// Arena half size (for maps over the arena).
+    pub half_size: f32,
+    /// The resolved config as TOML.
+    pub config: String,
+}
+
+/// Competence per task: the success rate of Eq. S12 over the last Z attempts (Fig. 3a).
+#[derive(Clone, Debug, Serialize, JsonSchema)]
+pub struct Competence {
+    /// Cycle number (1-based: the cycle just finished).
+    pub cycle: u64,
+    /// Environment steps so far.
+    pub env_steps: u64,
+    /// Success rate per task.
+    pub per_task: BTreeMap<String, f64>,
+    /// Mean over the tasks (the paper's "overall" competence).
+    pub overall: f64,
+}
+
+/// Resource allocation (Fig. 1c): the selector's probabilities and values.
+#[derive(Clone, Debug, Serialize, JsonSchema)]
+pub struct Allocation {
+    /// Cycle number.
+    pub cycle: u64,
+    /// Environment steps so far.
+    pub env_steps: u64,
+    /// `p(τ = i)` for the next cycle (Eq. S5's policy).
+    pub probability: BTreeMap<String, f64>,
+    /// `Q^Π_i` (Eq. S5).
+    pub q: BTreeMap<String, f64>,
+    /// Learning progress `ρ_i`.
+    pub progress: BTreeMap<String, f64>,
+    /// Rollouts with each final task in this cycle.
+    pub chosen: BTreeMap<String, u64>,
+}
+
+/// The task planner's matrix B (Eq. S6), rows = tasks, columns = predecessors.
+#[derive(Clone, Debug, Serialize, JsonSchema)]
+pub struct PlannerMatrix {
+    /// Cycle number.
+    pub cycle: u64,
+    /// Environment steps so far.
+    pub env_steps: u64,
+    /// Column labels: `start`, then the tasks.
+    pub columns: Vec<String>,
+    /// `B(task, ·)` per task.
+    pub rows: BTreeMap<String, Vec<f64>>,
+}
+
+/// One rollout.
+#[derive(Clone, Debug, Serialize, JsonSchema)]
+pub struct RolloutRecord {
+    /// Cycle number.
+    pub cycle: u64,
+    /// Environment steps at the end of the cycle.
+    pub env_steps: u64,
+    /// Worker index within the cycle.
+    pub worker: usize,
+    /// The final task.
+    pub final_task: String,
+    /// The chain κ.
+    pub chain: Vec<String>,
+    /// Step at which each chain task succeeded.
+    pub solved_at: Vec<Option<usize>>,
+    /// Whether the final task succeeded.
+    pub success: bool,
+    /// Number of steps.
+    pub steps: usize,
+}
+
+/// The surprise of one task in one rollout (Eq. S14).
+#[derive(Clone, Debug, Serialize, JsonSchema)]
+pub struct SurpriseEvent {
+    /// Cycle number.
+    pub cycle: u64,
+    /// Environment steps at the end of the cycle.
+    pub env_steps: u64,
+    /// Worker index.
+    pub worker: usize,
+    /// The surprised task.
+    pub task: String,
+    /// The steps with a surprise.
+    pub steps: Vec<usize>,
+    /// The task that was active at each of those steps.
+    pub active: Vec<String>,
+}
+
+/// Mean SAC losses of one learner over the cycle.
+#[derive(Clone, Debug, Serialize, JsonSchema)]
+pub struct SacLossRecord {
+    /// Critic loss (mean of both Q heads).
+    pub critic: f32,
+    /// Actor loss.
+    pub actor: f32,
+    /// Temperature α.
+    pub alpha: f32,
+    /// Policy entropy estimate.
+    pub entropy: f32,
+    /// Mean Q.
+    pub q_mean: f32,
+    /// Transitions in the learner's replay buffer.
+    pub buffer: usize,
+}
+
+/// Training losses of the cycle.
+#[derive(Clone, Debug, Serialize, JsonSchema)]
+pub struct Losses {
+    /// Cycle number.
+    pub cycle: u64,
+    /// Environment steps so far.
+    pub env_steps: u64,
+    /// Per task (only learners with data).
+    pub sac: BTreeMap<String, SacLossRecord>,
+    /// Forward model's mean loss.
+    pub forward_model: Option<f32>,
+    /// Per trained network `current->next`.
+    pub goal_proposal: BTreeMap<String, f32>,
+}
+
+/// One goal-proposal network's weights.
+#[derive(Clone, Debug, Serialize, JsonSchema)]
+pub struct NetWeights {
+    /// Current task.
+    pub current: String,
+    /// Next task.
+    pub next: String,
+    /// Stored positives.
+    pub positives: usize,
+    /// `min(|w¹_kl|, |w²_kl|)` per pair of [`RunMeta::pairs`].
+    pub min_abs: Vec<f32>,
+}
+
+/// Goal-proposal weights (Fig. 4a / S1).
+#[derive(Clone, Debug, Serialize, JsonSchema)]
+pub struct GoalWeights {
+    /// Cycle number.
+    pub cycle: u64,
+    /// Environment steps so far.
+    pub env_steps: u64,
+    /// Every learned network.
+    pub networks: Vec<NetWeights>,
+}
+
+/// Wall-clock time of the cycle (the only topic that differs between identical runs).
+#[derive(Clone, Debug, Serialize, JsonSchema)]
+pub struct Timing {
+    /// Cycle number.
+    pub cycle: u64,
+    /// Environment steps so far.
+    pub env_steps: u64,
+    /// Seconds since the run started (summed over resumed sessions).
+    pub wall_time_s: f64,
+    /// Seconds of this cycle.
+    pub cycle_s: f64,
+    /// Seconds of rollouts.
+    pub rollout_s: f64,
+    /// Seconds of SAC updates.
+    pub sac_s: f64,
+    /// Seconds of forward-model updates.
+    pub forward_model_s: f64,
+    /// Seconds of goal-proposal updates.
+    pub goal_proposal_s: f64,
+    /// Environment steps per second of this cycle (rollouts and learning).
+    pub steps_per_s: f64,
+}
+
+/// The open log with its channels.
+pub struct RunLog {
+    log: McapLog,
+    written: u64,
+    meta: Channel,
+    competence: Channel,
+    allocation: Channel,
+    planner: Channel,
+    rollouts: Channel,
+    surprise: Channel,
+    losses: Channel,
+    weights: Channel,
+    timing: Channel,
+    arena: Channel,
+}
+
+/// Topics whose messages are identical between runs with the same seed and config.
+pub const REPRODUCIBLE_TOPICS: &[&str] = &[
+    "/meta",
+    "/competence",
+    "/allocation",
+    "/planner",
+    "/rollouts",
+    "/surprise",
+    "/losses",
+    "/goal_proposal/weights",
+    "/arena",
+];
+
+impl RunLog {
+    /// Creates (truncates) the log at `path` and registers the channels.
+    ///
+    /// # Errors
+    /// [`crate::Error::Record`] if the file cannot be written.
+    pub fn create(path: &Path, flush_every: usize) -> Result<Self> {
+        let mut log = McapLog::create(path, flush_every)?;
+        Ok(Self {
+            meta: log.channel::<RunMeta>("/meta", "cwyc.RunMeta")?,
+            competence: log.channel::<Competence>("/competence", "cwyc.Competence")?,
+            allocation: log.channel::<Allocation>("/allocation", "cwyc.Allocation")?,
+            planner: log.channel::<PlannerMatrix>("/planner", "cwyc.PlannerMatrix")?,
+            rollouts: log.channel::<RolloutRecord>("/rollouts", "cwyc.Rollout")?,
+            surprise: log.channel::<SurpriseEvent>("/surprise", "cwyc.SurpriseEvent")?,
+            losses: log.channel::<Losses>("/losses", "cwyc.Losses")?,
+            weights: log.channel::<GoalWeights>("/goal_proposal/weights", "cwyc.GoalWeights")?,
+            timing: log.channel::<Timing>("/timing", "cwyc.Timing")?,
+            arena: log.channel::<SceneUpdate>("/arena", "foxglove.SceneUpdate")?,
+            log,
+            written: 0,
+        })
+    }
+
+    /// Rewrites the log at `path` keeping its first `keep` messages (those written up to the
+    /// checkpoint being resumed, which records the count), so that the resumed run continues
+    /// one clean stream whatever the interrupted session wrote after that checkpoint.
+    ///
+    /// # Errors
+    /// [`crate::Error::RunDir`] if the old log holds fewer than `keep` readable messages;
+    /// [`crate::Error::Record`] / [`crate::Error::Io`] if the new log cannot be written.
+    pub fn resume(path: &Path, flush_every: usize, keep: u64) -> Result<Self> {
+        let old = read_messages(path).map(|(m, _)| m).unwrap_or_default();
+        if (old.len() as u64) < keep {
+            return Err(crate::error::Error::RunDir {
+                path: path.to_path_buf(),
+                reason: format!(
+                    "the log holds {} readable messages, the checkpoint expects at least {keep}",
+                    old.len()
+                ),
+            });
+        }
+        let tmp = path.with_extension("mcap.resume");
+        let mut log = Self::create(&tmp, flush_every)?;
+        for m in old.into_iter().take(keep as usize) {
+            let ch = match m.topic.as_str() {
+                "/meta" => log.meta,
+                "/competence" => log.competence,
+                "/allocation" => log.allocation,
+                "/planner" => log.planner,
+                "/rollouts" => log.rollouts,
+                "/surprise" => log.surprise,
+                "/losses" => log.losses,
+                "/goal_proposal/weights" => log.weights,
+                "/timing" => log.timing,
+                "/arena" => log.arena,
+                _ => continue,
+            };
+            log.log.write(ch, m.log_time, &m.json)?;
+            log.written += 1;
+        }
+        log.flush()?;
+        std::fs::rename(&tmp, path).map_err(crate::error::Error::io(path))?;
+        Ok(log)
+    }
+
+    /// Writes `msg` on `topic`'s channel at `log_time_ns`.
+    ///
+    /// # Errors
+    /// [`crate::Error::Record`].
+    pub fn write<T: Serialize>(&mut self, topic: Topic, log_time_ns: u64, msg: &T) -> Result<()> {
+        let ch = match topic {
+            Topic::Meta => self.meta,
+            Topic::Competence => self.competence,
+            Topic::Allocation => self.allocation,
+            Topic::Planner => self.planner,
+            Topic::Rollouts => self.rollouts,
+            Topic::Surprise => self.surprise,
+            Topic::Losses => self.losses,
+            Topic::Weights => self.weights,
+            Topic::Timing => self.timing,
+            Topic::Arena => self.arena,
+        };
+        self.log.write(ch, log_time_ns, msg)?;
+        self.written += 1;
+        Ok(())
+    }
+
+    /// Messages written so far (recorded in checkpoints, see [`RunLog::resume`]).
+    pub fn written(&self) -> u64 {
+        self.written
+    }
+
+    /// Flushes buffered messages to disk.
+    ///
+    /// # Errors
+    /// [`crate::Error::Record`].
+    pub fn flush(&mut self) -> Result<()> {
+        self.log.flush()?;
+        Ok(())
+    }
+
+    /// Writes the MCAP summary and closes the file.
+    ///
+    /// # Errors
+    /// [`crate::Error::Record`].
+    pub fn finish(self) -> Result<()> {
+        self.log.finish()?;
+        Ok(())
+    }
+}
+
+/// The log's topics.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Topic {
+    /// `/meta`
+    Meta,
+    /// `/competence`
+    Competence,
+    /// `/allocation`
+    Allocation,
+    /// `/planner`
+    Planner,
+    /// `/rollouts`
+    Rollouts,
+    /// `/surprise`
+    Surprise,
+    /// `/losses`
+    Losses,
+    /// `/goal_proposal/weights`
+    Weights,
+    /// `/timing`
+    Timing,
+    /// `/arena`
+    Arena,
+}

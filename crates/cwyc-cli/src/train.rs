@@ -1,0 +1,568 @@
+//! The training driver: run directory, cycles, logging, checkpoints, resume, progress.
+//!
+//! A run directory holds `config.toml` (the fully resolved config), `log.mcap`
+//! ([`crate::logging`]), `checkpoints/` ([`crate::checkpoint`]) and, when the run stops,
+//! `summary.json` ([`Summary`]). Resuming loads the newest checkpoint and rewrites the log to
+//! the messages written up to it, so an interrupted and resumed run produces the same log
+//! stream (every topic but `/timing`) as an uninterrupted one.
+
+use std::collections::BTreeMap;
+use std::io::IsTerminal;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use cwyc_env::{Arena, ArenaConfig, ObjectKind};
+use serde::{Deserialize, Serialize};
+
+use crate::agent::{Agent, Episode, LearnReport, RolloutSpec};
+use crate::checkpoint::{self, Progress};
+use crate::error::{Error, Result};
+use crate::experiment::ExperimentConfig;
+use crate::logging::{
+    Allocation, Competence, GoalWeights, Losses, NetWeights, PlannerMatrix, RolloutRecord, RunLog,
+    RunMeta, SacLossRecord, SurpriseEvent, Timing, Topic,
+};
+
+/// Whether to continue a run.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum Resume {
+    /// Start a new run; an existing run in the directory is an error.
+    Never,
+    /// Resume if the run directory has a checkpoint, else start.
+    Auto,
+    /// Resume; a missing checkpoint is an error.
+    Required,
+}
+
+/// How progress is reported.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Report {
+    /// A progress bar on a terminal, plain lines otherwise.
+    Auto,
+    /// Plain lines on stderr every few seconds.
+    Lines,
+    /// Nothing.
+    Quiet,
+}
+
+/// Options of [`train`] that do not change what is learned.
+#[derive(Clone, Debug)]
+pub struct TrainOptions {
+    /// The run directory.
+    pub run_dir: PathBuf,
+    /// Whether to continue.
+    pub resume: Resume,
+    /// Threads for rollouts and SAC updates (results do not depend on it).
+    pub threads: usize,
+    /// Progress reporting.
+    pub report: Report,
+    /// Stop (with a checkpoint) after this many cycles of this session, as if interrupted.
+    pub max_cycles: Option<u64>,
+}
+
+/// What `summary.json` holds.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Summary {
+    /// `cwyc` version.
+    pub version: String,
+    /// Agent preset.
+    pub preset: String,
+    /// Arena preset.
+    pub env_preset: String,
+    /// Seed.
+    pub seed: u64,
+    /// Completed cycles.
+    pub cycles: u64,
+    /// Environment steps done.
+    pub env_steps: u64,
+    /// The step budget.
+    pub steps_budget: u64,
+    /// Whether the budget was reached (false: interrupted).
+    pub finished: bool,
+    /// Wall-clock seconds over all sessions.
+    pub wall_time_s: f64,
+    /// Environment steps per wall-clock second.
+    pub steps_per_s: f64,
+    /// Final success rate per task.
+    pub final_competence: BTreeMap<String, f64>,
+    /// Best success rate seen per task.
+    pub best_competence: BTreeMap<String, f64>,
+    /// Final overall competence (mean over tasks).
+    pub final_overall: f64,
+    /// Best overall competence seen.
+    pub best_overall: f64,
+    /// The arena's achievable overall competence.
+    pub max_competence: f64,
+    /// The newest checkpoint.
+    pub checkpoint: Option<PathBuf>,
+}
+
+/// The best overall competence an arena allows: locomotion and every movable object 1, an
+/// unreliable object its responsiveness probability, static and random objects 0, averaged
+/// over the tasks (Sec. 3.2: 0.7 in the tool-use arena).
+pub fn max_competence(env: &ArenaConfig) -> f64 {
+    let per: f64 = env
+        .objects
+        .iter()
+        .map(|o| match o.kind {
+            ObjectKind::Tool | ObjectKind::Heavy => 1.0,
+            ObjectKind::Unreliable => o.responsive_probability(),
+            _ => 0.0,
+        })
+        .sum();
+    (1.0 + per) / (1.0 + env.objects.len() as f64)
+}
+
+/// Reads `config.toml` of a run directory.
+///
+/// # Errors
+/// [`Error::RunDir`] if it is missing, [`Error::Config`] if it does not parse.
+pub fn read_run_config(run_dir: &Path) -> Result<ExperimentConfig> {
+    let path = run_dir.join("config.toml");
+    let text = std::fs::read_to_string(&path).map_err(|e| Error::RunDir {
+        path: run_dir.to_path_buf(),
+        reason: format!("cannot read config.toml: {e}"),
+    })?;
+    ExperimentConfig::from_toml_str(&text, &path.display().to_string())
+}
+
+fn map_of<T: Clone>(names: &[String], v: &[T]) -> BTreeMap<String, T> {
+    names.iter().cloned().zip(v.iter().cloned()).collect()
+}
+
+struct Session<'a> {
+    config: &'a ExperimentConfig,
+    names: Vec<String>,
+    log: RunLog,
+    frame_ns: u64,
+}
+
+impl Session<'_> {
+    fn time(&self, env_steps: u64) -> u64 {
+        env_steps * self.frame_ns
+    }
+
+    fn log_cycle(
+        &mut self,
+        agent: &Agent,
+        p: &Progress,
+        episodes: &[Episode],
+        report: &LearnReport,
+    ) -> Result<()> {
+        let names = &self.names;
+        let now = self.time(p.env_steps);
+        let (cycle, env_steps) = (p.cycle, p.env_steps);
+        let sr = agent.history.success_rates();
+        let overall = sr.iter().sum::<f64>() / sr.len() as f64;
+        for (w, ep) in episodes.iter().enumerate() {
+            let r = &ep.rollout;
+            let rec = RolloutRecord {
+                cycle,
+                env_steps,
+                worker: w,
+                final_task: names[r.final_task()].clone(),
+                chain: r.chain.iter().map(|&c| names[c].clone()).collect(),
+                solved_at: r.solved_at.clone(),
+                success: r.final_success,
+                steps: r.len(),
+            };
+            self.log.write(Topic::Rollouts, now, &rec)?;
+            for (i, name) in names.iter().enumerate() {
+                let steps: Vec<usize> = (0..r.len()).filter(|&t| r.surprise.get(t, i)).collect();
+                if !steps.is_empty() {
+                    let active = steps.iter().map(|&t| names[r.active[t]].clone()).collect();
+                    let ev = SurpriseEvent {
+                        cycle,
+                        env_steps,
+                        worker: w,
+                        task: name.clone(),
+                        steps,
+                        active,
+                    };
+                    self.log.write(Topic::Surprise, now, &ev)?;
+                }
+            }
+            for (t, scene) in &ep.scenes {
+                self.log.write(Topic::Arena, *t, scene)?;
+            }
+        }
+        let comp = Competence {
+            cycle,
+            env_steps,
+            per_task: map_of(names, &sr),
+            overall,
+        };
+        self.log.write(Topic::Competence, now, &comp)?;
+        let mut chosen: BTreeMap<String, u64> = names.iter().map(|n| (n.clone(), 0)).collect();
+        for ep in episodes {
+            *chosen
+                .get_mut(&names[ep.rollout.final_task()])
+                .expect("invariant: known task") += 1;
+        }
+        let alloc = Allocation {
+            cycle,
+            env_steps,
+            probability: map_of(names, &agent.selector.probabilities()),
+            q: map_of(names, &agent.selector.values()),
+            progress: map_of(names, &report.progress),
+            chosen,
+        };
+        self.log.write(Topic::Allocation, now, &alloc)?;
+        let mut columns = vec!["start".to_string()];
+        columns.extend(names.iter().cloned());
+        let planner = PlannerMatrix {
+            cycle,
+            env_steps,
+            columns,
+            rows: (0..names.len())
+                .map(|i| (names[i].clone(), agent.planner.b_row(i)))
+                .collect(),
+        };
+        self.log.write(Topic::Planner, now, &planner)?;
+        let mut sac = BTreeMap::new();
+        for (i, l) in report.sac.iter().enumerate() {
+            if let Some(l) = l {
+                sac.insert(
+                    names[i].clone(),
+                    SacLossRecord {
+                        critic: l.critic,
+                        actor: l.actor,
+                        alpha: l.alpha,
+                        entropy: l.entropy,
+                        q_mean: l.q_mean,
+                        buffer: agent.learners[i].replay.len(),
+                    },
+                );
+            }
+        }
+        let losses = Losses {
+            cycle,
+            env_steps,
+            sac,
+            forward_model: report.forward_model,
+            goal_proposal: report
+                .goal_proposal
+                .iter()
+                .map(|&(c, n, l)| (format!("{}->{}", names[c], names[n]), l))
+                .collect(),
+        };
+        self.log.write(Topic::Losses, now, &losses)?;
+        let every = self.config.run.weights_every;
+        if every > 0 && cycle % every == 0 {
+            let mut networks = Vec::new();
+            for c in 0..names.len() {
+                for n in (0..names.len()).filter(|&n| n != c) {
+                    if let Some(min_abs) = agent.goals.pair_weights(c, n) {
+                        networks.push(NetWeights {
+                            current: names[c].clone(),
+                            next: names[n].clone(),
+                            positives: agent.goals.positives(c, n),
+                            min_abs,
+                        });
+                    }
+                }
+            }
+            if !networks.is_empty() {
+                let w = GoalWeights {
+                    cycle,
+                    env_steps,
+                    networks,
+                };
+                self.log.write(Topic::Weights, now, &w)?;
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Trains (or continues) the run of `config` in `opts.run_dir`. `config = None` resumes with
+/// the run directory's own `config.toml`. `should_stop` is polled after every cycle; when it
+/// returns true a checkpoint is written and [`Error::Interrupted`] returned.
+///
+/// # Errors
+/// [`Error::RunDir`] for a run directory that holds another run (without resume) or no
+/// checkpoint (resume required); [`Error::Checkpoint`] for a bad checkpoint; any component's
+/// error (a NaN names its component); [`Error::Interrupted`].
+pub fn train(
+    config: Option<&ExperimentConfig>,
+    opts: &TrainOptions,
+    should_stop: &mut dyn FnMut() -> bool,
+) -> Result<Summary> {
+    let dir = &opts.run_dir;
+    let latest = checkpoint::latest(dir)?;
+    let resuming = match (&opts.resume, &latest) {
+        (Resume::Never, Some(_)) => {
+            return Err(Error::RunDir {
+                path: dir.clone(),
+                reason: "already holds a run (checkpoints/); pass --resume auto to continue it \
+                         or choose another --run-dir"
+                    .into(),
+            });
+        }
+        (Resume::Required, None) => {
+            return Err(Error::RunDir {
+                path: dir.clone(),
+                reason: "has no checkpoint to resume from".into(),
+            });
+        }
+        (_, Some(_)) => true,
+        (_, None) => false,
+    };
+    let stored = if resuming {
+        Some(read_run_config(dir)?)
+    } else {
+        None
+    };
+    let config: ExperimentConfig = match (config, &stored) {
+        (Some(c), Some(s)) => {
+            if !s.same_run_as(c) {
+                return Err(Error::RunDir {
+                    path: dir.clone(),
+                    reason: "holds a run with another config (config.toml); only `steps` and \
+                             `run.*` may change on resume"
+                        .into(),
+                });
+            }
+            c.clone()
+        }
+        (Some(c), None) => c.clone(),
+        (None, Some(s)) => s.clone(),
+        (None, None) => {
+            return Err(Error::RunDir {
+                path: dir.clone(),
+                reason: "no config given and no run to resume".into(),
+            });
+        }
+    };
+    config.validate()?;
+    std::fs::create_dir_all(dir).map_err(Error::io(dir))?;
+    let config_path = dir.join("config.toml");
+    let tmp = dir.join(".config.toml.tmp");
+    std::fs::write(&tmp, config.to_toml_string()?).map_err(Error::io(&tmp))?;
+    std::fs::rename(&tmp, &config_path).map_err(Error::io(&config_path))?;
+
+    let log_path = dir.join("log.mcap");
+    let (mut agent, mut progress, log) = match &latest {
+        Some(ckpt) if resuming => {
+            let (agent, progress) = checkpoint::load(ckpt, &config)?;
+            let log = RunLog::resume(&log_path, config.run.flush_every, progress.log_messages)?;
+            (agent, progress, log)
+        }
+        _ => {
+            let agent = Agent::new(&config)?;
+            let k = agent.tasks().len();
+            let log = RunLog::create(&log_path, config.run.flush_every)?;
+            let progress = Progress {
+                best: vec![0.0; k],
+                ..Progress::default()
+            };
+            (agent, progress, log)
+        }
+    };
+    let names = agent.task_names();
+    let frame_ns = (f64::from(config.env.physics.dt) * 1e9).round() as u64;
+    let mut s = Session {
+        config: &config,
+        names: names.clone(),
+        log,
+        frame_ns,
+    };
+    if !resuming {
+        let arena = Arena::new(config.env.clone())?;
+        let n = arena.obs_dim();
+        let meta = RunMeta {
+            version: env!("CARGO_PKG_VERSION").into(),
+            preset: config.preset.clone(),
+            env_preset: config.env_preset.clone(),
+            seed: config.seed,
+            tasks: names.clone(),
+            coordinates: arena.coordinate_names().to_vec(),
+            pairs: (0..n)
+                .flat_map(|k| (k + 1..n).map(move |l| [k, l]))
+                .collect(),
+            max_competence: max_competence(&config.env),
+            half_size: config.env.half_size,
+            config: config.to_toml_string()?,
+        };
+        s.log.write(Topic::Meta, 0, &meta)?;
+        s.log.flush()?;
+    }
+
+    let mut arenas: Vec<Arena> = (0..config.agent.rollouts)
+        .map(|_| Arena::new(config.env.clone()))
+        .collect::<std::result::Result<_, _>>()?;
+    let threads = opts.threads.max(1);
+    let mut reporter = Reporter::new(opts.report, &config, &progress);
+    let session_start = Instant::now();
+    let wall_before = progress.wall_time_s;
+    let mut cycles_this_session = 0u64;
+    let mut last_checkpoint: Option<PathBuf> = latest.clone().filter(|_| resuming);
+    let mut checkpointed_at = progress.cycle;
+    let interrupted = loop {
+        if progress.env_steps >= config.steps {
+            break false;
+        }
+        if opts.max_cycles.is_some_and(|m| cycles_this_session >= m) || should_stop() {
+            break true;
+        }
+        let cycle_start = Instant::now();
+        let c = progress.cycle;
+        let scene = config.run.scene_every > 0 && c % config.run.scene_every == 0;
+        let t0 = s.time(progress.env_steps) + 1;
+        let jobs = (0..config.agent.rollouts)
+            .map(|w| {
+                let (seed, rng) = agent.rollout_streams(c, w);
+                let spec = RolloutSpec {
+                    scenes: (scene && w == 0).then_some((config.run.scene_stride, t0)),
+                    ..RolloutSpec::default()
+                };
+                (seed, rng, spec)
+            })
+            .collect();
+        let mut episodes = agent.collect(&mut arenas, jobs, threads)?;
+        let rollout_s = cycle_start.elapsed().as_secs_f64();
+        let report = agent.learn(&mut episodes, threads)?;
+        let steps: u64 = episodes.iter().map(|e| e.len() as u64).sum();
+        progress.cycle += 1;
+        progress.env_steps += steps;
+        let sr = agent.history.success_rates();
+        for (b, &x) in progress.best.iter_mut().zip(&sr) {
+            *b = b.max(x);
+        }
+        let overall = sr.iter().sum::<f64>() / sr.len() as f64;
+        progress.best_overall = progress.best_overall.max(overall);
+        s.log_cycle(&agent, &progress, &episodes, &report)?;
+        let cycle_s = cycle_start.elapsed().as_secs_f64();
+        progress.wall_time_s = wall_before + session_start.elapsed().as_secs_f64();
+        let timing = Timing {
+            cycle: progress.cycle,
+            env_steps: progress.env_steps,
+            wall_time_s: progress.wall_time_s,
+            cycle_s,
+            rollout_s,
+            sac_s: report.seconds[0],
+            forward_model_s: report.seconds[1],
+            goal_proposal_s: report.seconds[2],
+            steps_per_s: steps as f64 / cycle_s.max(1e-9),
+        };
+        s.log
+            .write(Topic::Timing, s.time(progress.env_steps), &timing)?;
+        s.log.flush()?;
+        cycles_this_session += 1;
+        if progress.cycle % config.run.checkpoint_every == 0 {
+            progress.log_messages = s.log.written();
+            last_checkpoint = Some(checkpoint::save(
+                dir,
+                &config,
+                &agent,
+                &progress,
+                config.run.keep_checkpoints,
+            )?);
+            checkpointed_at = progress.cycle;
+        }
+        reporter.cycle(&names, &sr, &progress, &timing);
+    };
+    reporter.finish();
+    if checkpointed_at != progress.cycle || last_checkpoint.is_none() {
+        progress.log_messages = s.log.written();
+        last_checkpoint = Some(checkpoint::save(
+            dir,
+            &config,
+            &agent,
+            &progress,
+            config.run.keep_checkpoints,
+        )?);
+    }
+    s.log.finish()?;
+    let sr = agent.history.success_rates();
+    let summary = Summary {
+        version: env!("CARGO_PKG_VERSION").into(),
+        preset: config.preset.clone(),
+        env_preset: config.env_preset.clone(),
+        seed: config.seed,
+        cycles: progress.cycle,
+        env_steps: progress.env_steps,
+        steps_budget: config.steps,
+        finished: !interrupted,
+        wall_time_s: progress.wall_time_s,
+        steps_per_s: progress.env_steps as f64 / progress.wall_time_s.max(1e-9),
+        final_competence: map_of(&names, &sr),
+        best_competence: map_of(&names, &progress.best),
+        final_overall: sr.iter().sum::<f64>() / sr.len() as f64,
+        best_overall: progress.best_overall,
+        max_competence: max_competence(&config.env),
+        checkpoint: last_checkpoint,
+    };
+    let path = dir.join("summary.json");
+    let tmp = dir.join(".summary.json.tmp");
+    let text = serde_json::to_string_pretty(&summary).expect("invariant: summary serialises");
+    std::fs::write(&tmp, text).map_err(Error::io(&tmp))?;
+    std::fs::rename(&tmp, &path).map_err(Error::io(&path))?;
+    if interrupted && opts.max_cycles.is_none_or(|m| cycles_this_session < m) {
+        return Err(Error::Interrupted {
+            cycle: progress.cycle,
+        });
+    }
+    Ok(summary)
+}
+
+/// Progress output: an `indicatif` bar on a terminal, plain lines otherwise.
+struct Reporter {
+    bar: Option<indicatif::ProgressBar>,
+    lines: bool,
+    last_line: Instant,
+}
+
+impl Reporter {
+    fn new(mode: Report, config: &ExperimentConfig, p: &Progress) -> Self {
+        let tty = std::io::stderr().is_terminal();
+        let (bar, lines) = match mode {
+            Report::Quiet => (None, false),
+            Report::Lines => (None, true),
+            Report::Auto if tty => {
+                let bar = indicatif::ProgressBar::new(config.steps);
+                bar.set_style(
+                    indicatif::ProgressStyle::with_template(
+                        "{bar:30} {human_pos}/{human_len} steps  {per_sec}  ETA {eta}  {msg}",
+                    )
+                    .expect("invariant: valid template"),
+                );
+                bar.set_position(p.env_steps.min(config.steps));
+                (Some(bar), false)
+            }
+            Report::Auto => (None, true),
+        };
+        Self {
+            bar,
+            lines,
+            last_line: Instant::now(),
+        }
+    }
+
+    fn cycle(&mut self, names: &[String], sr: &[f64], p: &Progress, t: &Timing) {
+        let comp: Vec<String> = names
+            .iter()
+            .zip(sr)
+            .map(|(n, x)| format!("{} {x:.2}", &n[..n.len().min(5)]))
+            .collect();
+        if let Some(bar) = &self.bar {
+            bar.set_position(p.env_steps);
+            bar.set_message(comp.join(" "));
+        } else if self.lines && self.last_line.elapsed().as_secs_f64() >= 10.0 {
+            self.last_line = Instant::now();
+            eprintln!(
+                "cycle {} | {} env steps | {:.0} steps/s | {}",
+                p.cycle,
+                p.env_steps,
+                t.steps_per_s,
+                comp.join(" ")
+            );
+        }
+    }
+
+    fn finish(&self) {
+        if let Some(bar) = &self.bar {
+            bar.finish_and_clear();
+        }
+    }
+}

@@ -1,0 +1,297 @@
+//! `cwyc train`, `eval`, `reachability`, `graph`, `config`, `presets`.
+
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use anyhow::{Context, Result, bail};
+use cwyc_cli::experiment::{ConfigLayers, PRESETS};
+use cwyc_cli::{Report, Resume, TrainOptions, eval, graph, reachability, train};
+
+/// The config layers of a command line.
+#[derive(clap::Args, Debug, Clone, Default)]
+pub struct ConfigArgs {
+    /// Agent preset (`cwyc presets` lists them).
+    #[arg(long)]
+    pub preset: Option<String>,
+    /// Arena preset (`tool-use` or `distractor`).
+    #[arg(long = "env")]
+    pub env_preset: Option<String>,
+    /// A TOML file merged over the preset.
+    #[arg(long, value_name = "FILE.toml")]
+    pub config: Option<PathBuf>,
+    /// Override one key, e.g. `--set agent.sac.lr=1e-3` (repeatable, applied in order).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub sets: Vec<String>,
+    /// Seed (same as `--set seed=N`).
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Budget in env steps (same as `--set steps=N`).
+    #[arg(long)]
+    pub steps: Option<u64>,
+}
+
+impl ConfigArgs {
+    fn given(&self) -> bool {
+        self.preset.is_some()
+            || self.env_preset.is_some()
+            || self.config.is_some()
+            || !self.sets.is_empty()
+            || self.seed.is_some()
+            || self.steps.is_some()
+    }
+
+    fn resolve(&self) -> Result<cwyc_cli::ExperimentConfig> {
+        let file = match &self.config {
+            Some(p) => Some((
+                p.display().to_string(),
+                std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?,
+            )),
+            None => None,
+        };
+        let mut sets = self.sets.clone();
+        if let Some(s) = self.seed {
+            sets.push(format!("seed={s}"));
+        }
+        if let Some(s) = self.steps {
+            sets.push(format!("steps={s}"));
+        }
+        Ok(ConfigLayers {
+            preset: self.preset.clone(),
+            env_preset: self.env_preset.clone(),
+            file,
+            sets,
+        }
+        .resolve()?)
+    }
+}
+
+/// `cwyc train`.
+#[derive(clap::Args, Debug)]
+pub struct TrainArgs {
+    #[command(flatten)]
+    config: ConfigArgs,
+    /// Run directory (default `runs/<preset>-<env>-seed<seed>`).
+    #[arg(long)]
+    run_dir: Option<PathBuf>,
+    /// `auto`: continue the run in --run-dir if it has a checkpoint, else start; a directory:
+    /// continue that run (with its own config unless config options are given).
+    #[arg(long, value_name = "auto|DIR")]
+    resume: Option<String>,
+    /// Threads for rollouts and learning (results do not depend on it; default: all cores).
+    #[arg(long)]
+    threads: Option<usize>,
+    /// Plain progress lines instead of a progress bar.
+    #[arg(long)]
+    no_bar: bool,
+    /// Stop after this many cycles of this session (with a checkpoint), as if interrupted.
+    #[arg(long, hide = true)]
+    max_cycles: Option<u64>,
+}
+
+fn default_threads() -> usize {
+    std::thread::available_parallelism().map_or(1, |n| n.get())
+}
+
+/// Runs `cwyc train`.
+pub fn run_train(args: TrainArgs) -> Result<()> {
+    let (run_dir, resume) = match args.resume.as_deref() {
+        None => (None, Resume::Never),
+        Some("auto") => (None, Resume::Auto),
+        Some(dir) => (Some(PathBuf::from(dir)), Resume::Required),
+    };
+    let config = if resume == Resume::Required && !args.config.given() {
+        None
+    } else {
+        Some(args.config.resolve()?)
+    };
+    let run_dir = match (run_dir, args.run_dir, &config) {
+        (Some(a), Some(b), _) if a != b => {
+            bail!(
+                "--resume {} and --run-dir {} differ",
+                a.display(),
+                b.display()
+            )
+        }
+        (Some(a), _, _) => a,
+        (None, Some(b), _) => b,
+        (None, None, Some(c)) => {
+            PathBuf::from(format!("runs/{}-{}-seed{}", c.preset, c.env_preset, c.seed))
+        }
+        (None, None, None) => unreachable!("a config is resolved unless a directory is resumed"),
+    };
+    let stop = Arc::new(AtomicBool::new(false));
+    {
+        let stop = stop.clone();
+        ctrlc::set_handler(move || {
+            if stop.swap(true, Ordering::SeqCst) {
+                eprintln!("second interrupt: exiting without a checkpoint");
+                std::process::exit(130);
+            }
+            eprintln!("interrupt: finishing the cycle and writing a checkpoint …");
+        })
+        .context("installing the SIGINT/SIGTERM handler")?;
+    }
+    let opts = TrainOptions {
+        run_dir: run_dir.clone(),
+        resume,
+        threads: args.threads.unwrap_or_else(default_threads).max(1),
+        report: if args.no_bar {
+            Report::Lines
+        } else {
+            Report::Auto
+        },
+        max_cycles: args.max_cycles,
+    };
+    eprintln!("run directory: {}", run_dir.display());
+    let summary = train(config.as_ref(), &opts, &mut || stop.load(Ordering::SeqCst))?;
+    println!(
+        "{}",
+        serde_json::to_string_pretty(&summary).context("summary")?
+    );
+    Ok(())
+}
+
+/// `cwyc eval`.
+#[derive(clap::Args, Debug)]
+pub struct EvalArgs {
+    /// Run directory.
+    #[arg(long)]
+    run_dir: PathBuf,
+    /// Episodes per task.
+    #[arg(long, default_value_t = 20)]
+    episodes: usize,
+    /// Sample actions instead of taking the policies' modes.
+    #[arg(long)]
+    stochastic: bool,
+    /// Print JSON instead of a table.
+    #[arg(long)]
+    json: bool,
+    /// Threads.
+    #[arg(long)]
+    threads: Option<usize>,
+}
+
+/// Runs `cwyc eval`.
+pub fn run_eval(args: EvalArgs) -> Result<()> {
+    if args.episodes == 0 {
+        bail!("--episodes must be at least 1");
+    }
+    let loaded = eval::load_latest(&args.run_dir)?;
+    let threads = args.threads.unwrap_or_else(default_threads);
+    let report = eval::evaluate(&loaded, args.episodes, !args.stochastic, threads)?;
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&report)?);
+    } else {
+        println!(
+            "checkpoint {} ({} env steps), {} episodes per task",
+            report.checkpoint.display(),
+            report.env_steps,
+            args.episodes
+        );
+        println!("{:<14} {:>8} {:>14}", "task", "success", "steps (solved)");
+        for (name, t) in &report.tasks {
+            let steps = t
+                .mean_steps_when_solved
+                .map_or("-".to_string(), |s| format!("{s:.0}"));
+            println!("{name:<14} {:>8.2} {steps:>14}", t.success);
+        }
+        println!("{:<14} {:>8.2}", "overall", report.overall);
+    }
+    Ok(())
+}
+
+/// `cwyc reachability`.
+#[derive(clap::Args, Debug)]
+pub struct ReachabilityArgs {
+    /// Run directory.
+    #[arg(long)]
+    run_dir: PathBuf,
+    /// The task whose object is brought to the grid points.
+    #[arg(long, default_value = "heavy")]
+    task: String,
+    /// Grid points per side.
+    #[arg(long, default_value_t = 10)]
+    grid: usize,
+    /// Start states per point.
+    #[arg(long, default_value_t = 20)]
+    starts: usize,
+    /// Output JSON file; a PNG heat map is written next to it.
+    #[arg(long)]
+    out: PathBuf,
+    /// Threads.
+    #[arg(long)]
+    threads: Option<usize>,
+}
+
+/// Runs `cwyc reachability`.
+pub fn run_reachability(args: ReachabilityArgs) -> Result<()> {
+    let loaded = eval::load_latest(&args.run_dir)?;
+    let threads = args.threads.unwrap_or_else(default_threads);
+    let map = reachability::reachability(&loaded, &args.task, args.grid, args.starts, threads)?;
+    let text = serde_json::to_string_pretty(&map)?;
+    std::fs::write(&args.out, text).with_context(|| format!("writing {}", args.out.display()))?;
+    let png = args.out.with_extension("png");
+    reachability::save_png(&map, &png, 24)?;
+    println!(
+        "{}: coverage {:.3} ({}×{} points, {} starts); wrote {} and {}",
+        map.task,
+        map.coverage,
+        map.grid,
+        map.grid,
+        map.starts,
+        args.out.display(),
+        png.display()
+    );
+    Ok(())
+}
+
+/// Output formats of `cwyc graph`.
+#[derive(clap::ValueEnum, Debug, Clone, Copy, PartialEq, Eq)]
+pub enum GraphFormat {
+    /// Graphviz dot.
+    Dot,
+    /// JSON.
+    Json,
+}
+
+/// `cwyc graph`.
+#[derive(clap::Args, Debug)]
+pub struct GraphArgs {
+    /// Run directory.
+    #[arg(long)]
+    run_dir: PathBuf,
+    /// Output format.
+    #[arg(long, value_enum, default_value_t = GraphFormat::Dot)]
+    format: GraphFormat,
+}
+
+/// Runs `cwyc graph`.
+pub fn run_graph(args: GraphArgs) -> Result<()> {
+    let loaded = eval::load_latest(&args.run_dir)?;
+    let g = graph::Graph::of(&loaded.agent);
+    match args.format {
+        GraphFormat::Dot => print!("{}", g.to_dot()),
+        GraphFormat::Json => println!("{}", g.to_json()),
+    }
+    Ok(())
+}
+
+/// Runs `cwyc config`.
+pub fn run_config(args: ConfigArgs) -> Result<()> {
+    print!("{}", args.resolve()?.to_toml_string()?);
+    Ok(())
+}
+
+/// Runs `cwyc presets`.
+pub fn run_presets() -> Result<()> {
+    println!("agent presets (--preset):");
+    for p in PRESETS {
+        println!("  {:<15} {}", p.name, p.description());
+    }
+    println!("arena presets (--env):");
+    for (name, what) in cwyc_env::PRESETS {
+        println!("  {name:<15} {what}");
+    }
+    Ok(())
+}
