@@ -1,10 +1,13 @@
 //! Python bindings of cwyc: the native module `cwyc._cwyc` of the `cwyc` wheel.
 //!
-//! It exposes the arena ([`PyArena`], Python class `cwyc.Arena`) and the exception hierarchy
-//! rooted at `cwyc.CwycError`. The pure-Python package around it lives in `python/cwyc/`.
+//! It exposes the arena ([`PyArena`], Python class `cwyc.Arena`), training, run logs and the
+//! analyses of a run directory ([`training`]), and the exception hierarchy rooted at
+//! `cwyc.CwycError`. The pure-Python package around it lives in `python/cwyc/`.
 
 // pyo3's macros expand to code that the workspace's `unsafe_code = "deny"` lint would reject.
 #![allow(unsafe_code)]
+
+mod training;
 
 use std::sync::Mutex;
 
@@ -43,6 +46,31 @@ pyo3::create_exception!(
     SpawnError,
     CwycError,
     "No start arrangement or goal could be sampled."
+);
+
+pyo3::create_exception!(
+    _cwyc,
+    CheckpointError,
+    CwycError,
+    "A checkpoint is missing, truncated, corrupt, of another version, or of another run."
+);
+pyo3::create_exception!(
+    _cwyc,
+    RunDirError,
+    CwycError,
+    "A run directory holds another run, has no checkpoint to resume, or lacks a file."
+);
+pyo3::create_exception!(
+    _cwyc,
+    TrainingError,
+    CwycError,
+    "A learning component failed during training (non-finite loss, bad state)."
+);
+pyo3::create_exception!(
+    _cwyc,
+    LogError,
+    CwycError,
+    "A run log (log.mcap) could not be read or written."
 );
 
 /// Maps an arena error to the matching Python exception class.
@@ -376,6 +404,16 @@ fn _cwyc(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("ConfigError", py.get_type::<ConfigError>())?;
     m.add("ActionError", py.get_type::<ActionError>())?;
     m.add("SpawnError", py.get_type::<SpawnError>())?;
+    m.add("CheckpointError", py.get_type::<CheckpointError>())?;
+    m.add("RunDirError", py.get_type::<RunDirError>())?;
+    m.add("TrainingError", py.get_type::<TrainingError>())?;
+    m.add("LogError", py.get_type::<LogError>())?;
+    m.add_function(wrap_pyfunction!(training::train, m)?)?;
+    m.add_function(wrap_pyfunction!(training::resolve_config, m)?)?;
+    m.add_function(wrap_pyfunction!(training::presets, m)?)?;
+    m.add_function(wrap_pyfunction!(training::read_log_messages, m)?)?;
+    m.add_function(wrap_pyfunction!(training::reachability_map, m)?)?;
+    m.add_function(wrap_pyfunction!(training::goal_value_map, m)?)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     Ok(())
 }

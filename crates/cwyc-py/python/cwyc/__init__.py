@@ -3,22 +3,46 @@
 This wheel exposes the tool-use arena of the paper (Sec. 3.1) as :class:`Arena`, a
 reward-free physics world with named observation coordinates; Gymnasium environments on top of
 it (:class:`ToolUseEnv`, registered as ``cwyc/ToolUse-v0``, :class:`ToolUseGoalEnv` and
-:class:`ToolUseVectorEnv`); and the exception hierarchy rooted at :class:`CwycError`.
+:class:`ToolUseVectorEnv`); training of the agent (:func:`train`, in Rust with the GIL
+released); run logs as pandas DataFrames (:func:`read_log`); the paper's figures
+(``python -m cwyc.figures RUN_DIR --out DIR``, :mod:`cwyc.figures`); and the exception
+hierarchy rooted at :class:`CwycError`.
 """
 
-import gymnasium as _gym
+import os as _os
 
-from ._cwyc import (
+# The agent's networks are small: candle's intra-op thread pool only adds overhead and
+# contention with the rollout threads, so it is off unless the user asked for it. This must
+# happen before the native module (and with it rayon) is loaded.
+_os.environ.setdefault("RAYON_NUM_THREADS", "1")
+_os.environ.setdefault("CANDLE_NUM_THREADS", "1")
+
+import gymnasium as _gym  # noqa: E402
+
+from ._cwyc import (  # noqa: E402
     ActionError,
     Arena,
+    CheckpointError,
     ConfigError,
     CwycError,
+    LogError,
+    RunDirError,
     SpawnError,
+    TrainingError,
     VecArena,
     __version__,
     arena_presets,
 )
-from .envs import ToolUseEnv, ToolUseGoalEnv, ToolUseVectorEnv
+from .envs import ToolUseEnv, ToolUseGoalEnv, ToolUseVectorEnv  # noqa: E402
+from .log import RunLog, read_log  # noqa: E402
+from .training import (  # noqa: E402
+    goal_value_map,
+    presets,
+    reachability,
+    read_summary,
+    resolve_config,
+    train,
+)
 
 if "cwyc/ToolUse-v0" not in _gym.registry:
     _gym.register(id="cwyc/ToolUse-v0", entry_point="cwyc.envs:ToolUseEnv")
@@ -31,9 +55,21 @@ __all__ = [
     "ToolUseGoalEnv",
     "ToolUseVectorEnv",
     "arena_presets",
+    "train",
+    "resolve_config",
+    "presets",
+    "read_summary",
+    "read_log",
+    "RunLog",
+    "reachability",
+    "goal_value_map",
     "CwycError",
     "ConfigError",
     "ActionError",
     "SpawnError",
+    "CheckpointError",
+    "RunDirError",
+    "TrainingError",
+    "LogError",
     "__version__",
 ]

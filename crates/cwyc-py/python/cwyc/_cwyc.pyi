@@ -55,3 +55,52 @@ class VecArena:
     def goals(self, task: int) -> npt.NDArray[np.float32]: ...
 
 def arena_presets() -> list[tuple[str, str]]: ...
+
+class CheckpointError(CwycError):
+    """A checkpoint is missing, truncated, corrupt, of another version, or of another run."""
+
+class RunDirError(CwycError):
+    """A run directory holds another run, has no checkpoint to resume, or lacks a file."""
+
+class TrainingError(CwycError):
+    """A learning component failed during training (non-finite loss, bad state)."""
+
+class LogError(CwycError):
+    """A run log (log.mcap) could not be read or written."""
+
+def train(
+    preset: str | None = None,
+    env: str | None = None,
+    config: tuple[str, str] | None = None,
+    sets: Sequence[str] = ...,
+    run_dir: str | None = None,
+    resume: str = "never",
+    threads: int | None = None,
+    progress: bool = False,
+    max_cycles: int | None = None,
+) -> tuple[str, str]:
+    """Trains with the GIL released; returns ``(run_dir, summary JSON)``."""
+
+def resolve_config(
+    preset: str | None = None,
+    env: str | None = None,
+    config: tuple[str, str] | None = None,
+    sets: Sequence[str] = ...,
+) -> str:
+    """The resolved experiment config as TOML."""
+
+def presets() -> list[tuple[str, str]]: ...
+def read_log_messages(
+    path: str, topics: Sequence[str] | None = None
+) -> tuple[list[tuple[str, int, str]], bool]:
+    """``([(topic, log_time_ns, json), ...], complete)`` of an MCAP run log."""
+
+def reachability_map(
+    run_dir: str, task: str = "heavy", grid: int = 10, starts: int = 20, threads: int | None = None
+) -> str:
+    """The reachability map (JSON) from the run's newest checkpoint."""
+
+def goal_value_map(
+    run_dir: str, current: str, next: str, grid: int = 41, seed: int = 0
+) -> dict[str, Any] | None:
+    """``G_{current→next}`` over the arena from the run's newest checkpoint."""

@@ -1,0 +1,528 @@
+"""The paper's figures from run directories, as PNG files (matplotlib, Agg backend).
+
+Command line::
+
+    python -m cwyc.figures RUN_DIR [RUN_DIR ...] --out DIR
+
+Runs of one preset (several seeds) are drawn as the mean with a min–max band; runs of
+several presets are overlaid, one colour per preset. Written files (see :func:`make_figures`):
+
+``competence.png``
+    Fig. 3a: competence per task and overall over env steps, with the arena's maximal overall
+    competence (0.7 in tool-use) as a dashed line.
+``allocation.png``
+    Fig. 1c: the task selector's probability per task over env steps (stacked), per preset.
+``planner.png``
+    Fig. 3b/c: the task graph and the matrix B of the last cycle, per preset (mean over seeds).
+``weights.png``
+    Fig. 4a / S1: ``min(|w¹|, |w²|)`` of the goal-proposal networks with the most positives, as
+    coordinate × coordinate matrices (first run of each preset, last logged weights).
+``value_map.png``
+    Fig. 5: ``G_{current→next}`` over the arena for those networks, from the newest checkpoint
+    (equi-value lines, the objects' positions and the best point marked).
+``reachability.png``
+    Fig. 4b: drawn for the runs that have a ``reachability.json`` (``cwyc reachability --out
+    RUN_DIR/reachability.json`` or :func:`cwyc.reachability`).
+
+A figure whose data is missing (e.g. no weights logged for the ``sac`` preset) is skipped.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from dataclasses import dataclass, field
+from typing import Any, Optional, Sequence
+
+import matplotlib
+
+matplotlib.use("Agg")
+
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+import pandas as pd  # noqa: E402
+from matplotlib.patches import FancyArrowPatch  # noqa: E402
+
+from .log import RunLog, planner_matrix, read_log, weight_matrix  # noqa: E402
+
+__all__ = [
+    "Run",
+    "load_runs",
+    "group_runs",
+    "make_figures",
+    "plot_competence",
+    "plot_allocation",
+    "plot_planner",
+    "plot_weights",
+    "plot_value_map",
+    "plot_reachability",
+    "main",
+]
+
+DPI = 110
+
+
+@dataclass
+class Run:
+    """One run directory, its log and (if written) summary."""
+
+    dir: str
+    log: RunLog
+    summary: Optional[dict[str, Any]] = None
+    reachability: Optional[dict[str, Any]] = None
+
+    @property
+    def preset(self) -> str:
+        return str(self.log.meta.get("preset") or (self.summary or {}).get("preset") or "?")
+
+    @property
+    def env_preset(self) -> str:
+        meta = self.log.meta.get("env_preset")
+        return str(meta or (self.summary or {}).get("env_preset") or "?")
+
+    @property
+    def seed(self) -> int:
+        return int(self.log.meta.get("seed", (self.summary or {}).get("seed", 0)))
+
+    @property
+    def tasks(self) -> list[str]:
+        return self.log.tasks
+
+
+@dataclass
+class Group:
+    """The runs of one preset (and arena): one line with a band in every figure."""
+
+    label: str
+    runs: list[Run] = field(default_factory=list)
+
+
+def load_runs(run_dirs: Sequence[str]) -> list[Run]:
+    """Reads the log, ``summary.json`` and ``reachability.json`` of each run directory."""
+    runs = []
+    for d in run_dirs:
+        log = read_log(d)
+        summary = reachability = None
+        p = os.path.join(d, "summary.json")
+        if os.path.exists(p):
+            with open(p, encoding="utf-8") as f:
+                summary = json.load(f)
+        p = os.path.join(d, "reachability.json")
+        if os.path.exists(p):
+            with open(p, encoding="utf-8") as f:
+                reachability = json.load(f)
+        runs.append(Run(dir=d, log=log, summary=summary, reachability=reachability))
+    return runs
+
+
+def group_runs(runs: Sequence[Run]) -> list[Group]:
+    """Groups runs by preset (by ``preset@arena`` when the arenas differ), in first-seen order."""
+    envs = {r.env_preset for r in runs}
+    groups: dict[str, Group] = {}
+    for r in runs:
+        label = r.preset if len(envs) == 1 else f"{r.preset}@{r.env_preset}"
+        groups.setdefault(label, Group(label)).runs.append(r)
+    for g in groups.values():
+        g.runs.sort(key=lambda r: r.seed)
+    return list(groups.values())
+
+
+def _colors(n: int) -> list[Any]:
+    cmap = plt.get_cmap("tab10")
+    return [cmap(i % 10) for i in range(n)]
+
+
+def _task_colors(tasks: Sequence[str]) -> dict[str, Any]:
+    return dict(zip(tasks, _colors(len(tasks))))
+
+
+def _band(frames: Sequence[pd.DataFrame], column: str, points: int = 200):
+    """Mean, min and max of ``column`` over runs, on a common env-step grid (linear
+    interpolation; the grid ends where the shortest run ends)."""
+    frames = [f for f in frames if not f.empty and column in f.columns]
+    if not frames:
+        return None
+    end = min(float(f["env_steps"].iloc[-1]) for f in frames)
+    start = max(float(f["env_steps"].iloc[0]) for f in frames)
+    if len(frames) == 1:
+        f = frames[0]
+        x = f["env_steps"].to_numpy(dtype=float)
+        y = f[column].to_numpy(dtype=float)
+        return x, y, y, y
+    x = np.linspace(start, end, points) if end > start else np.array([start])
+    ys = np.stack(
+        [
+            np.interp(x, f["env_steps"].to_numpy(dtype=float), f[column].to_numpy(dtype=float))
+            for f in frames
+        ]
+    )
+    return x, ys.mean(axis=0), ys.min(axis=0), ys.max(axis=0)
+
+
+def _seeds(g: Group) -> str:
+    n = len(g.runs)
+    return f"{g.label} ({n} seed{'s' if n != 1 else ''})"
+
+
+def _save(fig, path: str) -> str:
+    fig.savefig(path, dpi=DPI, bbox_inches="tight")
+    plt.close(fig)
+    return path
+
+
+def plot_competence(groups: Sequence[Group], path: str) -> Optional[str]:
+    """Fig. 3a: overall competence (top left, with the maximal achievable) and per task."""
+    tasks: list[str] = []
+    for g in groups:
+        for r in g.runs:
+            tasks += [t for t in r.tasks if t not in tasks]
+    if not tasks or all(r.log["competence"].empty for g in groups for r in g.runs):
+        return None
+    panels = ["overall"] + tasks
+    ncol = 3
+    nrow = (len(panels) + ncol - 1) // ncol
+    fig, axes = plt.subplots(nrow, ncol, figsize=(4.2 * ncol, 3.0 * nrow), squeeze=False)
+    colors = _colors(len(groups))
+    for i, name in enumerate(panels):
+        ax = axes[i // ncol][i % ncol]
+        for g, c in zip(groups, colors):
+            band = _band([r.log["competence"] for r in g.runs], name)
+            if band is None:
+                continue
+            x, mean, lo, hi = band
+            ax.plot(x, mean, color=c, label=_seeds(g), marker="." if len(x) < 3 else None)
+            if len(g.runs) > 1:
+                ax.fill_between(x, lo, hi, color=c, alpha=0.2, linewidth=0)
+        if name == "overall":
+            maxc = {r.log.meta.get("max_competence") for g in groups for r in g.runs}
+            maxc.discard(None)
+            for m in maxc:
+                ax.axhline(m, color="gray", linestyle="--", linewidth=1, label=f"max {m:.2f}")
+            ax.set_title("overall competence")
+        else:
+            ax.set_title(f"competence: {name}")
+        ax.set_ylim(-0.03, 1.03)
+        ax.set_xlabel("env steps")
+        ax.grid(alpha=0.3)
+    for j in range(len(panels), nrow * ncol):
+        axes[j // ncol][j % ncol].axis("off")
+    axes[0][0].legend(fontsize=8, loc="upper left")
+    fig.suptitle("Task competence (Fig. 3a): mean over seeds, band min–max")
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def plot_allocation(groups: Sequence[Group], path: str) -> Optional[str]:
+    """Fig. 1c: the selector's probability per task over env steps (stacked), one panel per
+    preset, averaged over seeds."""
+    groups = [g for g in groups if any(not r.log["allocation"].empty for r in g.runs)]
+    if not groups:
+        return None
+    fig, axes = plt.subplots(
+        len(groups), 1, figsize=(8, 2.8 * len(groups)), squeeze=False, sharex=True
+    )
+    for ax, g in zip(axes[:, 0], groups):
+        tasks = g.runs[0].tasks
+        colors = _task_colors(tasks)
+        curves = []
+        x = None
+        for t in tasks:
+            band = _band([r.log["allocation"] for r in g.runs], f"probability.{t}")
+            if band is None:
+                continue
+            x, mean, _, _ = band
+            curves.append((t, mean))
+        if x is None:
+            continue
+        ax.stackplot(
+            x, [m for _, m in curves], labels=[t for t, _ in curves],
+            colors=[colors[t] for t, _ in curves], alpha=0.85,
+        )
+        ax.set_xlim(x[0], x[-1] if x[-1] > x[0] else x[0] + 1)
+        ax.set_ylim(0, 1)
+        ax.set_ylabel("p(task)")
+        ax.set_title(f"resource allocation: {_seeds(g)}")
+        ax.legend(fontsize=8, loc="center left", bbox_to_anchor=(1.01, 0.5))
+    axes[-1, 0].set_xlabel("env steps")
+    fig.suptitle("Resource allocation (Fig. 1c): task selector probabilities")
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def _mean_b(g: Group) -> Optional[pd.DataFrame]:
+    mats = [planner_matrix(r.log["planner"]) for r in g.runs if not r.log["planner"].empty]
+    if not mats:
+        return None
+    out = mats[0].copy()
+    out.loc[:, :] = np.mean([m.to_numpy() for m in mats], axis=0)
+    return out
+
+
+def _greedy_depth(b: pd.DataFrame) -> dict[str, int]:
+    """Depth of each task in the graph: the length of its greedy chain (most probable
+    predecessor until ``start``), as ``cwyc graph`` computes it."""
+    tasks = list(b.index)
+    depth = {}
+    for t in tasks:
+        chain = [t]
+        while len(chain) <= len(tasks):
+            row = b.loc[chain[0]]
+            options = [c for c in b.columns if c == "start" or c not in chain]
+            best = max(options, key=lambda c: (row[c], -list(b.columns).index(c)))
+            if best == "start":
+                break
+            chain.insert(0, best)
+        depth[t] = len(chain)
+    return depth
+
+
+def _draw_graph(ax, b: pd.DataFrame, colors: dict[str, Any], threshold: float = 0.05) -> None:
+    depth = _greedy_depth(b)
+    pos: dict[str, tuple[float, float]] = {"start": (0.0, 0.0)}
+    by_depth: dict[int, list[str]] = {}
+    for t in b.index:
+        by_depth.setdefault(depth[t], []).append(t)
+    for d, ts in by_depth.items():
+        for k, t in enumerate(ts):
+            pos[t] = (float(d), (len(ts) - 1) / 2.0 - k)
+    for t in b.index:
+        for c in b.columns:
+            p = float(b.loc[t, c])
+            if c == t or p < threshold or not np.isfinite(p):
+                continue
+            # The paper's convention: the arrow points to the preceding task.
+            arrow = FancyArrowPatch(
+                pos[t], pos[c], arrowstyle="-|>", mutation_scale=12,
+                linewidth=0.5 + 3.5 * p, color="0.25", alpha=0.35 + 0.65 * p,
+                connectionstyle="arc3,rad=0.18", shrinkA=16, shrinkB=16,
+            )
+            ax.add_patch(arrow)
+    for n, (x, y) in pos.items():
+        ax.scatter([x], [y], s=900, color=colors.get(n, "0.85"), zorder=3, edgecolor="k")
+        ax.annotate(n, (x, y), ha="center", va="center", fontsize=7, zorder=4)
+    xs = [p[0] for p in pos.values()]
+    ys = [p[1] for p in pos.values()]
+    ax.set_xlim(min(xs) - 0.6, max(xs) + 0.6)
+    ax.set_ylim(min(ys) - 0.8, max(ys) + 0.8)
+    ax.axis("off")
+
+
+def plot_planner(groups: Sequence[Group], path: str) -> Optional[str]:
+    """Fig. 3b/c: task graph (arrows to the preceding task, width ∝ probability) and the
+    matrix B of the last cycle (rows: task, columns: predecessor; self-loops gray)."""
+    mats = [(g, _mean_b(g)) for g in groups]
+    mats = [(g, b) for g, b in mats if b is not None]
+    if not mats:
+        return None
+    fig, axes = plt.subplots(len(mats), 2, figsize=(11, 4.2 * len(mats)), squeeze=False)
+    for (g, b), (ax_g, ax_b) in zip(mats, axes):
+        colors = _task_colors(list(b.index))
+        _draw_graph(ax_g, b, colors)
+        steps = int(g.runs[0].log["planner"]["env_steps"].iloc[-1])
+        ax_g.set_title(f"task graph: {_seeds(g)}, {steps} env steps")
+        data = b.to_numpy(dtype=float)
+        masked = np.ma.masked_array(
+            data, mask=[[c == t for c in b.columns] for t in b.index]
+        )
+        cmap = plt.get_cmap("viridis").with_extremes(bad="0.7")
+        im = ax_b.imshow(masked, cmap=cmap, vmin=0, vmax=1)
+        ax_b.set_xticks(range(len(b.columns)), b.columns, rotation=45, ha="right", fontsize=8)
+        ax_b.set_yticks(range(len(b.index)), b.index, fontsize=8)
+        ax_b.set_xlabel("predecessor")
+        ax_b.set_ylabel("task")
+        for i in range(data.shape[0]):
+            for j in range(data.shape[1]):
+                if not masked.mask[i][j]:
+                    v = data[i, j]
+                    ax_b.text(j, i, f"{v:.2f}", ha="center", va="center", fontsize=7,
+                              color="k" if v > 0.5 else "w")
+        ax_b.set_title("planner matrix B (last cycle)")
+        fig.colorbar(im, ax=ax_b, fraction=0.046)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def _top_networks(run: Run, top: int) -> pd.DataFrame:
+    w = run.log["weights"]
+    if w.empty:
+        return w
+    last = w[w["cycle"] == w["cycle"].max()]
+    return last.sort_values(["positives", "network"], ascending=[False, True]).head(top)
+
+
+def plot_weights(groups: Sequence[Group], path: str, top: int = 3) -> Optional[str]:
+    """Fig. 4a / S1: ``min(|w¹|, |w²|)`` per coordinate pair for the ``top`` networks with
+    the most positives (first run of each preset, last logged weights)."""
+    rows = [(g, _top_networks(g.runs[0], top)) for g in groups]
+    rows = [(g, nets) for g, nets in rows if not nets.empty]
+    if not rows:
+        return None
+    ncol = max(len(n) for _, n in rows)
+    fig, axes = plt.subplots(len(rows), ncol, figsize=(4.6 * ncol, 4.4 * len(rows)),
+                             squeeze=False)
+    for (g, nets), ax_row in zip(rows, axes):
+        meta = g.runs[0].log.meta
+        coords = list(meta.get("coordinates", []))
+        pairs = meta.get("pairs", [])
+        for ax, (_, net) in zip(ax_row, nets.iterrows()):
+            m = weight_matrix(net["min_abs"], pairs, len(coords))
+            im = ax.imshow(m, cmap="magma", vmin=0)
+            ax.set_xticks(range(len(coords)), coords, rotation=90, fontsize=6)
+            ax.set_yticks(range(len(coords)), coords, fontsize=6)
+            ax.set_title(
+                f"{g.label}: G {net['network']}\n{net['positives']} positives, "
+                f"{int(net['env_steps'])} env steps",
+                fontsize=9,
+            )
+            fig.colorbar(im, ax=ax, fraction=0.046)
+        for ax in ax_row[len(nets):]:
+            ax.axis("off")
+    fig.suptitle("Goal-proposal weights min(|w¹|, |w²|) (Fig. 4a / S1)")
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def _object_positions(state: Sequence[float], coords: Sequence[str]) -> dict[str, tuple]:
+    idx = {c: i for i, c in enumerate(coords)}
+    out = {}
+    for c in coords:
+        if c.endswith(".x") and c[:-2] + ".y" in idx:
+            name = c[:-2]
+            out[name] = (state[idx[c]], state[idx[name + ".y"]])
+    return out
+
+
+def plot_value_map(
+    groups: Sequence[Group], path: str, top: int = 2, grid: int = 41
+) -> Optional[str]:
+    """Fig. 5: ``G_{current→next}`` over the arena for the ``top`` networks with the most
+    positives (first run of each preset with a checkpoint), from the newest checkpoint."""
+    from .training import goal_value_map
+
+    maps = []
+    for g in groups:
+        run = g.runs[0]
+        for _, net in _top_networks(run, top).iterrows():
+            try:
+                vm = goal_value_map(run.dir, net["current"], net["next"], grid=grid)
+            except Exception as e:  # no checkpoint, or a goal space that is not a plane
+                print(f"value map {g.label} {net['network']}: skipped ({e})", file=sys.stderr)
+                continue
+            if vm is not None:
+                maps.append((g, vm))
+    if not maps:
+        return None
+    ncol = min(3, len(maps))
+    nrow = (len(maps) + ncol - 1) // ncol
+    fig, axes = plt.subplots(nrow, ncol, figsize=(5.0 * ncol, 4.6 * nrow), squeeze=False)
+    for k, (g, vm) in enumerate(maps):
+        ax = axes[k // ncol][k % ncol]
+        xs, ys, v = np.asarray(vm["xs"]), np.asarray(vm["ys"]), np.asarray(vm["values"])
+        cf = ax.contourf(xs, ys, v, levels=20, cmap="viridis")
+        if np.ptp(v) > 0:
+            ax.contour(xs, ys, v, levels=8, colors="w", linewidths=0.6, alpha=0.7)
+        fig.colorbar(cf, ax=ax, fraction=0.046)
+        varied = vm["varied"][0][:-2]
+        for name, (x, y) in _object_positions(vm["state"], vm["coordinates"]).items():
+            if name == varied:
+                continue
+            ax.scatter([x], [y], marker="s", s=40, color="r", edgecolor="k", zorder=3)
+            ax.annotate(name, (x, y), textcoords="offset points", xytext=(4, 4), fontsize=7,
+                        color="w")
+        r, c = np.unravel_index(int(np.argmax(v)), v.shape)
+        ax.scatter([xs[c]], [ys[r]], marker="*", s=140, color="yellow", edgecolor="k",
+                   zorder=4, label="argmax")
+        ax.set_aspect("equal")
+        ax.set_xlabel(vm["varied"][0])
+        ax.set_ylabel(vm["varied"][1])
+        ax.set_title(f"{g.label}: G {vm['current']}->{vm['next']}\n"
+                     f"over {varied} position, {vm['env_steps']} env steps", fontsize=9)
+        ax.legend(fontsize=7, loc="lower right")
+    for j in range(len(maps), nrow * ncol):
+        axes[j // ncol][j % ncol].axis("off")
+    fig.suptitle("Goal-proposal value over the arena (Fig. 5); squares: other objects")
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def plot_reachability(groups: Sequence[Group], path: str) -> Optional[str]:
+    """Fig. 4b: success rate of bringing the task's object to each point of the arena, for
+    every run with a ``reachability.json``."""
+    maps = [(g, r) for g in groups for r in g.runs if r.reachability]
+    if not maps:
+        return None
+    fig, axes = plt.subplots(1, len(maps), figsize=(4.6 * len(maps), 4.2), squeeze=False)
+    for ax, (g, r) in zip(axes[0], maps):
+        m = r.reachability
+        xs, ys = np.asarray(m["xs"]), np.asarray(m["ys"])
+        step = (xs[1] - xs[0]) if len(xs) > 1 else 1.0
+        extent = [xs[0] - step / 2, xs[-1] + step / 2, ys[0] - step / 2, ys[-1] + step / 2]
+        im = ax.imshow(np.asarray(m["success"]), origin="lower", extent=extent,
+                       cmap="viridis", vmin=0, vmax=1)
+        fig.colorbar(im, ax=ax, fraction=0.046)
+        ax.set_title(f"{g.label} seed {r.seed}: {m['task']}\ncoverage {m['coverage']:.2f}, "
+                     f"{m['env_steps']} env steps, {m['starts']} starts", fontsize=9)
+        ax.set_xlabel("x")
+        ax.set_ylabel("y")
+    fig.suptitle("Reachability (Fig. 4b)")
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def make_figures(
+    run_dirs: Sequence[str],
+    out: str,
+    *,
+    top: int = 3,
+    value_map: bool = True,
+    value_grid: int = 41,
+) -> dict[str, str]:
+    """Draws every figure the runs have data for into ``out``; returns name → file."""
+    if not run_dirs:
+        raise ValueError("no run directories given")
+    os.makedirs(out, exist_ok=True)
+    groups = group_runs(load_runs(run_dirs))
+    written: dict[str, str] = {}
+    jobs = [
+        ("competence", lambda p: plot_competence(groups, p)),
+        ("allocation", lambda p: plot_allocation(groups, p)),
+        ("planner", lambda p: plot_planner(groups, p)),
+        ("weights", lambda p: plot_weights(groups, p, top=top)),
+        ("reachability", lambda p: plot_reachability(groups, p)),
+    ]
+    if value_map:
+        jobs.append(("value_map", lambda p: plot_value_map(groups, p, top=min(top, 2),
+                                                           grid=value_grid)))
+    for name, draw in jobs:
+        p = draw(os.path.join(out, f"{name}.png"))
+        if p is not None:
+            written[name] = p
+    return written
+
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    """``python -m cwyc.figures RUN_DIR [RUN_DIR ...] --out DIR``."""
+    ap = argparse.ArgumentParser(
+        prog="python -m cwyc.figures",
+        description="Draw the CWYC paper's figures (PNG) from run directories. Runs of one "
+        "preset are averaged (band: min-max over seeds); presets are overlaid.",
+    )
+    ap.add_argument("run_dirs", nargs="+", metavar="RUN_DIR")
+    ap.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    ap.add_argument("--top", type=int, default=3,
+                    help="goal-proposal networks to draw (most positives first)")
+    ap.add_argument("--no-value-map", action="store_true",
+                    help="skip Fig. 5 (it loads each preset's newest checkpoint)")
+    ap.add_argument("--value-grid", type=int, default=41, help="points per side of Fig. 5")
+    args = ap.parse_args(argv)
+    written = make_figures(args.run_dirs, args.out, top=args.top,
+                           value_map=not args.no_value_map, value_grid=args.value_grid)
+    for name, p in written.items():
+        print(f"{name}: {p}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

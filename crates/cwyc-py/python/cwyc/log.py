@@ -1,0 +1,252 @@
+"""Reading a run log (``log.mcap``) into pandas DataFrames: :func:`read_log`.
+
+One DataFrame per topic, one row per message (``/rollouts``: one per rollout;
+``/goal_proposal/weights``: one per network and message), every frame with the columns
+``log_time`` (ns of simulated time, ``env_steps · dt``), ``cycle`` and ``env_steps`` first.
+Per-task maps become one column per task; the layout of each topic is documented in
+``docs/python.md`` and in :data:`TOPICS`.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+from typing import Any, Iterable, Optional, Union
+
+import numpy as np
+import pandas as pd
+
+from . import _cwyc
+
+PathLike = Union[str, "os.PathLike[str]"]
+
+__all__ = ["read_log", "RunLog", "TOPICS", "planner_matrix", "weight_matrix"]
+
+#: Topic → key of :func:`read_log`'s result.
+TOPICS = {
+    "/meta": "meta",
+    "/competence": "competence",
+    "/allocation": "allocation",
+    "/planner": "planner",
+    "/rollouts": "rollouts",
+    "/surprise": "surprise",
+    "/losses": "losses",
+    "/goal_proposal/weights": "weights",
+    "/timing": "timing",
+    "/arena": "arena",
+}
+
+_BASE = ["log_time", "cycle", "env_steps"]
+_FIRST = {
+    "/meta": ["version", "preset", "env_preset", "seed", "tasks", "coordinates", "pairs",
+              "max_competence", "half_size", "config"],
+    "/competence": ["overall"],
+    "/rollouts": ["worker", "final_task", "chain", "solved_at", "success", "steps"],
+    "/surprise": ["worker", "task", "steps", "active", "count"],
+    "/losses": ["forward_model"],
+    "/goal_proposal/weights": ["current", "next", "network", "positives", "min_abs"],
+    "/timing": ["wall_time_s", "cycle_s"],
+}
+
+
+class RunLog(dict):
+    """The result of :func:`read_log`: a ``dict`` from topic key (:data:`TOPICS`) to DataFrame,
+    with the run's metadata and whether the log was complete.
+
+    Attributes:
+        meta: The ``/meta`` message as a dict (tasks, coordinates, pairs, max_competence,
+            half_size, preset, env_preset, seed, config TOML); empty if the log lacks it.
+        complete: ``False`` if the log's writer was killed (the messages up to its last flush
+            were read).
+        path: The log file.
+    """
+
+    meta: dict[str, Any]
+    complete: bool
+    path: str
+
+    @property
+    def tasks(self) -> list[str]:
+        """Task names in index order."""
+        return list(self.meta.get("tasks", []))
+
+
+def _frame(rows: list[dict[str, Any]], first: list[str], tasks: list[str]) -> pd.DataFrame:
+    df = pd.DataFrame(rows)
+    if df.empty:
+        return pd.DataFrame(columns=first)
+    order = {t: i for i, t in enumerate(["start", *tasks])}
+
+    def key(col: str) -> tuple:
+        # Task names sort in task order (``start`` first), other parts alphabetically.
+        parts = re.split(r"\.|<-|->", col)
+        return tuple((0, order[p]) if p in order else (1, p) for p in parts)
+
+    rest = sorted((c for c in df.columns if c not in first), key=key)
+    return df[[c for c in first if c in df.columns] + rest]
+
+
+def _flat(prefix: str, d: dict[str, Any], out: dict[str, Any]) -> None:
+    for k, v in d.items():
+        key = f"{prefix}.{k}" if prefix else k
+        if isinstance(v, dict):
+            _flat(key, v, out)
+        else:
+            out[key] = v
+
+
+def _competence(t: int, m: dict[str, Any]) -> dict[str, Any]:
+    row = {"log_time": t, "cycle": m["cycle"], "env_steps": m["env_steps"]}
+    row["overall"] = m["overall"]
+    row.update(m["per_task"])
+    return row
+
+
+def _generic(t: int, m: dict[str, Any]) -> dict[str, Any]:
+    row: dict[str, Any] = {"log_time": t}
+    _flat("", m, row)
+    return row
+
+
+def _planner(t: int, m: dict[str, Any]) -> dict[str, Any]:
+    row = {"log_time": t, "cycle": m["cycle"], "env_steps": m["env_steps"]}
+    cols = m["columns"]
+    for task, values in m["rows"].items():
+        for c, v in zip(cols, values):
+            row[f"{task}<-{c}"] = v
+    return row
+
+
+def _rollout(t: int, m: dict[str, Any]) -> dict[str, Any]:
+    row = {"log_time": t}
+    row.update(m)
+    row["chain"] = tuple(m["chain"])
+    row["solved_at"] = tuple(m["solved_at"])
+    return row
+
+
+def _surprise(t: int, m: dict[str, Any]) -> dict[str, Any]:
+    row = {"log_time": t}
+    row.update(m)
+    row["steps"] = tuple(m["steps"])
+    row["active"] = tuple(m["active"])
+    row["count"] = len(m["steps"])
+    return row
+
+
+def _weights(t: int, m: dict[str, Any]) -> list[dict[str, Any]]:
+    return [
+        {
+            "log_time": t,
+            "cycle": m["cycle"],
+            "env_steps": m["env_steps"],
+            "current": n["current"],
+            "next": n["next"],
+            "network": f"{n['current']}->{n['next']}",
+            "positives": n["positives"],
+            "min_abs": np.asarray(n["min_abs"], dtype=np.float32),
+        }
+        for n in m["networks"]
+    ]
+
+
+def _arena(t: int, m: dict[str, Any]) -> dict[str, Any]:
+    return {"log_time": t, "scene": m}
+
+
+def read_log(
+    path: PathLike, topics: Optional[Iterable[str]] = None, *, arena: bool = False
+) -> RunLog:
+    """Reads a run log into one DataFrame per topic.
+
+    Works on the log of a run in progress or of one whose writer was killed: then the
+    messages up to the last flush (every cycle's end) are returned and ``complete`` is False.
+
+    Args:
+        path: ``log.mcap``, or a run directory holding one.
+        topics: Topic keys or names to read (``"competence"`` or ``"/competence"``); default:
+            all but ``arena``.
+        arena: Also read ``/arena`` (the Foxglove scenes, large: one raw dict per message).
+
+    Returns:
+        A :class:`RunLog` (a dict) with the keys ``meta, competence, allocation, planner,
+        rollouts, surprise, losses, weights, timing`` (and ``arena``), each a DataFrame
+        (empty with the base columns when the log has no such message).
+
+    Raises:
+        FileNotFoundError: no such file.
+        LogError: not an MCAP file.
+    """
+    path = os.fspath(path)
+    if os.path.isdir(path):
+        path = os.path.join(path, "log.mcap")
+    keys = {v: k for k, v in TOPICS.items()}
+    if topics is None:
+        wanted = [t for t in TOPICS if t != "/arena" or arena]
+    else:
+        wanted = []
+        for t in topics:
+            name = t if t.startswith("/") else keys.get(t, "/" + t)
+            if name not in TOPICS:
+                raise ValueError(f"unknown topic {t!r} (topics: {', '.join(TOPICS.values())})")
+            wanted.append(name)
+        if arena and "/arena" not in wanted:
+            wanted.append("/arena")
+    request = sorted(set(wanted) | {"/meta"})
+    messages, complete = _cwyc.read_log_messages(path, request)
+    rows: dict[str, list[dict[str, Any]]] = {t: [] for t in request}
+    meta: dict[str, Any] = {}
+    for topic, t, text in messages:
+        m = json.loads(text)
+        if topic == "/meta":
+            meta = m
+            rows[topic].append({"log_time": t, **m})
+        elif topic == "/competence":
+            rows[topic].append(_competence(t, m))
+        elif topic == "/planner":
+            rows[topic].append(_planner(t, m))
+        elif topic == "/rollouts":
+            rows[topic].append(_rollout(t, m))
+        elif topic == "/surprise":
+            rows[topic].append(_surprise(t, m))
+        elif topic == "/goal_proposal/weights":
+            rows[topic].extend(_weights(t, m))
+        elif topic == "/arena":
+            rows[topic].append(_arena(t, m))
+        elif topic in rows:
+            rows[topic].append(_generic(t, m))
+    out = RunLog()
+    tasks = list(meta.get("tasks", []))
+    for topic in wanted:
+        first = ["log_time"] if topic in ("/meta", "/arena") else list(_BASE)
+        first += _FIRST.get(topic, [])
+        out[TOPICS[topic]] = _frame(rows[topic], first, tasks)
+    out.meta = meta
+    out.complete = bool(complete)
+    out.path = path
+    for df in out.values():
+        df.attrs["complete"] = out.complete
+    return out
+
+
+def planner_matrix(planner: pd.DataFrame, row: int = -1) -> pd.DataFrame:
+    """The B matrix of one ``planner`` row (default: the last cycle) as a task × predecessor
+    DataFrame (index: tasks; columns: ``start``, then the tasks)."""
+    if planner.empty:
+        raise ValueError("the planner frame is empty")
+    r = planner.iloc[row]
+    cells = [c for c in planner.columns if "<-" in c]
+    tasks = list(dict.fromkeys(c.split("<-", 1)[0] for c in cells))
+    cols = list(dict.fromkeys(c.split("<-", 1)[1] for c in cells))
+    data = [[float(r.get(f"{t}<-{c}", np.nan)) for c in cols] for t in tasks]
+    return pd.DataFrame(data, index=tasks, columns=cols)
+
+
+def weight_matrix(min_abs: Any, pairs: list[list[int]], n: int) -> np.ndarray:
+    """A network's ``min_abs`` vector (one value per coordinate pair of ``meta["pairs"]``) as
+    a symmetric ``n × n`` coordinate matrix (diagonal 0)."""
+    w = np.zeros((n, n), dtype=np.float32)
+    for v, (k, l) in zip(np.asarray(min_abs, dtype=np.float32), pairs):
+        w[k, l] = w[l, k] = v
+    return w

@@ -1,0 +1,96 @@
+"""cwyc.figures from the tiny run: every figure is written, from the logged numbers."""
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import cwyc
+from cwyc import figures
+
+PNG = b"\x89PNG\r\n\x1a\n"
+ALL = ["competence", "allocation", "planner", "weights", "value_map", "reachability"]
+
+
+@pytest.fixture(scope="module")
+def with_reachability(tiny_run):
+    run_dir = tiny_run[0]
+    m = cwyc.reachability(run_dir, "heavy", grid=3, starts=2, threads=2,
+                          out=run_dir / "reachability.json")
+    return run_dir, m
+
+
+def test_reachability_map(with_reachability):
+    run_dir, m = with_reachability
+    assert m["task"] == "heavy" and m["grid"] == 3 and m["starts"] == 2
+    success = np.asarray(m["success"])
+    assert success.shape == (3, 3) and ((0 <= success) & (success <= 1)).all()
+    assert m["coverage"] == pytest.approx(success.mean())
+    assert cwyc.read_summary(run_dir)["env_steps"] == m["env_steps"]
+    with pytest.raises(cwyc.ConfigError, match="unknown task"):
+        cwyc.reachability(run_dir, "nope", grid=2, starts=1)
+
+
+def test_goal_value_map(tiny_run, tiny_log):
+    w = tiny_log["weights"]
+    net = w[w["cycle"] == w["cycle"].max()].sort_values("positives").iloc[-1]
+    vm = cwyc.goal_value_map(tiny_run[0], net["current"], net["next"], grid=9)
+    assert vm is not None
+    assert vm["values"].shape == (9, 9) and np.isfinite(vm["values"]).all()
+    assert len(vm["xs"]) == 9 and vm["xs"][0] == -vm["xs"][-1]
+    goal = cwyc.Arena().tasks[cwyc.Arena().task_names.index(net["current"])]
+    assert vm["varied"] == goal["goal_coordinates"]
+    assert len(vm["state"]) == len(vm["coordinates"])
+    with pytest.raises(cwyc.ConfigError):
+        cwyc.goal_value_map(tiny_run[0], "nope", "tool")
+
+
+def test_every_figure_is_written(with_reachability, tmp_path):
+    run_dir, _ = with_reachability
+    written = figures.make_figures([str(run_dir)], str(tmp_path), value_grid=15)
+    assert sorted(written) == sorted(ALL)
+    for name in ALL:
+        data = (tmp_path / f"{name}.png").read_bytes()
+        assert data.startswith(PNG) and len(data) > 5000, name
+
+
+def test_figures_are_drawn_from_the_logged_numbers(tiny_log):
+    run = figures.Run(dir="x", log=tiny_log)
+    x, mean, lo, hi = figures._band([tiny_log["competence"]], "overall")
+    np.testing.assert_array_equal(x, tiny_log["competence"]["env_steps"])
+    np.testing.assert_array_equal(mean, tiny_log["competence"]["overall"])
+    # Two seeds: mean and min-max band on a common grid.
+    comp = tiny_log["competence"]
+    other = comp.assign(overall=comp["overall"] + 0.5)
+    x, mean, lo, hi = figures._band([comp, other], "overall", points=50)
+    np.testing.assert_allclose(hi - lo, 0.5, atol=1e-9)
+    np.testing.assert_allclose(mean, lo + 0.25, atol=1e-9)
+    top = figures._top_networks(run, 2)
+    last = tiny_log["weights"]["cycle"].max()
+    assert (top["cycle"] == last).all()
+    assert top["positives"].iloc[0] == tiny_log["weights"].query("cycle == @last")["positives"].max()
+
+
+def test_several_runs_and_presets_group(tiny_run, tmp_path):
+    runs = figures.load_runs([str(tiny_run[0]), str(tiny_run[0])])
+    groups = figures.group_runs(runs)
+    assert [g.label for g in groups] == ["cwyc"] and len(groups[0].runs) == 2
+    out = figures.plot_competence(groups, str(tmp_path / "c.png"))
+    assert out and (tmp_path / "c.png").stat().st_size > 5000
+
+
+def test_command_line(tiny_run, tmp_path):
+    out = tmp_path / "figs"
+    r = subprocess.run(
+        [sys.executable, "-m", "cwyc.figures", str(tiny_run[0]), "--out", str(out),
+         "--no-value-map"],
+        capture_output=True, text=True, timeout=120,
+    )
+    assert r.returncode == 0, r.stderr
+    for name in ["competence", "allocation", "planner", "weights"]:
+        assert (out / f"{name}.png").stat().st_size > 5000
+        assert f"{name}:" in r.stdout
+    r = subprocess.run([sys.executable, "-m", "cwyc.figures", "--out", str(out)],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "RUN_DIR" in r.stderr

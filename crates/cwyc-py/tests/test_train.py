@@ -1,0 +1,178 @@
+"""cwyc.train: a tiny run, its summary, errors, resume, determinism and Ctrl-C."""
+
+import json
+import os
+import signal
+import threading
+import time
+
+import pandas as pd
+import pytest
+
+import cwyc
+from cwyc.training import override_sets, toml_literal
+
+from conftest import SEED, STEPS, TINY, tiny_train
+
+
+def test_tiny_run_finishes_and_writes_its_run_directory(tiny_run):
+    run_dir, summary = tiny_run
+    assert summary["finished"] is True
+    assert summary["env_steps"] >= STEPS
+    assert summary["steps_budget"] == STEPS
+    assert summary["seed"] == SEED
+    assert summary["preset"] == "cwyc" and summary["env_preset"] == "tool-use"
+    assert summary["run_dir"] == str(run_dir)
+    for name in ["config.toml", "log.mcap", "summary.json", "checkpoints"]:
+        assert (run_dir / name).exists(), name
+    on_disk = cwyc.read_summary(run_dir)
+    assert on_disk == {k: v for k, v in summary.items() if k != "run_dir"}
+    assert set(summary["final_competence"]) == set(cwyc.Arena().task_names)
+    assert 0.0 <= summary["final_overall"] <= 1.0
+    assert summary["max_competence"] == pytest.approx(0.7)
+
+
+def test_overrides_reach_the_stored_config(tiny_run):
+    text = (tiny_run[0] / "config.toml").read_text()
+    assert "episode_len = 200" in text
+    assert "hidden = [32, 32]" in text
+    assert f"steps = {STEPS}" in text
+
+
+def test_overrides_become_toml_sets():
+    assert override_sets({"agent.sac": {"lr": 1e-3, "hidden": (8, 8)}, "steps": 10}) == [
+        "agent.sac.lr=0.001",
+        "agent.sac.hidden=[8, 8]",
+        "steps=10",
+    ]
+    assert toml_literal(True) == "true"
+    assert toml_literal(2.0) == "2.0"
+    assert toml_literal('a"b') == '"a\\"b"'
+    assert toml_literal(float("inf")) == "inf"
+    with pytest.raises(TypeError):
+        toml_literal(object())
+    with pytest.raises(TypeError):
+        override_sets({3: 1})
+
+
+def test_resolve_config_and_presets():
+    names = [n for n, _ in cwyc.presets()]
+    assert {"cwyc", "sac", "crafted"} <= set(names)
+    text = cwyc.resolve_config("sac", overrides={"agent.rollouts": 3}, seed=5)
+    assert 'preset = "sac"' in text and "rollouts = 3" in text and "seed = 5" in text
+
+
+def test_unknown_preset_is_a_config_error(tmp_path):
+    with pytest.raises(cwyc.ConfigError, match="no-such-preset"):
+        cwyc.train("no-such-preset", steps=10, run_dir=tmp_path / "r")
+    with pytest.raises(cwyc.ConfigError, match="no-such-arena"):
+        cwyc.train(env="no-such-arena", steps=10, run_dir=tmp_path / "r")
+    assert not (tmp_path / "r").exists()
+
+
+def test_bad_override_key_is_a_config_error_naming_the_key(tmp_path):
+    with pytest.raises(cwyc.ConfigError, match=r"agent\.sac\.no_such_key"):
+        cwyc.train(steps=10, run_dir=tmp_path / "r", overrides={"agent.sac.no_such_key": 1})
+    with pytest.raises(cwyc.ConfigError, match=r"agent\.rollouts"):
+        cwyc.train(steps=10, run_dir=tmp_path / "r", overrides={"agent.rollouts": 0})
+    with pytest.raises(cwyc.ConfigError, match="resume"):
+        cwyc.train(steps=10, run_dir=tmp_path / "r", resume="sometimes")
+    assert issubclass(cwyc.ConfigError, cwyc.CwycError)
+
+
+def test_resume_required_on_an_empty_directory_fails(tmp_path):
+    with pytest.raises(cwyc.CwycError, match="no checkpoint") as e:
+        cwyc.train(steps=10, run_dir=tmp_path, resume="required")
+    assert isinstance(e.value, cwyc.RunDirError)
+
+
+def test_a_directory_holding_a_run_is_not_overwritten(tiny_run):
+    with pytest.raises(cwyc.RunDirError, match="already holds a run"):
+        tiny_train(tiny_run[0])
+    with pytest.raises(cwyc.RunDirError, match="another config"):
+        tiny_train(tiny_run[0], resume="auto", overrides={**TINY, "agent.rollouts": 3})
+
+
+def test_resume_auto_of_a_finished_run_trains_nothing_more(tiny_run):
+    run_dir, summary = tiny_run
+    again = cwyc.train(run_dir=run_dir, resume="auto")  # the run's own config
+    assert again["cycles"] == summary["cycles"]
+    assert again["final_competence"] == summary["final_competence"]
+
+
+def _same_learning(a, b):
+    """The reproducible topics of two logs are equal (not /timing, not /meta's config)."""
+    for key in ["competence", "allocation", "planner", "rollouts", "surprise", "losses"]:
+        pd.testing.assert_frame_equal(a[key], b[key], check_exact=True, obj=key)
+    wa, wb = a["weights"], b["weights"]
+    assert len(wa) == len(wb)
+    for x, y in zip(wa["min_abs"], wb["min_abs"]):
+        assert (x == y).all()
+
+
+def test_same_seed_twice_gives_identical_logs(tiny_run, tiny_log, tmp_path):
+    summary = tiny_train(tmp_path / "again")
+    again = cwyc.read_log(tmp_path / "again")
+    _same_learning(tiny_log, again)
+    assert summary["final_competence"] == tiny_run[1]["final_competence"]
+
+
+def test_stop_after_max_cycles_then_resume_auto_continues_the_same_run(tiny_run, tiny_log, tmp_path):
+    run_dir = tmp_path / "resumed"
+    first = tiny_train(run_dir, max_cycles=2)
+    assert first["finished"] is False and first["cycles"] == 2
+    done = tiny_train(run_dir, resume="auto")
+    assert done["finished"] is True
+    assert done["cycles"] == tiny_run[1]["cycles"]
+    _same_learning(tiny_log, cwyc.read_log(run_dir))
+
+
+def test_ctrl_c_writes_a_checkpoint_then_raises_keyboard_interrupt(tiny_log, tmp_path):
+    run_dir = tmp_path / "interrupted"
+    ckpts = run_dir / "checkpoints"
+
+    def interrupt_after_the_first_checkpoint():
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:
+            if ckpts.is_dir() and any(ckpts.iterdir()):
+                os.kill(os.getpid(), signal.SIGINT)
+                return
+            time.sleep(0.02)
+
+    timer = threading.Thread(target=interrupt_after_the_first_checkpoint, daemon=True)
+    timer.start()
+    started = time.monotonic()
+    with pytest.raises(KeyboardInterrupt):
+        tiny_train(run_dir, steps=1_000_000)
+    timer.join()
+    assert time.monotonic() - started < 60
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert summary["finished"] is False
+    assert 1 <= summary["cycles"] and summary["env_steps"] < STEPS
+    assert summary["checkpoint"] and os.path.isdir(summary["checkpoint"])
+    # Resume with the run's stored config, only the budget changed: the stream continues as
+    # if never interrupted.
+    done = cwyc.train(run_dir=run_dir, resume="required", steps=STEPS)
+    assert done["finished"] is True
+    _same_learning(tiny_log, cwyc.read_log(run_dir))
+
+
+def test_training_releases_the_gil(tmp_path):
+    ticks = []
+    stop = threading.Event()
+
+    def tick():
+        while not stop.is_set():
+            ticks.append(time.monotonic())
+            time.sleep(0.01)
+
+    t = threading.Thread(target=tick, daemon=True)
+    t.start()
+    started = time.monotonic()
+    tiny_train(tmp_path / "gil", steps=600)
+    took = time.monotonic() - started
+    stop.set()
+    t.join()
+    during = [x for x in ticks if started < x < started + took]
+    # A thread blocked on the GIL would not tick at all while training runs.
+    assert len(during) >= max(2, int(took / 0.01) // 4), (len(during), took)
