@@ -3,3 +3,5 @@
 /// The arena's physics invariants, solvability, determinism and error paths.
 mod arena;
 mod sac_learning;
+/// The training loop end to end: presets, determinism, resume, checkpoint errors.
+mod training;

@@ -548,13 +548,19 @@ impl Reporter {
         if let Some(bar) = &self.bar {
             bar.set_position(p.env_steps);
             bar.set_message(comp.join(" "));
-        } else if self.lines && self.last_line.elapsed().as_secs_f64() >= 10.0 {
+        } else if self.lines && (p.cycle <= 3 || self.last_line.elapsed().as_secs_f64() >= 10.0) {
             self.last_line = Instant::now();
             eprintln!(
-                "cycle {} | {} env steps | {:.0} steps/s | {}",
+                "cycle {} | {} env steps | {:.0} steps/s | cycle {:.2} s (rollouts {:.2}, sac {:.2}, \
+                 fm {:.2}, G {:.2}) | {}",
                 p.cycle,
                 p.env_steps,
                 t.steps_per_s,
+                t.cycle_s,
+                t.rollout_s,
+                t.sac_s,
+                t.forward_model_s,
+                t.goal_proposal_s,
                 comp.join(" ")
             );
         }

@@ -1,0 +1,256 @@
+//! The `cwyc` binary end to end: the training commands on a tiny budget, a SIGKILLed run that
+//! resumes, and every bad-input path exiting non-zero with a message naming the problem.
+
+use std::path::Path;
+use std::process::{Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+const TINY: &[&str] = &[
+    "--set",
+    "env.episode_len=100",
+    "--set",
+    "agent.rollouts=2",
+    "--set",
+    "agent.sac.hidden=[32, 32]",
+    "--set",
+    "agent.sac.train_iterations=5",
+    "--set",
+    "agent.forward_model.iterations=5",
+    "--set",
+    "run.checkpoint_every=1",
+    "--set",
+    "run.flush_every=4",
+];
+
+fn cwyc(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_cwyc"))
+        .args(args)
+        .output()
+        .expect("the cwyc binary runs")
+}
+
+fn ok(args: &[&str]) -> String {
+    let out = cwyc(args);
+    assert!(
+        out.status.success(),
+        "cwyc {args:?} failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8(out.stdout).unwrap()
+}
+
+fn fails(args: &[&str], want: &[&str]) {
+    let out = cwyc(args);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "cwyc {args:?} succeeded");
+    for w in want {
+        assert!(err.contains(w), "cwyc {args:?}: `{w}` not in: {err}");
+    }
+}
+
+fn train_args<'a>(dir: &'a str, extra: &[&'a str]) -> Vec<&'a str> {
+    let mut v = vec!["train", "--run-dir", dir, "--no-bar", "--threads", "2"];
+    v.extend_from_slice(TINY);
+    v.extend_from_slice(extra);
+    v
+}
+
+fn wait_for(path: &Path, timeout: Duration) {
+    let start = Instant::now();
+    while !path.exists() {
+        assert!(
+            start.elapsed() < timeout,
+            "{} never appeared",
+            path.display()
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+#[test]
+fn a_killed_run_resumes_and_the_analysis_commands_work() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("run");
+    let d = dir.to_str().unwrap();
+    let mut child = Command::new(env!("CARGO_BIN_EXE_cwyc"))
+        .args(train_args(d, &["--steps", "1000000"]))
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    wait_for(
+        &dir.join("checkpoints/cycle-00000002"),
+        Duration::from_secs(300),
+    );
+    child.kill().unwrap(); // SIGKILL: no chance to clean up
+    child.wait().unwrap();
+    // The log is readable up to its last flush although it has no summary section.
+    let (msgs, complete) = cwyc_core::record::read_messages(&dir.join("log.mcap")).unwrap();
+    assert!(!complete);
+    assert!(msgs.iter().any(|m| m.topic == "/competence"));
+    // `--resume auto` with the same command line continues from the newest checkpoint.
+    let before = std::fs::read_dir(dir.join("checkpoints"))
+        .unwrap()
+        .filter_map(|e| e.ok())
+        .filter_map(|e| {
+            e.file_name()
+                .to_str()?
+                .strip_prefix("cycle-")?
+                .parse::<u64>()
+                .ok()
+        })
+        .max()
+        .unwrap();
+    let out = ok(&train_args(
+        d,
+        &[
+            "--steps",
+            "1000000",
+            "--resume",
+            "auto",
+            "--max-cycles",
+            "1",
+        ],
+    ));
+    let summary: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(summary["cycles"].as_u64().unwrap(), before + 1);
+    assert_eq!(summary["finished"], false);
+    let (msgs, complete) = cwyc_core::record::read_messages(&dir.join("log.mcap")).unwrap();
+    assert!(complete);
+    let cycles: Vec<u64> = msgs
+        .iter()
+        .filter(|m| m.topic == "/competence")
+        .map(|m| m.json["cycle"].as_u64().unwrap())
+        .collect();
+    assert_eq!(
+        cycles,
+        (1..=before + 1).collect::<Vec<_>>(),
+        "one clean stream"
+    );
+
+    let eval: serde_json::Value =
+        serde_json::from_str(&ok(&["eval", "--run-dir", d, "--episodes", "2", "--json"])).unwrap();
+    assert_eq!(eval["tasks"].as_object().unwrap().len(), 5);
+    assert!(ok(&["eval", "--run-dir", d, "--episodes", "1"]).contains("overall"));
+    assert!(ok(&["graph", "--run-dir", d]).starts_with("digraph"));
+    let g: serde_json::Value =
+        serde_json::from_str(&ok(&["graph", "--run-dir", d, "--format", "json"])).unwrap();
+    assert_eq!(g["b"].as_array().unwrap().len(), 5);
+    let out = tmp.path().join("reach.json");
+    ok(&[
+        "reachability",
+        "--run-dir",
+        d,
+        "--task",
+        "tool",
+        "--grid",
+        "2",
+        "--starts",
+        "1",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    let map: serde_json::Value = serde_json::from_slice(&std::fs::read(&out).unwrap()).unwrap();
+    assert_eq!(map["success"].as_array().unwrap().len(), 2);
+    assert!(out.with_extension("png").metadata().unwrap().len() > 0);
+
+    // A corrupt checkpoint is named, not loaded.
+    let newest = dir.join(format!("checkpoints/cycle-{:08}", before + 1));
+    let state = newest.join("state.bin");
+    let bytes = std::fs::read(&state).unwrap();
+    std::fs::write(&state, &bytes[..bytes.len() - 1]).unwrap();
+    fails(&["eval", "--run-dir", d], &["state.bin", "truncated"]);
+    fails(
+        &[
+            "reachability",
+            "--run-dir",
+            d,
+            "--task",
+            "nope",
+            "--out",
+            "x.json",
+        ],
+        &["state.bin"],
+    );
+}
+
+#[test]
+fn config_and_presets_print_what_train_would_use() {
+    let presets = ok(&["presets"]);
+    for p in [
+        "cwyc",
+        "sac",
+        "crafted",
+        "no-selector",
+        "random-planner",
+        "random-goals",
+        "no-surprise",
+        "tool-use",
+        "distractor",
+    ] {
+        assert!(presets.contains(p), "{p} missing from: {presets}");
+    }
+    let sac = ok(&["config", "--preset", "sac", "--set", "seed=3"]);
+    assert!(
+        sac.contains("seed = 3") && sac.contains("kind = \"uniform\""),
+        "{sac}"
+    );
+    let d = ok(&["config", "--env", "distractor", "--preset", "crafted"]);
+    assert!(
+        d.contains("distractor0") && d.contains("\"object1\""),
+        "{d}"
+    );
+}
+
+#[test]
+fn bad_input_exits_non_zero_naming_the_problem() {
+    let tmp = tempfile::tempdir().unwrap();
+    let d = tmp.path().join("r");
+    let d = d.to_str().unwrap();
+    fails(
+        &["train", "--preset", "nope", "--run-dir", d],
+        &["unknown preset `nope`", "cwyc"],
+    );
+    fails(
+        &["train", "--env", "moon", "--run-dir", d],
+        &["unknown preset `moon`", "tool-use"],
+    );
+    fails(
+        &["train", "--set", "agent.sac.lrr=0.1", "--run-dir", d],
+        &["agent.sac", "lrr"],
+    );
+    fails(
+        &["train", "--set", "agent.sac.lr=fast", "--run-dir", d],
+        &["agent.sac.lr"],
+    );
+    fails(
+        &["train", "--set", "steps", "--run-dir", d],
+        &["key.path=value"],
+    );
+    fails(
+        &["config", "--set", "agent.rollouts=0"],
+        &["agent.rollouts"],
+    );
+    fails(
+        &["train", "--config", "/nonexistent/cfg.toml", "--run-dir", d],
+        &["/nonexistent/cfg.toml"],
+    );
+    let bad = tmp.path().join("bad.toml");
+    std::fs::write(&bad, "[agent]\nrollouts = \"five\"\n").unwrap();
+    fails(
+        &["config", "--config", bad.to_str().unwrap()],
+        &["agent.rollouts"],
+    );
+    fails(
+        &["eval", "--run-dir", "/nonexistent/run"],
+        &["/nonexistent/run", "does not exist"],
+    );
+    fails(
+        &["graph", "--run-dir", tmp.path().to_str().unwrap()],
+        &["config.toml"],
+    );
+    fails(
+        &["train", "--resume", tmp.path().to_str().unwrap()],
+        &["no checkpoint"],
+    );
+}
