@@ -176,7 +176,8 @@ pub(crate) fn train(
                 true
             }
         };
-        cwyc_cli::train(Some(&cfg), &opts, &mut should_stop)
+        // Boxed: the error enum is large (clippy::result_large_err).
+        cwyc_cli::train(Some(&cfg), &opts, &mut should_stop).map_err(Box::new)
     });
     match result {
         Ok(summary) => {
@@ -184,10 +185,21 @@ pub(crate) fn train(
                 .map_err(|e| CwycError::new_err(format!("summary: {e}")))?;
             Ok((run_dir.display().to_string(), text))
         }
-        Err(e @ Error::Interrupted { .. }) => Err(pending.take().unwrap_or_else(|| cli_err(e))),
-        Err(e) => Err(cli_err(e)),
+        Err(e) => match (*e, pending.take()) {
+            (Error::Interrupted { .. }, Some(p)) => Err(p),
+            // Stopping failed (e.g. the checkpoint could not be written): the signal's
+            // exception still wins, with the failure as its cause.
+            (e, Some(p)) => {
+                p.set_cause(py, Some(cli_err(e)));
+                Err(p)
+            }
+            (e, None) => Err(cli_err(e)),
+        },
     }
 }
+
+/// `(messages as (topic, log_time_ns, json), complete)`.
+type LogMessages = (Vec<(String, u64, String)>, bool);
 
 /// Every message of an MCAP run log in file order, as `(topic, log_time_ns, json)`, and
 /// whether the log is complete (false: its writer was killed; the messages up to the last
@@ -198,7 +210,7 @@ pub(crate) fn read_log_messages(
     py: Python<'_>,
     path: PathBuf,
     topics: Option<Vec<String>>,
-) -> PyResult<(Vec<(String, u64, String)>, bool)> {
+) -> PyResult<LogMessages> {
     py.detach(|| {
         let (messages, complete) = read_messages(&path)?;
         let out = messages
@@ -227,11 +239,11 @@ pub(crate) fn reachability_map(
         .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
         .max(1);
     py.detach(|| {
-        let loaded = eval::load_latest(&run_dir)?;
-        let map = reachability::reachability(&loaded, task, grid, starts, threads)?;
-        Ok::<_, Error>(serde_json::to_string(&map).expect("invariant: the map serialises"))
+        let loaded = eval::load_latest(&run_dir).map_err(cli_err)?;
+        let map =
+            reachability::reachability(&loaded, task, grid, starts, threads).map_err(cli_err)?;
+        Ok(serde_json::to_string(&map).expect("invariant: the map serialises"))
     })
-    .map_err(cli_err)
 }
 
 /// `G_{current→next}(s)` over the arena (paper Fig. 5), from the run's newest checkpoint.

@@ -139,26 +139,28 @@ def _task_colors(tasks: Sequence[str]) -> dict[str, Any]:
 
 
 def _band(frames: Sequence[pd.DataFrame], column: str, points: int = 200):
-    """Mean, min and max of ``column`` over runs, on a common env-step grid (linear
-    interpolation; the grid ends where the shortest run ends)."""
+    """Mean, min and max of ``column`` over runs on a common env-step grid (linear
+    interpolation). The grid spans every run; at each point only the runs that reached it
+    count (a shorter or killed run drops out), so the band may narrow to one line."""
     frames = [f for f in frames if not f.empty and column in f.columns]
     if not frames:
         return None
-    end = min(float(f["env_steps"].iloc[-1]) for f in frames)
-    start = max(float(f["env_steps"].iloc[0]) for f in frames)
     if len(frames) == 1:
         f = frames[0]
         x = f["env_steps"].to_numpy(dtype=float)
         y = f[column].to_numpy(dtype=float)
         return x, y, y, y
+    start = min(float(f["env_steps"].iloc[0]) for f in frames)
+    end = max(float(f["env_steps"].iloc[-1]) for f in frames)
     x = np.linspace(start, end, points) if end > start else np.array([start])
-    ys = np.stack(
-        [
-            np.interp(x, f["env_steps"].to_numpy(dtype=float), f[column].to_numpy(dtype=float))
-            for f in frames
-        ]
-    )
-    return x, ys.mean(axis=0), ys.min(axis=0), ys.max(axis=0)
+    ys = np.full((len(frames), len(x)), np.nan)
+    for i, f in enumerate(frames):
+        fx = f["env_steps"].to_numpy(dtype=float)
+        inside = (x >= fx[0]) & (x <= fx[-1])
+        ys[i, inside] = np.interp(x[inside], fx, f[column].to_numpy(dtype=float))
+    keep = ~np.isnan(ys).all(axis=0)
+    x, ys = x[keep], ys[:, keep]
+    return x, np.nanmean(ys, axis=0), np.nanmin(ys, axis=0), np.nanmax(ys, axis=0)
 
 
 def _seeds(g: Group) -> str:
@@ -260,58 +262,45 @@ def _mean_b(g: Group) -> Optional[pd.DataFrame]:
     return out
 
 
-def _greedy_depth(b: pd.DataFrame) -> dict[str, int]:
-    """Depth of each task in the graph: the length of its greedy chain (most probable
-    predecessor until ``start``), as ``cwyc graph`` computes it."""
-    tasks = list(b.index)
-    depth = {}
-    for t in tasks:
-        chain = [t]
-        while len(chain) <= len(tasks):
-            row = b.loc[chain[0]]
-            options = [c for c in b.columns if c == "start" or c not in chain]
-            best = max(options, key=lambda c: (row[c], -list(b.columns).index(c)))
-            if best == "start":
-                break
-            chain.insert(0, best)
-        depth[t] = len(chain)
-    return depth
-
-
 def _draw_graph(ax, b: pd.DataFrame, colors: dict[str, Any], threshold: float = 0.05) -> None:
-    depth = _greedy_depth(b)
-    pos: dict[str, tuple[float, float]] = {"start": (0.0, 0.0)}
-    by_depth: dict[int, list[str]] = {}
-    for t in b.index:
-        by_depth.setdefault(depth[t], []).append(t)
-    for d, ts in by_depth.items():
-        for k, t in enumerate(ts):
-            pos[t] = (float(d), (len(ts) - 1) / 2.0 - k)
-    for t in b.index:
+    """Nodes on a circle (``start`` on the left, tasks clockwise in task order); an arrow from
+    each task to each predecessor with ``B ≥ threshold``, width and opacity ∝ probability."""
+    tasks = list(b.index)
+    n = len(tasks) + 1
+    angles = np.pi - 2 * np.pi * np.arange(n) / n
+    pos = {name: (float(np.cos(a)), float(np.sin(a))) for name, a in zip(["start", *tasks], angles)}
+    for t in tasks:
         for c in b.columns:
             p = float(b.loc[t, c])
-            if c == t or p < threshold or not np.isfinite(p):
+            if c == t or c not in pos or not np.isfinite(p) or p < threshold:
                 continue
             # The paper's convention: the arrow points to the preceding task.
-            arrow = FancyArrowPatch(
-                pos[t], pos[c], arrowstyle="-|>", mutation_scale=12,
-                linewidth=0.5 + 3.5 * p, color="0.25", alpha=0.35 + 0.65 * p,
-                connectionstyle="arc3,rad=0.18", shrinkA=16, shrinkB=16,
-            )
-            ax.add_patch(arrow)
-    for n, (x, y) in pos.items():
-        ax.scatter([x], [y], s=900, color=colors.get(n, "0.85"), zorder=3, edgecolor="k")
-        ax.annotate(n, (x, y), ha="center", va="center", fontsize=7, zorder=4)
-    xs = [p[0] for p in pos.values()]
-    ys = [p[1] for p in pos.values()]
-    ax.set_xlim(min(xs) - 0.6, max(xs) + 0.6)
-    ax.set_ylim(min(ys) - 0.8, max(ys) + 0.8)
+            ax.add_patch(FancyArrowPatch(
+                pos[t], pos[c], arrowstyle="-|>", mutation_scale=14,
+                linewidth=0.4 + 4.0 * p, color="0.15", alpha=0.25 + 0.75 * p,
+                connectionstyle="arc3,rad=0.15", shrinkA=22, shrinkB=22, zorder=2,
+            ))
+            if p >= 0.3:
+                (x0, y0), (x1, y1) = pos[t], pos[c]
+                mx, my = (x0 + x1) / 2, (y0 + y1) / 2
+                # The arc bends to the right of the direction of travel.
+                dx, dy = x1 - x0, y1 - y0
+                ax.text(mx + 0.15 * dy * 0.5, my - 0.15 * dx * 0.5, f"{p:.2f}", fontsize=7,
+                        ha="center", va="center", zorder=5,
+                        bbox=dict(boxstyle="round,pad=0.1", fc="w", ec="none", alpha=0.8))
+    for name, (x, y) in pos.items():
+        ax.text(x, y, name, ha="center", va="center", fontsize=8, zorder=4,
+                bbox=dict(boxstyle="round,pad=0.4", fc=colors.get(name, "0.85"), ec="k",
+                          alpha=0.9))
+    ax.set_xlim(-1.4, 1.4)
+    ax.set_ylim(-1.3, 1.3)
+    ax.set_aspect("equal")
     ax.axis("off")
 
 
 def plot_planner(groups: Sequence[Group], path: str) -> Optional[str]:
-    """Fig. 3b/c: task graph (arrows to the preceding task, width ∝ probability) and the
-    matrix B of the last cycle (rows: task, columns: predecessor; self-loops gray)."""
+    """Fig. 3b/c: task graph (arrows to the preceding task, width ∝ probability, labelled
+    from 0.3) and the matrix B of the last cycle (rows: task, columns: predecessor; self-loops gray)."""
     mats = [(g, _mean_b(g)) for g in groups]
     mats = [(g, b) for g, b in mats if b is not None]
     if not mats:
@@ -349,7 +338,11 @@ def _top_networks(run: Run, top: int) -> pd.DataFrame:
     if w.empty:
         return w
     last = w[w["cycle"] == w["cycle"].max()]
-    return last.sort_values(["positives", "network"], ascending=[False, True]).head(top)
+    ranked = last.sort_values(["positives", "network"], ascending=[False, True])
+    with_data = ranked[ranked["positives"] > 0]
+    # Networks without positives carry only their initial weights: draw one only if no
+    # network has learned anything yet.
+    return with_data.head(top) if not with_data.empty else ranked.head(1)
 
 
 def plot_weights(groups: Sequence[Group], path: str, top: int = 3) -> Optional[str]:
@@ -368,7 +361,7 @@ def plot_weights(groups: Sequence[Group], path: str, top: int = 3) -> Optional[s
         pairs = meta.get("pairs", [])
         for ax, (_, net) in zip(ax_row, nets.iterrows()):
             m = weight_matrix(net["min_abs"], pairs, len(coords))
-            im = ax.imshow(m, cmap="magma", vmin=0)
+            im = ax.imshow(m, cmap="magma", vmin=0, vmax=max(float(m.max()), 1e-6))
             ax.set_xticks(range(len(coords)), coords, rotation=90, fontsize=6)
             ax.set_yticks(range(len(coords)), coords, fontsize=6)
             ax.set_title(
@@ -429,8 +422,8 @@ def plot_value_map(
             if name == varied:
                 continue
             ax.scatter([x], [y], marker="s", s=40, color="r", edgecolor="k", zorder=3)
-            ax.annotate(name, (x, y), textcoords="offset points", xytext=(4, 4), fontsize=7,
-                        color="w")
+            ax.annotate(name, (x, y), textcoords="offset points", xytext=(5, 5), fontsize=7,
+                        bbox=dict(boxstyle="round,pad=0.15", fc="w", ec="none", alpha=0.75))
         r, c = np.unravel_index(int(np.argmax(v)), v.shape)
         ax.scatter([xs[c]], [ys[r]], marker="*", s=140, color="yellow", edgecolor="k",
                    zorder=4, label="argmax")
@@ -462,6 +455,10 @@ def plot_reachability(groups: Sequence[Group], path: str) -> Optional[str]:
         im = ax.imshow(np.asarray(m["success"]), origin="lower", extent=extent,
                        cmap="viridis", vmin=0, vmax=1)
         fig.colorbar(im, ax=ax, fraction=0.046)
+        half = r.log.meta.get("half_size")
+        if half:
+            ax.set_xlim(-half, half)
+            ax.set_ylim(-half, half)
         ax.set_title(f"{g.label} seed {r.seed}: {m['task']}\ncoverage {m['coverage']:.2f}, "
                      f"{m['env_steps']} env steps, {m['starts']} starts", fontsize=9)
         ax.set_xlabel("x")
