@@ -1,7 +1,7 @@
 //! Python bindings of cwyc: the native module `cwyc._cwyc` of the `cwyc` wheel.
 //!
 //! It exposes the arena ([`PyArena`], Python class `cwyc.Arena`), training, run logs and the
-//! analyses of a run directory ([`training`]), and the exception hierarchy rooted at
+//! analyses of a run directory (module `training`), and the exception hierarchy rooted at
 //! `cwyc.CwycError`. The pure-Python package around it lives in `python/cwyc/`.
 
 // pyo3's macros expand to code that the workspace's `unsafe_code = "deny"` lint would reject.
