@@ -44,6 +44,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 from matplotlib.patches import FancyArrowPatch  # noqa: E402
+from matplotlib.ticker import FuncFormatter, MaxNLocator  # noqa: E402
 
 from .log import RunLog, planner_matrix, read_log, weight_matrix  # noqa: E402
 
@@ -163,6 +164,21 @@ def _band(frames: Sequence[pd.DataFrame], column: str, points: int = 200):
     return x, np.nanmean(ys, axis=0), np.nanmin(ys, axis=0), np.nanmax(ys, axis=0)
 
 
+def _steps_axis(ax) -> None:
+    """An env-step x axis: at most 6 ticks, thousands as ``k`` and millions as ``M``."""
+
+    def fmt(v: float, _pos: Any) -> str:
+        if abs(v) >= 1e6:
+            return f"{v / 1e6:g}M"
+        if abs(v) >= 1e4:
+            return f"{v / 1e3:g}k"
+        return f"{v:g}"
+
+    ax.xaxis.set_major_locator(MaxNLocator(6))
+    ax.xaxis.set_major_formatter(FuncFormatter(fmt))
+    ax.set_xlabel("env steps")
+
+
 def _seeds(g: Group) -> str:
     n = len(g.runs)
     return f"{g.label} ({n} seed{'s' if n != 1 else ''})"
@@ -206,7 +222,7 @@ def plot_competence(groups: Sequence[Group], path: str) -> Optional[str]:
         else:
             ax.set_title(f"competence: {name}")
         ax.set_ylim(-0.03, 1.03)
-        ax.set_xlabel("env steps")
+        _steps_axis(ax)
         ax.grid(alpha=0.3)
     for j in range(len(panels), nrow * ncol):
         axes[j // ncol][j % ncol].axis("off")
@@ -222,9 +238,7 @@ def plot_allocation(groups: Sequence[Group], path: str) -> Optional[str]:
     groups = [g for g in groups if any(not r.log["allocation"].empty for r in g.runs)]
     if not groups:
         return None
-    fig, axes = plt.subplots(
-        len(groups), 1, figsize=(8, 2.8 * len(groups)), squeeze=False, sharex=True
-    )
+    fig, axes = plt.subplots(len(groups), 1, figsize=(8, 2.8 * len(groups)), squeeze=False)
     for ax, g in zip(axes[:, 0], groups):
         tasks = g.runs[0].tasks
         colors = _task_colors(tasks)
@@ -245,9 +259,9 @@ def plot_allocation(groups: Sequence[Group], path: str) -> Optional[str]:
         ax.set_xlim(x[0], x[-1] if x[-1] > x[0] else x[0] + 1)
         ax.set_ylim(0, 1)
         ax.set_ylabel("p(task)")
+        _steps_axis(ax)
         ax.set_title(f"resource allocation: {_seeds(g)}")
         ax.legend(fontsize=8, loc="center left", bbox_to_anchor=(1.01, 0.5))
-    axes[-1, 0].set_xlabel("env steps")
     fig.suptitle("Resource allocation (Fig. 1c): task selector probabilities")
     fig.tight_layout()
     return _save(fig, path)
