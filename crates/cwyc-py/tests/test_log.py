@@ -1,6 +1,12 @@
 """cwyc.read_log: DataFrames per topic, matching the summary, and truncated logs."""
 
+import os
+import pathlib
 import shutil
+import signal
+import subprocess
+import sys
+import time
 
 import numpy as np
 import pandas as pd
@@ -11,6 +17,7 @@ from cwyc.log import planner_matrix, weight_matrix
 
 from conftest import TINY
 
+HERE = pathlib.Path(__file__).resolve().parent
 TASKS = ["locomotion", "tool", "heavy", "unreliable", "random"]
 
 
@@ -141,3 +148,31 @@ def test_reading_a_log_copy_of_a_run_in_progress(tiny_run, tmp_path):
     dst = tmp_path / "copy.mcap"
     shutil.copy(src, dst)
     assert len(cwyc.read_log(dst)["competence"]) > 0
+
+
+def test_the_log_of_a_killed_training_process(tmp_path):
+    run_dir = tmp_path / "killed"
+    code = (
+        "import cwyc, sys; sys.path.insert(0, sys.argv[2]); from conftest import TINY;"
+        "cwyc.train(steps=10**7, seed=3, run_dir=sys.argv[1], overrides=TINY, threads=1)"
+    )
+    p = subprocess.Popen([sys.executable, "-c", code, str(run_dir), str(HERE)])
+    try:
+        deadline = time.monotonic() + 60
+        ckpts = run_dir / "checkpoints"
+        while time.monotonic() < deadline and p.poll() is None:
+            if ckpts.is_dir() and len(list(ckpts.iterdir())) >= 2:
+                break
+            time.sleep(0.02)
+        assert p.poll() is None, "the training process ended by itself"
+        os.kill(p.pid, signal.SIGKILL)
+    finally:
+        p.kill()
+        p.wait()
+    log = cwyc.read_log(run_dir)
+    assert log.complete is False
+    comp = log["competence"]
+    assert len(comp) >= 1
+    assert comp["cycle"].tolist() == list(range(1, len(comp) + 1))
+    assert len(log["rollouts"]) >= len(comp) * TINY["agent.rollouts"]
+    assert not (run_dir / "summary.json").exists()
