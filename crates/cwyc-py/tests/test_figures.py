@@ -94,3 +94,14 @@ def test_command_line(tiny_run, tmp_path):
     r = subprocess.run([sys.executable, "-m", "cwyc.figures", "--out", str(out)],
                        capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and "RUN_DIR" in r.stderr
+
+
+def test_chosen_networks(tiny_run, tmp_path):
+    written = figures.make_figures(
+        [str(tiny_run[0])], str(tmp_path), networks=["tool->heavy", "locomotion->tool"],
+        value_grid=9,
+    )
+    assert {"weights", "value_map"} <= set(written)
+    run = figures.load_runs([str(tiny_run[0])])[0]
+    picked = figures._top_networks(run, 3, ["tool->heavy", "locomotion->tool", "nope->x"])
+    assert picked["network"].tolist() == ["tool->heavy", "locomotion->tool"]

@@ -15,8 +15,9 @@ several presets are overlaid, one colour per preset. Written files (see :func:`m
 ``planner.png``
     Fig. 3b/c: the task graph and the matrix B of the last cycle, per preset (mean over seeds).
 ``weights.png``
-    Fig. 4a / S1: ``min(|w¹|, |w²|)`` of the goal-proposal networks with the most positives, as
-    coordinate × coordinate matrices (first run of each preset, last logged weights).
+    Fig. 4a / S1: ``min(|w¹|, |w²|)`` of the goal-proposal networks with the most positives
+    (or those named with ``--network CURRENT->NEXT``), as coordinate × coordinate matrices
+    (first run of each preset, last logged weights).
 ``value_map.png``
     Fig. 5: ``G_{current→next}`` over the arena for those networks, from the newest checkpoint
     (equi-value lines, the objects' positions and the best point marked).
@@ -347,11 +348,18 @@ def plot_planner(groups: Sequence[Group], path: str) -> Optional[str]:
     return _save(fig, path)
 
 
-def _top_networks(run: Run, top: int) -> pd.DataFrame:
+def _top_networks(
+    run: Run, top: int, networks: Optional[Sequence[str]] = None
+) -> pd.DataFrame:
+    """The last logged weights of the ``top`` networks with most positives, or of the named
+    ``networks`` (``"current->next"``, in that order) when given."""
     w = run.log["weights"]
     if w.empty:
         return w
     last = w[w["cycle"] == w["cycle"].max()]
+    if networks:
+        picked = [last[last["network"] == n] for n in networks]
+        return pd.concat([p for p in picked if not p.empty] or [last.head(0)])
     ranked = last.sort_values(["positives", "network"], ascending=[False, True])
     with_data = ranked[ranked["positives"] > 0]
     # Networks without positives carry only their initial weights: draw one only if no
@@ -359,10 +367,12 @@ def _top_networks(run: Run, top: int) -> pd.DataFrame:
     return with_data.head(top) if not with_data.empty else ranked.head(1)
 
 
-def plot_weights(groups: Sequence[Group], path: str, top: int = 3) -> Optional[str]:
+def plot_weights(
+    groups: Sequence[Group], path: str, top: int = 3, networks: Optional[Sequence[str]] = None
+) -> Optional[str]:
     """Fig. 4a / S1: ``min(|w¹|, |w²|)`` per coordinate pair for the ``top`` networks with
     the most positives (first run of each preset, last logged weights)."""
-    rows = [(g, _top_networks(g.runs[0], top)) for g in groups]
+    rows = [(g, _top_networks(g.runs[0], top, networks)) for g in groups]
     rows = [(g, nets) for g, nets in rows if not nets.empty]
     if not rows:
         return None
@@ -384,6 +394,9 @@ def plot_weights(groups: Sequence[Group], path: str, top: int = 3) -> Optional[s
                 fontsize=9,
             )
             fig.colorbar(im, ax=ax, fraction=0.046)
+            if not m.any():
+                ax.text(0.5, 0.5, "all zero", transform=ax.transAxes, ha="center",
+                        va="center", color="w", fontsize=10)
         for ax in ax_row[len(nets):]:
             ax.axis("off")
     fig.suptitle("Goal-proposal weights min(|w¹|, |w²|) (Fig. 4a / S1)")
@@ -402,7 +415,11 @@ def _object_positions(state: Sequence[float], coords: Sequence[str]) -> dict[str
 
 
 def plot_value_map(
-    groups: Sequence[Group], path: str, top: int = 2, grid: int = 41
+    groups: Sequence[Group],
+    path: str,
+    top: int = 2,
+    grid: int = 41,
+    networks: Optional[Sequence[str]] = None,
 ) -> Optional[str]:
     """Fig. 5: ``G_{current→next}`` over the arena for the ``top`` networks with the most
     positives (first run of each preset with a checkpoint), from the newest checkpoint."""
@@ -411,7 +428,7 @@ def plot_value_map(
     maps = []
     for g in groups:
         run = g.runs[0]
-        for _, net in _top_networks(run, top).iterrows():
+        for _, net in _top_networks(run, top, networks).iterrows():
             try:
                 vm = goal_value_map(run.dir, net["current"], net["next"], grid=grid)
             except Exception as e:  # no checkpoint, or a goal space that is not a plane
@@ -427,10 +444,16 @@ def plot_value_map(
     for k, (g, vm) in enumerate(maps):
         ax = axes[k // ncol][k % ncol]
         xs, ys, v = np.asarray(vm["xs"]), np.asarray(vm["ys"]), np.asarray(vm["values"])
-        cf = ax.contourf(xs, ys, v, levels=20, cmap="viridis")
-        if np.ptp(v) > 0:
+        flat = float(np.ptp(v)) <= 1e-6 * max(1.0, float(np.abs(v).max()))
+        if flat:
+            ax.imshow(v, origin="lower", extent=[xs[0], xs[-1], ys[0], ys[-1]], cmap="viridis")
+            ax.text(0.5, 0.9, f"G is constant ({float(v.mean()):.3g}): nothing learned yet",
+                    transform=ax.transAxes, ha="center", va="center", fontsize=9, zorder=6,
+                    bbox=dict(boxstyle="round", fc="w", alpha=0.8))
+        else:
+            cf = ax.contourf(xs, ys, v, levels=20, cmap="viridis")
             ax.contour(xs, ys, v, levels=8, colors="w", linewidths=0.6, alpha=0.7)
-        fig.colorbar(cf, ax=ax, fraction=0.046)
+            fig.colorbar(cf, ax=ax, fraction=0.046)
         varied = vm["varied"][0][:-2]
         for name, (x, y) in _object_positions(vm["state"], vm["coordinates"]).items():
             if name == varied:
@@ -438,15 +461,16 @@ def plot_value_map(
             ax.scatter([x], [y], marker="s", s=40, color="r", edgecolor="k", zorder=3)
             ax.annotate(name, (x, y), textcoords="offset points", xytext=(5, 5), fontsize=7,
                         bbox=dict(boxstyle="round,pad=0.15", fc="w", ec="none", alpha=0.75))
-        r, c = np.unravel_index(int(np.argmax(v)), v.shape)
-        ax.scatter([xs[c]], [ys[r]], marker="*", s=140, color="yellow", edgecolor="k",
-                   zorder=4, label="argmax")
+        if not flat:
+            r, c = np.unravel_index(int(np.argmax(v)), v.shape)
+            ax.scatter([xs[c]], [ys[r]], marker="*", s=140, color="yellow", edgecolor="k",
+                       zorder=4, label="argmax")
+            ax.legend(fontsize=7, loc="lower right")
         ax.set_aspect("equal")
         ax.set_xlabel(vm["varied"][0])
         ax.set_ylabel(vm["varied"][1])
         ax.set_title(f"{g.label}: G {vm['current']}->{vm['next']}\n"
                      f"over {varied} position, {vm['env_steps']} env steps", fontsize=9)
-        ax.legend(fontsize=7, loc="lower right")
     for j in range(len(maps), nrow * ncol):
         axes[j // ncol][j % ncol].axis("off")
     fig.suptitle("Goal-proposal value over the arena (Fig. 5); squares: other objects")
@@ -487,6 +511,7 @@ def make_figures(
     out: str,
     *,
     top: int = 3,
+    networks: Optional[Sequence[str]] = None,
     value_map: bool = True,
     value_grid: int = 41,
 ) -> dict[str, str]:
@@ -500,11 +525,12 @@ def make_figures(
         ("competence", lambda p: plot_competence(groups, p)),
         ("allocation", lambda p: plot_allocation(groups, p)),
         ("planner", lambda p: plot_planner(groups, p)),
-        ("weights", lambda p: plot_weights(groups, p, top=top)),
+        ("weights", lambda p: plot_weights(groups, p, top=top, networks=networks)),
         ("reachability", lambda p: plot_reachability(groups, p)),
     ]
     if value_map:
         jobs.append(("value_map", lambda p: plot_value_map(groups, p, top=min(top, 2),
+                                                           networks=networks,
                                                            grid=value_grid)))
     for name, draw in jobs:
         p = draw(os.path.join(out, f"{name}.png"))
@@ -524,11 +550,14 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     ap.add_argument("--out", required=True, metavar="DIR", help="output folder")
     ap.add_argument("--top", type=int, default=3,
                     help="goal-proposal networks to draw (most positives first)")
+    ap.add_argument("--network", action="append", metavar="CURRENT->NEXT",
+                    help="draw this goal-proposal network (repeatable; default: the --top "
+                    "networks with most positives), e.g. --network 'tool->heavy'")
     ap.add_argument("--no-value-map", action="store_true",
                     help="skip Fig. 5 (it loads each preset's newest checkpoint)")
     ap.add_argument("--value-grid", type=int, default=41, help="points per side of Fig. 5")
     args = ap.parse_args(argv)
-    written = make_figures(args.run_dirs, args.out, top=args.top,
+    written = make_figures(args.run_dirs, args.out, top=args.top, networks=args.network,
                            value_map=not args.no_value_map, value_grid=args.value_grid)
     for name, p in written.items():
         print(f"{name}: {p}")
