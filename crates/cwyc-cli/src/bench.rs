@@ -28,6 +28,106 @@ pub enum BenchCommand {
         #[arg(long)]
         json: bool,
     },
+    /// Env steps per second of whole training cycles (rollouts + learning) and where the time
+    /// goes, for each thread count.
+    Cycle {
+        #[command(flatten)]
+        config: crate::train_cmd::ConfigArgs,
+        /// Cycles measured (after the warm-up).
+        #[arg(long, default_value_t = 5)]
+        cycles: u64,
+        /// Cycles run first and not measured (they fill the replay buffers).
+        #[arg(long, default_value_t = 2)]
+        warmup: u64,
+        /// Thread counts to measure, comma separated.
+        #[arg(long, default_value = "1,2", value_delimiter = ',')]
+        threads: Vec<usize>,
+        /// Print JSON lines instead of text.
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+/// Peak resident memory of this process in bytes (Linux `VmHWM`), if known.
+fn peak_rss() -> Option<u64> {
+    let s = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = s.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let kb: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kb * 1024)
+}
+
+/// Measures training cycles of `config` with `threads` threads.
+fn bench_cycle(
+    config: &cwyc_cli::ExperimentConfig,
+    cycles: u64,
+    warmup: u64,
+    threads: usize,
+    json: bool,
+) -> Result<()> {
+    use cwyc_cli::{Agent, RolloutSpec};
+    let mut agent = Agent::new(config)?;
+    let mut arenas: Vec<Arena> = (0..config.agent.rollouts)
+        .map(|_| Arena::new(config.env.clone()))
+        .collect::<Result<_, _>>()?;
+    let mut totals = [0.0f64; 5]; // rollouts, sac, fm, g, whole
+    let mut steps = 0u64;
+    for c in 0..warmup + cycles {
+        let t0 = Instant::now();
+        let jobs = (0..config.agent.rollouts)
+            .map(|w| {
+                let (seed, rng) = agent.rollout_streams(c, w);
+                (seed, rng, RolloutSpec::default())
+            })
+            .collect();
+        let mut eps = agent.collect(&mut arenas, jobs, threads)?;
+        let rollout_s = t0.elapsed().as_secs_f64();
+        let rep = agent.learn(&mut eps, threads)?;
+        let whole = t0.elapsed().as_secs_f64();
+        if c >= warmup {
+            steps += eps.iter().map(|e| e.len() as u64).sum::<u64>();
+            for (t, x) in totals.iter_mut().zip([
+                rollout_s,
+                rep.seconds[0],
+                rep.seconds[1],
+                rep.seconds[2],
+                whole,
+            ]) {
+                *t += x;
+            }
+        }
+    }
+    let n = cycles as f64;
+    let rate = steps as f64 / totals[4];
+    let hours_1e7 = 1e7 / rate / 3600.0;
+    let rss = peak_rss().unwrap_or(0) as f64 / (1u64 << 20) as f64;
+    if json {
+        println!(
+            "{}",
+            serde_json::json!({
+                "preset": config.preset, "threads": threads, "cycles": cycles,
+                "env_steps_per_s": rate, "cycle_s": totals[4] / n,
+                "rollout_s": totals[0] / n, "sac_s": totals[1] / n,
+                "forward_model_s": totals[2] / n, "goal_proposal_s": totals[3] / n,
+                "steps_per_cycle": steps as f64 / n, "hours_per_1e7_steps": hours_1e7,
+                "peak_rss_mib": rss,
+            })
+        );
+    } else {
+        println!(
+            "{} on {threads} thread(s): {rate:.0} env steps/s, {:.3} s/cycle ({:.0} steps): \
+             rollouts {:.3} s, SAC {:.3} s, forward model {:.3} s, G {:.3} s; \
+             10^7 steps at this rate: {:.2} h; peak RSS {rss:.0} MiB",
+            config.preset,
+            totals[4] / n,
+            steps as f64 / n,
+            totals[0] / n,
+            totals[1] / n,
+            totals[2] / n,
+            totals[3] / n,
+            hours_1e7
+        );
+    }
+    Ok(())
 }
 
 /// Steps `env` for `steps` env steps with the benchmark policy (a uniform random force held
@@ -105,6 +205,22 @@ pub fn run(cmd: BenchCommand) -> Result<()> {
                 multi,
                 sums.iter().sum(),
             );
+            Ok(())
+        }
+        BenchCommand::Cycle {
+            config,
+            cycles,
+            warmup,
+            threads,
+            json,
+        } => {
+            if cycles == 0 || threads.contains(&0) {
+                bail!("--cycles and every --threads value must be at least 1");
+            }
+            let config = config.resolve()?;
+            for t in threads {
+                bench_cycle(&config, cycles, warmup, t, json)?;
+            }
             Ok(())
         }
     }

@@ -41,7 +41,8 @@ impl ConfigArgs {
             || self.steps.is_some()
     }
 
-    fn resolve(&self) -> Result<cwyc_cli::ExperimentConfig> {
+    /// The merged, validated config.
+    pub fn resolve(&self) -> Result<cwyc_cli::ExperimentConfig> {
         let file = match &self.config {
             Some(p) => Some((
                 p.display().to_string(),
