@@ -10,6 +10,7 @@ pub mod checkpoint;
 pub mod error;
 pub mod eval;
 pub mod experiment;
+pub mod goal_map;
 pub mod graph;
 pub mod logging;
 pub mod reachability;
