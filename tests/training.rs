@@ -231,3 +231,47 @@ fn run_directory_and_checkpoint_errors_are_clear() {
     let e = train(Some(&c), &auto, &mut || false).unwrap_err();
     assert!(e.to_string().contains("learner-3.bin"), "{e}");
 }
+
+/// The whole pipeline learns: the `sac` preset through the training loop (rollouts, replay,
+/// updates, history) masters locomotion in a small object-free arena, the setting of
+/// `sac_learning.rs` (half size 5, goals 1–4 away, 200-step episodes, 2 × 64 units, lr 10⁻³,
+/// automatic entropy, reward scale 1, 500 updates per 5 rollouts), and `eval` agrees.
+/// Measured (release, seed 0): competence 0.6 after 15.6k steps, 0.9 after 22.9k, 1.0 after 29.9k.
+#[test]
+fn the_training_loop_learns_locomotion() {
+    let c = ConfigLayers {
+        preset: Some("sac".into()),
+        env_preset: None,
+        file: None,
+        sets: [
+            "env.objects=[]",
+            "env.half_size=5.0",
+            "env.spawn.max_radius=4.0",
+            "env.goals.min_radius=1.0",
+            "env.goals.max_radius=4.0",
+            "env.episode_len=200",
+            "agent.sac.hidden=[64, 64]",
+            "agent.sac.lr=1e-3",
+            "agent.sac.reward_scale=1.0",
+            "agent.sac.entropy={ mode = \"auto\", initial_alpha = 0.1 }",
+            "agent.sac.train_iterations=500",
+            "agent.history.window=10",
+            "run.checkpoint_every=1000",
+            "run.scene_every=0",
+            "steps=28000",
+        ]
+        .iter()
+        .map(|s| s.to_string())
+        .collect(),
+    }
+    .resolve()
+    .unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let s = train(Some(&c), &opts(dir.path(), 2), &mut || false).unwrap();
+    let comp = s.final_competence["locomotion"];
+    assert!(comp >= 0.8, "competence {comp} after {} steps", s.env_steps);
+    let loaded = cwyc_cli::eval::load_latest(dir.path()).unwrap();
+    let e = cwyc_cli::eval::evaluate(&loaded, 20, true, 2).unwrap();
+    let sr = e.tasks["locomotion"].success;
+    assert!(sr >= 0.8, "eval success {sr}");
+}

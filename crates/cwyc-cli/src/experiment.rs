@@ -7,8 +7,8 @@
 //! 3. a user file (`--config FILE.toml`),
 //! 4. `--set key.path=value` overrides, in order.
 //!
-//! Tables merge key by key; arrays and scalars replace. A table whose `kind` differs from the
-//! one it is merged over *replaces* it (switching `agent.planner.kind` from `learned` to
+//! Tables merge key by key; arrays and scalars replace. A table whose `kind` (or `mode`) differs
+//! from the one it is merged over *replaces* it (switching `agent.planner.kind` from `learned` to
 //! `crafted` drops the learned planner's settings instead of reporting them as unknown keys).
 //! The result is deserialised with unknown keys rejected, and errors name the dotted key path.
 
@@ -377,14 +377,17 @@ fn parse_set(set: &str) -> Result<toml::Value> {
     Ok(v)
 }
 
+/// The keys that select an alternative in the configs (serde's internal enum tags): `kind` for
+/// the components, `mode` for SAC's entropy.
+const TAGS: &[&str] = &["kind", "mode"];
+
 /// Merges `over` into `base` (see the module docs for the rules).
 fn merge(base: &mut toml::Value, over: toml::Value) {
     match (base, over) {
         (toml::Value::Table(b), toml::Value::Table(o)) => {
-            let kind_changes = matches!(
-                (b.get("kind"), o.get("kind")),
-                (Some(x), Some(y)) if x != y
-            );
+            let kind_changes = TAGS
+                .iter()
+                .any(|tag| matches!((b.get(*tag), o.get(*tag)), (Some(x), Some(y)) if x != y));
             if kind_changes {
                 *b = o;
                 return;
@@ -478,6 +481,16 @@ mod tests {
             .resolve()
             .unwrap();
         assert!(matches!(c.agent.selector, SelectorConfig::Uniform(_)));
+        let c = layers(
+            "cwyc",
+            &["agent.sac.entropy={ mode = \"auto\", initial_alpha = 0.1 }"],
+        )
+        .resolve()
+        .unwrap();
+        assert!(matches!(
+            c.agent.sac.entropy,
+            cwyc_core::Entropy::Auto { initial_alpha, target: None } if initial_alpha == 0.1
+        ));
     }
 
     #[test]

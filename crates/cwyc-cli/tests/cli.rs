@@ -175,6 +175,49 @@ fn a_killed_run_resumes_and_the_analysis_commands_work() {
 }
 
 #[test]
+fn sigterm_and_sigint_checkpoint_and_stop() {
+    for signal in ["-TERM", "-INT"] {
+        let tmp = tempfile::tempdir().unwrap();
+        let dir = tmp.path().join("run");
+        let d = dir.to_str().unwrap();
+        let child = Command::new(env!("CARGO_BIN_EXE_cwyc"))
+            .args(train_args(d, &["--steps", "1000000"]))
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap();
+        wait_for(
+            &dir.join("checkpoints/cycle-00000001"),
+            Duration::from_secs(300),
+        );
+        let status = Command::new("kill")
+            .args([signal, &child.id().to_string()])
+            .status()
+            .unwrap();
+        assert!(status.success());
+        let out = child.wait_with_output().unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            !out.status.success(),
+            "{signal}: exit status {:?}",
+            out.status
+        );
+        assert!(err.contains("interrupted after cycle"), "{signal}: {err}");
+        let summary: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(dir.join("summary.json")).unwrap()).unwrap();
+        assert_eq!(summary["finished"], false);
+        let cycles = summary["cycles"].as_u64().unwrap();
+        // The stop wrote a checkpoint of the last finished cycle, and the log is complete.
+        assert!(
+            dir.join(format!("checkpoints/cycle-{cycles:08}/state.bin"))
+                .is_file()
+        );
+        let (_, complete) = cwyc_core::record::read_messages(&dir.join("log.mcap")).unwrap();
+        assert!(complete);
+    }
+}
+
+#[test]
 fn config_and_presets_print_what_train_would_use() {
     let presets = ok(&["presets"]);
     for p in [
