@@ -23,7 +23,7 @@
 use std::collections::BTreeMap;
 use std::path::Path;
 
-use cwyc_core::record::{Channel, McapLog, read_messages};
+use cwyc_core::record::{Channel, McapLog, for_each_raw};
 use cwyc_env::scene::SceneUpdate;
 use schemars::JsonSchema;
 use serde::Serialize;
@@ -276,38 +276,60 @@ impl RunLog {
     /// [`crate::Error::RunDir`] if the old log holds fewer than `keep` readable messages;
     /// [`crate::Error::Record`] / [`crate::Error::Io`] if the new log cannot be written.
     pub fn resume(path: &Path, flush_every: usize, keep: u64) -> Result<Self> {
-        let old = read_messages(path).map(|(m, _)| m).unwrap_or_default();
-        if (old.len() as u64) < keep {
+        let tmp = path.with_extension("mcap.resume");
+        let mut log = Self::create(&tmp, flush_every)?;
+        let mut failed = None;
+        if keep > 0 {
+            // Copy the raw payloads: a long run's log need not be parsed to be resumed.
+            let read = for_each_raw(path, |topic, time, data| {
+                let Some(ch) = log.channel_of(topic) else {
+                    return true; // not ours: left out
+                };
+                if let Err(e) = log.log.write_raw(ch, time, data) {
+                    failed = Some(e);
+                    return false;
+                }
+                log.written += 1;
+                log.written < keep
+            });
+            if let Some(e) = failed {
+                return Err(e.into());
+            }
+            if let Err(e) = read
+                && log.written < keep
+            {
+                return Err(e.into());
+            }
+        }
+        if log.written < keep {
+            let _ = std::fs::remove_file(&tmp);
             return Err(crate::error::Error::RunDir {
                 path: path.to_path_buf(),
                 reason: format!(
                     "the log holds {} readable messages, the checkpoint expects at least {keep}",
-                    old.len()
+                    log.written
                 ),
             });
-        }
-        let tmp = path.with_extension("mcap.resume");
-        let mut log = Self::create(&tmp, flush_every)?;
-        for m in old.into_iter().take(keep as usize) {
-            let ch = match m.topic.as_str() {
-                "/meta" => log.meta,
-                "/competence" => log.competence,
-                "/allocation" => log.allocation,
-                "/planner" => log.planner,
-                "/rollouts" => log.rollouts,
-                "/surprise" => log.surprise,
-                "/losses" => log.losses,
-                "/goal_proposal/weights" => log.weights,
-                "/timing" => log.timing,
-                "/arena" => log.arena,
-                _ => continue,
-            };
-            log.log.write(ch, m.log_time, &m.json)?;
-            log.written += 1;
         }
         log.flush()?;
         std::fs::rename(&tmp, path).map_err(crate::error::Error::io(path))?;
         Ok(log)
+    }
+
+    fn channel_of(&self, topic: &str) -> Option<Channel> {
+        Some(match topic {
+            "/meta" => self.meta,
+            "/competence" => self.competence,
+            "/allocation" => self.allocation,
+            "/planner" => self.planner,
+            "/rollouts" => self.rollouts,
+            "/surprise" => self.surprise,
+            "/losses" => self.losses,
+            "/goal_proposal/weights" => self.weights,
+            "/timing" => self.timing,
+            "/arena" => self.arena,
+            _ => return None,
+        })
     }
 
     /// Writes `msg` on `topic`'s channel at `log_time_ns`.

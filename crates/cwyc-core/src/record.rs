@@ -191,6 +191,40 @@ impl McapLog {
         Ok(())
     }
 
+    /// Writes one message whose payload is already serialised JSON (e.g. copied from another
+    /// log by [`for_each_raw`]).
+    ///
+    /// # Errors
+    /// [`RecordError::UnknownChannel`] or [`RecordError::Mcap`].
+    pub fn write_raw(
+        &mut self,
+        channel: Channel,
+        log_time_ns: u64,
+        data: &[u8],
+    ) -> Result<(), RecordError> {
+        if !self.topics.contains_key(&channel.0) {
+            return Err(RecordError::UnknownChannel {
+                path: self.path.clone(),
+                channel: channel.0,
+            });
+        }
+        let header = mcap::records::MessageHeader {
+            channel_id: channel.0,
+            sequence: self.sequence,
+            log_time: log_time_ns,
+            publish_time: log_time_ns,
+        };
+        self.sequence = self.sequence.wrapping_add(1);
+        self.writer()
+            .write_to_known_channel(&header, data)
+            .map_err(|e| self.mcap_err(e))?;
+        self.since_flush += 1;
+        if self.since_flush >= self.flush_every {
+            self.flush()?;
+        }
+        Ok(())
+    }
+
     /// Closes the current chunk and flushes it to the file: everything written so far survives
     /// a crash.
     ///
@@ -233,6 +267,44 @@ pub struct LoggedMessage {
     pub log_time: u64,
     /// The decoded JSON message.
     pub json: serde_json::Value,
+}
+
+/// Calls `f(topic, log_time, data)` for the messages of a log in file order, with the raw
+/// (JSON) payload, until `f` returns `false`; a log whose writer was killed is read up to its
+/// last flush. Returns whether the whole file was read without error (`false` for a killed
+/// writer's log or an early stop). For copying logs without parsing every message.
+///
+/// # Errors
+/// As [`read_messages`].
+pub fn for_each_raw(
+    path: &Path,
+    mut f: impl FnMut(&str, u64, &[u8]) -> bool,
+) -> Result<bool, RecordError> {
+    let bytes = std::fs::read(path).map_err(|source| RecordError::Io {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    if !bytes.starts_with(mcap::MAGIC) {
+        return Err(RecordError::Mcap {
+            path: path.to_path_buf(),
+            source: mcap::McapError::BadMagic,
+        });
+    }
+    let stream = mcap::MessageStream::new(&bytes).map_err(|source| RecordError::Mcap {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    for m in stream {
+        match m {
+            Ok(m) => {
+                if !f(&m.channel.topic, m.log_time, &m.data) {
+                    return Ok(false);
+                }
+            }
+            Err(_) => return Ok(false),
+        }
+    }
+    Ok(true)
 }
 
 /// Reads every message of a log in file order, including a log whose writer was killed: then
@@ -352,6 +424,28 @@ mod tests {
         let v: serde_json::Value = serde_json::from_slice(&schema.data).unwrap();
         assert!(v["properties"]["per_task"].is_object(), "{v}");
         assert_eq!(schema.encoding, "jsonschema");
+
+        // A raw copy of the first 7 messages reads back as those messages.
+        let copy = tmp("raw-copy");
+        let mut out = McapLog::create(&copy, 3).unwrap();
+        let (c2, n2) = (
+            out.channel::<Competence>("/competence", "cwyc.Competence")
+                .unwrap(),
+            out.channel::<Note>("/note", "cwyc.Note").unwrap(),
+        );
+        let mut copied = 0;
+        let whole = for_each_raw(&path, |topic, t, data| {
+            let ch = if topic == "/note" { n2 } else { c2 };
+            out.write_raw(ch, t, data).unwrap();
+            copied += 1;
+            copied < 7
+        })
+        .unwrap();
+        assert!(!whole, "stopped early");
+        out.finish().unwrap();
+        let (back, complete) = read_messages(&copy).unwrap();
+        assert!(complete);
+        assert_eq!(back, msgs[..7].to_vec());
     }
 
     #[test]
