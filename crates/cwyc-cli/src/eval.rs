@@ -3,7 +3,9 @@
 //!
 //! Each task is the forced final task of `episodes` rollouts from start states derived from the
 //! run's seed (`eval` stream, the same for every checkpoint, so numbers are comparable over a
-//! run). The paper reports training-time success rates (reference §4: the original had no
+//! run). Chains come from the planner as in training (its ε-greedy exploration included), goals
+//! from G, actions from the policies' modes unless `--stochastic`. The paper reports
+//! training-time success rates (reference §4: the original had no
 //! separate evaluation); this is the extra, cleaner measurement.
 
 use std::collections::BTreeMap;
@@ -109,7 +111,8 @@ pub fn evaluate(
                     deterministic,
                     ..RolloutSpec::default()
                 };
-                (derive_seed(seed, &tags), Rng::derive(seed ^ 1, &tags), spec)
+                let act = [tag("eval/act"), i as u64, e as u64];
+                (derive_seed(seed, &tags), Rng::derive(seed, &act), spec)
             })
             .collect();
         let eps = agent.collect(&mut arenas, jobs, threads)?;
