@@ -519,6 +519,16 @@ impl Agent {
     /// # Errors
     /// The first component error; a non-finite loss names its component or learner.
     pub fn learn(&mut self, episodes: &mut [Episode], threads: usize) -> Result<LearnReport> {
+        self.ingest(episodes)?;
+        self.train_components(threads)
+    }
+
+    /// The first half of [`Agent::learn`]: every component ingests the episodes (surprise,
+    /// history, selector, planner, G's data, the replay buffers); nothing trains.
+    ///
+    /// # Errors
+    /// The first component error.
+    pub fn ingest(&mut self, episodes: &mut [Episode]) -> Result<()> {
         for ep in episodes.iter_mut() {
             ep.rollout.surprise = self.forward_model.surprise(&ep.rollout)?;
         }
@@ -550,6 +560,10 @@ impl Agent {
                 off += g;
             }
         }
+        Ok(())
+    }
+
+    fn train_components(&mut self, threads: usize) -> Result<LearnReport> {
         let mut report = LearnReport::default();
         let clock = std::time::Instant::now();
         let iterations = self.config.sac.train_iterations;

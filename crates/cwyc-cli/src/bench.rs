@@ -46,6 +46,65 @@ pub enum BenchCommand {
         #[arg(long)]
         json: bool,
     },
+    /// Memory and checkpoint cost at the end of a long run: fills every replay buffer (SAC,
+    /// forward model) and G's buffers to capacity with synthetic rollouts, then runs one cycle,
+    /// writes and reads a checkpoint, and reports sizes, times and the peak RSS.
+    Full {
+        #[command(flatten)]
+        config: crate::train_cmd::ConfigArgs,
+        /// Threads.
+        #[arg(long, default_value_t = 2)]
+        threads: usize,
+    },
+}
+
+/// Synthetic full-length rollouts (random walks of every coordinate) until every learner's
+/// replay buffer and the forward model's buffer are full.
+fn fill_buffers(agent: &mut cwyc_cli::Agent, config: &cwyc_cli::ExperimentConfig) -> Result<usize> {
+    let arena = Arena::new(config.env.clone())?;
+    let (n, k, t_max) = (arena.obs_dim(), agent.tasks().len(), arena.episode_len());
+    let cap = config
+        .agent
+        .sac
+        .buffer_size
+        .max(config.agent.forward_model.capacity);
+    let mut rng = Rng::seed_from_u64(7);
+    let mut rollouts = 0;
+    let mut pushed = 0;
+    while pushed < cap * k.max(1) {
+        let mut obs = vec![0.0f32; (t_max + 1) * n];
+        for v in obs.iter_mut() {
+            *v = rng.uniform_range(-9.0, 9.0);
+        }
+        let actions: Vec<f32> = (0..t_max * 2)
+            .map(|_| rng.uniform_range(-1.0, 1.0))
+            .collect();
+        let task = rollouts % k;
+        let mut ep = cwyc_cli::Episode {
+            rollout: cwyc_core::Rollout {
+                obs_dim: n,
+                action_dim: 2,
+                observations: obs,
+                actions,
+                active: vec![task; t_max],
+                chain: vec![task],
+                solved_at: vec![None],
+                final_success: false,
+                max_steps: t_max,
+                surprise: cwyc_core::Surprise::none(t_max, k),
+            },
+            goals: vec![0.5; t_max * 2],
+            rewards: vec![-1.0; t_max],
+            terminal: vec![false; t_max],
+            truncated: (0..t_max).map(|t| t + 1 == t_max).collect(),
+            env_seed: 0,
+            scenes: Vec::new(),
+        };
+        agent.ingest(std::slice::from_mut(&mut ep))?;
+        rollouts += 1;
+        pushed += t_max;
+    }
+    Ok(rollouts)
 }
 
 /// Peak resident memory of this process in bytes (Linux `VmHWM`), if known.
@@ -205,6 +264,57 @@ pub fn run(cmd: BenchCommand) -> Result<()> {
                 multi,
                 sums.iter().sum(),
             );
+            Ok(())
+        }
+        BenchCommand::Full { config, threads } => {
+            let config = config.resolve()?;
+            let mut agent = cwyc_cli::Agent::new(&config)?;
+            let t0 = Instant::now();
+            let rollouts = fill_buffers(&mut agent, &config)?;
+            println!(
+                "filled the buffers with {rollouts} synthetic rollouts in {:.1} s; peak RSS {:.0} MiB",
+                t0.elapsed().as_secs_f64(),
+                peak_rss().unwrap_or(0) as f64 / 1048576.0
+            );
+            let mut arenas: Vec<Arena> = (0..config.agent.rollouts)
+                .map(|_| Arena::new(config.env.clone()))
+                .collect::<Result<_, _>>()?;
+            let t0 = Instant::now();
+            let jobs = (0..config.agent.rollouts)
+                .map(|w| {
+                    let (seed, rng) = agent.rollout_streams(0, w);
+                    (seed, rng, cwyc_cli::RolloutSpec::default())
+                })
+                .collect();
+            let mut eps = agent.collect(&mut arenas, jobs, threads)?;
+            agent.learn(&mut eps, threads)?;
+            println!(
+                "one cycle with full buffers: {:.2} s",
+                t0.elapsed().as_secs_f64()
+            );
+            let dir = std::env::temp_dir().join(format!("cwyc-bench-full-{}", std::process::id()));
+            let progress = cwyc_cli::checkpoint::Progress {
+                best: vec![0.0; agent.tasks().len()],
+                ..Default::default()
+            };
+            let t0 = Instant::now();
+            let ckpt = cwyc_cli::checkpoint::save(&dir, &config, &agent, &progress, 1)?;
+            let save_s = t0.elapsed().as_secs_f64();
+            let size: u64 = std::fs::read_dir(&ckpt)?
+                .filter_map(|e| e.ok()?.metadata().ok())
+                .map(|m| m.len())
+                .sum();
+            drop(agent);
+            let t0 = Instant::now();
+            let (agent, _) = cwyc_cli::checkpoint::load(&ckpt, &config)?;
+            let load_s = t0.elapsed().as_secs_f64();
+            println!(
+                "checkpoint: {:.0} MiB written in {save_s:.1} s, read in {load_s:.1} s; peak RSS {:.0} MiB",
+                size as f64 / 1048576.0,
+                peak_rss().unwrap_or(0) as f64 / 1048576.0
+            );
+            drop(agent);
+            std::fs::remove_dir_all(&dir)?;
             Ok(())
         }
         BenchCommand::Cycle {

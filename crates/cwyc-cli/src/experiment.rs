@@ -122,7 +122,7 @@ pub struct RunConfig {
 impl Default for RunConfig {
     fn default() -> Self {
         Self {
-            checkpoint_every: 25,
+            checkpoint_every: 100,
             keep_checkpoints: 2,
             scene_every: 50,
             scene_stride: 2,
