@@ -6,17 +6,13 @@
 
 use std::path::{Path, PathBuf};
 
-use numpy::PyArray2;
-use numpy::ndarray::Array2;
 use pyo3::exceptions::{PyFileNotFoundError, PyKeyboardInterrupt};
 use pyo3::prelude::*;
-use pyo3::types::PyDict;
 
 use cwyc_cli::error::Error;
 use cwyc_cli::experiment::{ConfigLayers, ExperimentConfig, PRESETS};
-use cwyc_cli::{Report, Resume, TrainOptions, eval, reachability};
+use cwyc_cli::{Report, Resume, TrainOptions, eval, goal_map, reachability};
 use cwyc_core::record::{RecordError, read_messages};
-use cwyc_env::Arena;
 
 use crate::{CheckpointError, ConfigError, CwycError, LogError, RunDirError, TrainingError, to_py};
 
@@ -246,90 +242,31 @@ pub(crate) fn reachability_map(
     })
 }
 
-/// `G_{current→next}(s)` over the arena (paper Fig. 5), from the run's newest checkpoint.
-///
-/// `s` is the start state of an episode drawn with `seed`; the goal coordinates of task
-/// `current` (the ones G proposes) are moved over a `grid × grid` lattice spanning the
-/// interior. Returns a dict with `xs`, `ys` (lattice coordinates), `values` (`values[row, col]`
-/// at `(xs[col], ys[row])`, float32), `state` (the base observation), `coordinates` (their
-/// names), `varied` (the two varied coordinate names), `env_steps` of the checkpoint; `None`
-/// when the run has no learned network for that pair yet.
+/// `G_{current→next}(s)` over the arena (paper Fig. 5) from the run's newest checkpoint, as
+/// the JSON of `cwyc_cli::goal_map::GoalValueMap` plus `varied` (the names of the two
+/// coordinates moved over the grid: the current task's goal space).
 #[pyfunction]
-#[pyo3(signature = (run_dir, current, next, grid = 41, seed = 0))]
-pub(crate) fn goal_value_map<'py>(
-    py: Python<'py>,
+#[pyo3(signature = (run_dir, current, next, grid = 41, start = 0))]
+pub(crate) fn goal_value_map(
+    py: Python<'_>,
     run_dir: PathBuf,
     current: &str,
     next: &str,
     grid: usize,
-    seed: u64,
-) -> PyResult<Option<Bound<'py, PyDict>>> {
-    if grid < 2 {
-        return Err(ConfigError::new_err("grid must be at least 2"));
-    }
-    let computed = py.detach(|| -> PyResult<_> {
+    start: u64,
+) -> PyResult<String> {
+    py.detach(|| {
         let loaded = eval::load_latest(&run_dir).map_err(cli_err)?;
-        let names = loaded.agent.task_names();
-        let index = |t: &str| {
-            names.iter().position(|n| n == t).ok_or_else(|| {
-                ConfigError::new_err(format!("unknown task `{t}` (tasks: {})", names.join(", ")))
-            })
-        };
-        let (c, n) = (index(current)?, index(next)?);
-        let mut arena = Arena::new(loaded.config.env.clone()).map_err(to_py)?;
-        let state = arena.reset(seed).map_err(to_py)?.to_vec();
-        let coords = arena.coordinate_names().to_vec();
-        let gs = &arena.tasks()[c].goal_space;
-        let (ix, iy) = match gs.indices.as_slice() {
-            [ix, iy] => (*ix, *iy),
-            _ => {
-                return Err(CwycError::new_err(format!(
-                    "task `{current}` has a {}-dimensional goal space, expected 2",
-                    gs.indices.len()
-                )));
-            }
-        };
-        let e = loaded.config.env.half_size;
-        let xs: Vec<f32> = (0..grid)
-            .map(|i| -e + 2.0 * e * i as f32 / (grid - 1) as f32)
-            .collect();
-        let mut values = Vec::with_capacity(grid * grid);
-        let mut s = state.clone();
-        for &y in &xs {
-            for &x in &xs {
-                s[ix] = x;
-                s[iy] = y;
-                match loaded.agent.goals.value(c, n, &s) {
-                    Ok(Some(v)) => values.push(v),
-                    Ok(None) => return Ok(None),
-                    Err(err) => return Err(TrainingError::new_err(err.to_string())),
-                }
-            }
-        }
-        let varied = vec![coords[ix].clone(), coords[iy].clone()];
-        Ok(Some((
-            xs,
-            values,
-            state,
-            coords,
-            varied,
-            loaded.progress.env_steps,
-        )))
-    })?;
-    let Some((xs, values, state, coords, varied, env_steps)) = computed else {
-        return Ok(None);
-    };
-    let d = PyDict::new(py);
-    let arr = Array2::from_shape_vec((grid, grid), values)
-        .map_err(|e| CwycError::new_err(e.to_string()))?;
-    d.set_item("xs", xs.clone())?;
-    d.set_item("ys", xs)?;
-    d.set_item("values", PyArray2::from_owned_array(py, arr))?;
-    d.set_item("state", state)?;
-    d.set_item("coordinates", coords)?;
-    d.set_item("varied", varied)?;
-    d.set_item("env_steps", env_steps)?;
-    d.set_item("current", current)?;
-    d.set_item("next", next)?;
-    Ok(Some(d))
+        let map = goal_map::goal_value_map(&loaded, current, next, grid, start).map_err(cli_err)?;
+        let varied: Vec<String> = loaded
+            .agent
+            .tasks()
+            .iter()
+            .find(|t| t.name == current)
+            .map(|t| t.goal_space.names.clone())
+            .unwrap_or_default();
+        let mut json = serde_json::to_value(&map).expect("invariant: the map serialises");
+        json["varied"] = serde_json::json!(varied);
+        Ok(json.to_string())
+    })
 }

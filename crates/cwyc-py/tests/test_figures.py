@@ -36,13 +36,15 @@ def test_goal_value_map(tiny_run, tiny_log):
     w = tiny_log["weights"]
     net = w[w["cycle"] == w["cycle"].max()].sort_values("positives").iloc[-1]
     vm = cwyc.goal_value_map(tiny_run[0], net["current"], net["next"], grid=9)
-    assert vm is not None
-    assert vm["values"].shape == (9, 9) and np.isfinite(vm["values"]).all()
-    assert len(vm["xs"]) == 9 and vm["xs"][0] == -vm["xs"][-1]
-    goal = cwyc.Arena().tasks[cwyc.Arena().task_names.index(net["current"])]
+    assert vm["value"].shape == (9, 9) and np.isfinite(vm["value"]).all()
+    assert len(vm["xs"]) == 9 and vm["xs"][0] == pytest.approx(-vm["xs"][-1])
+    arena = cwyc.Arena()
+    goal = arena.tasks[arena.task_names.index(net["current"])]
     assert vm["varied"] == goal["goal_coordinates"]
-    assert len(vm["state"]) == len(vm["coordinates"])
-    with pytest.raises(cwyc.ConfigError):
+    assert len(vm["state"]) == len(vm["coordinates"]) and len(vm["proposed"]) == 2
+    assert vm["positives"] == net["positives"]
+    assert vm["env_steps"] == tiny_run[1]["env_steps"]
+    with pytest.raises(cwyc.ConfigError, match="nope"):
         cwyc.goal_value_map(tiny_run[0], "nope", "tool")
 
 

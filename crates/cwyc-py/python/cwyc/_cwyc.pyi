@@ -101,6 +101,6 @@ def reachability_map(
     """The reachability map (JSON) from the run's newest checkpoint."""
 
 def goal_value_map(
-    run_dir: str, current: str, next: str, grid: int = 41, seed: int = 0
-) -> dict[str, Any] | None:
-    """``G_{current→next}`` over the arena from the run's newest checkpoint."""
+    run_dir: str, current: str, next: str, grid: int = 41, start: int = 0
+) -> str:
+    """``G_{current→next}`` over the arena (JSON) from the run's newest checkpoint."""

@@ -20,7 +20,7 @@ several presets are overlaid, one colour per preset. Written files (see :func:`m
     (first run of each preset, last logged weights).
 ``value_map.png``
     Fig. 5: ``G_{current→next}`` over the arena for those networks, from the newest checkpoint
-    (equi-value lines, the objects' positions and the best point marked).
+    (equi-value lines, the objects' positions, the grid's best point and G's proposed goal).
 ``reachability.png``
     Fig. 4b: drawn for the runs that have a ``reachability.json`` (``cwyc reachability --out
     RUN_DIR/reachability.json`` or :func:`cwyc.reachability`).
@@ -431,22 +431,22 @@ def plot_value_map(
         for _, net in _top_networks(run, top, networks).iterrows():
             try:
                 vm = goal_value_map(run.dir, net["current"], net["next"], grid=grid)
-            except Exception as e:  # no checkpoint, or a goal space that is not a plane
+            except Exception as e:  # no checkpoint, fixed goal proposal, goal space not 2-d
                 print(f"value map {g.label} {net['network']}: skipped ({e})", file=sys.stderr)
                 continue
-            if vm is not None:
-                maps.append((g, vm))
+            maps.append((g, run, vm))
     if not maps:
         return None
     ncol = min(3, len(maps))
     nrow = (len(maps) + ncol - 1) // ncol
     fig, axes = plt.subplots(nrow, ncol, figsize=(5.0 * ncol, 4.6 * nrow), squeeze=False)
-    for k, (g, vm) in enumerate(maps):
+    for k, (g, run, vm) in enumerate(maps):
         ax = axes[k // ncol][k % ncol]
-        xs, ys, v = np.asarray(vm["xs"]), np.asarray(vm["ys"]), np.asarray(vm["values"])
+        xs, ys, v = np.asarray(vm["xs"]), np.asarray(vm["ys"]), np.asarray(vm["value"])
+        half = float(run.log.meta.get("half_size") or max(abs(xs[0]), abs(xs[-1])))
         flat = float(np.ptp(v)) <= 1e-6 * max(1.0, float(np.abs(v).max()))
         if flat:
-            ax.imshow(v, origin="lower", extent=[xs[0], xs[-1], ys[0], ys[-1]], cmap="viridis")
+            ax.imshow(v, origin="lower", extent=[-half, half, -half, half], cmap="viridis")
             ax.text(0.5, 0.9, f"G is constant ({float(v.mean()):.3g}): nothing learned yet",
                     transform=ax.transAxes, ha="center", va="center", fontsize=9, zorder=6,
                     bbox=dict(boxstyle="round", fc="w", alpha=0.8))
@@ -454,7 +454,7 @@ def plot_value_map(
             cf = ax.contourf(xs, ys, v, levels=20, cmap="viridis")
             ax.contour(xs, ys, v, levels=8, colors="w", linewidths=0.6, alpha=0.7)
             fig.colorbar(cf, ax=ax, fraction=0.046)
-        varied = vm["varied"][0][:-2]
+        varied = vm["varied"][0][:-2] if vm.get("varied") else vm["current"]
         for name, (x, y) in _object_positions(vm["state"], vm["coordinates"]).items():
             if name == varied:
                 continue
@@ -464,13 +464,19 @@ def plot_value_map(
         if not flat:
             r, c = np.unravel_index(int(np.argmax(v)), v.shape)
             ax.scatter([xs[c]], [ys[r]], marker="*", s=140, color="yellow", edgecolor="k",
-                       zorder=4, label="argmax")
-            ax.legend(fontsize=7, loc="lower right")
+                       zorder=4, label="grid max")
+        if len(vm.get("proposed", [])) >= 2:
+            ax.scatter([vm["proposed"][0]], [vm["proposed"][1]], marker="X", s=90,
+                       color="orange", edgecolor="k", zorder=5, label="proposed goal")
+        ax.legend(fontsize=7, loc="lower right")
+        ax.set_xlim(-half, half)
+        ax.set_ylim(-half, half)
         ax.set_aspect("equal")
-        ax.set_xlabel(vm["varied"][0])
-        ax.set_ylabel(vm["varied"][1])
-        ax.set_title(f"{g.label}: G {vm['current']}->{vm['next']}\n"
-                     f"over {varied} position, {vm['env_steps']} env steps", fontsize=9)
+        if vm.get("varied"):
+            ax.set_xlabel(vm["varied"][0])
+            ax.set_ylabel(vm["varied"][1])
+        ax.set_title(f"{g.label}: G {vm['current']}->{vm['next']} ({vm['positives']} positives)"
+                     f"\nover {varied} position, {vm['env_steps']} env steps", fontsize=9)
     for j in range(len(maps), nrow * ncol):
         axes[j // ncol][j % ncol].axis("off")
     fig.suptitle("Goal-proposal value over the arena (Fig. 5); squares: other objects")

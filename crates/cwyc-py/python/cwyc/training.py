@@ -225,15 +225,26 @@ def reachability(
 
 
 def goal_value_map(
-    run_dir: PathLike, current: str, next: str, *, grid: int = 41, seed: int = 0
-) -> Optional[dict[str, Any]]:
+    run_dir: PathLike, current: str, next: str, *, grid: int = 41, start: int = 0
+) -> dict[str, Any]:
     """``G_{current→next}`` over the arena (paper Fig. 5) from the run's newest checkpoint.
 
-    The state is an episode's start state (drawn with ``seed``) with the goal coordinates of
-    task ``current`` moved over a ``grid × grid`` lattice. Keys: ``xs, ys`` (lattice),
-    ``values`` (``(grid, grid)`` float32, ``values[row, col]`` at ``(xs[col], ys[row])``),
-    ``state`` and ``coordinates`` (the base observation and its names), ``varied`` (the two
-    moved coordinates), ``env_steps``, ``current``, ``next``. ``None`` if the run has no
-    learned network for that pair (yet, or at all: the fixed goal-proposal kinds).
+    The state ``s`` is the start state of an episode derived from the run's seed and
+    ``start``; the goal coordinates of task ``current`` (the ones G proposes) are moved over a
+    ``grid × grid`` lattice of cell centres spanning the arena. Keys: ``xs, ys`` (lattice),
+    ``value`` (``(grid, grid)`` float32 array, ``value[row, col]`` at ``(xs[col], ys[row])``),
+    ``proposed`` (the goal G proposes from ``s``, Eq. S10), ``state`` and ``coordinates`` (the
+    base observation and its names), ``varied`` (the two moved coordinates), ``positives``
+    (stored positives of the network), ``env_steps``, ``current``, ``next``.
+
+    Raises:
+        ConfigError: unknown or equal tasks, a current task without a 2-d goal space, or a run
+            whose goal proposal is not learned (the ``crafted``/``random-goals`` presets).
+        RunDirError: no checkpoint.
     """
-    return _cwyc.goal_value_map(os.fspath(run_dir), current, next, grid=grid, seed=seed)
+    import numpy as np
+
+    text = _cwyc.goal_value_map(os.fspath(run_dir), current, next, grid=grid, start=start)
+    out = json.loads(text)
+    out["value"] = np.asarray(out["value"], dtype=np.float32)
+    return out
