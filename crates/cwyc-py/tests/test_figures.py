@@ -107,3 +107,11 @@ def test_chosen_networks(tiny_run, tmp_path):
     run = figures.load_runs([str(tiny_run[0])])[0]
     picked = figures._top_networks(run, 3, ["tool->heavy", "locomotion->tool", "nope->x"])
     assert picked["network"].tolist() == ["tool->heavy", "locomotion->tool"]
+
+
+def test_folders_without_a_log_are_skipped(tiny_run, tmp_path):
+    (tmp_path / "figures").mkdir()
+    runs = figures.load_runs([str(tiny_run[0]) + "/", str(tmp_path / "figures")])
+    assert len(runs) == 1
+    with pytest.raises(FileNotFoundError):
+        figures.load_runs([str(tmp_path / "figures")])

@@ -102,9 +102,16 @@ class Group:
 
 
 def load_runs(run_dirs: Sequence[str]) -> list[Run]:
-    """Reads the log, ``summary.json`` and ``reachability.json`` of each run directory."""
+    """Reads the log, ``summary.json`` and ``reachability.json`` of each run directory.
+
+    Directories without a ``log.mcap`` (e.g. the figures folder itself, matched by a glob
+    like ``runs/fig3/*/``) are skipped with a note on stderr; none at all is an error.
+    """
     runs = []
     for d in run_dirs:
+        if os.path.isdir(d) and not os.path.exists(os.path.join(d, "log.mcap")):
+            print(f"{d}: no log.mcap, skipped", file=sys.stderr)
+            continue
         log = read_log(d)
         summary = reachability = None
         p = os.path.join(d, "summary.json")
@@ -116,6 +123,8 @@ def load_runs(run_dirs: Sequence[str]) -> list[Run]:
             with open(p, encoding="utf-8") as f:
                 reachability = json.load(f)
         runs.append(Run(dir=d, log=log, summary=summary, reachability=reachability))
+    if not runs:
+        raise FileNotFoundError(f"no run log (log.mcap) in {', '.join(map(str, run_dirs))}")
     return runs
 
 
