@@ -71,7 +71,8 @@ def test_figures_are_drawn_from_the_logged_numbers(tiny_log):
     top = figures._top_networks(run, 2)
     last = tiny_log["weights"]["cycle"].max()
     assert (top["cycle"] == last).all()
-    assert top["positives"].iloc[0] == tiny_log["weights"].query("cycle == @last")["positives"].max()
+    w = tiny_log["weights"]
+    assert top["positives"].iloc[0] == w[w["cycle"] == last]["positives"].max()
 
 
 def test_several_runs_and_presets_group(tiny_run, tmp_path):

@@ -117,7 +117,9 @@ def test_same_seed_twice_gives_identical_logs(tiny_run, tiny_log, tmp_path):
     assert summary["final_competence"] == tiny_run[1]["final_competence"]
 
 
-def test_stop_after_max_cycles_then_resume_auto_continues_the_same_run(tiny_run, tiny_log, tmp_path):
+def test_stop_after_max_cycles_then_resume_auto_continues_the_same_run(
+    tiny_run, tiny_log, tmp_path
+):
     run_dir = tmp_path / "resumed"
     first = tiny_train(run_dir, max_cycles=2)
     assert first["finished"] is False and first["cycles"] == 2

@@ -324,7 +324,8 @@ def _draw_graph(ax, b: pd.DataFrame, colors: dict[str, Any], threshold: float = 
 
 def plot_planner(groups: Sequence[Group], path: str) -> Optional[str]:
     """Fig. 3b/c: task graph (arrows to the preceding task, width ∝ probability, labelled
-    from 0.3) and the matrix B of the last cycle (rows: task, columns: predecessor; self-loops gray)."""
+    from 0.3) and the matrix B of the last cycle (rows: task, columns: predecessor; self-loops
+    gray)."""
     mats = [(g, _mean_b(g)) for g in groups]
     mats = [(g, b) for g, b in mats if b is not None]
     if not mats:

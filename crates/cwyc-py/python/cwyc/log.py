@@ -247,6 +247,6 @@ def weight_matrix(min_abs: Any, pairs: list[list[int]], n: int) -> np.ndarray:
     """A network's ``min_abs`` vector (one value per coordinate pair of ``meta["pairs"]``) as
     a symmetric ``n × n`` coordinate matrix (diagonal 0)."""
     w = np.zeros((n, n), dtype=np.float32)
-    for v, (k, l) in zip(np.asarray(min_abs, dtype=np.float32), pairs):
-        w[k, l] = w[l, k] = v
+    for v, (i, j) in zip(np.asarray(min_abs, dtype=np.float32), pairs):
+        w[i, j] = w[j, i] = v
     return w
