@@ -413,6 +413,7 @@ fn _cwyc(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(training::presets, m)?)?;
     m.add_function(wrap_pyfunction!(training::read_log_messages, m)?)?;
     m.add_function(wrap_pyfunction!(training::reachability_map, m)?)?;
+    m.add_function(wrap_pyfunction!(training::evaluate, m)?)?;
     m.add_function(wrap_pyfunction!(training::goal_value_map, m)?)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     Ok(())

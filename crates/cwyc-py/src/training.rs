@@ -219,6 +219,30 @@ pub(crate) fn read_log_messages(
     .map_err(record_err)
 }
 
+/// `cwyc eval`: per-task success of the learned agent from the run's newest checkpoint, as
+/// the JSON of `cwyc_cli::eval::EvalReport`.
+#[pyfunction]
+#[pyo3(signature = (run_dir, episodes = 20, stochastic = false, threads = None))]
+pub(crate) fn evaluate(
+    py: Python<'_>,
+    run_dir: PathBuf,
+    episodes: usize,
+    stochastic: bool,
+    threads: Option<usize>,
+) -> PyResult<String> {
+    if episodes == 0 {
+        return Err(ConfigError::new_err("episodes must be at least 1"));
+    }
+    let threads = threads
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
+        .max(1);
+    py.detach(|| {
+        let loaded = eval::load_latest(&run_dir).map_err(cli_err)?;
+        let report = eval::evaluate(&loaded, episodes, !stochastic, threads).map_err(cli_err)?;
+        Ok(serde_json::to_string(&report).expect("invariant: the report serialises"))
+    })
+}
+
 /// The reachability map of `task` from the run's newest checkpoint (paper Fig. 4b), as the
 /// JSON that `cwyc reachability` writes.
 #[pyfunction]

@@ -32,6 +32,16 @@ def test_reachability_map(with_reachability):
         cwyc.reachability(run_dir, "nope", grid=2, starts=1)
 
 
+def test_evaluate(tiny_run):
+    report = cwyc.evaluate(tiny_run[0], episodes=2, threads=2)
+    assert report["env_steps"] == tiny_run[1]["env_steps"]
+    assert set(report["tasks"]) == set(tiny_run[1]["final_competence"])
+    assert all(t["episodes"] == 2 and 0 <= t["success"] <= 1 for t in report["tasks"].values())
+    assert report == cwyc.evaluate(tiny_run[0], episodes=2, threads=1)
+    with pytest.raises(cwyc.ConfigError):
+        cwyc.evaluate(tiny_run[0], episodes=0)
+
+
 def test_goal_value_map(tiny_run, tiny_log):
     w = tiny_log["weights"]
     net = w[w["cycle"] == w["cycle"].max()].sort_values("positives").iloc[-1]

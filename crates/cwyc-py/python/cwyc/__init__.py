@@ -36,6 +36,7 @@ from ._cwyc import (  # noqa: E402
 from .envs import ToolUseEnv, ToolUseGoalEnv, ToolUseVectorEnv  # noqa: E402
 from .log import RunLog, read_log  # noqa: E402
 from .training import (  # noqa: E402
+    evaluate,
     goal_value_map,
     presets,
     reachability,
@@ -61,6 +62,7 @@ __all__ = [
     "read_summary",
     "read_log",
     "RunLog",
+    "evaluate",
     "reachability",
     "goal_value_map",
     "CwycError",

@@ -95,6 +95,11 @@ def read_log_messages(
 ) -> tuple[list[tuple[str, int, str]], bool]:
     """``([(topic, log_time_ns, json), ...], complete)`` of an MCAP run log."""
 
+def evaluate(
+    run_dir: str, episodes: int = 20, stochastic: bool = False, threads: int | None = None
+) -> str:
+    """Per-task success from the run's newest checkpoint (JSON)."""
+
 def reachability_map(
     run_dir: str, task: str = "heavy", grid: int = 10, starts: int = 20, threads: int | None = None
 ) -> str:

@@ -1,5 +1,6 @@
 """Training runs from Python: :func:`train`, :func:`resolve_config`, :func:`read_summary`,
-and the analyses of a run's newest checkpoint (:func:`reachability`, :func:`goal_value_map`)."""
+and the analyses of a run's newest checkpoint (:func:`evaluate`, :func:`reachability`,
+:func:`goal_value_map`)."""
 
 from __future__ import annotations
 
@@ -17,6 +18,7 @@ __all__ = [
     "resolve_config",
     "presets",
     "read_summary",
+    "evaluate",
     "reachability",
     "goal_value_map",
     "toml_literal",
@@ -196,6 +198,26 @@ def read_summary(run_dir: PathLike) -> dict[str, Any]:
     """``summary.json`` of a run directory (written when a training call stops)."""
     with open(os.path.join(os.fspath(run_dir), "summary.json"), encoding="utf-8") as f:
         return json.load(f)
+
+
+def evaluate(
+    run_dir: PathLike,
+    episodes: int = 20,
+    *,
+    stochastic: bool = False,
+    threads: Optional[int] = None,
+) -> dict[str, Any]:
+    """Per-task success of the learned agent from the run's newest checkpoint (``cwyc eval``).
+
+    Each task is the forced final task of ``episodes`` rollouts (planner and goal proposal as
+    learned; policies act by their modes unless ``stochastic``), from start states derived from
+    the run's seed, the same for every checkpoint. Keys: ``checkpoint, env_steps, overall`` and
+    ``tasks`` (per task ``success, mean_steps_when_solved, episodes``).
+    """
+    return json.loads(
+        _cwyc.evaluate(os.fspath(run_dir), episodes=episodes, stochastic=stochastic,
+                       threads=threads)
+    )
 
 
 def reachability(
