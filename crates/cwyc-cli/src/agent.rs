@@ -386,7 +386,7 @@ impl Agent {
         let mut truncated = Vec::with_capacity(t_max);
         let mut solved_at = vec![None; chain.len()];
         let mut scenes = Vec::new();
-        let frame_ns = (f64::from(self.dt) * 1e9) as u64;
+        let frame_ns = crate::logging::step_ns(self.dt);
         let record = |arena: &Arena, t: usize, scenes: &mut Vec<(u64, SceneUpdate)>| {
             if let Some((stride, t0)) = spec.scenes
                 && t.is_multiple_of(stride)

@@ -216,6 +216,12 @@ pub struct Timing {
     pub steps_per_s: f64,
 }
 
+/// Nanoseconds of simulated time per env step: `dt` rounded to whole microseconds first, so
+/// that `dt = 0.05` (not exact in `f32`) gives 50 000 000 ns, not 50 000 001.
+pub fn step_ns(dt: f32) -> u64 {
+    (f64::from(dt) * 1e6).round() as u64 * 1000
+}
+
 /// The open log with its channels.
 pub struct RunLog {
     log: McapLog,
@@ -401,4 +407,14 @@ pub enum Topic {
     Timing,
     /// `/arena`
     Arena,
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn log_time_per_step_is_dt_in_whole_microseconds() {
+        assert_eq!(super::step_ns(0.05), 50_000_000);
+        assert_eq!(super::step_ns(0.01), 10_000_000);
+        assert_eq!(super::step_ns(1.0 / 3.0), 333_333_000);
+    }
 }

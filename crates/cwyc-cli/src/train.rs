@@ -360,7 +360,7 @@ pub fn train(
         }
     };
     let names = agent.task_names();
-    let frame_ns = (f64::from(config.env.physics.dt) * 1e9).round() as u64;
+    let frame_ns = crate::logging::step_ns(config.env.physics.dt);
     let mut s = Session {
         config: &config,
         names: names.clone(),

@@ -49,8 +49,8 @@ def test_last_competence_row_is_the_summarys_final_competence(tiny_run, tiny_log
     assert last["cycle"] == summary["cycles"] and last["env_steps"] == summary["env_steps"]
     assert comp["cycle"].tolist() == list(range(1, summary["cycles"] + 1))
     assert comp[TASKS].max().to_dict() == pytest.approx(summary["best_competence"])
-    # Log time is simulated time: env_steps · dt (dt = 0.05 s as f32: 50_000_001 ns).
-    assert (comp["log_time"] == comp["env_steps"] * 50_000_001).all()
+    # Log time is simulated time: env_steps · dt (dt = 0.05 s: 50 ms per env step).
+    assert (comp["log_time"] == comp["env_steps"] * 50_000_000).all()
 
 
 def test_allocation_planner_rollouts_losses_weights_layout(tiny_run, tiny_log):
