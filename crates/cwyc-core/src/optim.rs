@@ -13,7 +13,7 @@
 use std::cell::RefCell;
 
 use candle_core::backprop::GradStore;
-use candle_core::{CpuStorage, InplaceOp2, Layout, Var, bail};
+use candle_core::{CpuStorage, InplaceOp1, InplaceOp2, Layout, Var, bail};
 use serde::{Deserialize, Serialize};
 
 /// Adam hyper-parameters.
@@ -121,12 +121,47 @@ impl InplaceOp2 for AdamKernel<'_> {
         if p.len() != g.len() || p.len() != m.len() {
             bail!("fused-adam: length mismatch");
         }
+        self.update(p, g, &mut m, &mut v);
+        Ok(())
+    }
+}
+
+impl AdamKernel<'_> {
+    /// The fused update of one parameter tensor: `m ← β₁m + (1−β₁)g`, `v ← β₂v + (1−β₂)g²`,
+    /// `p ← p − lr_t·m/(√v/√(1−β₂ᵗ) + ε)` with `lr_t = lr/(1−β₁ᵗ)` (torch's Adam, bias
+    /// corrections folded into two scalars).
+    fn update(&self, p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32]) {
         let (b1, b2) = (self.beta1, self.beta2);
         for (((p, &g), m), v) in p.iter_mut().zip(g).zip(m.iter_mut()).zip(v.iter_mut()) {
             *m = b1 * *m + (1.0 - b1) * g;
             *v = b2 * *v + (1.0 - b2) * g * g;
             *p -= self.lr_t * *m / (v.sqrt() / self.bc2_sqrt + self.eps);
         }
+    }
+}
+
+/// [`AdamKernel`] with the gradient given as a host slice (the hand-written SAC step,
+/// `sac::fused`), applied in place to the parameter's storage.
+struct AdamSliceKernel<'a> {
+    kernel: AdamKernel<'a>,
+    g: &'a [f32],
+}
+
+impl InplaceOp1 for AdamSliceKernel<'_> {
+    fn name(&self) -> &'static str {
+        "fused-adam-slice"
+    }
+
+    fn cpu_fwd(&self, s: &mut CpuStorage, l: &Layout) -> candle_core::Result<()> {
+        let CpuStorage::F32(p) = s else {
+            bail!("fused-adam: f32 parameters only")
+        };
+        let p = &mut p[contiguous(l)?];
+        let (mut m, mut v) = (self.kernel.m.borrow_mut(), self.kernel.v.borrow_mut());
+        if p.len() != self.g.len() || p.len() != m.len() {
+            bail!("fused-adam: length mismatch");
+        }
+        self.kernel.update(p, self.g, &mut m, &mut v);
         Ok(())
     }
 }
@@ -220,6 +255,63 @@ impl Adam {
                 eps: self.config.eps as f32,
             };
             var.as_tensor().inplace_op2(g, &kernel)?;
+        }
+        Ok(())
+    }
+
+    /// One Adam step with all gradients in one flat slice, concatenated in parameter order
+    /// (every parameter gets a gradient). The gradients are checked for NaN/±∞ in one
+    /// vectorised pass before any parameter is touched.
+    ///
+    /// # Errors
+    /// [`OptimError::StateMismatch`] if `grads` does not have one value per parameter value;
+    /// [`OptimError::NonFinite`] naming the first parameter with a NaN/±∞ gradient (nothing is
+    /// updated then).
+    pub fn step_flat(&mut self, grads: &[f32]) -> Result<(), OptimError> {
+        let total: usize = self.m.iter().map(Vec::len).sum();
+        if grads.len() != total {
+            return Err(OptimError::StateMismatch(format!(
+                "{} gradient values for {total} parameter values",
+                grads.len()
+            )));
+        }
+        if !crate::sac::ops::all_finite(grads) {
+            let mut at = 0;
+            for (index, m) in self.m.iter().enumerate() {
+                if !crate::sac::ops::all_finite(&grads[at..at + m.len()]) {
+                    return Err(OptimError::NonFinite {
+                        index,
+                        shape: self.vars[index].dims().to_vec(),
+                    });
+                }
+                at += m.len();
+            }
+        }
+        self.t += 1;
+        let (b1, b2) = (self.config.beta1 as f32, self.config.beta2 as f32);
+        let lr_t = (self.config.lr / (1.0 - self.config.beta1.powi(self.t as i32))) as f32;
+        let bc2_sqrt = ((1.0 - self.config.beta2.powi(self.t as i32)) as f32).sqrt();
+        let mut at = 0;
+        for (var, (m, v)) in self
+            .vars
+            .iter()
+            .zip(self.m.iter_mut().zip(self.v.iter_mut()))
+        {
+            let len = m.len();
+            let op = AdamSliceKernel {
+                kernel: AdamKernel {
+                    m: RefCell::new(m),
+                    v: RefCell::new(v),
+                    lr_t,
+                    bc2_sqrt,
+                    beta1: b1,
+                    beta2: b2,
+                    eps: self.config.eps as f32,
+                },
+                g: &grads[at..at + len],
+            };
+            var.as_tensor().inplace_op1(&op)?;
+            at += len;
         }
         Ok(())
     }
