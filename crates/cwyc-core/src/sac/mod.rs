@@ -31,6 +31,7 @@
 //! (`RAYON_NUM_THREADS=1`), see `docs/sac.md`.
 
 pub mod checkpoint;
+mod fused;
 pub mod networks;
 pub mod ops;
 
@@ -307,6 +308,8 @@ pub struct Sac {
     alpha_opt: ScalarAdam,
     updates: u64,
     dev: Device,
+    /// Buffers of the hand-written gradient step ([`fused`]).
+    work: fused::Workspace,
 }
 
 impl std::fmt::Debug for Sac {
@@ -323,6 +326,7 @@ impl std::fmt::Debug for Sac {
 }
 
 /// Row-wise concatenation of two row-major matrices with `rows` rows.
+#[cfg(test)]
 fn hcat(a: &[f32], da: usize, b: &[f32], db: usize, rows: usize, out: &mut Vec<f32>) {
     out.clear();
     out.reserve(rows * (da + db));
@@ -391,6 +395,7 @@ impl Sac {
             alpha_opt: ScalarAdam::default(),
             updates: 0,
             dev,
+            work: fused::Workspace::new(input, &config.hidden, action_dim),
         })
     }
 
@@ -560,6 +565,7 @@ impl Sac {
     /// `y = c·r + γ(1 − d)(min_k Q̄_k(s̃', a') − α log π(a'|s̃'))`, `a' = tanh(μ(s̃') + σ(s̃')ε)`
     /// (SAC v2 Eq. 3, 5 with twin targets), where `d = terminal` (or `terminal ∨ truncated` with
     /// [`SacConfig::time_limit_as_terminal`]). `y` carries no graph.
+    #[cfg(test)]
     pub(crate) fn critic_loss(
         &self,
         b: &Batch,
@@ -603,6 +609,7 @@ impl Sac {
 
     /// The actor loss `J_π = E[α log π(ã|s̃) − Q(s̃, ã)]`, `ã = tanh(μ(s̃) + σ(s̃)ε)` (SAC v2
     /// Eq. 7, 13), with the critics frozen (gradients reach only the policy), and `log π(ã|s̃)`.
+    #[cfg(test)]
     pub(crate) fn actor_loss(
         &self,
         s: &Tensor,
@@ -631,53 +638,44 @@ impl Sac {
     pub fn update(&mut self, batch: &Batch, rng: &mut Rng) -> Result<SacLosses, SacError> {
         self.check_batch(batch)?;
         let n = batch.size;
-        let (od, gd, ad) = (self.obs_dim, self.goal_dim, self.action_dim);
-        let mut noise = vec![0.0f32; 2 * n * ad];
-        rng.fill_normal(&mut noise);
+        rng.fill_normal(self.work.noise_mut(n));
         let alpha = self.alpha();
-
-        // Critic.
-        let (critic_loss, q_mean, grads) = {
-            let ce = self.candle();
-            let eps_next = Tensor::from_slice(&noise[..n * ad], (n, ad), &self.dev).map_err(&ce)?;
-            let (loss, q1) = self.critic_loss(batch, &eps_next).map_err(&ce)?;
-            let l = loss.to_scalar::<f32>().map_err(&ce)?;
-            if !l.is_finite() {
-                return Err(self.non_finite("critic loss"));
-            }
-            let q_mean = q1
-                .mean_all()
-                .and_then(|t| t.to_scalar::<f32>())
-                .map_err(&ce)?;
-            (l, q_mean, loss.backward().map_err(&ce)?)
+        let consts = self.step_consts();
+        let ce = |source| SacError::Candle {
+            learner: self.name.clone(),
+            source,
         };
+
+        // The policy's parameters are only read until its own Adam step below.
+        let pp = fused::Params::of_vars(self.actor_opt.vars()).map_err(ce)?;
+        // Critic.
+        let critic = {
+            let qp = fused::Params::of_vars(self.critic_opt.vars()).map_err(ce)?;
+            let tp = fused::Params::of_tensors(self.target.params.iter()).map_err(ce)?;
+            self.work
+                .critic_step(&pp, &qp, &tp, batch, self.obs_dim, &consts)
+        };
+        if !critic.loss.is_finite() {
+            return Err(self.non_finite("critic loss"));
+        }
         self.critic_opt
-            .step(&grads)
+            .step_flat(&self.work.g_critic)
             .map_err(|e| self.opt_error("critic", e))?;
-        drop(grads);
 
         // Actor, against the updated critics.
-        let (actor_loss, mean_logp, grads) = {
-            let ce = self.candle();
-            let mut buf = Vec::new();
-            hcat(&batch.obs, od, &batch.goal, gd, n, &mut buf);
-            let s = Tensor::from_slice(&buf, (n, od + gd), &self.dev).map_err(&ce)?;
-            let eps = Tensor::from_slice(&noise[n * ad..], (n, ad), &self.dev).map_err(&ce)?;
-            let (loss, logp) = self.actor_loss(&s, &eps).map_err(&ce)?;
-            let l = loss.to_scalar::<f32>().map_err(&ce)?;
-            if !l.is_finite() {
-                return Err(self.non_finite("actor loss"));
-            }
-            let mean_logp = logp
-                .mean_all()
-                .and_then(|t| t.to_scalar::<f32>())
-                .map_err(&ce)?;
-            (l, mean_logp, loss.backward().map_err(&ce)?)
+        let actor = {
+            let qp = fused::Params::of_vars(self.critic_opt.vars()).map_err(ce)?;
+            self.work.actor_step(&pp, &qp, &consts)
         };
+        drop(pp);
+        if !actor.loss.is_finite() {
+            return Err(self.non_finite("actor loss"));
+        }
         self.actor_opt
-            .step(&grads)
+            .step_flat(&self.work.g_actor)
             .map_err(|e| self.opt_error("actor", e))?;
-        drop(grads);
+        let (critic_loss, q_mean) = (critic.loss, critic.q_mean);
+        let (actor_loss, mean_logp) = (actor.loss, actor.mean_logp);
 
         // Temperature: ∂J(α)/∂log α = −(E[log π] + H̄).
         let mut alpha_loss = 0.0;
@@ -716,6 +714,19 @@ impl Sac {
             entropy: -mean_logp,
             q_mean,
         })
+    }
+
+    /// The config values and the temperature the hand-written step needs.
+    fn step_consts(&self) -> fused::StepConsts {
+        fused::StepConsts {
+            alpha: self.alpha(),
+            reward_scale: self.config.reward_scale,
+            discount: self.config.discount,
+            time_limit_as_terminal: self.config.time_limit_as_terminal,
+            log_std_min: self.config.log_std_min,
+            log_std_max: self.config.log_std_max,
+            min_q: self.config.actor_critic == ActorCritic::Min,
+        }
     }
 
     /// Checks every online and target weight for NaN/∞.

@@ -1,12 +1,20 @@
 //! The policy and the twin critics of the SAC learner, over candle tensors.
 //!
+//! Training does not build candle graphs: [`super::Sac::update`] runs the hand-written
+//! forward and backward of `sac::fused` on these parameters. The candle-graph forward passes
+//! with gradients (`Mode::Train`, `Mode::Frozen`, [`Actor::sample`], the critics' `forward`)
+//! are compiled for the tests only, as the autograd reference the hand-written gradients are
+//! checked against; acting uses the untracked [`Actor::heads`].
+//!
 //! Weights are [`Linear`] layers stored `(in, out)` and initialised from our own [`Rng`]
 //! (PyTorch's default uniform `±1/√in`; the original used Glorot-uniform weights and zero
 //! biases, reference §3 — both are standard and the choice does not matter for SAC).
 
-use candle_core::{D, Device, Tensor, Var};
+use candle_core::{Device, Tensor, Var};
 
-use super::ops::{bias_relu, frozen_linear, frozen_matmul};
+use super::ops::bias_relu;
+#[cfg(test)]
+use super::ops::{frozen_linear, frozen_matmul};
 use crate::nn::Linear;
 use crate::rng::Rng;
 
@@ -14,21 +22,25 @@ use crate::rng::Rng;
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub(crate) enum Mode {
     /// Parameters are tracked (their gradients are wanted).
+    #[cfg(test)]
     Train,
     /// Parameters are constants and the input is untracked: no graph at all (critic targets,
     /// acting).
     Detached,
     /// Parameters are constants but the input is tracked: gradients flow through the layer to
     /// the input only, without the weight-gradient matmul (the critics in the actor loss).
+    #[cfg(test)]
     Frozen,
 }
 
 fn linear(l: &Linear, x: &Tensor, mode: Mode) -> candle_core::Result<Tensor> {
     match mode {
+        #[cfg(test)]
         Mode::Train => l.forward(x),
         Mode::Detached => x
             .matmul(&l.w.as_detached_tensor())?
             .broadcast_add(&l.b.as_detached_tensor()),
+        #[cfg(test)]
         Mode::Frozen => frozen_linear(x, l.w.as_tensor(), l.b.as_tensor()),
     }
 }
@@ -36,12 +48,14 @@ fn linear(l: &Linear, x: &Tensor, mode: Mode) -> candle_core::Result<Tensor> {
 /// `relu(x·W + b)` with the fused bias + ReLU op.
 fn linear_relu(l: &Linear, x: &Tensor, mode: Mode) -> candle_core::Result<Tensor> {
     match mode {
+        #[cfg(test)]
         Mode::Train => bias_relu(&x.matmul(l.w.as_tensor())?, l.b.as_tensor(), true),
         Mode::Detached => bias_relu(
             &x.matmul(&l.w.as_detached_tensor())?,
             &l.b.as_detached_tensor(),
             false,
         ),
+        #[cfg(test)]
         Mode::Frozen => bias_relu(
             &frozen_matmul(x, l.w.as_tensor())?,
             &l.b.as_detached_tensor(),
@@ -72,7 +86,7 @@ fn trunk(ls: &[Linear], x: &Tensor, mode: Mode) -> candle_core::Result<Tensor> {
 }
 
 /// `ln(2π)/2`.
-const HALF_LN_2PI: f64 = 0.918_938_533_204_672_8;
+pub(crate) const HALF_LN_2PI: f64 = 0.918_938_533_204_672_8;
 
 /// The tanh-squashed Gaussian policy `a = tanh(μ(s) + σ(s)·ε)`, `ε ~ N(0, I)` (SAC paper,
 /// Haarnoja et al. 2018, App. C): ReLU trunk, then two separate heads for the mean and the
@@ -135,6 +149,7 @@ impl Actor {
     /// `−log(1 − tanh² u) = 2(|u| + log(1 + e^{−2|u|})) − 2 ln 2` (the exponent is ≤ 0, so it never
     /// overflows, and no `1e-6` floor is needed as in the original's `log(1 − a² + 1e-6)`, which
     /// loses precision in f32 once |u| ≳ 6; pitfall §7.9).
+    #[cfg(test)]
     pub(crate) fn sample(
         &self,
         s: &Tensor,
@@ -150,7 +165,8 @@ impl Actor {
         let c = eps
             .sqr()?
             .affine(-0.5, -HALF_LN_2PI - 2.0 * std::f64::consts::LN_2)?;
-        let logp = ((c - log_std)? + softplus.affine(2.0, 0.0)?)?.sum_keepdim(D::Minus1)?;
+        let logp =
+            ((c - log_std)? + softplus.affine(2.0, 0.0)?)?.sum_keepdim(candle_core::D::Minus1)?;
         Ok((a, logp))
     }
 }
@@ -186,6 +202,7 @@ impl TwinCritic {
     }
 
     /// `Q_k(x)` for `x = [s, a]`, `(batch, 1)`.
+    #[cfg(test)]
     pub(crate) fn forward(&self, k: usize, x: &Tensor, mode: Mode) -> candle_core::Result<Tensor> {
         let ls = &self.q[k];
         let (last, hidden) = ls
@@ -201,6 +218,7 @@ impl TwinCritic {
 #[derive(Clone, Debug)]
 pub(crate) struct TargetCritic {
     pub(crate) params: Vec<Tensor>,
+    #[cfg(test)]
     layers_per_q: usize,
 }
 
@@ -215,11 +233,13 @@ impl TargetCritic {
             .collect::<candle_core::Result<_>>()?;
         Ok(Self {
             params,
+            #[cfg(test)]
             layers_per_q: c.q[0].len(),
         })
     }
 
     /// `Q̄_k(x)`, untracked.
+    #[cfg(test)]
     pub(crate) fn forward(&self, k: usize, x: &Tensor) -> candle_core::Result<Tensor> {
         let n = self.layers_per_q;
         let p = &self.params[2 * n * k..2 * n * (k + 1)];

@@ -140,6 +140,130 @@ fn actor_gradient_matches_finite_differences_through_frozen_critics() {
     }
 }
 
+/// A batch with `od`-wide observations, `gd`-wide goals and `ad`-wide actions.
+fn wide_batch(rng: &mut Rng, n: usize, od: usize, gd: usize, ad: usize) -> Batch {
+    let mut v = |k: usize, s: f32| (0..k).map(|_| s * rng.normal()).collect::<Vec<f32>>();
+    Batch {
+        size: n,
+        obs: v(od * n, 1.0),
+        goal: v(gd * n, 1.0),
+        action: v(ad * n, 0.5).iter().map(|x| x.tanh()).collect(),
+        reward: v(n, 1.0),
+        next_obs: v(od * n, 1.0),
+        terminal: (0..n).map(|i| (i % 3 == 0) as u8 as f32).collect(),
+        truncated: (0..n).map(|i| (i % 2 == 0) as u8 as f32).collect(),
+    }
+}
+
+/// The flat autograd gradient of `vars` (in order), as the hand-written step lays it out.
+fn flat_grads(vars: &[Var], grads: &candle_core::backprop::GradStore) -> Vec<f32> {
+    vars.iter()
+        .flat_map(|v| {
+            grads
+                .get(v)
+                .expect("gradient present")
+                .flatten_all()
+                .unwrap()
+                .to_vec1::<f32>()
+                .unwrap()
+        })
+        .collect()
+}
+
+fn assert_close(what: &str, ours: &[f32], reference: &[f32]) {
+    assert_eq!(ours.len(), reference.len(), "{what}: lengths");
+    let scale = reference.iter().fold(0.0f32, |m, x| m.max(x.abs()));
+    assert!(scale > 0.0, "{what}: all-zero reference gradient");
+    for (i, (a, b)) in ours.iter().zip(reference).enumerate() {
+        assert!(
+            (a - b).abs() <= 1e-5 * scale + 1e-4 * b.abs(),
+            "{what}[{i}]: hand-written {a} vs autograd {b} (scale {scale})"
+        );
+    }
+}
+
+/// The hand-written step (`sac::fused`) has the losses and gradients of the candle-autograd
+/// graph (itself checked against finite differences above), on tiny networks with one and two
+/// hidden layers and two action dimensions, for every option that changes the maths: twin-min
+/// or `Q₁` actor loss, fixed or automatic temperature, bootstrapping through truncation or not.
+#[test]
+fn hand_written_gradients_match_candle_autograd() {
+    let mut cases = 0;
+    for hidden in [vec![6], vec![5, 4]] {
+        for actor_critic in [ActorCritic::Min, ActorCritic::Q1] {
+            for (entropy, time_limit_as_terminal) in [
+                (Entropy::Fixed { alpha: 0.7 }, false),
+                (
+                    Entropy::Auto {
+                        target: None,
+                        initial_alpha: 0.3,
+                    },
+                    true,
+                ),
+            ] {
+                let cfg = SacConfig {
+                    hidden: hidden.clone(),
+                    actor_critic,
+                    entropy,
+                    time_limit_as_terminal,
+                    reward_scale: 2.0,
+                    ..tiny_config()
+                };
+                let (od, gd, ad, n) = (3, 2, 2, 7);
+                let mut rng = Rng::seed_from_u64(31 + cases);
+                let mut sac = Sac::new(od, gd, ad, &cfg, &mut rng, "grad").unwrap();
+                // Targets different from the online critics, so that a mix-up would show.
+                for t in &sac.target.params {
+                    t.inplace_op2(&t.affine(0.0, 0.05).unwrap(), &ops::Polyak(0.3))
+                        .unwrap();
+                }
+                let b = wide_batch(&mut rng, n, od, gd, ad);
+                let mut eps = vec![0.0f32; 2 * n * ad];
+                rng.fill_normal(&mut eps);
+
+                // Candle autograd.
+                let dev = Device::Cpu;
+                let eps_next = Tensor::from_slice(&eps[..n * ad], (n, ad), &dev).unwrap();
+                let eps_pi = Tensor::from_slice(&eps[n * ad..], (n, ad), &dev).unwrap();
+                let (closs, q1) = sac.critic_loss(&b, &eps_next).unwrap();
+                let cg = flat_grads(&sac.critic.vars(), &closs.backward().unwrap());
+                let mut x = Vec::new();
+                hcat(&b.obs, od, &b.goal, gd, n, &mut x);
+                let s = Tensor::from_slice(&x, (n, od + gd), &dev).unwrap();
+                let (aloss, logp) = sac.actor_loss(&s, &eps_pi).unwrap();
+                let ag = flat_grads(&sac.actor.vars(), &aloss.backward().unwrap());
+
+                // Hand-written.
+                sac.work.noise_mut(n).copy_from_slice(&eps);
+                let k = sac.step_consts();
+                let pp = fused::Params::of_vars(sac.actor_opt.vars()).unwrap();
+                let qp = fused::Params::of_vars(sac.critic_opt.vars()).unwrap();
+                let tp = fused::Params::of_tensors(sac.target.params.iter()).unwrap();
+                let c = sac.work.critic_step(&pp, &qp, &tp, &b, od, &k);
+                let a = sac.work.actor_step(&pp, &qp, &k);
+
+                let what = format!("{hidden:?} {actor_critic:?} {entropy:?}");
+                let scalar = |t: &Tensor| t.to_scalar::<f32>().unwrap();
+                let mean = |t: &Tensor| scalar(&t.mean_all().unwrap());
+                assert!(
+                    (c.loss - scalar(&closs)).abs() < 1e-5 * (1.0 + c.loss.abs()),
+                    "{what}"
+                );
+                assert!((c.q_mean - mean(&q1)).abs() < 1e-5, "{what}");
+                assert!(
+                    (a.loss - scalar(&aloss)).abs() < 1e-5 * (1.0 + a.loss.abs()),
+                    "{what}"
+                );
+                assert!((a.mean_logp - mean(&logp)).abs() < 1e-5, "{what}");
+                assert_close(&format!("critic {what}"), &sac.work.g_critic, &cg);
+                assert_close(&format!("actor {what}"), &sac.work.g_actor, &ag);
+                cases += 1;
+            }
+        }
+    }
+    assert_eq!(cases, 8);
+}
+
 #[test]
 fn temperature_moves_towards_the_target_entropy() {
     let mut rng = Rng::seed_from_u64(1);
