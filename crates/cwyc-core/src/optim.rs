@@ -129,14 +129,63 @@ impl InplaceOp2 for AdamKernel<'_> {
 impl AdamKernel<'_> {
     /// The fused update of one parameter tensor: `m ← β₁m + (1−β₁)g`, `v ← β₂v + (1−β₂)g²`,
     /// `p ← p − lr_t·m/(√v/√(1−β₂ᵗ) + ε)` with `lr_t = lr/(1−β₁ᵗ)` (torch's Adam, bias
-    /// corrections folded into two scalars).
-    fn update(&self, p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32]) {
+    /// corrections folded into two scalars). Returns whether every new `p` is finite (checked
+    /// in the same pass, so the SAC step needs no separate scan of its weights).
+    ///
+    /// The loop is compiled three times, for AVX-512F, AVX2 and the baseline (SSE2), and the
+    /// widest the CPU has is picked at run time: the square root and the division make the
+    /// baseline build compute-bound. The results are the same bits on every path (IEEE
+    /// `sqrt`/`div` are exactly rounded and nothing is contracted into an FMA).
+    fn update(&self, p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32]) -> bool {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::arch::is_x86_feature_detected!("avx512f") {
+                // SAFETY: the CPU has AVX-512F (checked on the line above).
+                #[allow(unsafe_code)]
+                return unsafe { self.update_avx512(p, g, m, v) };
+            }
+            if std::arch::is_x86_feature_detected!("avx2") {
+                // SAFETY: the CPU has AVX2 (checked on the line above).
+                #[allow(unsafe_code)]
+                return unsafe { self.update_avx2(p, g, m, v) };
+            }
+        }
+        self.update_body(p, g, m, v)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f")]
+    fn update_avx512(&self, p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32]) -> bool {
+        self.update_body(p, g, m, v)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn update_avx2(&self, p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32]) -> bool {
+        self.update_body(p, g, m, v)
+    }
+
+    #[inline(always)]
+    #[allow(clippy::eq_op)] // `p - p` is NaN exactly for non-finite `p`.
+    fn update_body(&self, p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32]) -> bool {
         let (b1, b2) = (self.beta1, self.beta2);
-        for (((p, &g), m), v) in p.iter_mut().zip(g).zip(m.iter_mut()).zip(v.iter_mut()) {
+        let (lr_t, bc2_sqrt, eps) = (self.lr_t, self.bc2_sqrt, self.eps);
+        let mut acc = [0.0f32; 16];
+        let n = p.len().min(g.len()).min(m.len()).min(v.len());
+        let (p, g, m, v) = (&mut p[..n], &g[..n], &mut m[..n], &mut v[..n]);
+        for (k, (((p, &g), m), v)) in p
+            .iter_mut()
+            .zip(g)
+            .zip(m.iter_mut())
+            .zip(v.iter_mut())
+            .enumerate()
+        {
             *m = b1 * *m + (1.0 - b1) * g;
             *v = b2 * *v + (1.0 - b2) * g * g;
-            *p -= self.lr_t * *m / (v.sqrt() / self.bc2_sqrt + self.eps);
+            *p -= lr_t * *m / (v.sqrt() / bc2_sqrt + eps);
+            acc[k % 16] += *p - *p;
         }
+        acc.iter().sum::<f32>() == 0.0
     }
 }
 
@@ -145,6 +194,8 @@ impl AdamKernel<'_> {
 struct AdamSliceKernel<'a> {
     kernel: AdamKernel<'a>,
     g: &'a [f32],
+    /// Set to whether every updated parameter value is finite.
+    finite: std::cell::Cell<bool>,
 }
 
 impl InplaceOp1 for AdamSliceKernel<'_> {
@@ -161,7 +212,8 @@ impl InplaceOp1 for AdamSliceKernel<'_> {
         if p.len() != self.g.len() || p.len() != m.len() {
             bail!("fused-adam: length mismatch");
         }
-        self.kernel.update(p, self.g, &mut m, &mut v);
+        self.finite
+            .set(self.kernel.update(p, self.g, &mut m, &mut v));
         Ok(())
     }
 }
@@ -261,13 +313,15 @@ impl Adam {
 
     /// One Adam step with all gradients in one flat slice, concatenated in parameter order
     /// (every parameter gets a gradient). The gradients are checked for NaN/±∞ in one
-    /// vectorised pass before any parameter is touched.
+    /// vectorised pass before any parameter is touched. Returns the index of the first
+    /// parameter that holds a NaN/±∞ *after* the step (a finite step can overflow, or a weight
+    /// was already bad), or `None`: the same pass checks them.
     ///
     /// # Errors
     /// [`OptimError::StateMismatch`] if `grads` does not have one value per parameter value;
     /// [`OptimError::NonFinite`] naming the first parameter with a NaN/±∞ gradient (nothing is
     /// updated then).
-    pub fn step_flat(&mut self, grads: &[f32]) -> Result<(), OptimError> {
+    pub fn step_flat(&mut self, grads: &[f32]) -> Result<Option<usize>, OptimError> {
         let total: usize = self.m.iter().map(Vec::len).sum();
         if grads.len() != total {
             return Err(OptimError::StateMismatch(format!(
@@ -291,11 +345,12 @@ impl Adam {
         let (b1, b2) = (self.config.beta1 as f32, self.config.beta2 as f32);
         let lr_t = (self.config.lr / (1.0 - self.config.beta1.powi(self.t as i32))) as f32;
         let bc2_sqrt = ((1.0 - self.config.beta2.powi(self.t as i32)) as f32).sqrt();
-        let mut at = 0;
-        for (var, (m, v)) in self
+        let (mut at, mut bad) = (0, None);
+        for (index, (var, (m, v))) in self
             .vars
             .iter()
             .zip(self.m.iter_mut().zip(self.v.iter_mut()))
+            .enumerate()
         {
             let len = m.len();
             let op = AdamSliceKernel {
@@ -309,11 +364,15 @@ impl Adam {
                     eps: self.config.eps as f32,
                 },
                 g: &grads[at..at + len],
+                finite: std::cell::Cell::new(false),
             };
             var.as_tensor().inplace_op1(&op)?;
+            if !op.finite.get() && bad.is_none() {
+                bad = Some(index);
+            }
             at += len;
         }
-        Ok(())
+        Ok(bad)
     }
 
     /// The state, for checkpoints.

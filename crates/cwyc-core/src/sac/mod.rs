@@ -658,7 +658,8 @@ impl Sac {
         if !critic.loss.is_finite() {
             return Err(self.non_finite("critic loss"));
         }
-        self.critic_opt
+        let bad_critic = self
+            .critic_opt
             .step_flat(&self.work.g_critic)
             .map_err(|e| self.opt_error("critic", e))?;
 
@@ -671,7 +672,8 @@ impl Sac {
         if !actor.loss.is_finite() {
             return Err(self.non_finite("actor loss"));
         }
-        self.actor_opt
+        let bad_actor = self
+            .actor_opt
             .step_flat(&self.work.g_actor)
             .map_err(|e| self.opt_error("actor", e))?;
         let (critic_loss, q_mean) = (critic.loss, critic.q_mean);
@@ -689,8 +691,13 @@ impl Sac {
             }
         }
 
-        // Weights: Adam rejects non-finite gradients, but a finite step can still overflow.
-        self.check_online_weights()?;
+        // Weights: Adam rejects non-finite gradients, but a finite step can still overflow; the
+        // Adam pass checked every new weight (all of them get a gradient).
+        for (net, bad) in [("actor", bad_actor), ("critic", bad_critic)] {
+            if let Some(i) = bad {
+                return Err(self.non_finite(format!("{net} weights (parameter {i})")));
+            }
+        }
 
         // Polyak averaging of the targets (in place, no graph; the op checks the new targets).
         let tau = self.config.tau;

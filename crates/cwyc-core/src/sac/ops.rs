@@ -7,8 +7,11 @@
 //!   gradient (`xᵀ·g`) even for detached weights (pitfall §7.4), 18.5 MFLOP per SAC step wasted.
 //! * [`first_non_finite`]: scans a tensor's storage in place (no copy) for NaN/∞.
 //!
-//! All of it is safe code: the forward value of the frozen layer is computed by candle's own
-//! (untracked) matmul and only passed through the op, so no raw gemm call is needed.
+//! The forward value of the frozen layer is computed by candle's own (untracked) matmul and
+//! only passed through the op, so no raw gemm call is needed here. The only `unsafe` is the
+//! call of the AVX-512F/AVX2 builds of the Polyak and finite-scan loops after the run-time
+//! CPU check (the hand-written training step, `sac::fused`, spends a tenth of its time in
+//! these memory-bound passes and in Adam; the baseline SSE2 build is up to 4× narrower).
 
 use candle_core::{CpuStorage, CustomOp2, InplaceOp2, Layout, Shape, Storage, Tensor, bail};
 
@@ -29,7 +32,6 @@ impl InplaceOp2 for Polyak {
         "polyak"
     }
 
-    #[allow(clippy::eq_op)] // `t - t` is NaN exactly for non-finite `t` (see `all_finite`).
     fn cpu_fwd(
         &self,
         s1: &mut CpuStorage,
@@ -51,17 +53,54 @@ impl InplaceOp2 for Polyak {
                 o.len()
             );
         }
-        let tau = self.0;
-        let mut acc = [0.0f32; 16];
-        for (k, (t, &o)) in t.iter_mut().zip(o).enumerate() {
-            *t += tau * (o - *t);
-            acc[k % 16] += *t - *t;
-        }
-        if acc.iter().sum::<f32>() != 0.0 {
+        if !polyak(t, o, self.0) {
             bail!("polyak: non-finite target weight");
         }
         Ok(())
     }
+}
+
+/// `t ← t + τ(o − t)` elementwise; whether every new `t` is finite. Dispatches at run time to
+/// an AVX-512F or AVX2 build of the same loop where the CPU has it (same bits on every path:
+/// no FMA contraction), as [`all_finite`].
+fn polyak(t: &mut [f32], o: &[f32], tau: f32) -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            // SAFETY: the CPU has AVX-512F (checked on the line above).
+            #[allow(unsafe_code)]
+            return unsafe { polyak_avx512(t, o, tau) };
+        }
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU has AVX2 (checked on the line above).
+            #[allow(unsafe_code)]
+            return unsafe { polyak_avx2(t, o, tau) };
+        }
+    }
+    polyak_body(t, o, tau)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+fn polyak_avx512(t: &mut [f32], o: &[f32], tau: f32) -> bool {
+    polyak_body(t, o, tau)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn polyak_avx2(t: &mut [f32], o: &[f32], tau: f32) -> bool {
+    polyak_body(t, o, tau)
+}
+
+#[inline(always)]
+#[allow(clippy::eq_op)] // `t - t` is NaN exactly for non-finite `t` (see `all_finite`).
+fn polyak_body(t: &mut [f32], o: &[f32], tau: f32) -> bool {
+    let mut acc = [0.0f32; 16];
+    for (k, (t, &o)) in t.iter_mut().zip(o).enumerate() {
+        *t += tau * (o - *t);
+        acc[k % 16] += *t - *t;
+    }
+    acc.iter().sum::<f32>() == 0.0
 }
 
 /// Passes a precomputed forward value through and defines the backward of `x·W` w.r.t. `x` only.
@@ -227,9 +266,40 @@ pub fn bias_relu(z: &Tensor, b: &Tensor, bias_grad: bool) -> candle_core::Result
 }
 
 /// Whether every value is finite, without branches (`x − x` is 0 for finite `x` and NaN for
-/// NaN/±∞; 16 independent lanes let the compiler vectorise the sum).
-#[allow(clippy::eq_op)] // `x - x` is the point: it is NaN exactly for non-finite `x`.
+/// NaN/±∞; 16 independent lanes let the compiler vectorise the sum). Runs an AVX-512F or AVX2
+/// build of the loop where the CPU has it (chosen at run time; the answer is the same).
 pub fn all_finite(v: &[f32]) -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            // SAFETY: the CPU has AVX-512F (checked on the line above).
+            #[allow(unsafe_code)]
+            return unsafe { all_finite_avx512(v) };
+        }
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU has AVX2 (checked on the line above).
+            #[allow(unsafe_code)]
+            return unsafe { all_finite_avx2(v) };
+        }
+    }
+    all_finite_body(v)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+fn all_finite_avx512(v: &[f32]) -> bool {
+    all_finite_body(v)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn all_finite_avx2(v: &[f32]) -> bool {
+    all_finite_body(v)
+}
+
+#[inline(always)]
+#[allow(clippy::eq_op)] // `x - x` is the point: it is NaN exactly for non-finite `x`.
+fn all_finite_body(v: &[f32]) -> bool {
     let mut acc = [0.0f32; 16];
     let chunks = v.chunks_exact(16);
     let rest = chunks.remainder();
