@@ -1,7 +1,7 @@
 //! Benchmark of the SAC learner (not a test): the workload of `guides/perf-candle.md` §1.
 //!
 //! ```text
-//! cargo run --release -p cwyc-core --example bench_sac [-- ROUNDS]
+//! cargo run --release -p cwyc-core --example bench_sac [-- ROUNDS | --help]
 //! ```
 //!
 //! Batch 64, input 24 (= obs 22 + goal 2), action 2, 2 × 256 hidden, twin Q + targets,
@@ -81,7 +81,19 @@ fn line(
     );
 }
 
+const USAGE: &str = "usage: bench_sac [ROUNDS]   (default 5)
+
+Prints one JSON line per measurement (peer, name, ms_per_step, cycle_s, infer_us, gflops,
+per_round): one_learner_1_thread, cycle_5x200_2_threads, cycle_5x200_1_thread,
+infer_batch1, matmul_64x256x256, matmul_512. GFLOP/s count the 146.0 MFLOP of matmul of
+one step (Sac::update_flops). Re-runs itself with RAYON_NUM_THREADS=1 CANDLE_NUM_THREADS=1
+unless RAYON_NUM_THREADS is set.";
+
 fn main() -> Result<(), Box<dyn std::error::Error>> {
+    if std::env::args().any(|a| a == "--help" || a == "-h") {
+        println!("{USAGE}");
+        return Ok(());
+    }
     if std::env::var_os("RAYON_NUM_THREADS").is_none() {
         let status = std::process::Command::new(std::env::current_exe()?)
             .args(std::env::args_os().skip(1))

@@ -170,20 +170,34 @@ impl AdamKernel<'_> {
     fn update_body(&self, p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32]) -> bool {
         let (b1, b2) = (self.beta1, self.beta2);
         let (lr_t, bc2_sqrt, eps) = (self.lr_t, self.bc2_sqrt, self.eps);
-        let mut acc = [0.0f32; 16];
-        let n = p.len().min(g.len()).min(m.len()).min(v.len());
-        let (p, g, m, v) = (&mut p[..n], &g[..n], &mut m[..n], &mut v[..n]);
-        for (k, (((p, &g), m), v)) in p
-            .iter_mut()
-            .zip(g)
-            .zip(m.iter_mut())
-            .zip(v.iter_mut())
-            .enumerate()
-        {
+        let one = |p: &mut f32, g: f32, m: &mut f32, v: &mut f32, acc: &mut f32| {
             *m = b1 * *m + (1.0 - b1) * g;
             *v = b2 * *v + (1.0 - b2) * g * g;
             *p -= lr_t * *m / (v.sqrt() / bc2_sqrt + eps);
-            acc[k % 16] += *p - *p;
+            *acc += *p - *p;
+        };
+        // Blocks of 16 with one accumulator lane per element, so the loop vectorises.
+        const W: usize = 16;
+        let mut acc = [0.0f32; W];
+        let n = p.len().min(g.len()).min(m.len()).min(v.len());
+        let (p, g, m, v) = (&mut p[..n], &g[..n], &mut m[..n], &mut v[..n]);
+        let mut pc = p.chunks_exact_mut(W);
+        let mut gc = g.chunks_exact(W);
+        let mut mc = m.chunks_exact_mut(W);
+        let mut vc = v.chunks_exact_mut(W);
+        for (((p, g), m), v) in (&mut pc).zip(&mut gc).zip(&mut mc).zip(&mut vc) {
+            for ((((p, &g), m), v), a) in p.iter_mut().zip(g).zip(m).zip(v).zip(&mut acc) {
+                one(p, g, m, v, a);
+            }
+        }
+        let rest = pc
+            .into_remainder()
+            .iter_mut()
+            .zip(gc.remainder())
+            .zip(mc.into_remainder())
+            .zip(vc.into_remainder());
+        for (((p, &g), m), v) in rest {
+            one(p, g, m, v, &mut acc[0]);
         }
         acc.iter().sum::<f32>() == 0.0
     }

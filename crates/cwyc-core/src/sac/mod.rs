@@ -22,12 +22,18 @@
 //! learner bit for bit.
 //!
 //! # Performance
-//! The step is written over candle tensors with the measured tricks of
-//! `guides/perf-candle.md`: `(in, out)` weights, the fused in-place [`Adam`], in-place Polyak
-//! ([`ops::Polyak`]), critic weights frozen in the actor loss without computing their gradient
-//! ([`ops::frozen_linear`]), the temperature kept on the host, targets as plain tensors.
-//! Several learners are trained in parallel with one OS thread per chunk of learners
-//! ([`crate::learners::train_parallel`]); candle's intra-op threads must be off
+//! The gradient step does not use candle's autograd: [`Sac::update`] runs the hand-written
+//! forward and backward of the whole step (`sac::fused`, the plan of `docs/sac.md` and
+//! `guides/perf-candle.md` §9.4): gemm-crate matmuls straight on the parameters' candle
+//! storage, activations and gradients in buffers preallocated per batch size, bias + ReLU and
+//! the tanh-Gaussian head as single passes, and one policy forward for `[s̃'; s̃]`. The
+//! gradients feed the fused in-place [`Adam`] (which also checks the new weights), then the
+//! in-place Polyak update ([`ops::Polyak`]); the temperature stays on the host and the targets
+//! are plain tensors. The candle graph of the same losses is kept for the tests, as the
+//! autograd reference the hand-written gradients are checked against. Several learners are
+//! trained in parallel with one OS thread per chunk of learners
+//! ([`crate::learners::train_parallel`]); the step itself is single-threaded and does not read
+//! `RAYON_NUM_THREADS`, but acting goes through candle, whose intra-op threads should be off
 //! (`RAYON_NUM_THREADS=1`), see `docs/sac.md`.
 
 pub mod checkpoint;
@@ -560,7 +566,8 @@ impl Sac {
         }
     }
 
-    /// The critic loss `J_Q` on a batch with the next-action noise `eps_next (n, act)`.
+    /// The critic loss `J_Q` on a batch with the next-action noise `eps_next (n, act)`, as a
+    /// candle graph: the autograd reference of the hand-written step (tests only).
     ///
     /// `y = c·r + γ(1 − d)(min_k Q̄_k(s̃', a') − α log π(a'|s̃'))`, `a' = tanh(μ(s̃') + σ(s̃')ε)`
     /// (SAC v2 Eq. 3, 5 with twin targets), where `d = terminal` (or `terminal ∨ truncated` with
@@ -608,7 +615,8 @@ impl Sac {
     }
 
     /// The actor loss `J_π = E[α log π(ã|s̃) − Q(s̃, ã)]`, `ã = tanh(μ(s̃) + σ(s̃)ε)` (SAC v2
-    /// Eq. 7, 13), with the critics frozen (gradients reach only the policy), and `log π(ã|s̃)`.
+    /// Eq. 7, 13), with the critics frozen (gradients reach only the policy), and `log π(ã|s̃)`;
+    /// the candle-graph reference of the hand-written step (tests only).
     #[cfg(test)]
     pub(crate) fn actor_loss(
         &self,

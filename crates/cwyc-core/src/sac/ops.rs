@@ -95,10 +95,20 @@ fn polyak_avx2(t: &mut [f32], o: &[f32], tau: f32) -> bool {
 #[inline(always)]
 #[allow(clippy::eq_op)] // `t - t` is NaN exactly for non-finite `t` (see `all_finite`).
 fn polyak_body(t: &mut [f32], o: &[f32], tau: f32) -> bool {
-    let mut acc = [0.0f32; 16];
-    for (k, (t, &o)) in t.iter_mut().zip(o).enumerate() {
+    // Blocks of 16 with one accumulator lane per element, so the loop vectorises.
+    const W: usize = 16;
+    let mut acc = [0.0f32; W];
+    let mut tc = t.chunks_exact_mut(W);
+    let mut oc = o.chunks_exact(W);
+    for (t, o) in (&mut tc).zip(&mut oc) {
+        for ((t, &o), a) in t.iter_mut().zip(o).zip(&mut acc) {
+            *t += tau * (o - *t);
+            *a += *t - *t;
+        }
+    }
+    for (t, &o) in tc.into_remainder().iter_mut().zip(oc.remainder()) {
         *t += tau * (o - *t);
-        acc[k % 16] += *t - *t;
+        acc[0] += *t - *t;
     }
     acc.iter().sum::<f32>() == 0.0
 }
