@@ -8,7 +8,7 @@
 //! matmuls go straight to the `gemm` crate on the parameters' candle storage (read in place,
 //! no copy), activations and gradients live in a [`Workspace`] preallocated per batch size, and
 //! bias + ReLU, ReLU mask + bias gradient, and the tanh-Gaussian head are one pass each. The
-//! parameters stay candle [`Var`](candle_core::Var)s (acting, checkpoints and the public
+//! parameters stay candle [`Var`]s (acting, checkpoints and the public
 //! [`Actor`](super::networks::Actor)/[`TwinCritic`](super::networks::TwinCritic) views are
 //! unchanged); the gradients, in the order of the networks' `vars()`, go to
 //! [`Adam::step_flat`](crate::optim::Adam::step_flat).

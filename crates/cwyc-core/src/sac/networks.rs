@@ -2,9 +2,9 @@
 //!
 //! Training does not build candle graphs: [`super::Sac::update`] runs the hand-written
 //! forward and backward of `sac::fused` on these parameters. The candle-graph forward passes
-//! with gradients (`Mode::Train`, `Mode::Frozen`, [`Actor::sample`], the critics' `forward`)
+//! with gradients (`Mode::Train`, `Mode::Frozen`, `Actor::sample`, the critics' `forward`)
 //! are compiled for the tests only, as the autograd reference the hand-written gradients are
-//! checked against; acting uses the untracked [`Actor::heads`].
+//! checked against; acting uses the untracked `Actor::heads`.
 //!
 //! Weights are [`Linear`] layers stored `(in, out)` and initialised from our own [`Rng`]
 //! (PyTorch's default uniform `±1/√in`; the original used Glorot-uniform weights and zero
