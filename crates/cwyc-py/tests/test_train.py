@@ -141,11 +141,18 @@ def test_ctrl_c_writes_a_checkpoint_then_raises_keyboard_interrupt(tiny_log, tmp
                 return
             time.sleep(0.005)
 
+    # Python's own SIGINT handler, also when the test runner was started with SIGINT ignored
+    # (a background job of a non-interactive shell): then Python leaves it ignored.
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
     timer = threading.Thread(target=interrupt_after_the_first_checkpoint, daemon=True)
     timer.start()
     started = time.monotonic()
-    with pytest.raises(KeyboardInterrupt):
-        tiny_train(run_dir, steps=1_000_000)
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            # max_cycles: if the signal is lost, fail after a bounded run instead of hanging.
+            tiny_train(run_dir, steps=1_000_000, max_cycles=200)
+    finally:
+        signal.signal(signal.SIGINT, previous)
     timer.join()
     assert time.monotonic() - started < 60
     summary = json.loads((run_dir / "summary.json").read_text())
