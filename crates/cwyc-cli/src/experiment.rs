@@ -151,36 +151,25 @@ impl Preset {
     }
 }
 
+/// A [`Preset`] whose layer is `presets/<name>.toml`.
+macro_rules! preset {
+    ($name:literal) => {
+        Preset {
+            name: $name,
+            toml: include_str!(concat!("../presets/", $name, ".toml")),
+        }
+    };
+}
+
 /// The agent presets (paper Sec. 3.2 and the ablations of Fig. S3), in `cwyc presets` order.
 pub const PRESETS: &[Preset] = &[
-    Preset {
-        name: "cwyc",
-        toml: include_str!("../presets/cwyc.toml"),
-    },
-    Preset {
-        name: "sac",
-        toml: include_str!("../presets/sac.toml"),
-    },
-    Preset {
-        name: "crafted",
-        toml: include_str!("../presets/crafted.toml"),
-    },
-    Preset {
-        name: "no-selector",
-        toml: include_str!("../presets/no-selector.toml"),
-    },
-    Preset {
-        name: "random-planner",
-        toml: include_str!("../presets/random-planner.toml"),
-    },
-    Preset {
-        name: "random-goals",
-        toml: include_str!("../presets/random-goals.toml"),
-    },
-    Preset {
-        name: "no-surprise",
-        toml: include_str!("../presets/no-surprise.toml"),
-    },
+    preset!("cwyc"),
+    preset!("sac"),
+    preset!("crafted"),
+    preset!("no-selector"),
+    preset!("random-planner"),
+    preset!("random-goals"),
+    preset!("no-surprise"),
 ];
 
 /// The preset called `name`.

@@ -287,8 +287,8 @@ impl RunLog {
         let mut failed = None;
         if keep > 0 {
             // Copy the raw payloads: a long run's log need not be parsed to be resumed.
-            let read = for_each_raw(path, |topic, time, data| {
-                let Some(ch) = log.channel_of(topic) else {
+            let read = for_each_raw(path, |topic, _schema, time, data| {
+                let Some(ch) = Topic::from_name(topic).map(|t| log.channel(t)) else {
                     return true; // not ours: left out
                 };
                 if let Err(e) = log.log.write_raw(ch, time, data) {
@@ -322,28 +322,8 @@ impl RunLog {
         Ok(log)
     }
 
-    fn channel_of(&self, topic: &str) -> Option<Channel> {
-        Some(match topic {
-            "/meta" => self.meta,
-            "/competence" => self.competence,
-            "/allocation" => self.allocation,
-            "/planner" => self.planner,
-            "/rollouts" => self.rollouts,
-            "/surprise" => self.surprise,
-            "/losses" => self.losses,
-            "/goal_proposal/weights" => self.weights,
-            "/timing" => self.timing,
-            "/arena" => self.arena,
-            _ => return None,
-        })
-    }
-
-    /// Writes `msg` on `topic`'s channel at `log_time_ns`.
-    ///
-    /// # Errors
-    /// [`crate::Error::Record`].
-    pub fn write<T: Serialize>(&mut self, topic: Topic, log_time_ns: u64, msg: &T) -> Result<()> {
-        let ch = match topic {
+    fn channel(&self, topic: Topic) -> Channel {
+        match topic {
             Topic::Meta => self.meta,
             Topic::Competence => self.competence,
             Topic::Allocation => self.allocation,
@@ -354,7 +334,15 @@ impl RunLog {
             Topic::Weights => self.weights,
             Topic::Timing => self.timing,
             Topic::Arena => self.arena,
-        };
+        }
+    }
+
+    /// Writes `msg` on `topic`'s channel at `log_time_ns`.
+    ///
+    /// # Errors
+    /// [`crate::Error::Record`].
+    pub fn write<T: Serialize>(&mut self, topic: Topic, log_time_ns: u64, msg: &T) -> Result<()> {
+        let ch = self.channel(topic);
         self.log.write(ch, log_time_ns, msg)?;
         self.written += 1;
         Ok(())
@@ -384,7 +372,7 @@ impl RunLog {
     }
 }
 
-/// The log's topics.
+/// The log's topics (names in [`TOPICS`]).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Topic {
     /// `/meta`
@@ -407,6 +395,27 @@ pub enum Topic {
     Timing,
     /// `/arena`
     Arena,
+}
+
+/// Every topic with its name, in channel order.
+pub const TOPICS: &[(Topic, &str)] = &[
+    (Topic::Meta, "/meta"),
+    (Topic::Competence, "/competence"),
+    (Topic::Allocation, "/allocation"),
+    (Topic::Planner, "/planner"),
+    (Topic::Rollouts, "/rollouts"),
+    (Topic::Surprise, "/surprise"),
+    (Topic::Losses, "/losses"),
+    (Topic::Weights, "/goal_proposal/weights"),
+    (Topic::Timing, "/timing"),
+    (Topic::Arena, "/arena"),
+];
+
+impl Topic {
+    /// The topic called `name`.
+    pub fn from_name(name: &str) -> Option<Self> {
+        TOPICS.iter().find(|(_, n)| *n == name).map(|(t, _)| *t)
+    }
 }
 
 #[cfg(test)]

@@ -397,7 +397,12 @@ pub fn train(
     let wall_before = progress.wall_time_s;
     let mut cycles_this_session = 0u64;
     let mut last_checkpoint: Option<PathBuf> = latest.clone().filter(|_| resuming);
-    let mut checkpointed_at = progress.cycle;
+    // The cycle of the newest checkpoint on disk (the resumed one, or none for a new run).
+    let mut saved_at = last_checkpoint.as_ref().map(|_| progress.cycle);
+    let save = |agent: &Agent, progress: &mut Progress, log: &RunLog| {
+        progress.log_messages = log.written();
+        checkpoint::save(dir, &config, agent, progress, config.run.keep_checkpoints)
+    };
     let interrupted = loop {
         if progress.env_steps >= config.steps {
             break false;
@@ -450,28 +455,14 @@ pub fn train(
         s.log.flush()?;
         cycles_this_session += 1;
         if progress.cycle % config.run.checkpoint_every == 0 {
-            progress.log_messages = s.log.written();
-            last_checkpoint = Some(checkpoint::save(
-                dir,
-                &config,
-                &agent,
-                &progress,
-                config.run.keep_checkpoints,
-            )?);
-            checkpointed_at = progress.cycle;
+            last_checkpoint = Some(save(&agent, &mut progress, &s.log)?);
+            saved_at = Some(progress.cycle);
         }
         reporter.cycle(&names, &sr, &progress, &timing);
     };
     reporter.finish();
-    if checkpointed_at != progress.cycle || last_checkpoint.is_none() {
-        progress.log_messages = s.log.written();
-        last_checkpoint = Some(checkpoint::save(
-            dir,
-            &config,
-            &agent,
-            &progress,
-            config.run.keep_checkpoints,
-        )?);
+    if saved_at != Some(progress.cycle) {
+        last_checkpoint = Some(save(&agent, &mut progress, &s.log)?);
     }
     s.log.finish()?;
     let sr = agent.history.success_rates();

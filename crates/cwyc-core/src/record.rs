@@ -174,21 +174,7 @@ impl McapLog {
             topic: topic.clone(),
             source,
         })?;
-        let header = mcap::records::MessageHeader {
-            channel_id: channel.0,
-            sequence: self.sequence,
-            log_time: log_time_ns,
-            publish_time: log_time_ns,
-        };
-        self.sequence = self.sequence.wrapping_add(1);
-        self.writer()
-            .write_to_known_channel(&header, &data)
-            .map_err(|e| self.mcap_err(e))?;
-        self.since_flush += 1;
-        if self.since_flush >= self.flush_every {
-            self.flush()?;
-        }
-        Ok(())
+        self.write_raw(channel, log_time_ns, &data)
     }
 
     /// Writes one message whose payload is already serialised JSON (e.g. copied from another
@@ -269,7 +255,7 @@ pub struct LoggedMessage {
     pub json: serde_json::Value,
 }
 
-/// Calls `f(topic, log_time, data)` for the messages of a log in file order, with the raw
+/// Calls `f(topic, schema name, log_time, data)` for the messages of a log in file order, with the raw
 /// (JSON) payload, until `f` returns `false`; a log whose writer was killed is read up to its
 /// last flush. Returns whether the whole file was read without error (`false` for a killed
 /// writer's log or an early stop). For copying logs without parsing every message.
@@ -278,7 +264,7 @@ pub struct LoggedMessage {
 /// As [`read_messages`].
 pub fn for_each_raw(
     path: &Path,
-    mut f: impl FnMut(&str, u64, &[u8]) -> bool,
+    mut f: impl FnMut(&str, &str, u64, &[u8]) -> bool,
 ) -> Result<bool, RecordError> {
     let bytes = std::fs::read(path).map_err(|source| RecordError::Io {
         path: path.to_path_buf(),
@@ -297,7 +283,8 @@ pub fn for_each_raw(
     for m in stream {
         match m {
             Ok(m) => {
-                if !f(&m.channel.topic, m.log_time, &m.data) {
+                let schema = m.channel.schema.as_ref().map_or("", |s| s.name.as_str());
+                if !f(&m.channel.topic, schema, m.log_time, &m.data) {
                     return Ok(false);
                 }
             }
@@ -314,45 +301,16 @@ pub fn for_each_raw(
 /// [`RecordError::Io`] if the file cannot be read, [`RecordError::Mcap`] if it is not an MCAP
 /// file at all.
 pub fn read_messages(path: &Path) -> Result<(Vec<LoggedMessage>, bool), RecordError> {
-    let bytes = std::fs::read(path).map_err(|source| RecordError::Io {
-        path: path.to_path_buf(),
-        source,
-    })?;
-    if !bytes.starts_with(mcap::MAGIC) {
-        return Err(RecordError::Mcap {
-            path: path.to_path_buf(),
-            source: mcap::McapError::BadMagic,
-        });
-    }
-    let stream = mcap::MessageStream::new(&bytes).map_err(|source| RecordError::Mcap {
-        path: path.to_path_buf(),
-        source,
-    })?;
     let mut out = Vec::new();
-    let mut complete = true;
-    for m in stream {
-        match m {
-            Ok(m) => {
-                let json = serde_json::from_slice(&m.data).unwrap_or(serde_json::Value::Null);
-                let schema = m
-                    .channel
-                    .schema
-                    .as_ref()
-                    .map(|s| s.name.clone())
-                    .unwrap_or_default();
-                out.push(LoggedMessage {
-                    topic: m.channel.topic.clone(),
-                    schema,
-                    log_time: m.log_time,
-                    json,
-                });
-            }
-            Err(_) => {
-                complete = false;
-                break;
-            }
-        }
-    }
+    let complete = for_each_raw(path, |topic, schema, log_time, data| {
+        out.push(LoggedMessage {
+            topic: topic.to_string(),
+            schema: schema.to_string(),
+            log_time,
+            json: serde_json::from_slice(data).unwrap_or(serde_json::Value::Null),
+        });
+        true
+    })?;
     Ok((out, complete))
 }
 
@@ -434,7 +392,7 @@ mod tests {
             out.channel::<Note>("/note", "cwyc.Note").unwrap(),
         );
         let mut copied = 0;
-        let whole = for_each_raw(&path, |topic, t, data| {
+        let whole = for_each_raw(&path, |topic, _schema, t, data| {
             let ch = if topic == "/note" { n2 } else { c2 };
             out.write_raw(ch, t, data).unwrap();
             copied += 1;
