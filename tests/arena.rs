@@ -159,15 +159,28 @@ fn heavy_object_never_moves_unless_the_tool_is_held() {
     );
 }
 
+/// Steps after attachment by which a held object must sit on the agent (the pull takes
+/// `physics.pull_steps`; the joint's solver closes the rest within a step or two).
+fn settle_steps(arena: &Arena) -> usize {
+    arena.config().physics.pull_steps as usize + 3
+}
+
 #[test]
-fn held_tool_follows_the_agent_and_carrying_moves_the_heavy_object() {
+fn held_objects_are_carried_on_the_agent_within_half_delta() {
+    // After a pickup ‖agent − tool‖ ≤ δ/2, so the subgoal "agent at the tool" that crafted and
+    // learned G propose (S10) is reachable; with the tool held, ‖tool − heavy‖ ≤ δ/2 once the
+    // heavy object is attached, so "tool at the heavy object" is reachable too. Checked on
+    // every step of the scripted heavy task, walls and friction included.
     let mut arena = tool_use();
+    let half_delta = arena.tasks()[0].delta / 2.0;
+    let settle = settle_steps(&arena);
     let mut moved_heavy = 0;
-    for seed in 0..6u64 {
+    for seed in 0..8u64 {
         arena.reset(seed).unwrap();
         let heavy_start = arena.object_position(HEAVY);
-        let mut offset: Option<f32> = None;
-        for _ in 0..1600 {
+        let (mut tool_at, mut heavy_at) = (None, None);
+        let mut worst: f32 = 0.0;
+        for t in 0..1600 {
             let a = scripted_action(&arena, 2);
             let obs = arena.step(&a).unwrap().to_vec();
             assert_eq!(
@@ -175,29 +188,115 @@ fn held_tool_follows_the_agent_and_carrying_moves_the_heavy_object() {
                 arena.is_held(TOOL),
                 "the possession flag is the tool's held state"
             );
-            if arena.is_held(TOOL) {
+            if arena.is_held(TOOL) && tool_at.is_none() {
+                tool_at = Some(t);
+            }
+            if arena.is_held(HEAVY) && heavy_at.is_none() {
+                heavy_at = Some(t);
+            }
+            if let Some(t0) = tool_at
+                && t >= t0 + settle
+            {
                 let d = dist(arena.agent_position(), arena.object_position(TOOL));
-                match offset {
-                    None => offset = Some(d),
-                    Some(d0) => assert!(
-                        (d - d0).abs() < 0.05,
-                        "seed {seed}: held tool drifted from {d0} to {d}"
-                    ),
-                }
+                worst = worst.max(d);
+                assert!(
+                    d <= half_delta,
+                    "seed {seed} step {t}: held tool {d} from the agent (picked up at {t0})"
+                );
+            }
+            if let Some(t0) = heavy_at
+                && t >= t0 + settle
+            {
+                let d = dist(arena.object_position(TOOL), arena.object_position(HEAVY));
+                assert!(
+                    d <= half_delta,
+                    "seed {seed} step {t}: heavy object {d} from the tool (attached at {t0})"
+                );
             }
         }
         assert!(
-            offset.is_some(),
-            "seed {seed}: the scripted controller never picked up the tool"
+            tool_at.is_some(),
+            "seed {seed}: the tool was never picked up"
+        );
+        assert!(
+            heavy_at.is_some(),
+            "seed {seed}: the heavy object was never attached"
+        );
+        assert!(
+            heavy_at > tool_at,
+            "seed {seed}: the heavy object came before the tool"
         );
         let goal = arena.goal(2);
         let at_goal =
             dist(arena.object_position(HEAVY), [goal[0], goal[1]]) <= arena.tasks()[2].delta;
         moved_heavy += (at_goal && dist(arena.object_position(HEAVY), heavy_start) > 0.5) as usize;
+        // The carried tool really sits on the agent, not at the 1.1 contact offset.
+        assert!(
+            worst < 0.2,
+            "seed {seed}: the held tool drifted up to {worst}"
+        );
     }
     assert_eq!(
-        moved_heavy, 6,
-        "with the tool held the heavy object must be carried"
+        moved_heavy, 8,
+        "with the tool held the heavy object must be carried to its goal"
+    );
+}
+
+#[test]
+fn a_pickup_pulls_the_object_in_over_pull_steps() {
+    // The object is touched at the contact distance (radius + half side ≈ 1.1 > δ) and pulled
+    // to the agent's centre over `pull_steps` steps by the joint, not teleported: its distance
+    // shrinks step by step, it never overshoots far, and a held 50 % object (responsive) is
+    // carried the same way.
+    let mut arena = tool_use();
+    let settle = settle_steps(&arena);
+    for seed in 0..6u64 {
+        arena.reset(seed).unwrap();
+        let mut trace = Vec::new();
+        for _ in 0..1600 {
+            let a = scripted_action(&arena, 1);
+            arena.step(&a).unwrap();
+            if arena.is_held(TOOL) {
+                trace.push(dist(arena.agent_position(), arena.object_position(TOOL)));
+                if trace.len() > settle {
+                    break;
+                }
+            }
+        }
+        assert!(trace.len() > settle, "seed {seed}: no pickup");
+        assert!(
+            trace[0] > 0.5,
+            "seed {seed}: the tool jumped onto the agent at once: {trace:?}"
+        );
+        assert!(
+            trace.windows(2).take(3).all(|w| w[1] < w[0]),
+            "seed {seed}: the pull does not close the gap step by step: {trace:?}"
+        );
+        assert!(trace[settle] < 0.1, "seed {seed}: not pulled in: {trace:?}");
+    }
+    let mut carried = 0;
+    for seed in 0..12u64 {
+        arena.reset(seed).unwrap();
+        if !arena.is_responsive(UNRELIABLE) {
+            continue;
+        }
+        let mut held_for = 0;
+        for _ in 0..1600 {
+            let a = scripted_action(&arena, 3);
+            arena.step(&a).unwrap();
+            if arena.is_held(UNRELIABLE) {
+                held_for += 1;
+                if held_for > settle {
+                    let d = dist(arena.agent_position(), arena.object_position(UNRELIABLE));
+                    assert!(d < 0.2, "seed {seed}: held 50 % object {d} from the agent");
+                }
+            }
+        }
+        carried += (held_for > settle) as usize;
+    }
+    assert!(
+        carried >= 3,
+        "the responsive 50 % object was carried in {carried} episodes"
     );
 }
 

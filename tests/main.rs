@@ -2,6 +2,8 @@
 
 /// The arena's physics invariants, solvability, determinism and error paths.
 mod arena;
+/// The task hierarchy in the real arena: chains hand over, no trivial successes.
+mod chains;
 mod sac_learning;
 /// The training loop end to end: presets, determinism, resume, checkpoint errors.
 mod training;

@@ -14,11 +14,16 @@
 //! 3. The active chain task `κ_m` gets a goal: the environment's goal for τ if `κ_m = τ`,
 //!    otherwise `G_{κ_m→κ_{m+1}}`'s argmax (Eq. S10) at the current state, clamped into the
 //!    arena ([`crate::experiment::AgentConfig::goal_margin`]).
-//! 4. Each step the active task's policy acts on `(s, g)`; reward `−‖s'_m − g‖` (Eq. S2's
-//!    reward, Suppl. A.1) and success (Eq. S2, with the arena's hold steps) are those of the
-//!    active task on the next state. On success the next chain task becomes active (its goal
-//!    proposed from the switching state); the rollout ends at the final task's success or after
-//!    `T_T` steps. A subgoal is re-proposed every
+//! 4. Each step the active task's controller acts on `(s, g)` (its SAC learner, or the scripted
+//!    controller for diagnosis: [`crate::policy`]); reward `−‖s'_m − g‖` (Eq. S2's reward,
+//!    Suppl. A.1) and success are those of the active task on the next state. Success is S2
+//!    with the "reached, then held" rule of [`cwyc_core::task`]: steps within δ count only
+//!    after the goal was out of reach in the task's segment (the state it became active in
+//!    included), and `hold_steps` (5) of them in a row are needed, so no task is solved in the
+//!    first steps of its segment or because its goal already held when it became active. On
+//!    success the next chain task becomes active (its goal proposed from the switching state);
+//!    the rollout ends at the final task's success or after `T_T` steps. A subgoal is
+//!    re-proposed every
 //!    [`resample_goal_every`](crate::experiment::AgentConfig::resample_goal_every) steps.
 //! 5. Every step is stored for the active task's learner as `(s, g, a, r, s', terminal,
 //!    truncated)`: terminal at the task's success (its episode ends there), truncated at the
@@ -48,6 +53,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
 use crate::experiment::{AgentConfig, ExperimentConfig};
+use crate::policy::{ActRequest, Controller, Learned, PolicyKind, Scripted};
 
 /// What to run in one rollout.
 #[derive(Clone, Debug, Default)]
@@ -61,6 +67,8 @@ pub struct RolloutSpec {
     /// Record an arena scene every this many steps, starting at `scene_time_ns` and advancing
     /// by the arena's `dt` per step.
     pub scenes: Option<(usize, u64)>,
+    /// The low-level controller: the SAC learners (default) or the scripted one.
+    pub policy: PolicyKind,
 }
 
 /// One rollout with everything the learners need.
@@ -82,6 +90,9 @@ pub struct Episode {
     pub env_seed: u64,
     /// Recorded arena scenes (if requested) with their log times in nanoseconds.
     pub scenes: Vec<(u64, SceneUpdate)>,
+    /// Per object, whether it responded this episode (ground truth, `false` only for an
+    /// unresponsive 50 % object; for diagnostics, never shown to the agent).
+    pub responsive: Vec<bool>,
 }
 
 impl Episode {
@@ -335,13 +346,35 @@ impl Agent {
             .propose_within(chain, pos, obs, &self.bounds, rng)?)
     }
 
-    /// Runs one rollout on `arena` (see the module docs).
+    /// Runs one rollout on `arena` (see the module docs) with the controller `spec.policy`
+    /// names.
     ///
     /// # Errors
     /// [`Error::Config`] for a forced task out of range or a final goal of the wrong size;
     /// [`Error::Sac`] if a policy produces a non-finite action; [`Error::Arena`].
     pub fn rollout(
         &self,
+        arena: &mut Arena,
+        env_seed: u64,
+        spec: &RolloutSpec,
+        rng: &mut Rng,
+    ) -> Result<Episode> {
+        match spec.policy {
+            PolicyKind::Learned => {
+                self.rollout_with(&Learned(&self.learners), arena, env_seed, spec, rng)
+            }
+            PolicyKind::Scripted => self.rollout_with(&Scripted, arena, env_seed, spec, rng),
+        }
+    }
+
+    /// Runs one rollout on `arena` with the agent's Π, B and G and any low-level
+    /// [`Controller`] (`spec.policy` is ignored).
+    ///
+    /// # Errors
+    /// As [`Agent::rollout`].
+    pub fn rollout_with(
+        &self,
+        controller: &dyn Controller,
         arena: &mut Arena,
         env_seed: u64,
         spec: &RolloutSpec,
@@ -378,6 +411,9 @@ impl Agent {
         let chain = self.planner.plan(tau, rng);
         let mut observations = Vec::with_capacity((t_max + 1) * n);
         observations.extend_from_slice(arena.reset(env_seed)?);
+        let responsive = (0..arena.config().objects.len())
+            .map(|i| arena.is_responsive(i))
+            .collect();
         let mut actions = Vec::with_capacity(t_max * ACTION_DIM);
         let mut active = Vec::with_capacity(t_max);
         let mut goals = Vec::with_capacity(t_max * 2);
@@ -398,14 +434,21 @@ impl Agent {
         record(arena, 0, &mut scenes);
         let mut pos = 0;
         let mut goal = self.goal_for(arena, &chain, pos, &observations[..n], spec, rng)?;
-        let mut tracker = SuccessTracker::new();
+        let mut tracker = SuccessTracker::begin(&self.tasks[chain[0]], &observations[..n], &goal);
         let mut final_success = false;
         for t in 0..t_max {
             let c = chain[pos];
             let obs = &observations[t * n..(t + 1) * n];
-            let a = self.learners[c]
-                .sac
-                .act(obs, &goal, spec.deterministic, rng)?;
+            let a = controller.act(
+                &ActRequest {
+                    task: c,
+                    obs,
+                    goal: &goal,
+                    deterministic: spec.deterministic,
+                    arena,
+                },
+                rng,
+            )?;
             let next = arena.step(&a)?;
             observations.extend_from_slice(next);
             let next = &observations[(t + 1) * n..(t + 2) * n];
@@ -426,8 +469,8 @@ impl Agent {
                     break;
                 }
                 pos += 1;
-                tracker.reset();
                 goal = self.goal_for(arena, &chain, pos, next, spec, rng)?;
+                tracker = SuccessTracker::begin(&self.tasks[chain[pos]], next, &goal);
             } else if self.config.resample_goal_every > 0
                 && (t + 1) % self.config.resample_goal_every == 0
                 && pos + 1 < chain.len()
@@ -456,6 +499,7 @@ impl Agent {
             truncated,
             env_seed,
             scenes,
+            responsive,
         })
     }
 
@@ -669,21 +713,27 @@ mod tests {
     }
 
     #[test]
-    fn a_final_goal_at_the_start_is_solved_at_once_and_bad_specs_are_errors() {
+    fn a_reached_goal_ends_the_rollout_and_bad_specs_are_errors() {
         let c = small("sac");
         let agent = Agent::new(&c).unwrap();
         let mut arena = Arena::new(c.env.clone()).unwrap();
         let (seed, mut rng) = agent.rollout_streams(0, 0);
         let start = arena.reset(seed).unwrap()[..2].to_vec();
+        // A goal 2 m to the side: the scripted controller reaches it, holds it for
+        // `hold_steps`, and the rollout ends on that step as a terminal transition.
         let spec = RolloutSpec {
             final_task: Some(0),
-            final_goal: Some(start),
+            final_goal: Some(vec![start[0] + 2.0, start[1]]),
+            policy: PolicyKind::Scripted,
             ..RolloutSpec::default()
         };
-        let ep = agent.rollout(&mut arena, seed, &spec, &mut rng).unwrap();
+        let mut c2 = c.clone();
+        c2.env.episode_len = 400;
+        let agent2 = Agent::new(&c2).unwrap();
+        let ep = agent2.rollout(&mut arena, seed, &spec, &mut rng).unwrap();
         assert!(ep.rollout.final_success);
-        assert!(ep.len() <= 3, "{}", ep.len());
-        assert!(ep.terminal[ep.len() - 1]);
+        assert!(ep.len() < 400, "{}", ep.len());
+        assert!(ep.terminal[ep.len() - 1] && ep.terminal.iter().filter(|&&x| x).count() == 1);
         let bad = RolloutSpec {
             final_task: Some(99),
             ..RolloutSpec::default()

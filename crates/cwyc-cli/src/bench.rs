@@ -99,6 +99,7 @@ fn fill_buffers(agent: &mut cwyc_cli::Agent, config: &cwyc_cli::ExperimentConfig
             truncated: (0..t_max).map(|t| t + 1 == t_max).collect(),
             env_seed: 0,
             scenes: Vec::new(),
+            responsive: Vec::new(),
         };
         agent.ingest(std::slice::from_mut(&mut ep))?;
         rollouts += 1;

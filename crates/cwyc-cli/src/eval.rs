@@ -1,12 +1,15 @@
-//! `cwyc eval`: per-task success of the learned agent (with its planner and goal proposal),
-//! from a run's newest checkpoint.
+//! `cwyc eval`: per-task success of the agent (with its planner and goal proposal), from a
+//! run's newest checkpoint or from a fresh agent of a preset, and how each link of its task
+//! chains hands over.
 //!
 //! Each task is the forced final task of `episodes` rollouts from start states derived from the
 //! run's seed (`eval` stream, the same for every checkpoint, so numbers are comparable over a
 //! run). Chains come from the planner as in training (its ε-greedy exploration included), goals
-//! from G, actions from the policies' modes unless `--stochastic`. The paper reports
-//! training-time success rates (reference §4: the original had no
-//! separate evaluation); this is the extra, cleaner measurement.
+//! from G, actions from the policies' modes unless `--stochastic`, or from the arena's scripted
+//! controller ([`PolicyKind::Scripted`]): with a preset's B and G and scripted low-level
+//! control, the report shows whether the chain machinery itself works (every link of a
+//! controllable task's chain should hand over). The paper reports training-time success rates
+//! (the original had no separate evaluation); this is the extra, cleaner measurement.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -16,10 +19,11 @@ use cwyc_core::rng::{derive_seed, tag};
 use cwyc_env::Arena;
 use serde::Serialize;
 
-use crate::agent::{Agent, RolloutSpec};
+use crate::agent::{Agent, Episode, RolloutSpec};
 use crate::checkpoint;
 use crate::error::{Error, Result};
 use crate::experiment::ExperimentConfig;
+use crate::policy::PolicyKind;
 use crate::train::read_run_config;
 
 /// A run's newest checkpoint, loaded.
@@ -61,8 +65,31 @@ pub fn load_latest(run_dir: &Path) -> Result<Loaded> {
     })
 }
 
-/// Success of one task.
-#[derive(Clone, Debug, Serialize)]
+/// One link `from → to` of the chains of a task's episodes.
+#[derive(Clone, Debug, Serialize, PartialEq)]
+pub struct LinkEval {
+    /// The task whose (sub)goal must be reached.
+    pub from: String,
+    /// The task that takes over.
+    pub to: String,
+    /// Episodes in which `from` became active in this link.
+    pub reached: usize,
+    /// Of those, how many reached `from`'s subgoal and handed over to `to`.
+    pub handed_over: usize,
+    /// `handed_over / reached` (0 if never reached).
+    pub rate: f64,
+    /// Median steps from `from` becoming active to the hand-over.
+    pub median_steps: Option<f64>,
+    /// Mean steps from `from` becoming active to the hand-over.
+    pub mean_steps: Option<f64>,
+    /// `reached`, counting only episodes in which the final task's object responded.
+    pub reached_when_responsive: usize,
+    /// `handed_over`, counting only episodes in which the final task's object responded.
+    pub handed_over_when_responsive: usize,
+}
+
+/// Success of one task as final task.
+#[derive(Clone, Debug, Serialize, PartialEq)]
 pub struct TaskEval {
     /// Fraction of successful episodes.
     pub success: f64,
@@ -70,22 +97,49 @@ pub struct TaskEval {
     pub mean_steps_when_solved: Option<f64>,
     /// Episodes run.
     pub episodes: usize,
+    /// Episodes in which the task's object responded (all of them except for a 50 % object's
+    /// unresponsive episodes; `episodes` for locomotion).
+    pub responsive_episodes: usize,
+    /// Success over the responsive episodes (0 if there were none).
+    pub success_when_responsive: f64,
+    /// Every chain the planner drew, with how many episodes used it.
+    pub chains: BTreeMap<String, usize>,
+    /// Every link of those chains, in order of first appearance.
+    pub links: Vec<LinkEval>,
 }
 
 /// What `cwyc eval` reports.
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, Serialize, PartialEq)]
 pub struct EvalReport {
-    /// The checkpoint evaluated.
-    pub checkpoint: PathBuf,
-    /// Its env steps.
+    /// The checkpoint evaluated (`None`: a fresh agent from a config).
+    pub checkpoint: Option<PathBuf>,
+    /// The preset of the config the agent was built from.
+    pub preset: String,
+    /// Its env steps (0 for a fresh agent).
     pub env_steps: u64,
+    /// The low-level controller: `learned` or `scripted`.
+    pub policy: String,
     /// Per task.
     pub tasks: BTreeMap<String, TaskEval>,
     /// Mean success over tasks.
     pub overall: f64,
 }
 
-/// Runs `episodes` rollouts per task on `threads` threads.
+/// How to evaluate.
+#[derive(Clone, Copy, Debug)]
+pub struct EvalOptions {
+    /// Episodes per task.
+    pub episodes: usize,
+    /// Policy modes instead of samples (learned policies only).
+    pub deterministic: bool,
+    /// Threads (results do not depend on it).
+    pub threads: usize,
+    /// The low-level controller.
+    pub policy: PolicyKind,
+}
+
+/// Runs `episodes` rollouts per task on `threads` threads with the checkpoint's learned
+/// policies.
 ///
 /// # Errors
 /// A rollout's error.
@@ -95,48 +149,153 @@ pub fn evaluate(
     deterministic: bool,
     threads: usize,
 ) -> Result<EvalReport> {
-    let agent = &loaded.agent;
-    let seed = loaded.config.seed;
-    let mut arenas: Vec<Arena> = (0..episodes.max(1))
-        .map(|_| Arena::new(loaded.config.env.clone()))
+    let opts = EvalOptions {
+        episodes,
+        deterministic,
+        threads,
+        policy: PolicyKind::Learned,
+    };
+    let mut report = evaluate_agent(&loaded.agent, &loaded.config, &opts)?;
+    report.checkpoint = Some(loaded.checkpoint.clone());
+    report.env_steps = loaded.progress.env_steps;
+    Ok(report)
+}
+
+/// Runs `opts.episodes` rollouts per task with `agent`'s Π-free chain machinery (each task
+/// forced as final task, B and G as configured) and `opts.policy`'s low-level control.
+///
+/// # Errors
+/// [`Error::Config`] for zero episodes; a rollout's error.
+pub fn evaluate_agent(
+    agent: &Agent,
+    config: &ExperimentConfig,
+    opts: &EvalOptions,
+) -> Result<EvalReport> {
+    if opts.episodes == 0 {
+        return Err(Error::config("episodes", "must be at least 1"));
+    }
+    let seed = config.seed;
+    let mut arenas: Vec<Arena> = (0..opts.episodes)
+        .map(|_| Arena::new(config.env.clone()))
         .collect::<std::result::Result<_, _>>()?;
+    let names = agent.task_names();
     let mut tasks = BTreeMap::new();
     let mut total = 0.0;
-    for (i, name) in agent.task_names().iter().enumerate() {
-        let jobs = (0..episodes)
+    for (i, name) in names.iter().enumerate() {
+        let jobs = (0..opts.episodes)
             .map(|e| {
                 let tags = [tag("eval"), i as u64, e as u64];
                 let spec = RolloutSpec {
                     final_task: Some(i),
-                    deterministic,
+                    deterministic: opts.deterministic,
+                    policy: opts.policy,
                     ..RolloutSpec::default()
                 };
                 let act = [tag("eval/act"), i as u64, e as u64];
                 (derive_seed(seed, &tags), Rng::derive(seed, &act), spec)
             })
             .collect();
-        let eps = agent.collect(&mut arenas, jobs, threads)?;
-        let solved: Vec<usize> = eps
-            .iter()
-            .filter(|e| e.rollout.final_success)
-            .map(|e| e.len())
-            .collect();
-        let success = solved.len() as f64 / episodes.max(1) as f64;
-        total += success;
-        tasks.insert(
-            name.clone(),
-            TaskEval {
-                success,
-                mean_steps_when_solved: (!solved.is_empty())
-                    .then(|| solved.iter().sum::<usize>() as f64 / solved.len() as f64),
-                episodes,
-            },
-        );
+        let eps = agent.collect(&mut arenas, jobs, opts.threads)?;
+        let t = task_eval(&eps, i, &names);
+        total += t.success;
+        tasks.insert(name.clone(), t);
     }
     Ok(EvalReport {
-        checkpoint: loaded.checkpoint.clone(),
-        env_steps: loaded.progress.env_steps,
+        checkpoint: None,
+        preset: config.preset.clone(),
+        env_steps: 0,
+        policy: opts.policy.name().to_string(),
         overall: total / tasks.len().max(1) as f64,
         tasks,
     })
+}
+
+/// Task `i`'s numbers over its episodes (task 0 is locomotion, task `o + 1` object `o`).
+fn task_eval(eps: &[Episode], i: usize, names: &[String]) -> TaskEval {
+    let n = eps.len();
+    let solved: Vec<usize> = eps
+        .iter()
+        .filter(|e| e.rollout.final_success)
+        .map(|e| e.len())
+        .collect();
+    let responsive = |e: &Episode| i == 0 || e.responsive.get(i - 1).copied().unwrap_or(true);
+    let resp = eps.iter().filter(|e| responsive(e)).count();
+    let resp_solved = eps
+        .iter()
+        .filter(|e| responsive(e) && e.rollout.final_success)
+        .count();
+    let mut chains = BTreeMap::new();
+    // (from, to, reached, steps of each hand-over, reached and handed over when responsive)
+    let mut links: Vec<(usize, usize, usize, Vec<usize>, usize, usize)> = Vec::new();
+    for e in eps {
+        let r = &e.rollout;
+        let resp = responsive(e) as usize;
+        let label: Vec<&str> = r.chain.iter().map(|&c| names[c].as_str()).collect();
+        *chains.entry(label.join(" -> ")).or_insert(0) += 1;
+        let mut start = 0;
+        for m in 0..r.chain.len().saturating_sub(1) {
+            let (from, to) = (r.chain[m], r.chain[m + 1]);
+            let k = match links.iter().position(|l| l.0 == from && l.1 == to) {
+                Some(k) => k,
+                None => {
+                    links.push((from, to, 0, Vec::new(), 0, 0));
+                    links.len() - 1
+                }
+            };
+            links[k].2 += 1;
+            links[k].4 += resp;
+            match r.solved_at[m] {
+                Some(t) => {
+                    links[k].3.push(t + 1 - start);
+                    links[k].5 += resp;
+                    start = t + 1;
+                }
+                None => break,
+            }
+        }
+    }
+    let links = links
+        .into_iter()
+        .map(
+            |(from, to, reached, mut steps, reached_resp, handed_resp)| {
+                steps.sort_unstable();
+                let h = steps.len();
+                LinkEval {
+                    from: names[from].clone(),
+                    to: names[to].clone(),
+                    reached,
+                    handed_over: h,
+                    rate: if reached > 0 {
+                        h as f64 / reached as f64
+                    } else {
+                        0.0
+                    },
+                    median_steps: (h > 0).then(|| {
+                        if h % 2 == 1 {
+                            steps[h / 2] as f64
+                        } else {
+                            0.5 * (steps[h / 2 - 1] + steps[h / 2]) as f64
+                        }
+                    }),
+                    mean_steps: (h > 0).then(|| steps.iter().sum::<usize>() as f64 / h as f64),
+                    reached_when_responsive: reached_resp,
+                    handed_over_when_responsive: handed_resp,
+                }
+            },
+        )
+        .collect();
+    TaskEval {
+        success: solved.len() as f64 / n.max(1) as f64,
+        mean_steps_when_solved: (!solved.is_empty())
+            .then(|| solved.iter().sum::<usize>() as f64 / solved.len() as f64),
+        episodes: n,
+        responsive_episodes: resp,
+        success_when_responsive: if resp > 0 {
+            resp_solved as f64 / resp as f64
+        } else {
+            0.0
+        },
+        chains,
+        links,
+    }
 }

@@ -13,10 +13,12 @@ pub mod experiment;
 pub mod goal_map;
 pub mod graph;
 pub mod logging;
+pub mod policy;
 pub mod reachability;
 pub mod train;
 
 pub use agent::{Agent, Episode, RolloutSpec};
 pub use error::{Error, Result};
 pub use experiment::{ConfigLayers, ExperimentConfig, PRESETS};
+pub use policy::{Controller, PolicyKind};
 pub use train::{Report, Resume, Summary, TrainOptions, train};

@@ -80,7 +80,7 @@ pub fn reachability(
                     final_task: Some(ti),
                     final_goal: Some(vec![xs[c], xs[r]]),
                     deterministic: true,
-                    scenes: None,
+                    ..RolloutSpec::default()
                 };
                 let env_seed = derive_seed(seed, &[tag("reachability"), s as u64]);
                 let rng = Rng::derive(

@@ -6,7 +6,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 
 use anyhow::{Context, Result, bail};
 use cwyc_cli::experiment::{ConfigLayers, PRESETS};
-use cwyc_cli::{Report, Resume, TrainOptions, eval, graph, reachability, train};
+use cwyc_cli::{PolicyKind, Report, Resume, TrainOptions, eval, graph, reachability, train};
 
 /// The config layers of a command line.
 #[derive(clap::Args, Debug, Clone, Default)]
@@ -156,9 +156,16 @@ pub fn run_train(args: TrainArgs) -> Result<()> {
 /// `cwyc eval`.
 #[derive(clap::Args, Debug)]
 pub struct EvalArgs {
-    /// Run directory.
+    /// Run directory: evaluate its newest checkpoint. Without it, a fresh agent is built from
+    /// the config options (`--preset crafted --policy scripted` tests the chain machinery).
     #[arg(long)]
-    run_dir: PathBuf,
+    run_dir: Option<PathBuf>,
+    #[command(flatten)]
+    config: ConfigArgs,
+    /// Low-level control: `learned` (the SAC learners) or `scripted` (the arena's scripted
+    /// controller driven to the chain's subgoals).
+    #[arg(long, default_value = "learned")]
+    policy: String,
     /// Episodes per task.
     #[arg(long, default_value_t = 20)]
     episodes: usize,
@@ -178,27 +185,81 @@ pub fn run_eval(args: EvalArgs) -> Result<()> {
     if args.episodes == 0 {
         bail!("--episodes must be at least 1");
     }
-    let loaded = eval::load_latest(&args.run_dir)?;
-    let threads = args.threads.unwrap_or_else(default_threads);
-    let report = eval::evaluate(&loaded, args.episodes, !args.stochastic, threads)?;
+    let policy: PolicyKind = args.policy.parse()?;
+    let threads = args.threads.unwrap_or_else(default_threads).max(1);
+    let opts = eval::EvalOptions {
+        episodes: args.episodes,
+        deterministic: !args.stochastic,
+        threads,
+        policy,
+    };
+    let report = match &args.run_dir {
+        Some(dir) => {
+            if args.config.given() {
+                bail!(
+                    "--run-dir evaluates the run's own config; drop --preset/--env/--config/--set/--seed/--steps"
+                );
+            }
+            let loaded = eval::load_latest(dir)?;
+            let mut r = eval::evaluate_agent(&loaded.agent, &loaded.config, &opts)?;
+            r.checkpoint = Some(loaded.checkpoint.clone());
+            r.env_steps = loaded.progress.env_steps;
+            r
+        }
+        None => {
+            if policy == PolicyKind::Learned {
+                bail!(
+                    "without --run-dir there are no trained policies: give --run-dir DIR or --policy scripted"
+                );
+            }
+            let config = args.config.resolve()?;
+            let agent = cwyc_cli::Agent::new(&config)?;
+            eval::evaluate_agent(&agent, &config, &opts)?
+        }
+    };
     if args.json {
         println!("{}", serde_json::to_string_pretty(&report)?);
-    } else {
-        println!(
-            "checkpoint {} ({} env steps), {} episodes per task",
-            report.checkpoint.display(),
-            report.env_steps,
-            args.episodes
-        );
-        println!("{:<14} {:>8} {:>14}", "task", "success", "steps (solved)");
-        for (name, t) in &report.tasks {
-            let steps = t
-                .mean_steps_when_solved
-                .map_or("-".to_string(), |s| format!("{s:.0}"));
-            println!("{name:<14} {:>8.2} {steps:>14}", t.success);
-        }
-        println!("{:<14} {:>8.2}", "overall", report.overall);
+        return Ok(());
     }
+    match &report.checkpoint {
+        Some(c) => println!(
+            "checkpoint {} ({} env steps), {} policy, {} episodes per task",
+            c.display(),
+            report.env_steps,
+            report.policy,
+            args.episodes
+        ),
+        None => println!(
+            "fresh `{}` agent, {} policy, {} episodes per task",
+            report.preset, report.policy, args.episodes
+        ),
+    }
+    println!(
+        "{:<14} {:>8} {:>11} {:>14}  chain links (handed over / reached, median steps)",
+        "task", "success", "responsive", "steps (solved)"
+    );
+    for (name, t) in &report.tasks {
+        let steps = t
+            .mean_steps_when_solved
+            .map_or("-".to_string(), |s| format!("{s:.0}"));
+        let links: Vec<String> = t
+            .links
+            .iter()
+            .map(|l| {
+                let m = l
+                    .median_steps
+                    .map_or("-".to_string(), |s| format!("{s:.0}"));
+                format!("{}->{} {}/{} ({m})", l.from, l.to, l.handed_over, l.reached)
+            })
+            .collect();
+        println!(
+            "{name:<14} {:>8.2} {:>11.2} {steps:>14}  {}",
+            t.success,
+            t.success_when_responsive,
+            links.join(", ")
+        );
+    }
+    println!("{:<14} {:>8.2}", "overall", report.overall);
     Ok(())
 }
 

@@ -4,9 +4,22 @@
 //! space). The low-level reward is `r_i = -‖s_{m_i} - g_i‖` and success is
 //! `succ_i = 1 ⟺ ‖s_{m_i} - g_i‖ ≤ δ_i` (Eq. S2).
 //!
-//! The original code additionally required the goal to be held for 5 consecutive steps
-//! (reference §1.11, `steps_at_target_before_success`). [`TaskSpec::hold_steps`] offers that
-//! option; its default of 1 is the paper's plain S2.
+//! # No trivial successes ([`SuccessTracker`])
+//! S2 read literally counts a task as solved on the first step its goal is within δ, even when
+//! it was within δ before the task became active: an untrained G proposes subgoals near the
+//! agent, so "locomotion" would succeed at t = 0 of its segment, inflate B's start column and
+//! fill the replay with one-step episodes. Our rule, the default:
+//! 1. **Reached, not found.** Steps within δ count only after the goal has been out of reach
+//!    (‖s_m − g‖ > δ) at some point of the task's segment, the state the segment starts from
+//!    included ([`SuccessTracker::begin`]). A goal that was already satisfied when its task
+//!    became active must be left and reached again.
+//! 2. **Held.** Success needs [`TaskSpec::hold_steps`] consecutive counted steps (default 5,
+//!    as the original's `steps_at_target_before_success`), so the earliest success is the 5th
+//!    step of a segment.
+//!
+//! The original used the 5 held steps and an absolute `t ≥ 5` (counted from the rollout's
+//! start, not the segment's), and let a stale streak from an earlier use of the task carry
+//! over. `hold_steps = 1` with rule 1 is the closest to the paper's S2.
 
 use serde::{Deserialize, Serialize};
 
@@ -101,7 +114,8 @@ pub struct TaskSpec {
     pub goal_space: GoalSpace,
     /// Precision δ_i of Eq. S2 (paper and original: 1.0).
     pub delta: f32,
-    /// Consecutive steps within δ needed for success. 1 is the paper's S2; the original used 5.
+    /// Consecutive steps within δ needed for success, counted after the goal was out of reach
+    /// (module docs). 1 is the paper's S2; the original and our default use 5.
     pub hold_steps: u32,
 }
 
@@ -144,31 +158,45 @@ impl TaskSpec {
     }
 }
 
-/// Tracks success of one task over consecutive steps, implementing S2 with the optional
-/// hold requirement ([`TaskSpec::hold_steps`]).
+/// Tracks success of one task over the steps of its segment of a rollout: S2 with the
+/// "reached, then held" rule of the [module docs](self).
 #[derive(Clone, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 pub struct SuccessTracker {
     streak: u32,
+    armed: bool,
 }
 
 impl SuccessTracker {
-    /// A tracker with no streak. Create (or [`reset`](Self::reset)) one whenever a task becomes
-    /// active; unlike the original, a stale streak never carries over (reference §1.11 quirk).
+    /// A tracker that has seen nothing yet: it arms at the first step out of reach. Prefer
+    /// [`begin`](Self::begin), which also looks at the state the task starts from.
     pub fn new() -> Self {
         Self::default()
     }
 
-    /// Forgets the current streak.
-    pub fn reset(&mut self) {
-        self.streak = 0;
+    /// A tracker for a task that becomes active in state `obs` with goal `goal`: armed at once
+    /// if the goal is out of reach there. Unlike the original, a stale streak never carries
+    /// over (reference quirk of `_success_counter`).
+    pub fn begin(task: &TaskSpec, obs: &[f32], goal: &[f32]) -> Self {
+        Self {
+            streak: 0,
+            armed: !task.within(obs, goal),
+        }
     }
 
-    /// Feeds one step; returns `true` once the goal has been within δ for `hold_steps` steps.
+    /// Whether the goal has been out of reach during this segment, so that steps within δ
+    /// count.
+    pub fn armed(&self) -> bool {
+        self.armed
+    }
+
+    /// Feeds the state after one step; returns `true` once the goal has been within δ for
+    /// `hold_steps` consecutive steps after having been out of reach.
     pub fn update(&mut self, task: &TaskSpec, obs: &[f32], goal: &[f32]) -> bool {
-        if task.within(obs, goal) {
-            self.streak = self.streak.saturating_add(1);
-        } else {
+        if !task.within(obs, goal) {
+            self.armed = true;
             self.streak = 0;
+        } else if self.armed {
+            self.streak = self.streak.saturating_add(1);
         }
         self.streak >= task.hold_steps
     }
@@ -207,15 +235,50 @@ mod tests {
     #[test]
     fn hold_steps_need_consecutive_steps() {
         let t = task(3);
-        let mut s = SuccessTracker::new();
         let near = [0.0, 0.0, 0.0, 0.0];
         let far = [0.0, 0.0, 5.0, 0.0];
+        let mut s = SuccessTracker::begin(&t, &far, &[0.0, 0.0]);
         assert!(!s.update(&t, &near, &[0.0, 0.0]));
         assert!(!s.update(&t, &near, &[0.0, 0.0]));
         assert!(!s.update(&t, &far, &[0.0, 0.0]));
         assert!(!s.update(&t, &near, &[0.0, 0.0]));
         assert!(!s.update(&t, &near, &[0.0, 0.0]));
         assert!(s.update(&t, &near, &[0.0, 0.0]));
+    }
+
+    #[test]
+    fn a_goal_satisfied_when_the_task_starts_must_be_left_and_reached_again() {
+        let t = task(2);
+        let near = [0.0, 0.0, 0.2, 0.0];
+        let far = [0.0, 0.0, 5.0, 0.0];
+        let g = [0.0, 0.0];
+        let mut s = SuccessTracker::begin(&t, &near, &g);
+        assert!(!s.armed());
+        // Staying on the goal never counts, however long.
+        for _ in 0..100 {
+            assert!(!s.update(&t, &near, &g));
+        }
+        // Leaving arms it; coming back and holding for 2 steps succeeds.
+        assert!(!s.update(&t, &far, &g));
+        assert!(s.armed());
+        assert!(!s.update(&t, &near, &g));
+        assert!(s.update(&t, &near, &g));
+        // A fresh tracker (no start state) arms at the first step out of reach too.
+        let mut s = SuccessTracker::new();
+        assert!(!s.update(&t, &near, &g) && !s.update(&t, &near, &g));
+        assert!(!s.update(&t, &far, &g));
+        assert!(!s.update(&t, &near, &g) && s.update(&t, &near, &g));
+    }
+
+    #[test]
+    fn the_earliest_success_is_the_hold_steps_th_step_of_a_segment() {
+        let t = task(5);
+        let far = [0.0, 0.0, 5.0, 0.0];
+        let near = [0.0, 0.0, 0.5, 0.0];
+        let g = [0.0, 0.0];
+        let mut s = SuccessTracker::begin(&t, &far, &g);
+        let first = (1..=20).find(|_| s.update(&t, &near, &g));
+        assert_eq!(first, Some(5));
     }
 
     #[test]

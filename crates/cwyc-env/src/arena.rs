@@ -14,15 +14,20 @@
 //!   (static friction). Contacts between bodies and with walls have their own Coulomb
 //!   friction (`physics.contact_friction`).
 //! * **Possession by joints.** When the agent touches a pickable object (a gap of at most
-//!   `physics.touch_distance`), a rapier fixed joint attaches it where it is. From then on it
-//!   moves physically with the agent: its mass and ground friction load the agent, it still
-//!   collides with walls and free objects, and it no longer collides with the agent or other
-//!   held objects. Its possession flag `p^i` is 1 while it is held. Nothing is released
-//!   before the next reset (as in the original).
+//!   `physics.touch_distance`), a rapier fixed joint attaches it. The joint's anchor starts at
+//!   the offset where the object was touched and shrinks linearly to zero over
+//!   `physics.pull_steps` env steps, so the joint force pulls the object in; from then on the
+//!   object is carried at the agent's centre (as in the original, where a held object was
+//!   placed on the agent). It moves physically with the agent: its mass and ground friction
+//!   load the agent. A held object collides only with the walls: not with the agent it sits
+//!   on, not with other held objects, and not with free objects (the original's held objects
+//!   collided with nothing), so carrying the tool does not keep the agent from touching the
+//!   next object. Its possession flag `p^i` is 1 while it is held. Nothing is released before
+//!   the next reset (as in the original).
 //! * **Object kinds.** *static*: a fixed body. *tool*: dynamic, attaches at the first touch.
 //!   *heavy*: its translation is locked (no push, however hard, moves it) until it is touched
-//!   by the agent or a held object while the object it `needs` is held; then it is unlocked
-//!   and attached. *unreliable*: at reset it is drawn responsive with probability
+//!   by the agent while the object it `needs` is held; then it is unlocked, attached and
+//!   pulled in like any other, so it ends up on the tool. *unreliable*: at reset it is drawn responsive with probability
 //!   `p_responsive`; responsive, it behaves like a tool; otherwise it is locked in place and
 //!   never attaches. Nothing in the observation shows which until it is touched.
 //!   *random*: a dynamic body tied to its spawn point by a weak spring with damping and kicked
@@ -58,7 +63,7 @@ fn groups(kind: Role) -> InteractionGroups {
         Role::Wall => (G_WALL, Group::ALL),
         Role::Agent => (G_AGENT, G_WALL | G_OBJECT),
         Role::Object => (G_OBJECT, G_WALL | G_AGENT | G_OBJECT | G_HELD),
-        Role::Held => (G_HELD, G_WALL | G_OBJECT),
+        Role::Held => (G_HELD, G_WALL),
         Role::Random => (G_RANDOM, G_WALL),
     };
     InteractionGroups::new(member, filter, InteractionTestMode::And)
@@ -147,6 +152,10 @@ struct Object {
     responsive: bool,
     held: bool,
     anchor: Vector,
+    /// The possession joint and the offset (object − agent) it was attached at.
+    joint: Option<(ImpulseJointHandle, Vector)>,
+    /// Env steps since the object was attached.
+    held_steps: u32,
 }
 
 /// The tool-use arena. See the [module docs](self) for the physics.
@@ -206,11 +215,6 @@ fn ball_box_gap(p: Vector, r: f32, c: Vector, h: f32) -> f32 {
     let dx = ((p.x - c.x).abs() - h).max(0.0);
     let dy = ((p.y - c.y).abs() - h).max(0.0);
     (dx * dx + dy * dy).sqrt() - r
-}
-
-/// Gap between two axis-aligned squares.
-fn box_box_gap(c1: Vector, h1: f32, c2: Vector, h2: f32) -> f32 {
-    ((c1.x - c2.x).abs() - h1 - h2).max((c1.y - c2.y).abs() - h1 - h2)
 }
 
 impl Arena {
@@ -481,6 +485,8 @@ impl Arena {
                 responsive,
                 held: false,
                 anchor: p,
+                joint: None,
+                held_steps: 0,
             });
         }
 
@@ -579,9 +585,11 @@ impl Arena {
             }
         }
 
+        self.pull_held();
         self.world.step();
 
         // Random walk kicks (the original's ±0.01 m/s per axis, from the env's own stream).
+        let cfg = &self.config;
         for (o, oc) in self.objects.iter().zip(&cfg.objects) {
             if o.kind == ObjectKind::Random {
                 let kick = oc.walk_or_default().kick;
@@ -607,8 +615,8 @@ impl Arena {
         Ok(&self.obs)
     }
 
-    /// Attaches every pickable object the agent (or, for heavy objects, a held object)
-    /// touches.
+    /// Attaches every pickable object the agent touches (a heavy object only while the object
+    /// it needs is held).
     fn update_possession(&mut self) {
         let touch = self.config.physics.touch_distance;
         let radius = self.config.agent.radius;
@@ -625,19 +633,7 @@ impl Arena {
                 continue;
             }
             let pos = self.world.bodies[o.body].translation();
-            let mut touching = ball_box_gap(agent_pos, radius, pos, o.half_size) <= touch;
-            if !touching && o.kind == ObjectKind::Heavy {
-                touching = self.objects.iter().any(|h| {
-                    h.held
-                        && box_box_gap(
-                            self.world.bodies[h.body].translation(),
-                            h.half_size,
-                            pos,
-                            o.half_size,
-                        ) <= touch
-                });
-            }
-            if touching {
+            if ball_box_gap(agent_pos, radius, pos, o.half_size) <= touch {
                 self.attach(i, agent_pos, pos);
             }
         }
@@ -651,12 +647,40 @@ impl Arena {
         let v = self.world.bodies[self.agent].linvel();
         self.world.bodies[body].set_linvel(v, true);
         self.world.colliders[collider].set_collision_groups(groups(Role::Held));
+        let offset = pos - agent_pos;
+        let first = if self.config.physics.pull_steps == 0 {
+            Vector::ZERO
+        } else {
+            offset
+        };
         let joint = FixedJointBuilder::new()
-            .local_anchor1(pos - agent_pos)
+            .local_anchor1(first)
             .local_anchor2(Vector::ZERO)
             .contacts_enabled(false);
-        self.world.joints.insert(self.agent, body, joint, true);
-        self.objects[i].held = true;
+        let handle = self.world.joints.insert(self.agent, body, joint, true);
+        let o = &mut self.objects[i];
+        o.held = true;
+        o.joint = Some((handle, offset));
+        o.held_steps = 0;
+    }
+
+    /// Moves the anchor of every joint still pulling its object in one step closer to the
+    /// agent's centre (linear over `physics.pull_steps` steps; see the module docs).
+    fn pull_held(&mut self) {
+        let pull = self.config.physics.pull_steps;
+        // An anchor set here is in force for the whole step that follows.
+        for o in &mut self.objects {
+            let Some((handle, offset)) = o.joint else {
+                continue;
+            };
+            if o.held_steps < pull {
+                o.held_steps += 1;
+                let left = (pull - o.held_steps) as f32 / pull as f32;
+                if let Some(j) = self.world.joints.get_mut(handle, true) {
+                    j.data.set_local_anchor1(offset * left);
+                }
+            }
+        }
     }
 
     fn write_obs(&mut self) {

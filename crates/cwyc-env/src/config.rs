@@ -73,6 +73,12 @@ pub struct PhysicsConfig {
     /// A gap of at most this much between the agent (or a held object) and an object counts as
     /// touching it, which is what picks objects up.
     pub touch_distance: f32,
+    /// Env steps over which a freshly attached object is pulled from where it was touched to
+    /// the agent's centre: the possession joint's anchor shrinks linearly to zero, so the joint
+    /// force carries the object in (0: the anchor is zero from the start and the joint closes
+    /// the gap as fast as its solver can). Afterwards a held object sits at the agent's centre,
+    /// as in the original, so the subgoal "agent at the tool" is reachable (`docs/arena.md`).
+    pub pull_steps: u32,
 }
 
 /// The controllable ball.
@@ -199,7 +205,9 @@ pub struct TaskRuleConfig {
     /// agent and a solid object (radius + half size = 1.1), so a goal at a solid object's centre
     /// cannot be reached by locomotion alone.
     pub delta: f32,
-    /// Consecutive steps within δ for success (1 = the paper's S2; the original used 5).
+    /// Consecutive steps within δ for success, counted only after the goal was out of reach in
+    /// the task's segment (`cwyc_core::task::SuccessTracker`). The paper's S2 is 1; the
+    /// original and our default use 5.
     pub hold_steps: u32,
 }
 
@@ -220,6 +228,7 @@ impl Default for PhysicsConfig {
             contact_friction: 1.0,
             restitution: 0.0,
             touch_distance: 0.05,
+            pull_steps: 4,
         }
     }
 }
@@ -252,7 +261,7 @@ impl Default for TaskRuleConfig {
     fn default() -> Self {
         Self {
             delta: 1.0,
-            hold_steps: 1,
+            hold_steps: 5,
         }
     }
 }

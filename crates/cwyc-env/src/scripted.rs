@@ -5,7 +5,8 @@
 //! [`Arena`] (which objects are held and where everything is), so it is not a learning
 //! baseline.
 //!
-//! For task `locomotion` it drives the agent to the goal. For an object's task it first
+//! For task `locomotion` it drives the agent to the goal (any goal: [`scripted_action_to`] takes
+//! a subgoal, which is how the task chains of Algorithm 1 run with scripted low-level control). For an object's task it first
 //! fetches what the object needs (the tool for the heavy object), then touches the object,
 //! which attaches it, then carries it so that the object, not the agent, lands on the goal.
 //! Motion is a PD controller on the agent position with gains scaled by the carried mass,
@@ -19,15 +20,22 @@ use crate::config::ObjectKind;
 /// Natural frequency of the PD controller, in rad/s.
 const OMEGA: f32 = 0.7;
 
-/// The scripted controller's action for `task` (an index into [`Arena::tasks`]) in the
-/// arena's current state.
+/// The scripted controller's action for `task` (an index into [`Arena::tasks`]) and the goal
+/// the arena drew for it at reset, in the arena's current state.
 pub fn scripted_action(arena: &Arena, task: usize) -> [f32; 2] {
+    let goal = arena.goal(task);
+    scripted_action_to(arena, task, [goal[0], goal[1]])
+}
+
+/// The scripted controller's action for `task` with goal `goal` (the task's goal-space
+/// coordinates, e.g. a subgoal proposed in a task chain), in the arena's current state.
+pub fn scripted_action_to(arena: &Arena, task: usize, goal: [f32; 2]) -> [f32; 2] {
     let cfg = arena.config();
     let p = v(arena.agent_position());
     let obs = arena.obs();
     let n = cfg.objects.len();
     let vel = Vector::new(obs[2 + 2 * n], obs[3 + 2 * n]);
-    let goal = Vector::new(arena.goal(task)[0], arena.goal(task)[1]);
+    let goal = v(goal);
 
     // Where the agent should go, and which object (if any) it is trying to touch.
     let (target, approaching) = if task == 0 {
@@ -47,7 +55,8 @@ pub fn scripted_action(arena: &Arena, task: usize) -> [f32; 2] {
         }
     };
 
-    // Detour around the first solid obstacle that blocks the straight path.
+    // Detour around the first solid obstacle that blocks the straight path (not around one the
+    // target lies at: a goal on an object means "go and touch it").
     let carry_extent = (0..n)
         .filter(|&i| arena.is_held(i))
         .map(|i| {
@@ -64,6 +73,9 @@ pub fn scripted_action(arena: &Arena, task: usize) -> [f32; 2] {
         let c = v(arena.object_position(i));
         let clearance =
             cfg.agent.radius.max(carry_extent) + oc.half_size * std::f32::consts::SQRT_2 + 0.4;
+        if (target - c).length() < clearance {
+            continue;
+        }
         let seg = target - p;
         let len = seg.length();
         if len < 1e-6 {
