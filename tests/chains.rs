@@ -185,3 +185,77 @@ fn a_goal_satisfied_from_the_start_is_not_a_success() {
     assert!(!ep.rollout.final_success);
     assert_eq!(ep.len(), 200);
 }
+
+/// Low-level control that has learned each task only from the states a chain delivers: the
+/// scripted controller for locomotion, and for an object's task only while that object is
+/// held (otherwise it stays idle). Plugged into the rollout through the `Controller` seam.
+struct OwnTaskOnly;
+
+impl cwyc_cli::Controller for OwnTaskOnly {
+    fn act(
+        &self,
+        r: &cwyc_cli::policy::ActRequest<'_>,
+        rng: &mut cwyc_core::Rng,
+    ) -> cwyc_cli::Result<Vec<f32>> {
+        if r.task == 0 || r.arena.is_held(r.task - 1) {
+            cwyc_cli::policy::Scripted.act(r, rng)
+        } else {
+            Ok(vec![0.0, 0.0])
+        }
+    }
+}
+
+#[test]
+fn learned_b_recovers_the_task_graph_from_real_rollouts() {
+    // Paper Fig. 3b: with policies that can only do their own task once a chain has brought
+    // them their object, B (S6–S7) learns start → locomotion → tool → heavy and locomotion →
+    // 50 % object from real rollouts' outcomes and durations (crafted G gives the subgoals).
+    let config = config("crafted", &["agent.planner.kind=\"learned\""]);
+    let mut agent = Agent::new(&config).unwrap();
+    let mut arena = Arena::new(config.env.clone()).unwrap();
+    let names = agent.task_names();
+    let idx = |n: &str| names.iter().position(|x| x == n).unwrap();
+    let (loco, tool, heavy, unreliable) = (
+        idx("locomotion"),
+        idx("tool"),
+        idx("heavy"),
+        idx("unreliable"),
+    );
+    for e in 0..300u64 {
+        let spec = RolloutSpec {
+            final_task: Some((e % 4) as usize),
+            ..RolloutSpec::default()
+        };
+        let mut rng = cwyc_core::Rng::seed_from_u64(e);
+        let ep = agent
+            .rollout_with(&OwnTaskOnly, &mut arena, 7_000 + e, &spec, &mut rng)
+            .unwrap();
+        agent.planner.observe(&ep.rollout).unwrap();
+    }
+    // b_row(i)[j]: the probability that j precedes i, index 0 = the start.
+    let b = |task: usize, pred: Option<usize>| agent.planner.b_row(task)[pred.map_or(0, |p| p + 1)];
+    for t in 0..names.len() {
+        eprintln!(
+            "B({}, [S, {names:?}]) = {:.3?}",
+            names[t],
+            agent.planner.b_row(t)
+        );
+    }
+    for (edge, p) in [
+        ("start → locomotion", b(loco, None)),
+        ("tool → heavy", b(heavy, Some(tool))),
+        ("locomotion → 50 % object", b(unreliable, Some(loco))),
+    ] {
+        assert!(p >= 0.8, "B({edge}) = {p:.3}");
+    }
+    // The tool is reached from locomotion, or by carrying the 50 % object to the tool (the
+    // agent touches the tool on the way and picks it up: a real second route in this arena,
+    // as in the original, which B finds as good in the responsive episodes). Nothing else.
+    let via = b(tool, Some(loco)) + b(tool, Some(unreliable));
+    assert!(
+        via >= 0.9 && b(tool, Some(loco)) >= 0.3,
+        "B(tool | locomotion) = {:.3}, B(tool | 50 % object) = {:.3}",
+        b(tool, Some(loco)),
+        b(tool, Some(unreliable))
+    );
+}

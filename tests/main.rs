@@ -4,6 +4,8 @@
 mod arena;
 /// The task hierarchy in the real arena: chains hand over, no trivial successes.
 mod chains;
+/// Goal proposal G learning from real pickups and attachments.
+mod goal_proposal;
 mod sac_learning;
 /// The training loop end to end: presets, determinism, resume, checkpoint errors.
 mod training;

@@ -56,7 +56,9 @@ pub struct RunMeta {
     pub config: String,
 }
 
-/// Competence per task: the success rate of Eq. S12 over the last Z attempts (Fig. 3a).
+/// Competence per task (Fig. 3a): the success rate over the attempts actually made among the
+/// last Z as final task ([`cwyc_core::History::competence`]; S12 with the attempts as
+/// denominator), so a task with few attempts is not shown at `n·p/Z`.
 #[derive(Clone, Debug, Serialize, JsonSchema)]
 pub struct Competence {
     /// Cycle number (1-based: the cycle just finished).

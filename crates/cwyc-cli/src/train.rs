@@ -152,7 +152,7 @@ impl Session<'_> {
         let names = &self.names;
         let now = self.time(p.env_steps);
         let (cycle, env_steps) = (p.cycle, p.env_steps);
-        let sr = agent.history.success_rates();
+        let sr = agent.history.competences();
         let overall = sr.iter().sum::<f64>() / sr.len() as f64;
         for (w, ep) in episodes.iter().enumerate() {
             let r = &ep.rollout;
@@ -430,7 +430,7 @@ pub fn train(
         let steps: u64 = episodes.iter().map(|e| e.len() as u64).sum();
         progress.cycle += 1;
         progress.env_steps += steps;
-        let sr = agent.history.success_rates();
+        let sr = agent.history.competences();
         for (b, &x) in progress.best.iter_mut().zip(&sr) {
             *b = b.max(x);
         }
@@ -465,7 +465,7 @@ pub fn train(
         last_checkpoint = Some(save(&agent, &mut progress, &s.log)?);
     }
     s.log.finish()?;
-    let sr = agent.history.success_rates();
+    let sr = agent.history.competences();
     let summary = Summary {
         version: env!("CARGO_PKG_VERSION").into(),
         preset: config.preset.clone(),

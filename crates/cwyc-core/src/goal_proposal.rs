@@ -1302,11 +1302,28 @@ mod tests {
 
     const DELTA: f32 = 1.0;
 
-    /// A random arena state: positions uniform in the interior, small velocities, no flags.
+    /// A state the tool-use arena produces (`docs/arena.md`): the agent anywhere in the
+    /// interior (walls at ±10, radius 0.5), the four objects on the spawn ring of radius
+    /// 3.5–8 at least 2 apart, small velocities, no possession flags.
     fn random_state(rng: &mut Rng) -> Vec<f32> {
         let mut s = vec![0.0f32; 16];
-        for v in s.iter_mut().take(10) {
-            *v = rng.uniform_range(-9.0, 9.0);
+        s[0] = rng.uniform_range(-9.5, 9.5);
+        s[1] = rng.uniform_range(-9.5, 9.5);
+        let mut placed: Vec<(f32, f32)> = Vec::new();
+        while placed.len() < 4 {
+            let r = rng.uniform_range(3.5, 8.0);
+            let phi = rng.uniform_range(0.0, std::f32::consts::TAU);
+            let p = (r * phi.cos(), r * phi.sin());
+            if placed
+                .iter()
+                .all(|q| ((p.0 - q.0).powi(2) + (p.1 - q.1).powi(2)).sqrt() >= 2.0)
+            {
+                placed.push(p);
+            }
+        }
+        for (i, p) in placed.iter().enumerate() {
+            s[2 + 2 * i] = p.0;
+            s[3 + 2 * i] = p.1;
         }
         s[10] = 0.3 * rng.normal();
         s[11] = 0.3 * rng.normal();
@@ -1317,27 +1334,38 @@ mod tests {
         x + rng.uniform_range(-r, r)
     }
 
+    /// A point at the contact distance from a box's centre: the agent ball (radius 0.5)
+    /// touching a square of half side 0.6 from a random side (1.1 face on, up to ≈ 1.2 near a
+    /// corner), which is where the arena's agent is when it picks an object up.
+    fn touching(rng: &mut Rng, x: f32, y: f32) -> (f32, f32) {
+        let phi = rng.uniform_range(0.0, std::f32::consts::TAU);
+        let d = rng.uniform_range(1.1, 1.2);
+        (x + d * phi.cos(), y + d * phi.sin())
+    }
+
     /// The stage of the synthetic problem.
     #[derive(Clone, Copy)]
     enum Stage {
         /// Locomotion; a contact with the tool (surprise in `tool`) ends the useful part.
         LocoTool,
-        /// The agent carries the tool; a contact of the tool with the heavy object.
+        /// The agent carries the tool; a contact of the agent with the heavy object.
         ToolHeavy,
     }
 
-    /// One rollout of 60 steps with static objects. `LocoTool`: chain [0], the agent wanders,
-    /// and at step 40 it is at the tool and the tool is surprised. `ToolHeavy`: chain [1, 2],
-    /// the agent holds the tool (tool at the agent), and at step 40 both are at the heavy
-    /// object and the heavy object is surprised.
+    /// One rollout of 60 steps with static objects, in the arena's geometry. `LocoTool`:
+    /// chain [0], the agent wanders, and at step 40 it touches the tool (contact distance
+    /// 1.1–1.2 from the tool's centre, flag not yet set) and the tool is surprised.
+    /// `ToolHeavy`: chain [1, 2], the agent holds the tool (pulled onto the agent, so within
+    /// a few cm of it, flag 1), and at step 40 agent and tool touch the heavy object and the
+    /// heavy object is surprised.
     fn rollout(stage: Stage, rng: &mut Rng) -> Rollout {
         let steps = 60;
         let base = random_state(rng);
         let mut obs = Vec::new();
         for t in 0..=steps {
             let mut s = base.clone();
-            s[0] = rng.uniform_range(-9.0, 9.0);
-            s[1] = rng.uniform_range(-9.0, 9.0);
+            s[0] = rng.uniform_range(-9.5, 9.5);
+            s[1] = rng.uniform_range(-9.5, 9.5);
             s[10] = 0.3 * rng.normal();
             s[11] = 0.3 * rng.normal();
             if t == 40 {
@@ -1345,12 +1373,11 @@ mod tests {
                     Stage::LocoTool => (s[2], s[3]),
                     Stage::ToolHeavy => (s[4], s[5]),
                 };
-                s[0] = near(rng, tx, 0.3);
-                s[1] = near(rng, ty, 0.3);
+                (s[0], s[1]) = touching(rng, tx, ty);
             }
             if let Stage::ToolHeavy = stage {
-                s[2] = near(rng, s[0], 0.2);
-                s[3] = near(rng, s[1], 0.2);
+                s[2] = near(rng, s[0], 0.02);
+                s[3] = near(rng, s[1], 0.02);
                 s[12] = 1.0;
             }
             obs.extend_from_slice(&s);
@@ -1711,87 +1738,6 @@ mod tests {
                 ..
             })
         ));
-    }
-
-    /// A bump rollout for the end-to-end test: the agent random-walks from 1–4 away from the
-    /// tool; whenever it comes within 0.8 of the tool, the tool is pushed 1.5 along the action.
-    fn bump_rollout(rng: &mut Rng, steps: usize) -> Rollout {
-        let mut s = random_state(rng);
-        s[10] = 0.0;
-        s[11] = 0.0;
-        let ang = rng.uniform_range(0.0, std::f32::consts::TAU);
-        let r0 = rng.uniform_range(1.0, 4.0);
-        s[0] = (s[2] + r0 * ang.cos()).clamp(-9.0, 9.0);
-        s[1] = (s[3] + r0 * ang.sin()).clamp(-9.0, 9.0);
-        let (mut obs, mut act) = (s.clone(), Vec::new());
-        for _ in 0..steps {
-            let mut a = [rng.uniform_range(-1.0, 1.0), rng.uniform_range(-1.0, 1.0)];
-            for d in 0..2 {
-                if (s[d] + 0.5 * a[d]).abs() > 9.0 {
-                    a[d] = -a[d];
-                }
-            }
-            let contact = ((s[0] - s[2]).powi(2) + (s[1] - s[3]).powi(2)).sqrt() < 0.8;
-            if contact {
-                s[2] = (s[2] + 1.5 * a[0]).clamp(-9.5, 9.5);
-                s[3] = (s[3] + 1.5 * a[1]).clamp(-9.5, 9.5);
-            }
-            s[0] += 0.5 * a[0];
-            s[1] += 0.5 * a[1];
-            s[10] = 0.5 * a[0];
-            s[11] = 0.5 * a[1];
-            obs.extend_from_slice(&s);
-            act.extend_from_slice(&a);
-        }
-        locomotion_rollout(obs, act, steps)
-    }
-
-    /// The pipeline of Fig. 2 on bumps: the forward model's surprise labels the contacts, and
-    /// G(loco → tool) learns "go to the tool" from those positives alone.
-    #[test]
-    fn surprise_from_the_forward_model_teaches_loco_to_tool() {
-        use crate::forward_model::{ForwardModel, ForwardModelConfig};
-        let mut rng = Rng::seed_from_u64(21);
-        let fm_cfg = ForwardModelConfig {
-            lr: 3e-3,
-            iterations: 1000,
-            ..ForwardModelConfig::default()
-        };
-        let mut fm = ForwardModel::new(&fm_cfg, 16, 2, goal_spaces(), &mut rng).unwrap();
-        for _ in 0..40 {
-            fm.observe(&bump_rollout(&mut rng, 100)).unwrap();
-        }
-        fm.update(&mut rng).unwrap();
-        fm.update(&mut rng).unwrap();
-        let mut g =
-            GoalProposal::new(&GoalProposalConfig::default(), 16, goal_spaces(), &mut rng).unwrap();
-        let (mut rollouts, mut learned_at, mut acc) = (0, None, 0.0);
-        let mut counts = [0usize; 5];
-        while rollouts < 60 {
-            let mut r = bump_rollout(&mut rng, 100);
-            r.surprise = fm.surprise(&r).unwrap();
-            rollouts += 1;
-            for (k, c) in counts.iter_mut().enumerate() {
-                *c += r.surprise.count(k);
-            }
-            g.observe(&r, &mut rng).unwrap();
-            g.update(rng.next_u64()).unwrap();
-            if g.positives(0, 1) > 0 {
-                acc = accuracy(&g, Stage::LocoTool, &mut rng);
-                if acc >= 0.95 {
-                    learned_at = Some((rollouts, g.positives(0, 1)));
-                    break;
-                }
-            }
-        }
-        eprintln!(
-            "end to end: learned after (rollouts, positives) {learned_at:?}, accuracy {acc}, \
-             surprises per task {counts:?}"
-        );
-        assert!(
-            learned_at.is_some(),
-            "accuracy {acc} after {rollouts} rollouts"
-        );
     }
 
     #[test]

@@ -270,6 +270,25 @@ impl History {
         (0..self.n_tasks()).map(|i| self.success_rate(i)).collect()
     }
 
+    /// Competence of `task`: its successes over the attempts actually made among its last `Z`
+    /// (0 before any attempt), whatever [`Denominator`] the selector's success rate uses. This
+    /// is the number the paper's Fig. 3 plots (the original plotted the mean over the last
+    /// attempts as final task); S12 literally (dividing by `Z`) would show a task with `n < Z`
+    /// attempts at `n·p/Z`.
+    pub fn competence(&self, task: usize) -> f64 {
+        let w = &self.outcomes[task];
+        let n = w.len().min(self.config.window);
+        if n == 0 {
+            return 0.0;
+        }
+        w.iter().rev().take(n).filter(|&&x| x).count() as f64 / n as f64
+    }
+
+    /// Every task's [`competence`](Self::competence).
+    pub fn competences(&self) -> Vec<f64> {
+        (0..self.n_tasks()).map(|i| self.competence(i)).collect()
+    }
+
     /// `ρ_task` after its latest attempt (0 before any attempt).
     pub fn progress(&self, task: usize) -> f64 {
         self.progress[task]
@@ -316,6 +335,26 @@ fn windowed_difference(w: &VecDeque<bool>, c: &WindowedDifferenceConfig) -> f64 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn competence_is_the_rate_over_the_attempts_made() {
+        let mut h = History::new(&HistoryConfig::default(), 2).unwrap();
+        assert_eq!(h.competence(0), 0.0);
+        for s in [true, true, false, true] {
+            h.record(0, s);
+        }
+        // 3 of 4 attempts: 0.75, where S12 over Z = 50 says 3/50.
+        assert_eq!(h.competence(0), 0.75);
+        assert_eq!(h.success_rate(0), 3.0 / 50.0);
+        assert_eq!(h.competences(), vec![0.75, 0.0]);
+        // Once the window is full it is the rate over the last Z attempts.
+        for _ in 0..50 {
+            h.record(0, false);
+        }
+        assert_eq!(h.competence(0), 0.0);
+        h.record(0, true);
+        assert_eq!(h.competence(0), 1.0 / 50.0);
+    }
 
     #[test]
     fn success_rate_is_s12_and_progress_its_finite_difference() {

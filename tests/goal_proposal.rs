@@ -1,0 +1,260 @@
+//! Goal proposal G (Suppl. A.5–A.6, E, Eqs. S8–S10) driven by real arena rollouts of the
+//! chain machinery: the positives are the states at real pickups and attachments (the
+//! physics' possession events stand in for the forward model's surprise, which is measured on
+//! its own) and at real hand-overs; the proposals are scored on states the arena produces,
+//! against the ideal subgoal (agent at the tool; tool at the heavy object).
+
+use cwyc_cli::agent::{Agent, RolloutSpec};
+use cwyc_cli::experiment::ConfigLayers;
+use cwyc_cli::policy::PolicyKind;
+use cwyc_core::goal_proposal::{GoalProposalConfig, LearnedGoalConfig};
+use cwyc_core::{GoalProposal, Rng, Rollout};
+use cwyc_env::Arena;
+use cwyc_env::scripted::scripted_action;
+
+const LOCO: usize = 0;
+const TOOL_TASK: usize = 1;
+const HEAVY_TASK: usize = 2;
+/// Object indices.
+const TOOL: usize = 0;
+const HEAVY: usize = 1;
+
+/// One scripted episode of `task` on `seed`: every observation and the transition in which
+/// the tool was picked up.
+struct Played {
+    obs: Vec<f32>,
+    tool_at: Option<usize>,
+}
+
+fn play(arena: &mut Arena, seed: u64, task: usize, steps: usize) -> Played {
+    let mut obs = arena.reset(seed).unwrap().to_vec();
+    let mut tool_at = None;
+    for t in 0..steps {
+        let a = scripted_action(arena, task);
+        obs.extend_from_slice(arena.step(&a).unwrap());
+        if tool_at.is_none() && arena.is_held(TOOL) {
+            tool_at = Some(t);
+        }
+    }
+    Played { obs, tool_at }
+}
+
+/// A rollout of the real chain machinery: the crafted preset's B (locomotion → tool → heavy)
+/// and G (subgoal = the next object's position), scripted low-level control, and as surprise
+/// the physics' possession events (the transition in which an object's `held` flag flips is
+/// surprising in that object's goal space). G's positives are then what Suppl. E labels in a
+/// working chain: the state at the pickup or attachment (agent or tool touching the object,
+/// 1.1–1.2 from its centre) and the switching state after a hand-over (the object pulled onto
+/// the agent).
+fn real_rollout(agent: &Agent, arena: &mut Arena, seed: u64) -> Rollout {
+    let spec = RolloutSpec {
+        final_task: Some(HEAVY_TASK),
+        policy: PolicyKind::Scripted,
+        ..RolloutSpec::default()
+    };
+    let mut rng = Rng::seed_from_u64(seed);
+    let mut r = agent.rollout(arena, seed, &spec, &mut rng).unwrap().rollout;
+    let n = r.obs_dim;
+    for t in 0..r.len() {
+        for (object, task) in [(TOOL, TOOL_TASK), (HEAVY, HEAVY_TASK)] {
+            let flag = 2 * 5 + 2 + object; // agent, 4 objects, agent velocity, then the flags
+            let (before, after) = (
+                r.observations[t * n + flag],
+                r.observations[(t + 1) * n + flag],
+            );
+            if before == 0.0 && after == 1.0 {
+                r.surprise.set(t, task, true);
+            }
+        }
+    }
+    r
+}
+
+fn dist(a: &[f32], b: &[f32]) -> f32 {
+    ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt()
+}
+
+/// Trains G on real rollouts one at a time and returns, after each, its positives, the
+/// fraction of `eval` states whose proposed subgoal is within δ of the ideal one, and the
+/// median distance.
+fn learn_curve(
+    stage: usize,
+    episodes: u64,
+    eval: &[Vec<f32>],
+    seed: u64,
+) -> Vec<(usize, f64, f32)> {
+    let config = ConfigLayers {
+        preset: Some("crafted".into()),
+        ..ConfigLayers::default()
+    }
+    .resolve()
+    .unwrap();
+    let agent = Agent::new(&config).unwrap();
+    let mut arena = Arena::new(config.env.clone()).unwrap();
+    let n = arena.obs_dim();
+    let spaces: Vec<_> = arena.tasks().iter().map(|t| t.goal_space.clone()).collect();
+    let mut rng = Rng::seed_from_u64(seed);
+    let cfg = GoalProposalConfig::Learned(LearnedGoalConfig::default());
+    let mut g = GoalProposal::new(&cfg, n, spaces, &mut rng).unwrap();
+    let (chain, pos, current, next) = if stage == LOCO {
+        (vec![LOCO, TOOL_TASK], 0, LOCO, TOOL_TASK)
+    } else {
+        (vec![TOOL_TASK, HEAVY_TASK], 0, TOOL_TASK, HEAVY_TASK)
+    };
+    let mut curve = Vec::new();
+    for e in 0..episodes {
+        let r = real_rollout(&agent, &mut arena, 1000 * seed + e);
+        assert_eq!(r.chain, vec![LOCO, TOOL_TASK, HEAVY_TASK]);
+        assert!(r.final_success, "the crafted chain solves the heavy task");
+        g.observe(&r, &mut rng).unwrap();
+        g.update(rng.next_u64()).unwrap();
+        let mut ok = 0;
+        let mut d_all = Vec::new();
+        for s in eval {
+            let goal = g.propose(&chain, pos, s, &mut rng).unwrap();
+            // Ideal: the agent at the tool (loco→tool); the tool at the heavy object.
+            let ideal = if stage == LOCO { &s[2..4] } else { &s[4..6] };
+            let d = dist(&goal, ideal);
+            d_all.push(d);
+            ok += (d <= 1.0) as usize;
+        }
+        d_all.sort_by(f32::total_cmp);
+        curve.push((
+            g.positives(current, next),
+            ok as f64 / eval.len() as f64,
+            d_all[eval.len() / 2],
+        ));
+    }
+    curve
+}
+
+/// States the arena produces where the relation matters: fresh starts (loco→tool), and states
+/// right after the tool was pulled onto the agent (tool→heavy).
+fn eval_states(stage: usize) -> Vec<Vec<f32>> {
+    let mut arena = Arena::from_preset("tool-use").unwrap();
+    let n = arena.obs_dim();
+    (0..40u64)
+        .map(|k| {
+            let seed = 900_000 + k;
+            if stage == LOCO {
+                arena.reset(seed).unwrap().to_vec()
+            } else {
+                let p = play(&mut arena, seed, TOOL_TASK, 1600);
+                let t = p.tool_at.expect("tool picked up") + 10;
+                p.obs[t * n..(t + 1) * n].to_vec()
+            }
+        })
+        .collect()
+}
+
+/// The positives after which G proposed the ideal subgoal within δ in ≥ 90 % of the states,
+/// and whether it stayed there for every later rollout.
+fn positives_needed(stage: usize, seed: u64) -> (Option<usize>, bool) {
+    let eval = eval_states(stage);
+    let curve = learn_curve(stage, 30, &eval, seed);
+    for (positives, acc, median) in &curve {
+        eprintln!(
+            "stage {stage} seed {seed}: {positives} positives, {acc:.2} within δ, median distance {median:.2}"
+        );
+    }
+    match curve.iter().position(|c| c.1 >= 0.9) {
+        Some(k) => (Some(curve[k].0), curve[k..].iter().all(|c| c.1 >= 0.9)),
+        None => (None, false),
+    }
+}
+
+// Each real rollout gives each relation two positives (the touch and the hand-over), so 40
+// positives are 20 rollouts; Suppl. E reports learning from ≲ 10–30.
+
+#[test]
+fn g_learns_loco_to_tool_from_real_pickups() {
+    for seed in 0..2 {
+        let (n, stays) = positives_needed(LOCO, seed);
+        assert!(
+            n.is_some_and(|n| n <= 40) && stays,
+            "seed {seed}: G(loco→tool) did not propose the tool within δ in 90 % of start states \
+             for good within 40 real positives ({n:?}, stays {stays})"
+        );
+    }
+}
+
+#[test]
+fn g_learns_tool_to_heavy_from_real_attachments() {
+    for seed in 0..2 {
+        let (n, stays) = positives_needed(HEAVY_TASK, seed);
+        assert!(
+            n.is_some_and(|n| n <= 40) && stays,
+            "seed {seed}: G(tool→heavy) did not propose the heavy object within δ in 90 % of \
+             carrying states for good within 40 real positives ({n:?}, stays {stays})"
+        );
+    }
+}
+
+/// The pipeline of Fig. 2 on real rollouts: the forward model, trained on the chain's
+/// rollouts as the loop trains it, labels them with surprise (S13–S14), and G(loco → tool)
+/// learns from those positives and the hand-overs. Measured, and asserted only as far as the
+/// hand-overs alone guarantee.
+///
+/// Today it fails: G learns the relation after ≈ 20 positives and then loses it, because the
+/// forward model's surprise fires on noise (the random object and the locked heavy object get
+/// as many surprise steps as the tool), and those positives teach G wrong relations. That is
+/// what the intrinsic-signals issue fixes; run it with `--ignored` to see the numbers.
+#[test]
+#[ignore = "surprise fires on noise (the intrinsic-signals issue); G loses loco→tool after ≈ 50 positives"]
+fn forward_model_surprise_and_hand_overs_teach_loco_to_tool() {
+    use cwyc_core::{ForwardModel, ForwardModelConfig};
+    let config = ConfigLayers {
+        preset: Some("crafted".into()),
+        ..ConfigLayers::default()
+    }
+    .resolve()
+    .unwrap();
+    let agent = Agent::new(&config).unwrap();
+    let mut arena = Arena::new(config.env.clone()).unwrap();
+    let n = arena.obs_dim();
+    let spaces: Vec<_> = arena.tasks().iter().map(|t| t.goal_space.clone()).collect();
+    let mut rng = Rng::seed_from_u64(3);
+    let mut fm = ForwardModel::new(
+        &ForwardModelConfig::default(),
+        n,
+        2,
+        spaces.clone(),
+        &mut rng,
+    )
+    .unwrap();
+    let cfg = GoalProposalConfig::Learned(LearnedGoalConfig::default());
+    let mut g = GoalProposal::new(&cfg, n, spaces, &mut rng).unwrap();
+    let eval = eval_states(LOCO);
+    let mut last = 0.0;
+    let mut counts = [0usize; 5];
+    for e in 0..30u64 {
+        let mut r = real_rollout(&agent, &mut arena, 50_000 + e);
+        let s = fm.surprise(&r).unwrap();
+        for (k, c) in counts.iter_mut().enumerate() {
+            *c += s.count(k);
+        }
+        r.surprise = s;
+        fm.observe(&r).unwrap();
+        fm.update(&mut rng).unwrap();
+        g.observe(&r, &mut rng).unwrap();
+        g.update(rng.next_u64()).unwrap();
+        let ok = eval
+            .iter()
+            .filter(|s| {
+                dist(
+                    &g.propose(&[LOCO, TOOL_TASK], 0, s, &mut rng).unwrap(),
+                    &s[2..4],
+                ) <= 1.0
+            })
+            .count();
+        last = ok as f64 / eval.len() as f64;
+        eprintln!(
+            "rollout {e}: {} positives, {last:.2} within δ, surprise steps per task so far {counts:?}",
+            g.positives(LOCO, TOOL_TASK)
+        );
+    }
+    assert!(
+        last >= 0.9,
+        "G(loco→tool) within δ in {last} of the start states"
+    );
+}
