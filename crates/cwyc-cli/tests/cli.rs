@@ -131,7 +131,26 @@ fn a_killed_run_resumes_and_the_analysis_commands_work() {
     let eval: serde_json::Value =
         serde_json::from_str(&ok(&["eval", "--run-dir", d, "--episodes", "2", "--json"])).unwrap();
     assert_eq!(eval["tasks"].as_object().unwrap().len(), 5);
+    assert_eq!(eval["policy"], "learned");
+    assert!(eval["checkpoint"].as_str().unwrap().contains("checkpoints"));
     assert!(ok(&["eval", "--run-dir", d, "--episodes", "1"]).contains("overall"));
+    // The run's B and G with scripted low-level control.
+    let scripted: serde_json::Value = serde_json::from_str(&ok(&[
+        "eval",
+        "--run-dir",
+        d,
+        "--episodes",
+        "1",
+        "--policy",
+        "scripted",
+        "--json",
+    ]))
+    .unwrap();
+    assert_eq!(scripted["policy"], "scripted");
+    fails(
+        &["eval", "--run-dir", d, "--preset", "sac"],
+        &["--run-dir evaluates the run's own config"],
+    );
     assert!(ok(&["graph", "--run-dir", d]).starts_with("digraph"));
     let g: serde_json::Value =
         serde_json::from_str(&ok(&["graph", "--run-dir", d, "--format", "json"])).unwrap();
@@ -218,6 +237,58 @@ fn sigterm_and_sigint_checkpoint_and_stop() {
 }
 
 #[test]
+fn eval_with_scripted_control_reports_every_chain_link() {
+    // `cwyc eval --preset crafted --policy scripted`: the preset's B and G in the real arena
+    // with the scripted controller; per task its success and, per chain link, how often it
+    // handed over and after how many steps.
+    let r: serde_json::Value = serde_json::from_str(&ok(&[
+        "eval",
+        "--preset",
+        "crafted",
+        "--policy",
+        "scripted",
+        "--episodes",
+        "4",
+        "--json",
+        "--threads",
+        "2",
+    ]))
+    .unwrap();
+    assert_eq!(r["policy"], "scripted");
+    assert_eq!(r["preset"], "crafted");
+    assert!(r["checkpoint"].is_null());
+    let heavy = &r["tasks"]["heavy"];
+    assert_eq!(heavy["episodes"], 4);
+    assert_eq!(heavy["success"], 1.0);
+    let links = heavy["links"].as_array().unwrap();
+    let pairs: Vec<(&str, &str)> = links
+        .iter()
+        .map(|l| (l["from"].as_str().unwrap(), l["to"].as_str().unwrap()))
+        .collect();
+    assert_eq!(pairs, [("locomotion", "tool"), ("tool", "heavy")]);
+    for l in links {
+        assert_eq!(l["reached"], 4);
+        assert_eq!(l["handed_over"], 4);
+        assert!(l["median_steps"].as_f64().unwrap() > 5.0);
+    }
+    assert_eq!(
+        r["tasks"]["heavy"]["chains"]["locomotion -> tool -> heavy"],
+        4
+    );
+    // The table names the links too.
+    let table = ok(&[
+        "eval",
+        "--preset",
+        "crafted",
+        "--policy",
+        "scripted",
+        "--episodes",
+        "2",
+    ]);
+    assert!(table.contains("locomotion->tool 2/2"), "{table}");
+}
+
+#[test]
 fn config_and_presets_print_what_train_would_use() {
     let presets = ok(&["presets"]);
     for p in [
@@ -287,6 +358,26 @@ fn bad_input_exits_non_zero_naming_the_problem() {
     fails(
         &["eval", "--run-dir", "/nonexistent/run"],
         &["/nonexistent/run", "does not exist"],
+    );
+    fails(
+        &["eval", "--preset", "crafted"],
+        &["no trained policies", "--policy scripted"],
+    );
+    fails(
+        &["eval", "--preset", "crafted", "--policy", "magic"],
+        &["unknown policy `magic`", "learned, scripted"],
+    );
+    fails(
+        &[
+            "eval",
+            "--preset",
+            "crafted",
+            "--policy",
+            "scripted",
+            "--episodes",
+            "0",
+        ],
+        &["--episodes"],
     );
     fails(
         &["graph", "--run-dir", tmp.path().to_str().unwrap()],

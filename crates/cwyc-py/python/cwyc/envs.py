@@ -8,9 +8,12 @@
   next-step autoreset).
 
 Reward is the paper's dense ``-‖s_m − g‖`` (Suppl. A.1) in the task's goal space, success is
-``‖s_m − g‖ ≤ δ`` held for ``hold_steps`` steps (Eq. S2); an episode terminates at success and is
-truncated after the arena's ``episode_len`` (T_T = 1600) steps. The goal is the one the arena
-draws at reset for that task.
+``‖s_m − g‖ ≤ δ`` held for ``hold_steps`` (default 5) consecutive steps (Eq. S2 with the
+original's hold); an episode terminates at success and is truncated after the arena's
+``episode_len`` (T_T = 1600) steps. The goal is the one the arena draws at reset for that task;
+it is never within δ at reset (goals lie at least 2 from every object and on a ring of radius
+≥ 3.5 while the agent starts within √2 of the centre), so the training loop's rule that a goal
+must first be out of reach before steps within δ count holds here by construction.
 """
 
 from __future__ import annotations
