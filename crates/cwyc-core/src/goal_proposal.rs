@@ -1298,7 +1298,7 @@ impl GoalProposal {
 mod tests {
     use super::*;
     use crate::episode::Surprise;
-    use crate::test_support::{goal_spaces, locomotion_rollout};
+    use crate::test_support::goal_spaces;
 
     const DELTA: f32 = 1.0;
 
