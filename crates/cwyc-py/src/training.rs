@@ -219,26 +219,38 @@ pub(crate) fn read_log_messages(
     .map_err(record_err)
 }
 
-/// `cwyc eval`: per-task success of the learned agent from the run's newest checkpoint, as
-/// the JSON of `cwyc_cli::eval::EvalReport`.
+/// `cwyc eval`: per-task success and chain hand-overs from the run's newest checkpoint, with
+/// the learned or the scripted low-level control, as the JSON of
+/// `cwyc_cli::eval::EvalReport`.
 #[pyfunction]
-#[pyo3(signature = (run_dir, episodes = 20, stochastic = false, threads = None))]
+#[pyo3(signature = (run_dir, episodes = 20, stochastic = false, threads = None, policy = "learned"))]
 pub(crate) fn evaluate(
     py: Python<'_>,
     run_dir: PathBuf,
     episodes: usize,
     stochastic: bool,
     threads: Option<usize>,
+    policy: &str,
 ) -> PyResult<String> {
     if episodes == 0 {
         return Err(ConfigError::new_err("episodes must be at least 1"));
     }
+    let policy: cwyc_cli::PolicyKind = policy.parse().map_err(cli_err)?;
     let threads = threads
         .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
         .max(1);
     py.detach(|| {
         let loaded = eval::load_latest(&run_dir).map_err(cli_err)?;
-        let report = eval::evaluate(&loaded, episodes, !stochastic, threads).map_err(cli_err)?;
+        let opts = eval::EvalOptions {
+            episodes,
+            deterministic: !stochastic,
+            threads,
+            policy,
+        };
+        let mut report =
+            eval::evaluate_agent(&loaded.agent, &loaded.config, &opts).map_err(cli_err)?;
+        report.checkpoint = Some(loaded.checkpoint.clone());
+        report.env_steps = loaded.progress.env_steps;
         Ok(serde_json::to_string(&report).expect("invariant: the report serialises"))
     })
 }

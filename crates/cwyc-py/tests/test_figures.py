@@ -38,8 +38,15 @@ def test_evaluate(tiny_run):
     assert set(report["tasks"]) == set(tiny_run[1]["final_competence"])
     assert all(t["episodes"] == 2 and 0 <= t["success"] <= 1 for t in report["tasks"].values())
     assert report == cwyc.evaluate(tiny_run[0], episodes=2, threads=1)
+    assert report["policy"] == "learned"
+    scripted = cwyc.evaluate(tiny_run[0], episodes=2, policy="scripted")
+    assert scripted["policy"] == "scripted"
+    for t in scripted["tasks"].values():
+        assert all(0 <= link["handed_over"] <= link["reached"] for link in t["links"])
     with pytest.raises(cwyc.ConfigError):
         cwyc.evaluate(tiny_run[0], episodes=0)
+    with pytest.raises(cwyc.ConfigError, match="unknown policy"):
+        cwyc.evaluate(tiny_run[0], episodes=1, policy="magic")
 
 
 def test_goal_value_map(tiny_run, tiny_log):

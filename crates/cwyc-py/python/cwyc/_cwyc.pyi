@@ -96,9 +96,13 @@ def read_log_messages(
     """``([(topic, log_time_ns, json), ...], complete)`` of an MCAP run log."""
 
 def evaluate(
-    run_dir: str, episodes: int = 20, stochastic: bool = False, threads: int | None = None
+    run_dir: str,
+    episodes: int = 20,
+    stochastic: bool = False,
+    threads: int | None = None,
+    policy: str = "learned",
 ) -> str:
-    """Per-task success from the run's newest checkpoint (JSON)."""
+    """Per-task success and chain hand-overs from the run's newest checkpoint (JSON)."""
 
 def reachability_map(
     run_dir: str, task: str = "heavy", grid: int = 10, starts: int = 20, threads: int | None = None

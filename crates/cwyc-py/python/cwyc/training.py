@@ -206,17 +206,22 @@ def evaluate(
     *,
     stochastic: bool = False,
     threads: Optional[int] = None,
+    policy: str = "learned",
 ) -> dict[str, Any]:
-    """Per-task success of the learned agent from the run's newest checkpoint (``cwyc eval``).
+    """Per-task success and chain hand-overs from the run's newest checkpoint (``cwyc eval``).
 
     Each task is the forced final task of ``episodes`` rollouts (planner and goal proposal as
-    learned; policies act by their modes unless ``stochastic``), from start states derived from
-    the run's seed, the same for every checkpoint. Keys: ``checkpoint, env_steps, overall`` and
-    ``tasks`` (per task ``success, mean_steps_when_solved, episodes``).
+    learned; with ``policy="learned"`` the SAC policies act by their modes unless
+    ``stochastic``, with ``policy="scripted"`` the arena's scripted controller is driven to the
+    chain's subgoals), from start states derived from the run's seed, the same for every
+    checkpoint. Keys: ``checkpoint, preset, env_steps, policy, overall`` and ``tasks`` (per task
+    ``success, mean_steps_when_solved, episodes, responsive_episodes, success_when_responsive,
+    chains`` and ``links``: per chain link ``from, to, reached, handed_over, rate, median_steps,
+    mean_steps, reached_when_responsive, handed_over_when_responsive``).
     """
     return json.loads(
         _cwyc.evaluate(os.fspath(run_dir), episodes=episodes, stochastic=stochastic,
-                       threads=threads)
+                       threads=threads, policy=policy)
     )
 
 
