@@ -1,6 +1,6 @@
 //! `cwyc`: the command-line program of the CWYC reimplementation.
 //!
-//! Subcommands: `train`, `eval`, `reachability`, `graph`, `config`, `presets` (the training
+//! Subcommands: `train`, `eval`, `reachability`, `graph`, `surprise`, `config`, `presets` (the training
 //! side, library `cwyc_cli`), `env` (inspect and render the arena) and `bench` (throughput
 //! measurements).
 //! Errors are printed with their whole cause chain and exit with code 2.
@@ -36,6 +36,9 @@ enum Command {
     Reachability(train_cmd::ReachabilityArgs),
     /// The learned task graph B (Fig. 3b/c).
     Graph(train_cmd::GraphArgs),
+    /// Recall and precision of a run's surprise (S13–S14) against the physics' interaction
+    /// events.
+    Surprise(train_cmd::SurpriseArgs),
     /// Print the merged, validated config.
     Config(train_cmd::ConfigArgs),
     /// List the agent and arena presets.
@@ -71,6 +74,7 @@ fn main() -> ExitCode {
         Command::Eval(a) => train_cmd::run_eval(a),
         Command::Reachability(a) => train_cmd::run_reachability(a),
         Command::Graph(a) => train_cmd::run_graph(a),
+        Command::Surprise(a) => train_cmd::run_surprise(a),
         Command::Config(a) => train_cmd::run_config(a),
         Command::Presets => train_cmd::run_presets(),
         Command::Env(cmd) => env_cmd::run(cmd),

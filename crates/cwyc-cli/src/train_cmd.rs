@@ -6,7 +6,9 @@ use std::sync::atomic::{AtomicBool, Ordering};
 
 use anyhow::{Context, Result, bail};
 use cwyc_cli::experiment::{ConfigLayers, PRESETS};
-use cwyc_cli::{PolicyKind, Report, Resume, TrainOptions, eval, graph, reachability, train};
+use cwyc_cli::{
+    PolicyKind, Report, Resume, TrainOptions, eval, graph, reachability, surprise_check, train,
+};
 
 /// The config layers of a command line.
 #[derive(clap::Args, Debug, Clone, Default)]
@@ -260,6 +262,64 @@ pub fn run_eval(args: EvalArgs) -> Result<()> {
         );
     }
     println!("{:<14} {:>8.2}", "overall", report.overall);
+    Ok(())
+}
+
+/// `cwyc surprise`.
+#[derive(clap::Args, Debug)]
+pub struct SurpriseArgs {
+    /// Run directory: its newest checkpoint's forward model is checked.
+    #[arg(long)]
+    run_dir: PathBuf,
+    /// Episodes to play.
+    #[arg(long, default_value_t = 20)]
+    episodes: usize,
+    /// How to play them: `scripted` (the controllable tasks in turn) or `random`.
+    #[arg(long, default_value = "scripted")]
+    policy: String,
+    /// A flag counts for an event within this many steps of it (either side).
+    #[arg(long, default_value_t = 3)]
+    window: usize,
+    /// Print JSON instead of a table.
+    #[arg(long)]
+    json: bool,
+}
+
+/// Runs `cwyc surprise`.
+pub fn run_surprise(args: SurpriseArgs) -> Result<()> {
+    if args.episodes == 0 {
+        bail!("--episodes must be at least 1");
+    }
+    let play: surprise_check::Play = args.policy.parse()?;
+    let loaded = eval::load_latest(&args.run_dir)?;
+    let r = surprise_check::check(&loaded, args.episodes, play, args.window)?;
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&r)?);
+        return Ok(());
+    }
+    println!(
+        "checkpoint {} ({} env steps), {} episodes ({:?} play), window ±{}",
+        r.checkpoint.display(),
+        r.env_steps,
+        r.episodes,
+        r.policy,
+        r.window
+    );
+    println!(
+        "{:<14} {:>7} {:>7} {:>7} {:>9} {:>11}",
+        "task", "events", "recall", "flags", "precision", "immovable"
+    );
+    let f = |x: Option<f64>| x.map_or("-".to_string(), |v| format!("{v:.2}"));
+    for (name, t) in &r.tasks {
+        println!(
+            "{name:<14} {:>7} {:>7} {:>7} {:>9} {:>11}",
+            t.events,
+            f(t.recall),
+            t.flags,
+            f(t.precision),
+            t.flags_while_immovable
+        );
+    }
     Ok(())
 }
 

@@ -147,6 +147,47 @@ fn a_killed_run_resumes_and_the_analysis_commands_work() {
     ]))
     .unwrap();
     assert_eq!(scripted["policy"], "scripted");
+    // Surprise against the physics' events, with the run's forward model.
+    let sur: serde_json::Value = serde_json::from_str(&ok(&[
+        "surprise",
+        "--run-dir",
+        d,
+        "--episodes",
+        "3",
+        "--json",
+    ]))
+    .unwrap();
+    assert_eq!(sur["episodes"], 3);
+    assert_eq!(sur["window"], 3);
+    for (name, t) in sur["tasks"].as_object().unwrap() {
+        assert!(
+            t["events_flagged"].as_u64() <= t["events"].as_u64(),
+            "{name}: {t}"
+        );
+        assert!(
+            t["flags_near_event"].as_u64() <= t["flags"].as_u64(),
+            "{name}: {t}"
+        );
+        assert_eq!(t["recall"].is_null(), t["events"] == 0, "{name}: {t}");
+        assert_eq!(t["precision"].is_null(), t["flags"] == 0, "{name}: {t}");
+    }
+    assert_eq!(sur["tasks"]["random"]["events"], 0);
+    assert!(
+        ok(&[
+            "surprise",
+            "--run-dir",
+            d,
+            "--episodes",
+            "1",
+            "--policy",
+            "random"
+        ])
+        .contains("recall")
+    );
+    fails(
+        &["surprise", "--run-dir", d, "--policy", "magic"],
+        &["unknown policy `magic`", "scripted, random"],
+    );
     fails(
         &["eval", "--run-dir", d, "--preset", "sac"],
         &["--run-dir evaluates the run's own config"],

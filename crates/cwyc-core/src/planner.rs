@@ -16,8 +16,12 @@
 //! - `⟨max_t surprise_i(t)⟩` for the edge `j → i` averages, over rollouts in which `j` was
 //!   active, whether `i`'s goal space was surprised while `j` was active (as the original:
 //!   recorded for every pair, not only chain edges, so that bumping into the tool during
-//!   locomotion makes `loco → tool` attractive before any success). The `S` column has no
-//!   surprise term (no steps belong to the start). β^B: paper 0.1 (default), original 0.001.
+//!   locomotion makes `loco → tool` attractive before any success). The `S` column, which has
+//!   no steps of its own, gets the surprise of task `i`'s own goal space during `i`'s segment
+//!   when `i` started the chain (as the original's diagonal entry, recorded while `i` was
+//!   active): a task whose own coordinates are surprised when attempted from the start (the
+//!   agent bumping into things while moving) is attractive as a first task before it is ever
+//!   solved. β^B: paper 0.1 (default), original 0.001.
 //! - No data yet: `⟨T⟩ = T_T` and no surprise, so `Q = 0` and `B` is uniform (the paper's
 //!   "initially uniform"). Greedy ties are broken uniformly at random (paper-neutral default)
 //!   or toward the lowest task index, which in the original made every early chain start with
@@ -295,6 +299,14 @@ impl LearnedPlanner {
                 Some(s) => start = s + 1,
                 None => break,
             }
+        }
+        // The start column: the first task's own surprise during its segment (S7 for `S → i`).
+        let first = r.chain[0];
+        let seg = r.segment(0);
+        if !seg.is_empty() {
+            let s = r.surprise.any_in(first, seg);
+            let c = self.cell(first, None);
+            Self::push(w, &mut self.surprise[c], s);
         }
         // Surprise of every task i while task j was active, for every active j.
         for (m, &j) in r.chain.iter().enumerate() {
@@ -797,6 +809,30 @@ mod tests {
                 assert_eq!(greedy.plan(0, &mut rng), vec![0]);
             }
         }
+    }
+
+    #[test]
+    fn the_start_column_gets_the_first_tasks_own_surprise() {
+        let mut p = TaskPlanner::new(&PlannerConfig::default(), &NAMES[..3], 100).unwrap();
+        // Chain [1] fails, but task 1's own coordinates were surprised during its segment.
+        let mut r = simulate(&[2], &mut Rng::seed_from_u64(0), 100);
+        r.chain = vec![1];
+        r.solved_at = vec![None];
+        r.active = vec![1; r.len()];
+        r.surprise.set(10, 1, true);
+        p.observe(&r).unwrap();
+        let l = p.learned().unwrap();
+        assert!((l.q(1, None) - 0.1).abs() < 1e-12, "{}", l.q(1, None));
+        assert_eq!(l.q(2, None), 0.0);
+        // A surprise of another task while 1 was active goes to that task's column of 1 only.
+        let mut r2 = r.clone();
+        r2.surprise = Surprise::none(r.len(), 3);
+        r2.surprise.set(10, 2, true);
+        p.observe(&r2).unwrap();
+        let l = p.learned().unwrap();
+        assert!((l.q(1, None) - 0.05).abs() < 1e-12, "{}", l.q(1, None));
+        assert!((l.q(2, Some(1)) - 0.05).abs() < 1e-12);
+        assert_eq!(l.q(2, None), 0.0);
     }
 
     #[test]

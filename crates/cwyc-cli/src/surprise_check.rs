@@ -1,0 +1,248 @@
+//! `cwyc surprise`: does a run's forward model flag what matters (Eqs. S13–S14)?
+//!
+//! Episodes are played in the arena (scripted control of the controllable tasks in turn, or
+//! random forces), the run's forward model computes the surprise mask of each (as the training
+//! loop does before it trains on a rollout), and the flags are compared with **interaction
+//! events taken from the physics**, not from the forward model: the transition in which an
+//! object's possession joint is created (a pickup; the heavy object's attachment; the touch of
+//! a free object, which always attaches it). Per task:
+//! - recall: the fraction of its object's events with a flag in that task within ±`window`
+//!   steps;
+//! - precision: the fraction of its flags within ±`window` steps of one of its events;
+//! - flags while immovable: flags at steps where the object cannot move at all (the heavy
+//!   object while the object it needs is not held; an unresponsive 50 % object), which can only
+//!   be noise.
+//!
+//! The random object has no events (nothing attaches it), so every flag there counts against
+//! precision; so does a locomotion flag away from a pickup (the agent moving alone).
+
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+
+use cwyc_core::rng::{derive_seed, tag};
+use cwyc_core::{Rng, Rollout, Surprise};
+use cwyc_env::config::ObjectKind;
+use cwyc_env::scripted::scripted_action;
+use cwyc_env::{ACTION_DIM, Arena};
+use serde::Serialize;
+
+use crate::error::{Error, Result};
+use crate::eval::Loaded;
+
+/// How the diagnostic episodes are played.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Play {
+    /// The scripted controller on the controllable object tasks in turn (heavy, which picks
+    /// up the tool first, then the 50 % object, then the tool).
+    Scripted,
+    /// A uniform random force, held for 10 steps.
+    Random,
+}
+
+impl std::str::FromStr for Play {
+    type Err = Error;
+
+    fn from_str(s: &str) -> Result<Self> {
+        match s {
+            "scripted" => Ok(Self::Scripted),
+            "random" => Ok(Self::Random),
+            other => Err(Error::config(
+                "policy",
+                format!("unknown policy `{other}` (known: scripted, random)"),
+            )),
+        }
+    }
+}
+
+/// One task's numbers.
+#[derive(Clone, Debug, Default, Serialize, PartialEq)]
+pub struct TaskSurprise {
+    /// Interaction events of the task's object.
+    pub events: usize,
+    /// Events with a flag within the window.
+    pub events_flagged: usize,
+    /// `events_flagged / events` (`None` without events).
+    pub recall: Option<f64>,
+    /// Surprise flags in the task's goal space.
+    pub flags: usize,
+    /// Flags within the window of an event.
+    pub flags_near_event: usize,
+    /// `flags_near_event / flags` (`None` without flags).
+    pub precision: Option<f64>,
+    /// Flags at steps where the object could not move (locked or unresponsive).
+    pub flags_while_immovable: usize,
+}
+
+/// What `cwyc surprise` reports.
+#[derive(Clone, Debug, Serialize, PartialEq)]
+pub struct SurpriseReport {
+    /// The checkpoint whose forward model was used.
+    pub checkpoint: PathBuf,
+    /// Its env steps.
+    pub env_steps: u64,
+    /// How the episodes were played.
+    pub policy: Play,
+    /// Episodes played.
+    pub episodes: usize,
+    /// Matching window (± steps).
+    pub window: usize,
+    /// Per task.
+    pub tasks: BTreeMap<String, TaskSurprise>,
+}
+
+/// How many `events` (inclusive transition ranges `(first, last)`) have a flag within
+/// ±`window` steps, and how many `flags` (transition indices) lie within ±`window` of an event.
+pub fn match_flags(events: &[(usize, usize)], flags: &[usize], window: usize) -> (usize, usize) {
+    let near = |(a, b): (usize, usize), f: usize| f + window >= a && f <= b + window;
+    let hit = events
+        .iter()
+        .filter(|&&e| flags.iter().any(|&f| near(e, f)))
+        .count();
+    let good = flags
+        .iter()
+        .filter(|&&f| events.iter().any(|&e| near(e, f)))
+        .count();
+    (hit, good)
+}
+
+/// Runs the diagnostic with the forward model of `loaded`.
+///
+/// # Errors
+/// [`Error::Config`] for zero episodes; arena and forward-model errors.
+pub fn check(
+    loaded: &Loaded,
+    episodes: usize,
+    play: Play,
+    window: usize,
+) -> Result<SurpriseReport> {
+    if episodes == 0 {
+        return Err(Error::config("episodes", "must be at least 1"));
+    }
+    let cfg = &loaded.config;
+    let mut arena = Arena::new(cfg.env.clone())?;
+    let names: Vec<String> = arena.tasks().iter().map(|t| t.name.clone()).collect();
+    let k = names.len();
+    let n = arena.obs_dim();
+    let objects = cfg.env.objects.clone();
+    let t_max = arena.episode_len();
+    let pull = cfg.env.physics.pull_steps as usize;
+    // The controllable object tasks the scripted play cycles through.
+    let order: Vec<usize> = [ObjectKind::Heavy, ObjectKind::Unreliable, ObjectKind::Tool]
+        .iter()
+        .flat_map(|kind| {
+            objects
+                .iter()
+                .enumerate()
+                .filter(move |(_, o)| o.kind == *kind)
+                .map(|(i, _)| i + 1)
+        })
+        .collect();
+    let mut tasks: Vec<TaskSurprise> = vec![TaskSurprise::default(); k];
+    for e in 0..episodes {
+        let seed = derive_seed(cfg.seed, &[tag("surprise-check"), e as u64]);
+        let mut rng = Rng::derive(cfg.seed, &[tag("surprise-check/act"), e as u64]);
+        let task = if order.is_empty() {
+            0
+        } else {
+            order[e % order.len()]
+        };
+        let mut obs = arena.reset(seed)?.to_vec();
+        let responsive: Vec<bool> = (0..objects.len()).map(|i| arena.is_responsive(i)).collect();
+        let mut actions = Vec::with_capacity(t_max * ACTION_DIM);
+        let mut events: Vec<Vec<(usize, usize)>> = vec![Vec::new(); k];
+        // Per step and object: could it move at all during this transition?
+        let mut immovable: Vec<Vec<bool>> = vec![Vec::with_capacity(t_max); k];
+        let mut a = [0.0f32; 2];
+        for t in 0..t_max {
+            let held_before: Vec<bool> = (0..objects.len()).map(|i| arena.is_held(i)).collect();
+            match play {
+                Play::Scripted => a = scripted_action(&arena, task),
+                Play::Random => {
+                    if t % 10 == 0 {
+                        a = [rng.uniform_range(-1.0, 1.0), rng.uniform_range(-1.0, 1.0)];
+                    }
+                }
+            }
+            obs.extend_from_slice(arena.step(&a)?);
+            actions.extend_from_slice(&a);
+            for (i, o) in objects.iter().enumerate() {
+                if !held_before[i] && arena.is_held(i) {
+                    events[i + 1].push((t, t + pull));
+                    events[0].push((t, t + pull));
+                    for j in (0..objects.len()).filter(|&j| j != i && held_before[j]) {
+                        events[j + 1].push((t, t + pull));
+                    }
+                }
+                let needs_missing = o
+                    .needs
+                    .as_ref()
+                    .and_then(|name| cfg.env.object_index(name))
+                    .is_some_and(|nd| !held_before[nd]);
+                let locked = o.kind == ObjectKind::Static
+                    || (o.kind == ObjectKind::Heavy && !held_before[i] && needs_missing)
+                    || !responsive[i];
+                immovable[i + 1].push(locked);
+            }
+            immovable[0].push(false);
+        }
+        let rollout = Rollout {
+            obs_dim: n,
+            action_dim: ACTION_DIM,
+            observations: obs,
+            actions,
+            active: vec![task; t_max],
+            chain: vec![task],
+            solved_at: vec![None],
+            final_success: false,
+            max_steps: t_max,
+            surprise: Surprise::none(t_max, k),
+        };
+        let mask = loaded.agent.forward_model.surprise(&rollout)?;
+        for (i, ts) in tasks.iter_mut().enumerate() {
+            let flags: Vec<usize> = (0..t_max).filter(|&t| mask.get(t, i)).collect();
+            let (hit, good) = match_flags(&events[i], &flags, window);
+            ts.events += events[i].len();
+            ts.events_flagged += hit;
+            ts.flags += flags.len();
+            ts.flags_near_event += good;
+            if i > 0 {
+                ts.flags_while_immovable += flags.iter().filter(|&&t| immovable[i][t]).count();
+            }
+        }
+    }
+    for ts in &mut tasks {
+        ts.recall = (ts.events > 0).then(|| ts.events_flagged as f64 / ts.events as f64);
+        ts.precision = (ts.flags > 0).then(|| ts.flags_near_event as f64 / ts.flags as f64);
+    }
+    Ok(SurpriseReport {
+        checkpoint: loaded.checkpoint.clone(),
+        env_steps: loaded.progress.env_steps,
+        policy: play,
+        episodes,
+        window,
+        tasks: names.into_iter().zip(tasks).collect(),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn flags_match_events_within_the_window() {
+        // Events at 10 and 50 (single steps); flags at 12 (near 10), 30 (noise), 53 and 54
+        // (near 50).
+        let (hit, good) = match_flags(&[(10, 10), (50, 50)], &[12, 30, 53, 54], 3);
+        assert_eq!((hit, good), (2, 3));
+        assert_eq!(
+            match_flags(&[(10, 10), (50, 50)], &[12, 30, 53, 54], 1),
+            (0, 0)
+        );
+        // An event lasting 10..=14 (a pull): a flag at 17 is within 3 of its end, 6 is not.
+        assert_eq!(match_flags(&[(10, 14)], &[6, 17], 3), (1, 1));
+        assert_eq!(match_flags(&[(10, 14)], &[7], 3), (1, 1));
+        assert_eq!(match_flags(&[], &[5], 3), (0, 0));
+        assert_eq!(match_flags(&[(5, 5)], &[], 3), (0, 0));
+    }
+}
