@@ -20,7 +20,7 @@ use std::collections::BTreeMap;
 use std::path::PathBuf;
 
 use cwyc_core::rng::{derive_seed, tag};
-use cwyc_core::{Rng, Rollout, Surprise};
+use cwyc_core::{Rng, Rollout, Surprise, SurpriseConfig};
 use cwyc_env::config::ObjectKind;
 use cwyc_env::scripted::scripted_action;
 use cwyc_env::{ACTION_DIM, Arena};
@@ -74,11 +74,41 @@ pub struct TaskSurprise {
     pub flags_while_immovable: usize,
 }
 
+/// The surprise rule named `name` with its default settings (`derivative`, the paper's
+/// S13–S14; `robust_derivative`; `running_error`, the original's; `off`).
+///
+/// # Errors
+/// [`Error::Config`] for an unknown name.
+pub fn surprise_rule(name: &str) -> Result<SurpriseConfig> {
+    Ok(match name {
+        "derivative" => SurpriseConfig::default(),
+        "robust_derivative" => SurpriseConfig::RobustDerivative {
+            sigmas: 5.0,
+            min_jump: 0.01,
+        },
+        "running_error" => SurpriseConfig::RunningError {
+            sigmas: 5.0,
+            burn_in_updates: 49,
+        },
+        "off" => SurpriseConfig::Off {},
+        other => {
+            return Err(Error::config(
+                "surprise",
+                format!(
+                    "unknown surprise rule `{other}` (known: derivative, robust_derivative, running_error, off)"
+                ),
+            ));
+        }
+    })
+}
+
 /// What `cwyc surprise` reports.
 #[derive(Clone, Debug, Serialize, PartialEq)]
 pub struct SurpriseReport {
     /// The checkpoint whose forward model was used.
     pub checkpoint: PathBuf,
+    /// The surprise rule applied (the run's own unless overridden).
+    pub rule: SurpriseConfig,
     /// Its env steps.
     pub env_steps: u64,
     /// How the episodes were played.
@@ -106,19 +136,25 @@ pub fn match_flags(events: &[(usize, usize)], flags: &[usize], window: usize) ->
     (hit, good)
 }
 
-/// Runs the diagnostic with the forward model of `loaded`.
+/// Runs the diagnostic with the forward model of `loaded`, under its own surprise rule or
+/// `rule`.
 ///
 /// # Errors
 /// [`Error::Config`] for zero episodes; arena and forward-model errors.
 pub fn check(
-    loaded: &Loaded,
+    loaded: &mut Loaded,
     episodes: usize,
     play: Play,
     window: usize,
+    rule: Option<SurpriseConfig>,
 ) -> Result<SurpriseReport> {
     if episodes == 0 {
         return Err(Error::config("episodes", "must be at least 1"));
     }
+    if let Some(rule) = rule {
+        loaded.agent.forward_model.set_surprise_config(rule);
+    }
+    let loaded = &*loaded;
     let cfg = &loaded.config;
     let mut arena = Arena::new(cfg.env.clone())?;
     let names: Vec<String> = arena.tasks().iter().map(|t| t.name.clone()).collect();
@@ -217,6 +253,7 @@ pub fn check(
     }
     Ok(SurpriseReport {
         checkpoint: loaded.checkpoint.clone(),
+        rule: loaded.agent.forward_model.surprise_config().clone(),
         env_steps: loaded.progress.env_steps,
         policy: play,
         episodes,

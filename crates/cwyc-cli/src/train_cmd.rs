@@ -280,6 +280,10 @@ pub struct SurpriseArgs {
     /// A flag counts for an event within this many steps of it (either side).
     #[arg(long, default_value_t = 3)]
     window: usize,
+    /// Apply another surprise rule to the run's forward model: `derivative` (S13–S14),
+    /// `robust_derivative`, `running_error` (the original's), `off`; default: the run's own.
+    #[arg(long)]
+    rule: Option<String>,
     /// Print JSON instead of a table.
     #[arg(long)]
     json: bool,
@@ -291,19 +295,25 @@ pub fn run_surprise(args: SurpriseArgs) -> Result<()> {
         bail!("--episodes must be at least 1");
     }
     let play: surprise_check::Play = args.policy.parse()?;
-    let loaded = eval::load_latest(&args.run_dir)?;
-    let r = surprise_check::check(&loaded, args.episodes, play, args.window)?;
+    let rule = args
+        .rule
+        .as_deref()
+        .map(surprise_check::surprise_rule)
+        .transpose()?;
+    let mut loaded = eval::load_latest(&args.run_dir)?;
+    let r = surprise_check::check(&mut loaded, args.episodes, play, args.window, rule)?;
     if args.json {
         println!("{}", serde_json::to_string_pretty(&r)?);
         return Ok(());
     }
     println!(
-        "checkpoint {} ({} env steps), {} episodes ({:?} play), window ±{}",
+        "checkpoint {} ({} env steps), {} episodes ({:?} play), window ±{}, rule {:?}",
         r.checkpoint.display(),
         r.env_steps,
         r.episodes,
         r.policy,
-        r.window
+        r.window,
+        r.rule
     );
     println!(
         "{:<14} {:>7} {:>7} {:>7} {:>9} {:>11}",

@@ -496,6 +496,17 @@ impl ForwardModel {
         Ok((e, abs))
     }
 
+    /// The surprise rule in force.
+    pub fn surprise_config(&self) -> &SurpriseConfig {
+        &self.config.surprise
+    }
+
+    /// Replaces the surprise rule (the model, its statistics and its training are unchanged),
+    /// so that diagnostics can compare the rules on one trained model.
+    pub fn set_surprise_config(&mut self, surprise: SurpriseConfig) {
+        self.config.surprise = surprise;
+    }
+
     /// The surprise mask of a rollout (`T × K`), following [`ForwardModelConfig::surprise`].
     ///
     /// # Errors
