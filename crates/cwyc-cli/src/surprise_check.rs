@@ -75,7 +75,8 @@ pub struct TaskSurprise {
 }
 
 /// The surprise rule named `name` with its default settings (`derivative`, the paper's
-/// S13–S14; `robust_derivative`; `running_error`, the original's; `off`).
+/// S13–S14; `robust_derivative`; `running_error`, the original's, here without its burn-in so
+/// that it can be measured on any checkpoint; `off`).
 ///
 /// # Errors
 /// [`Error::Config`] for an unknown name.
@@ -88,7 +89,7 @@ pub fn surprise_rule(name: &str) -> Result<SurpriseConfig> {
         },
         "running_error" => SurpriseConfig::RunningError {
             sigmas: 5.0,
-            burn_in_updates: 49,
+            burn_in_updates: 0,
         },
         "off" => SurpriseConfig::Off {},
         other => {
@@ -152,6 +153,15 @@ pub fn check(
         return Err(Error::config("episodes", "must be at least 1"));
     }
     if let Some(rule) = rule {
+        if matches!(rule, SurpriseConfig::RunningError { .. })
+            && !loaded.agent.forward_model.has_error_statistics()
+        {
+            return Err(Error::config(
+                "surprise",
+                "the run's forward model kept no all-time error statistics (it was trained with \
+                 another surprise rule); `running_error` can only be checked on a run trained with it",
+            ));
+        }
         loaded.agent.forward_model.set_surprise_config(rule);
     }
     let loaded = &*loaded;

@@ -501,6 +501,12 @@ impl ForwardModel {
         &self.config.surprise
     }
 
+    /// Whether the model has all-time error statistics, which the original's rule
+    /// ([`SurpriseConfig::RunningError`]) needs; they are kept only while training with it.
+    pub fn has_error_statistics(&self) -> bool {
+        self.err_stats.count() > 0.0
+    }
+
     /// Replaces the surprise rule (the model, its statistics and its training are unchanged),
     /// so that diagnostics can compare the rules on one trained model.
     pub fn set_surprise_config(&mut self, surprise: SurpriseConfig) {
