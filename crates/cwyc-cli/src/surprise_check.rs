@@ -278,12 +278,12 @@ mod tests {
 
     #[test]
     fn flags_match_events_within_the_window() {
-        // Events at 10 and 50 (single steps); flags at 12 (near 10), 30 (noise), 53 and 54
-        // (near 50).
-        let (hit, good) = match_flags(&[(10, 10), (50, 50)], &[12, 30, 53, 54], 3);
+        // Events at 10 and 50 (single steps); flags at 12 (near 10), 30 (noise), 52 and 53
+        // (near 50), 54 (4 steps after 50: outside the window).
+        let (hit, good) = match_flags(&[(10, 10), (50, 50)], &[12, 30, 52, 53, 54], 3);
         assert_eq!((hit, good), (2, 3));
         assert_eq!(
-            match_flags(&[(10, 10), (50, 50)], &[12, 30, 53, 54], 1),
+            match_flags(&[(10, 10), (50, 50)], &[12, 30, 52, 53], 1),
             (0, 0)
         );
         // An event lasting 10..=14 (a pull): a flag at 17 is within 3 of its end, 6 is not.
