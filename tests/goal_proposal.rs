@@ -8,7 +8,7 @@ use cwyc_cli::agent::{Agent, RolloutSpec};
 use cwyc_cli::experiment::ConfigLayers;
 use cwyc_cli::policy::PolicyKind;
 use cwyc_core::goal_proposal::{GoalProposalConfig, LearnedGoalConfig};
-use cwyc_core::{GoalProposal, Rng, Rollout};
+use cwyc_core::{GoalProposal, GoalSpace, Rng, Rollout};
 use cwyc_env::Arena;
 use cwyc_env::scripted::scripted_action;
 
@@ -74,6 +74,22 @@ fn dist(a: &[f32], b: &[f32]) -> f32 {
     ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt()
 }
 
+/// A fresh `crafted` agent (its B and G run the chains), an arena, the observation size and
+/// the tasks' goal spaces.
+fn crafted() -> (Agent, Arena, usize, Vec<GoalSpace>) {
+    let config = ConfigLayers {
+        preset: Some("crafted".into()),
+        ..ConfigLayers::default()
+    }
+    .resolve()
+    .unwrap();
+    let agent = Agent::new(&config).unwrap();
+    let arena = Arena::new(config.env.clone()).unwrap();
+    let n = arena.obs_dim();
+    let spaces = arena.tasks().iter().map(|t| t.goal_space.clone()).collect();
+    (agent, arena, n, spaces)
+}
+
 /// Trains G on real rollouts one at a time and returns, after each, its positives, the
 /// fraction of `eval` states whose proposed subgoal is within δ of the ideal one, and the
 /// median distance.
@@ -83,16 +99,7 @@ fn learn_curve(
     eval: &[Vec<f32>],
     seed: u64,
 ) -> Vec<(usize, f64, f32)> {
-    let config = ConfigLayers {
-        preset: Some("crafted".into()),
-        ..ConfigLayers::default()
-    }
-    .resolve()
-    .unwrap();
-    let agent = Agent::new(&config).unwrap();
-    let mut arena = Arena::new(config.env.clone()).unwrap();
-    let n = arena.obs_dim();
-    let spaces: Vec<_> = arena.tasks().iter().map(|t| t.goal_space.clone()).collect();
+    let (agent, mut arena, n, spaces) = crafted();
     let mut rng = Rng::seed_from_u64(seed);
     let cfg = GoalProposalConfig::Learned(LearnedGoalConfig::default());
     let mut g = GoalProposal::new(&cfg, n, spaces, &mut rng).unwrap();
@@ -203,16 +210,7 @@ fn g_learns_tool_to_heavy_from_real_attachments() {
 #[ignore = "surprise fires on noise (the intrinsic-signals issue); G loses loco→tool after ≈ 50 positives"]
 fn forward_model_surprise_and_hand_overs_teach_loco_to_tool() {
     use cwyc_core::{ForwardModel, ForwardModelConfig};
-    let config = ConfigLayers {
-        preset: Some("crafted".into()),
-        ..ConfigLayers::default()
-    }
-    .resolve()
-    .unwrap();
-    let agent = Agent::new(&config).unwrap();
-    let mut arena = Arena::new(config.env.clone()).unwrap();
-    let n = arena.obs_dim();
-    let spaces: Vec<_> = arena.tasks().iter().map(|t| t.goal_space.clone()).collect();
+    let (agent, mut arena, n, spaces) = crafted();
     let mut rng = Rng::seed_from_u64(3);
     let mut fm = ForwardModel::new(
         &ForwardModelConfig::default(),

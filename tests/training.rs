@@ -271,7 +271,13 @@ fn the_training_loop_learns_locomotion() {
     let comp = s.final_competence["locomotion"];
     assert!(comp >= 0.8, "competence {comp} after {} steps", s.env_steps);
     let loaded = cwyc_cli::eval::load_latest(dir.path()).unwrap();
-    let e = cwyc_cli::eval::evaluate(&loaded, 20, true, 2).unwrap();
+    let opts = cwyc_cli::eval::EvalOptions {
+        episodes: 20,
+        deterministic: true,
+        threads: 2,
+        policy: cwyc_cli::PolicyKind::Learned,
+    };
+    let e = cwyc_cli::eval::evaluate(&loaded, &opts).unwrap();
     let sr = e.tasks["locomotion"].success;
     assert!(sr >= 0.8, "eval success {sr}");
 }

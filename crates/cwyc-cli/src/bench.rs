@@ -81,18 +81,7 @@ fn fill_buffers(agent: &mut cwyc_cli::Agent, config: &cwyc_cli::ExperimentConfig
             .collect();
         let task = rollouts % k;
         let mut ep = cwyc_cli::Episode {
-            rollout: cwyc_core::Rollout {
-                obs_dim: n,
-                action_dim: 2,
-                observations: obs,
-                actions,
-                active: vec![task; t_max],
-                chain: vec![task],
-                solved_at: vec![None],
-                final_success: false,
-                max_steps: t_max,
-                surprise: cwyc_core::Surprise::none(t_max, k),
-            },
+            rollout: cwyc_core::Rollout::unsolved_single_task(n, 2, obs, actions, task, k, t_max),
             goals: vec![0.5; t_max * 2],
             rewards: vec![-1.0; t_max],
             terminal: vec![false; t_max],

@@ -138,24 +138,12 @@ pub struct EvalOptions {
     pub policy: PolicyKind,
 }
 
-/// Runs `episodes` rollouts per task on `threads` threads with the checkpoint's learned
-/// policies.
+/// [`evaluate_agent`] on a checkpoint: the report names it and its env steps.
 ///
 /// # Errors
-/// A rollout's error.
-pub fn evaluate(
-    loaded: &Loaded,
-    episodes: usize,
-    deterministic: bool,
-    threads: usize,
-) -> Result<EvalReport> {
-    let opts = EvalOptions {
-        episodes,
-        deterministic,
-        threads,
-        policy: PolicyKind::Learned,
-    };
-    let mut report = evaluate_agent(&loaded.agent, &loaded.config, &opts)?;
+/// As [`evaluate_agent`].
+pub fn evaluate(loaded: &Loaded, opts: &EvalOptions) -> Result<EvalReport> {
+    let mut report = evaluate_agent(&loaded.agent, &loaded.config, opts)?;
     report.checkpoint = Some(loaded.checkpoint.clone());
     report.env_steps = loaded.progress.env_steps;
     Ok(report)

@@ -20,7 +20,7 @@ use std::collections::BTreeMap;
 use std::path::PathBuf;
 
 use cwyc_core::rng::{derive_seed, tag};
-use cwyc_core::{Rng, Rollout, Surprise, SurpriseConfig};
+use cwyc_core::{Rng, Rollout, SurpriseConfig};
 use cwyc_env::config::ObjectKind;
 use cwyc_env::scripted::scripted_action;
 use cwyc_env::{ACTION_DIM, Arena};
@@ -232,18 +232,7 @@ pub fn check(
             }
             immovable[0].push(false);
         }
-        let rollout = Rollout {
-            obs_dim: n,
-            action_dim: ACTION_DIM,
-            observations: obs,
-            actions,
-            active: vec![task; t_max],
-            chain: vec![task],
-            solved_at: vec![None],
-            final_success: false,
-            max_steps: t_max,
-            surprise: Surprise::none(t_max, k),
-        };
+        let rollout = Rollout::unsolved_single_task(n, ACTION_DIM, obs, actions, task, k, t_max);
         let mask = loaded.agent.forward_model.surprise(&rollout)?;
         for (i, ts) in tasks.iter_mut().enumerate() {
             let flags: Vec<usize> = (0..t_max).filter(|&t| mask.get(t, i)).collect();

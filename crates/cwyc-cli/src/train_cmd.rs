@@ -202,11 +202,7 @@ pub fn run_eval(args: EvalArgs) -> Result<()> {
                     "--run-dir evaluates the run's own config; drop --preset/--env/--config/--set/--seed/--steps"
                 );
             }
-            let loaded = eval::load_latest(dir)?;
-            let mut r = eval::evaluate_agent(&loaded.agent, &loaded.config, &opts)?;
-            r.checkpoint = Some(loaded.checkpoint.clone());
-            r.env_steps = loaded.progress.env_steps;
-            r
+            eval::evaluate(&eval::load_latest(dir)?, &opts)?
         }
         None => {
             if policy == PolicyKind::Learned {

@@ -125,6 +125,33 @@ pub struct Rollout {
 }
 
 impl Rollout {
+    /// A rollout in which one task, `task`, was active at every step and never solved, with no
+    /// surprise yet: `observations` holds `T + 1` rows of `obs_dim`, `actions` `T` rows of
+    /// `action_dim`, and `T_T = max_steps`.
+    pub fn unsolved_single_task(
+        obs_dim: usize,
+        action_dim: usize,
+        observations: Vec<f32>,
+        actions: Vec<f32>,
+        task: usize,
+        n_tasks: usize,
+        max_steps: usize,
+    ) -> Self {
+        let steps = actions.len().checked_div(action_dim).unwrap_or(0);
+        Self {
+            obs_dim,
+            action_dim,
+            observations,
+            actions,
+            active: vec![task; steps],
+            chain: vec![task],
+            solved_at: vec![None],
+            final_success: false,
+            max_steps,
+            surprise: Surprise::none(steps, n_tasks),
+        }
+    }
+
     /// Number of transitions `T`.
     pub fn len(&self) -> usize {
         self.active.len()

@@ -45,16 +45,13 @@ pub fn locomotion_rollout(
     actions: Vec<f32>,
     steps: usize,
 ) -> crate::episode::Rollout {
-    crate::episode::Rollout {
-        obs_dim: LAYOUT.len(),
-        action_dim: 2,
+    crate::episode::Rollout::unsolved_single_task(
+        LAYOUT.len(),
+        2,
         observations,
         actions,
-        active: vec![0; steps],
-        chain: vec![0],
-        solved_at: vec![None],
-        final_success: false,
-        max_steps: steps,
-        surprise: crate::episode::Surprise::none(steps, 5),
-    }
+        0,
+        5,
+        steps,
+    )
 }

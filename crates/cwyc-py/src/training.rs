@@ -247,10 +247,7 @@ pub(crate) fn evaluate(
             threads,
             policy,
         };
-        let mut report =
-            eval::evaluate_agent(&loaded.agent, &loaded.config, &opts).map_err(cli_err)?;
-        report.checkpoint = Some(loaded.checkpoint.clone());
-        report.env_steps = loaded.progress.env_steps;
+        let report = eval::evaluate(&loaded, &opts).map_err(cli_err)?;
         Ok(serde_json::to_string(&report).expect("invariant: the report serialises"))
     })
 }
