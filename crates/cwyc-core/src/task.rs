@@ -175,7 +175,7 @@ impl SuccessTracker {
 
     /// A tracker for a task that becomes active in state `obs` with goal `goal`: armed at once
     /// if the goal is out of reach there. Unlike the original, a stale streak never carries
-    /// over (reference quirk of `_success_counter`).
+    /// over (the original kept its success counter across uses of a task).
     pub fn begin(task: &TaskSpec, obs: &[f32], goal: &[f32]) -> Self {
         Self {
             streak: 0,
