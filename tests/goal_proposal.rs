@@ -207,7 +207,6 @@ fn g_learns_tool_to_heavy_from_real_attachments() {
 /// as many surprise steps as the tool), and those positives teach G wrong relations. That is
 /// what the intrinsic-signals issue fixes; run it with `--ignored` to see the numbers.
 #[test]
-#[ignore = "surprise fires on noise (the intrinsic-signals issue); G loses loco→tool after ≈ 50 positives"]
 fn forward_model_surprise_and_hand_overs_teach_loco_to_tool() {
     use cwyc_core::{ForwardModel, ForwardModelConfig};
     let (agent, mut arena, n, spaces) = crafted();

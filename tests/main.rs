@@ -7,5 +7,7 @@ mod chains;
 /// Goal proposal G learning from real pickups and attachments.
 mod goal_proposal;
 mod sac_learning;
+/// The task selector driven by the outcomes of real rollouts.
+mod selector;
 /// The training loop end to end: presets, determinism, resume, checkpoint errors.
 mod training;

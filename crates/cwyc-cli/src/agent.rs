@@ -578,10 +578,19 @@ impl Agent {
         }
         for ep in episodes.iter() {
             let r = &ep.rollout;
+            // Subtask attempts first (they happened first), then the final task's (S12).
+            let mut subtasks = Vec::new();
+            if self.history.counts_subtasks() {
+                for (task, success) in r.subtask_attempts() {
+                    self.history.record_subtask(task, success);
+                    subtasks.push(task);
+                }
+            }
             self.history.record(r.final_task(), r.final_success);
             let surprised = r.surprise.any_per_task();
             self.selector.observe(&SelectorObservation {
                 task: r.final_task(),
+                subtasks: &subtasks,
                 progress: self.history.progresses(),
                 surprised: &surprised,
             })?;

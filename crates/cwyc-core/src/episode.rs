@@ -203,6 +203,22 @@ impl Rollout {
         start.min(self.len())..end.min(self.len())
     }
 
+    /// The subtasks attempted in this rollout, in chain order, with whether each succeeded
+    /// (handed over): every chain position before the final task whose segment was entered
+    /// and had at least one step.
+    pub fn subtask_attempts(&self) -> Vec<(usize, bool)> {
+        let last = self.chain.len().saturating_sub(1);
+        (0..last)
+            .filter(|&m| !self.segment(m).is_empty())
+            .map(|m| {
+                (
+                    self.chain[m],
+                    self.solved_at.get(m).copied().flatten().is_some(),
+                )
+            })
+            .collect()
+    }
+
     /// Checks all lengths and the consistency of chain, active tasks and solve steps.
     ///
     /// # Errors

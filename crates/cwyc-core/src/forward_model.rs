@@ -106,13 +106,14 @@ pub struct ForwardModelConfig {
     pub hidden: Vec<usize>,
     /// Hidden activation. Paper: silent; original: tanh.
     pub activation: Activation,
-    /// Adam learning rate. Paper and original: 1e-4.
+    /// Adam learning rate. Paper and original: 1e-4; ours 1e-3 (module docs: surprise).
     pub lr: f64,
     /// Adam ε. Paper: silent (we use PyTorch's 1e-8); original 1e-5.
     pub adam_eps: f64,
     /// Batch size. Paper and original: 64.
     pub batch_size: usize,
-    /// Gradient steps per [`ForwardModel::update`] (training cycle). Paper and original: 100.
+    /// Gradient steps per [`ForwardModel::update`] (training cycle). Paper and original: 100;
+    /// ours 1000 (module docs: surprise).
     pub iterations: usize,
     /// Transitions kept for training (FIFO). Paper: silent; original 10⁶.
     pub capacity: usize,
@@ -128,10 +129,10 @@ impl Default for ForwardModelConfig {
         Self {
             hidden: vec![64, 64],
             activation: Activation::Tanh,
-            lr: 1e-4,
+            lr: 1e-3,
             adam_eps: 1e-8,
             batch_size: 64,
-            iterations: 100,
+            iterations: 1000,
             capacity: 1_000_000,
             normalize: true,
             surprise: SurpriseConfig::default(),

@@ -94,6 +94,18 @@ impl Default for ProgressConfig {
     }
 }
 
+/// Which attempts of a task its learning progress `ρ` is measured on.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ProgressFrom {
+    /// Only rollouts in which the task was the final task (the original; the paper's S12
+    /// window read literally).
+    FinalTask,
+    /// Every segment in which the task was active: as the final task and as a subtask of a
+    /// chain (ours, default; module docs).
+    AllAttempts,
+}
+
 /// Settings of the history buffers.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -104,6 +116,10 @@ pub struct HistoryConfig {
     pub denominator: Denominator,
     /// Estimator of `ρ`. Paper: `finite_difference`; ours (default): `windowed_difference`.
     pub progress: ProgressConfig,
+    /// Attempts `ρ` is measured on. Paper: silent ("the attempts of task i"); original:
+    /// `final_task`; ours (default): `all_attempts`. Success rate and competence always count
+    /// final-task attempts only.
+    pub progress_from: ProgressFrom,
 }
 
 impl Default for HistoryConfig {
@@ -112,6 +128,7 @@ impl Default for HistoryConfig {
             window: 50,
             denominator: Denominator::Window,
             progress: ProgressConfig::default(),
+            progress_from: ProgressFrom::AllAttempts,
         }
     }
 }
@@ -123,6 +140,7 @@ impl HistoryConfig {
             window,
             denominator: Denominator::Window,
             progress: ProgressConfig::FiniteDifference(FiniteDifferenceConfig {}),
+            progress_from: ProgressFrom::FinalTask,
         }
     }
 
@@ -168,7 +186,11 @@ impl HistoryConfig {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct History {
     config: HistoryConfig,
+    /// Outcomes of the final-task attempts (success rate, competence, and `ρ` with
+    /// [`ProgressFrom::FinalTask`]).
     outcomes: Vec<VecDeque<bool>>,
+    /// Outcomes of every attempt, final and subtask (`ρ` with [`ProgressFrom::AllAttempts`]).
+    practice: Vec<VecDeque<bool>>,
     progress: Vec<f64>,
     attempts: Vec<u64>,
     at_last_cycle: Vec<f64>,
@@ -184,6 +206,7 @@ impl History {
         Ok(Self {
             config: config.clone(),
             outcomes: vec![VecDeque::with_capacity(config.kept()); n_tasks],
+            practice: vec![VecDeque::new(); n_tasks],
             progress: vec![0.0; n_tasks],
             attempts: vec![0; n_tasks],
             at_last_cycle: vec![0.0; n_tasks],
@@ -204,10 +227,19 @@ impl History {
                 reason,
             })
         };
-        if self.progress.len() != k || self.attempts.len() != k || self.at_last_cycle.len() != k {
+        if self.progress.len() != k
+            || self.practice.len() != k
+            || self.attempts.len() != k
+            || self.at_last_cycle.len() != k
+        {
             return bad(format!("per-task vectors do not all have {k} entries"));
         }
-        if let Some(w) = self.outcomes.iter().find(|w| w.len() > self.config.kept()) {
+        if let Some(w) = self
+            .outcomes
+            .iter()
+            .chain(&self.practice)
+            .find(|w| w.len() > self.config.kept())
+        {
             return bad(format!(
                 "an outcome window holds {} > {} entries",
                 w.len(),
@@ -230,7 +262,7 @@ impl History {
         self.outcomes.len()
     }
 
-    /// Records one attempt of `task` (it was the final task of a rollout) and returns the new
+    /// Records one attempt of `task` as the final task of a rollout and returns the new
     /// learning progress `ρ_task`.
     ///
     /// # Panics
@@ -238,17 +270,56 @@ impl History {
     pub fn record(&mut self, task: usize, success: bool) -> f64 {
         let before = self.success_rate(task);
         let kept = self.config.kept();
-        let w = &mut self.outcomes[task];
-        while w.len() >= kept {
-            w.pop_front();
-        }
-        w.push_back(success);
+        push(&mut self.outcomes[task], kept, success);
         self.attempts[task] += 1;
+        if self.config.progress_from == ProgressFrom::AllAttempts {
+            push(&mut self.practice[task], kept, success);
+        }
         self.progress[task] = match &self.config.progress {
             ProgressConfig::FiniteDifference(_) => self.success_rate(task) - before,
+            ProgressConfig::WindowedDifference(c) => windowed_difference(self.window(task), c),
+        };
+        self.progress[task]
+    }
+
+    /// Records one attempt of `task` as a subtask of a chain (its segment either handed over
+    /// or ran out of time) and returns the new `ρ_task`. Only [`ProgressFrom::AllAttempts`]
+    /// counts it (with [`ProgressFrom::FinalTask`] nothing changes); success rate and
+    /// competence never do. With [`ProgressConfig::FiniteDifference`] `ρ` is the change of the
+    /// practice window's mean.
+    ///
+    /// # Panics
+    /// If `task` is out of range.
+    pub fn record_subtask(&mut self, task: usize, success: bool) -> f64 {
+        if self.config.progress_from == ProgressFrom::FinalTask {
+            return self.progress[task];
+        }
+        let (kept, z) = (self.config.kept(), self.config.window);
+        let w = &mut self.practice[task];
+        let mean = |w: &VecDeque<bool>| {
+            let n = w.len().min(z).max(1);
+            w.iter().rev().take(n).filter(|&&x| x).count() as f64 / n as f64
+        };
+        let before = mean(w);
+        push(w, kept, success);
+        self.progress[task] = match &self.config.progress {
+            ProgressConfig::FiniteDifference(_) => mean(w) - before,
             ProgressConfig::WindowedDifference(c) => windowed_difference(w, c),
         };
         self.progress[task]
+    }
+
+    /// Whether subtask attempts count for `ρ` ([`ProgressFrom::AllAttempts`]).
+    pub fn counts_subtasks(&self) -> bool {
+        self.config.progress_from == ProgressFrom::AllAttempts
+    }
+
+    /// The outcome window `ρ` is measured on.
+    fn window(&self, task: usize) -> &VecDeque<bool> {
+        match self.config.progress_from {
+            ProgressFrom::FinalTask => &self.outcomes[task],
+            ProgressFrom::AllAttempts => &self.practice[task],
+        }
     }
 
     /// `sr_task` of Eq. S12: the successes among the last `Z` attempts divided by `Z`
@@ -316,6 +387,14 @@ impl History {
         self.at_last_cycle = now;
         out
     }
+}
+
+/// Appends `x`, dropping the oldest outcomes beyond `kept`.
+fn push(w: &mut VecDeque<bool>, kept: usize, x: bool) {
+    while w.len() >= kept {
+        w.pop_front();
+    }
+    w.push_back(x);
 }
 
 /// `ρ = sign(d)·max(0, |d| − c·se)` over the last `2m` outcomes (module docs).

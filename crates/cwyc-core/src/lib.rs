@@ -32,7 +32,7 @@ pub use error::{Error, Result};
 pub use forward_model::{ForwardModel, ForwardModelConfig, SurpriseConfig};
 pub use goal_proposal::{GoalBounds, GoalProposal, GoalProposalConfig};
 pub use history::{
-    Denominator, FiniteDifferenceConfig, History, HistoryConfig, ProgressConfig,
+    Denominator, FiniteDifferenceConfig, History, HistoryConfig, ProgressConfig, ProgressFrom,
     WindowedDifferenceConfig,
 };
 pub use learners::{TaskLearner, train_parallel};

@@ -161,6 +161,10 @@ impl SelectorConfig {
 pub struct SelectorObservation<'a> {
     /// The final task of the rollout.
     pub task: usize,
+    /// The tasks attempted as subtasks in the rollout (the chain's segments that were
+    /// entered). Their `Q_lp` learns from their new `ρ` like the final task's; pass `&[]` when
+    /// their attempts do not count for `ρ` ([`crate::history::ProgressFrom::FinalTask`]).
+    pub subtasks: &'a [usize],
     /// Learning progress `ρ` of every task after this rollout ([`crate::history::History`]).
     pub progress: &'a [f64],
     /// `max_t surprise_i(t)` of this rollout for every task.
@@ -316,11 +320,14 @@ impl TaskSelector {
                 });
             }
         }
-        if obs.task >= k {
+        if let Some(&bad) = std::iter::once(&obs.task)
+            .chain(obs.subtasks)
+            .find(|&&t| t >= k)
+        {
             return Err(Error::Dimension {
                 what: "selector: task index bound".into(),
                 expected: k,
-                got: obs.task,
+                got: bad,
             });
         }
         if obs.progress.iter().any(|p| !p.is_finite()) {
@@ -337,8 +344,9 @@ impl TaskSelector {
             return Ok(());
         };
         let lp_total: f64 = obs.progress.iter().map(|p| p.abs()).sum();
+        let attempted = |i: usize| i == obs.task || obs.subtasks.contains(&i);
         let lp = |i: usize| -> f64 {
-            let a = if config.update_all_arms && !config.decouple_rewards && i != obs.task {
+            let a = if config.update_all_arms && !config.decouple_rewards && !attempted(i) {
                 0.0
             } else {
                 obs.progress[i].abs()
@@ -350,10 +358,11 @@ impl TaskSelector {
             }
         };
         if config.decouple_rewards {
-            let t = obs.task;
-            q[t] += config.alpha * (lp(t) - q[t]);
-            if q[t] <= config.zero_below {
-                q[t] = 0.0;
+            for (t, qt) in q.iter_mut().enumerate().filter(|(t, _)| attempted(*t)) {
+                *qt += config.alpha * (lp(t) - *qt);
+                if *qt <= config.zero_below {
+                    *qt = 0.0;
+                }
             }
             for (qs, &s) in q_surprise.iter_mut().zip(obs.surprised) {
                 let s = if s { 1.0 } else { 0.0 };
@@ -365,7 +374,7 @@ impl TaskSelector {
             return Ok(());
         }
         for (i, qi) in q.iter_mut().enumerate() {
-            if !config.update_all_arms && i != obs.task {
+            if !config.update_all_arms && !attempted(i) {
                 continue;
             }
             let s = if obs.surprised[i] { 1.0 } else { 0.0 };
@@ -423,6 +432,7 @@ mod tests {
             ];
             sel.observe(&SelectorObservation {
                 task,
+                subtasks: &[],
                 progress: hist.progresses(),
                 surprised: &surprised[..k],
             })
@@ -567,6 +577,7 @@ mod tests {
         let mut sel = TaskSelector::new(&cfg, 4).unwrap();
         sel.observe(&SelectorObservation {
             task: 1,
+            subtasks: &[],
             progress: &[0.0, 1.0, 0.0, 0.0],
             surprised: &[true; 4],
         })
@@ -600,6 +611,7 @@ mod tests {
         let mut sel = TaskSelector::new(&cfg, 3).unwrap();
         sel.observe(&SelectorObservation {
             task: 0,
+            subtasks: &[],
             progress: &[0.1, 0.0, 0.3],
             surprised: &[false, true, false],
         })
@@ -617,6 +629,7 @@ mod tests {
         for i in 0..30 {
             a.observe(&SelectorObservation {
                 task: i % 3,
+                subtasks: &[],
                 progress: &[0.02 * (i % 2) as f64, 0.0, -0.02],
                 surprised: &[i % 5 == 0, false, true],
             })
@@ -631,6 +644,7 @@ mod tests {
         }
         let obs = SelectorObservation {
             task: 0,
+            subtasks: &[],
             progress: &[f64::NAN, 0.0, 0.0],
             surprised: &[false; 3],
         };
@@ -638,6 +652,7 @@ mod tests {
         assert!(err.contains("selector"), "{err}");
         b.observe(&SelectorObservation {
             task: 0,
+            subtasks: &[],
             progress: &[0.1, 0.0, 0.0],
             surprised: &[false; 3],
         })
@@ -661,6 +676,7 @@ mod tests {
             assert!(sel.validate().is_err());
             let obs = SelectorObservation {
                 task: 0,
+                subtasks: &[],
                 progress: &[0.0; 3],
                 surprised: &[false; 3],
             };

@@ -1,0 +1,162 @@
+//! The task selector Π driven by the outcomes of real rollouts.
+//!
+//! The fixture `fixtures/crafted-seed0-outcomes.csv` lists every rollout of a `crafted` run
+//! (seed 0, 3·10⁶ env steps, `docs/results.md`): its chain and which links succeeded. In it,
+//! locomotion is learned as the first subtask of almost every chain (it is the final task of
+//! only a fifth of the rollouts), then the tool, then the heavy object; the random object never
+//! succeeds. The history and the selector replay these outcomes in order with no surprise at
+//! all, so whatever attention a task gets comes from its learning progress alone. The replay
+//! does not let Π choose the final tasks (they are the recorded ones); it measures what Π makes
+//! of a real learning history.
+
+use cwyc_core::history::{History, HistoryConfig, ProgressFrom};
+use cwyc_core::selector::{SelectorConfig, SelectorObservation, TaskSelector};
+
+const TASKS: [&str; 5] = ["locomotion", "tool", "heavy", "unreliable", "random"];
+const LOCOMOTION: usize = 0;
+const TOOL: usize = 1;
+const RANDOM: usize = 4;
+
+struct Outcome {
+    env_steps: u64,
+    chain: Vec<usize>,
+    solved: Vec<bool>,
+}
+
+fn outcomes() -> Vec<Outcome> {
+    let text = include_str!("fixtures/crafted-seed0-outcomes.csv");
+    text.lines()
+        .filter(|l| !l.starts_with('#'))
+        .skip(1)
+        .map(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            let task = |n: &str| TASKS.iter().position(|t| *t == n).unwrap();
+            Outcome {
+                env_steps: f[0].parse().unwrap(),
+                chain: f[1].split('>').map(task).collect(),
+                solved: f[2].split('>').map(|s| s == "1").collect(),
+            }
+        })
+        .collect()
+}
+
+/// Per rollout: Π's probabilities after it, and locomotion's subtask and final outcomes.
+struct Replay {
+    probs: Vec<Vec<f64>>,
+    env_steps: Vec<u64>,
+}
+
+fn replay(from: ProgressFrom) -> Replay {
+    let cfg = HistoryConfig {
+        progress_from: from,
+        ..HistoryConfig::default()
+    };
+    let mut history = History::new(&cfg, TASKS.len()).unwrap();
+    let mut selector = TaskSelector::new(&SelectorConfig::default(), TASKS.len()).unwrap();
+    let none = [false; 5];
+    let mut out = Replay {
+        probs: Vec::new(),
+        env_steps: Vec::new(),
+    };
+    for o in outcomes() {
+        // A link is attempted when every link before it handed over (as `Rollout::segment`).
+        let last = o.chain.len() - 1;
+        let entered = o.solved[..last].iter().take_while(|&&s| s).count() + 1;
+        let mut subtasks = Vec::new();
+        if history.counts_subtasks() {
+            for m in 0..entered.min(last) {
+                history.record_subtask(o.chain[m], o.solved[m]);
+                subtasks.push(o.chain[m]);
+            }
+        }
+        let final_success = entered > last && o.solved[last];
+        history.record(o.chain[last], final_success);
+        selector
+            .observe(&SelectorObservation {
+                task: o.chain[last],
+                subtasks: &subtasks,
+                progress: history.progresses(),
+                surprised: &none,
+            })
+            .unwrap();
+        out.probs.push(selector.probabilities());
+        out.env_steps.push(o.env_steps);
+    }
+    out
+}
+
+/// Mean probability of `task` over the rollouts ending in `[lo, hi)` env steps.
+fn mean_p(r: &Replay, task: usize, lo: u64, hi: u64) -> f64 {
+    let sel: Vec<f64> = r
+        .probs
+        .iter()
+        .zip(&r.env_steps)
+        .filter(|(_, s)| (lo..hi).contains(*s))
+        .map(|(p, _)| p[task])
+        .collect();
+    sel.iter().sum::<f64>() / sel.len() as f64
+}
+
+/// Env steps at which locomotion's success over its last 100 attempts (as any link) first
+/// reaches `level`.
+fn locomotion_reaches(level: f64) -> u64 {
+    let mut window = std::collections::VecDeque::new();
+    for o in outcomes() {
+        if let Some(m) = o.chain.iter().position(|&t| t == LOCOMOTION) {
+            if o.solved[..m].iter().all(|&s| s) {
+                window.push_back(o.solved[m]);
+                if window.len() > 100 {
+                    window.pop_front();
+                }
+                let rate = window.iter().filter(|&&s| s).count() as f64 / window.len() as f64;
+                if window.len() == 100 && rate >= level {
+                    return o.env_steps;
+                }
+            }
+        }
+    }
+    panic!("locomotion never reaches {level}");
+}
+
+/// First env steps at which `p(task) > level`.
+fn first_above(r: &Replay, task: usize, level: f64) -> u64 {
+    r.probs
+        .iter()
+        .zip(&r.env_steps)
+        .find(|(p, _)| p[task] > level)
+        .map_or(u64::MAX, |(_, &s)| s)
+}
+
+#[test]
+fn a_task_learned_as_a_subtask_gets_attention_while_it_improves() {
+    let all = replay(ProgressFrom::AllAttempts);
+    let fin = replay(ProgressFrom::FinalTask);
+    let (lo, hi) = (locomotion_reaches(0.2), locomotion_reaches(0.8));
+    eprintln!("locomotion improves from 0.2 ({lo}) to 0.8 ({hi})");
+    for (name, r) in [("all attempts", &all), ("final task", &fin)] {
+        let mut a = 0;
+        for b in [250_000, 500_000, 600_000, 700_000, 800_000, 1_000_000, 1_250_000, 1_500_000,
+            2_000_000, 2_500_000, 3_100_000]
+        {
+            let p: Vec<String> = (0..5)
+                .map(|t| format!("{} {:.2}", TASKS[t], mean_p(r, t, a, b)))
+                .collect();
+            eprintln!("{name}: {a}..{b}: {}", p.join(", "));
+            a = b;
+        }
+        eprintln!("{name}: p(locomotion) > 0.5 from {}", first_above(r, LOCOMOTION, 0.5));
+    }
+    // Counting its attempts as a subtask, locomotion gets most of the attention while it
+    // improves, and earlier than from its final-task attempts alone.
+    let learning = mean_p(&all, LOCOMOTION, lo, hi);
+    assert!(learning > 0.6, "p(locomotion) while it improves: {learning:.3}");
+    let (early, late) = (first_above(&all, LOCOMOTION, 0.5), first_above(&fin, LOCOMOTION, 0.5));
+    assert!(early + 100_000 <= late, "p(locomotion) > 0.5 from {early} vs {late}");
+    // Once it is mastered, the tool improves (1.0·10⁶–1.5·10⁶) and takes over.
+    let tool = mean_p(&all, TOOL, 1_000_000, 1_500_000);
+    let loco_after = mean_p(&all, LOCOMOTION, 1_000_000, 1_500_000);
+    assert!(tool > 0.6 && loco_after < 0.2, "tool {tool:.3}, locomotion {loco_after:.3}");
+    // The random object never succeeds: it keeps only the exploration floor.
+    let random = mean_p(&all, RANDOM, 300_000, 3_100_000);
+    assert!(random < 0.05, "p(random) {random:.3}");
+}
