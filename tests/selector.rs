@@ -102,16 +102,16 @@ fn mean_p(r: &Replay, task: usize, lo: u64, hi: u64) -> f64 {
 fn locomotion_reaches(level: f64) -> u64 {
     let mut window = std::collections::VecDeque::new();
     for o in outcomes() {
-        if let Some(m) = o.chain.iter().position(|&t| t == LOCOMOTION) {
-            if o.solved[..m].iter().all(|&s| s) {
-                window.push_back(o.solved[m]);
-                if window.len() > 100 {
-                    window.pop_front();
-                }
-                let rate = window.iter().filter(|&&s| s).count() as f64 / window.len() as f64;
-                if window.len() == 100 && rate >= level {
-                    return o.env_steps;
-                }
+        if let Some(m) = o.chain.iter().position(|&t| t == LOCOMOTION)
+            && o.solved[..m].iter().all(|&s| s)
+        {
+            window.push_back(o.solved[m]);
+            if window.len() > 100 {
+                window.pop_front();
+            }
+            let rate = window.iter().filter(|&&s| s).count() as f64 / window.len() as f64;
+            if window.len() == 100 && rate >= level {
+                return o.env_steps;
             }
         }
     }
@@ -135,27 +135,43 @@ fn a_task_learned_as_a_subtask_gets_attention_while_it_improves() {
     eprintln!("locomotion improves from 0.2 ({lo}) to 0.8 ({hi})");
     for (name, r) in [("all attempts", &all), ("final task", &fin)] {
         let mut a = 0;
-        for b in [250_000, 500_000, 600_000, 700_000, 800_000, 1_000_000, 1_250_000, 1_500_000,
-            2_000_000, 2_500_000, 3_100_000]
-        {
+        for b in [
+            250_000, 500_000, 600_000, 700_000, 800_000, 1_000_000, 1_250_000, 1_500_000,
+            2_000_000, 2_500_000, 3_100_000,
+        ] {
             let p: Vec<String> = (0..5)
                 .map(|t| format!("{} {:.2}", TASKS[t], mean_p(r, t, a, b)))
                 .collect();
             eprintln!("{name}: {a}..{b}: {}", p.join(", "));
             a = b;
         }
-        eprintln!("{name}: p(locomotion) > 0.5 from {}", first_above(r, LOCOMOTION, 0.5));
+        eprintln!(
+            "{name}: p(locomotion) > 0.5 from {}",
+            first_above(r, LOCOMOTION, 0.5)
+        );
     }
     // Counting its attempts as a subtask, locomotion gets most of the attention while it
     // improves, and earlier than from its final-task attempts alone.
     let learning = mean_p(&all, LOCOMOTION, lo, hi);
-    assert!(learning > 0.6, "p(locomotion) while it improves: {learning:.3}");
-    let (early, late) = (first_above(&all, LOCOMOTION, 0.5), first_above(&fin, LOCOMOTION, 0.5));
-    assert!(early + 100_000 <= late, "p(locomotion) > 0.5 from {early} vs {late}");
+    assert!(
+        learning > 0.6,
+        "p(locomotion) while it improves: {learning:.3}"
+    );
+    let (early, late) = (
+        first_above(&all, LOCOMOTION, 0.5),
+        first_above(&fin, LOCOMOTION, 0.5),
+    );
+    assert!(
+        early + 100_000 <= late,
+        "p(locomotion) > 0.5 from {early} vs {late}"
+    );
     // Once it is mastered, the tool improves (1.0·10⁶–1.5·10⁶) and takes over.
     let tool = mean_p(&all, TOOL, 1_000_000, 1_500_000);
     let loco_after = mean_p(&all, LOCOMOTION, 1_000_000, 1_500_000);
-    assert!(tool > 0.6 && loco_after < 0.2, "tool {tool:.3}, locomotion {loco_after:.3}");
+    assert!(
+        tool > 0.6 && loco_after < 0.2,
+        "tool {tool:.3}, locomotion {loco_after:.3}"
+    );
     // The random object never succeeds: it keeps only the exploration floor.
     let random = mean_p(&all, RANDOM, 300_000, 3_100_000);
     assert!(random < 0.05, "p(random) {random:.3}");

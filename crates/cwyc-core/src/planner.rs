@@ -22,6 +22,17 @@
 //!   active): a task whose own coordinates are surprised when attempted from the start (the
 //!   agent bumping into things while moving) is attractive as a first task before it is ever
 //!   solved. β^B: paper 0.1 (default), original 0.001.
+//! - Which segments of `j` count ([`SurpriseCredit`]): the original credited `j → i` with
+//!   `i`'s surprise from every segment of `j`. A predecessor that never reaches its goal runs
+//!   until the time limit, so its long segments collect the most surprise (the agent bumps
+//!   into the tool somewhere on the way), while the edge can never be tested: `i` never starts
+//!   after it, no time sample ever lowers its value below the surprise term, and B locked onto
+//!   such edges (measured in a `cwyc` run at 2·10⁶ steps: the chains for the tool were
+//!   `locomotion → heavy → tool` in 36 of 86 rollouts and `heavy → tool` in 16, with the heavy
+//!   object never solved). By default (`handed_over`, ours) a segment of `j` credits the edge
+//!   only if `j` handed over, i.e. when `i` then starts where its coordinates were surprised
+//!   (the paper's example: the agent bumps into the tool while moving and arrives there); a
+//!   segment that failed counts as a sample of 0.
 //! - No data yet: `⟨T⟩ = T_T` and no surprise, so `Q = 0` and `B` is uniform (the paper's
 //!   "initially uniform"). Greedy ties are broken uniformly at random (paper-neutral default)
 //!   or toward the lowest task index, which in the original made every early chain start with
@@ -76,6 +87,17 @@ pub enum Exploration {
     Proportional,
 }
 
+/// Which segments of a predecessor `j` credit the edge `j → i` with `i`'s surprise.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SurpriseCredit {
+    /// Every segment of `j`, handed over or not (original).
+    AnySegment,
+    /// Only segments in which `j` handed over (reached its goal), so that `i` really starts
+    /// where the surprise happened (ours, default; module docs).
+    HandedOver,
+}
+
 /// What a chain may not repeat.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -107,6 +129,9 @@ pub struct LearnedPlannerConfig {
     /// What a chain may not repeat. Paper: silent; ours `forbid_tasks`; original
     /// `forbid_transitions`.
     pub repeats: Repeats,
+    /// Which segments of `j` credit `j → i` with `i`'s surprise. Paper: silent; original
+    /// `any_segment`; ours `handed_over`.
+    pub surprise_credit: SurpriseCredit,
 }
 
 impl Default for LearnedPlannerConfig {
@@ -120,6 +145,7 @@ impl Default for LearnedPlannerConfig {
             time: TimeMeasure::Segment,
             max_chain_len: 10,
             repeats: Repeats::ForbidTasks,
+            surprise_credit: SurpriseCredit::HandedOver,
         }
     }
 }
@@ -308,14 +334,19 @@ impl LearnedPlanner {
             let c = self.cell(first, None);
             Self::push(w, &mut self.surprise[c], s);
         }
-        // Surprise of every task i while task j was active, for every active j.
+        // Surprise of every task i while task j was active, for every active j (with
+        // `HandedOver`, a sample of 0 unless j reached its goal).
         for (m, &j) in r.chain.iter().enumerate() {
             let seg = r.segment(m);
             if seg.is_empty() {
                 continue;
             }
+            let credit = match self.config.surprise_credit {
+                SurpriseCredit::AnySegment => true,
+                SurpriseCredit::HandedOver => r.solved_at[m].is_some(),
+            };
             for i in (0..self.n_tasks).filter(|&i| i != j) {
-                let s = r.surprise.any_in(i, seg.clone());
+                let s = credit && r.surprise.any_in(i, seg.clone());
                 let c = self.cell(i, Some(j));
                 Self::push(w, &mut self.surprise[c], s);
             }
@@ -824,30 +855,62 @@ mod tests {
         let l = p.learned().unwrap();
         assert!((l.q(1, None) - 0.1).abs() < 1e-12, "{}", l.q(1, None));
         assert_eq!(l.q(2, None), 0.0);
-        // A surprise of another task while 1 was active goes to that task's column of 1 only.
+        // A surprise of another task while 1 was active never goes to the start column (and,
+        // 1 having failed, not to the edge 1 → 2 either).
         let mut r2 = r.clone();
         r2.surprise = Surprise::none(r.len(), 3);
         r2.surprise.set(10, 2, true);
         p.observe(&r2).unwrap();
         let l = p.learned().unwrap();
         assert!((l.q(1, None) - 0.05).abs() < 1e-12, "{}", l.q(1, None));
-        assert!((l.q(2, Some(1)) - 0.05).abs() < 1e-12);
+        assert_eq!(l.q(2, Some(1)), 0.0);
         assert_eq!(l.q(2, None), 0.0);
     }
 
     #[test]
-    fn surprise_makes_an_edge_attractive_before_any_success() {
+    fn surprise_credits_an_edge_only_when_the_predecessor_hands_over() {
+        // Chain [0, 2]: task 0 fails (its segment runs to the time limit), but task 1's
+        // coordinates were surprised while 0 was active.
+        let mut failed = simulate(&[2], &mut Rng::seed_from_u64(0), 100);
+        failed.chain = vec![0, 2];
+        failed.solved_at = vec![None, None];
+        failed.active = vec![0; failed.len()];
+        failed.surprise.set(10, 1, true);
+        // The default: the edge 0 → 1 cannot be tested after a failed 0, so no credit.
         let mut p = TaskPlanner::new(&PlannerConfig::default(), &NAMES[..3], 100).unwrap();
-        // Chain [0] fails, but task 1's coordinates were surprised while 0 was active.
-        let mut r = simulate(&[2], &mut Rng::seed_from_u64(0), 100);
-        r.chain = vec![0];
-        r.active = vec![0; r.len()];
-        r.surprise.set(10, 1, true);
-        p.observe(&r).unwrap();
-        let row = p.b_row(1);
+        p.observe(&failed).unwrap();
+        assert_eq!(p.learned().unwrap().q(1, Some(0)), 0.0);
+        // The original credits it anyway: B(1, ·) then prefers 0 without any hand-over.
+        let original = PlannerConfig::Learned(LearnedPlannerConfig {
+            surprise_credit: SurpriseCredit::AnySegment,
+            ..LearnedPlannerConfig::default()
+        });
+        let mut o = TaskPlanner::new(&original, &NAMES[..3], 100).unwrap();
+        o.observe(&failed).unwrap();
+        assert!((o.learned().unwrap().q(1, Some(0)) - 0.1).abs() < 1e-12);
+        let row = o.b_row(1);
         assert!((row[1] - 1.0).abs() < 1e-12, "{row:?}");
-        assert!((p.learned().unwrap().q(1, Some(0)) - 0.1).abs() < 1e-12);
-        assert_eq!(p.learned().unwrap().mean_time(0, None), 100.0);
+        // Task 0 handed over at step 20 with task 1 surprised during its segment: credited,
+        // before task 1 (or anything after 0) ever succeeded.
+        let mut handed = failed.clone();
+        handed.solved_at = vec![Some(20), None];
+        for t in 21..handed.len() {
+            handed.active[t] = 2;
+        }
+        p.observe(&handed).unwrap();
+        let l = p.learned().unwrap();
+        assert!(
+            (l.q(1, Some(0)) - 0.05).abs() < 1e-12,
+            "{}",
+            l.q(1, Some(0))
+        );
+        assert_eq!(l.mean_time(0, None), 60.5);
+        // A surprise after the hand-over (while 2 was active) is not 0's.
+        let mut late = handed.clone();
+        late.surprise = Surprise::none(late.len(), 3);
+        late.surprise.set(50, 1, true);
+        p.observe(&late).unwrap();
+        assert!((p.learned().unwrap().q(1, Some(0)) - 1.0 / 30.0).abs() < 1e-12);
     }
 
     #[test]
