@@ -199,13 +199,11 @@ fn g_learns_tool_to_heavy_from_real_attachments() {
 
 /// The pipeline of Fig. 2 on real rollouts: the forward model, trained on the chain's
 /// rollouts as the loop trains it, labels them with surprise (S13–S14), and G(loco → tool)
-/// learns from those positives and the hand-overs. Measured, and asserted only as far as the
-/// hand-overs alone guarantee.
-///
-/// Today it fails: G learns the relation after ≈ 20 positives and then loses it, because the
-/// forward model's surprise fires on noise (the random object and the locked heavy object get
-/// as many surprise steps as the tool), and those positives teach G wrong relations. That is
-/// what the intrinsic-signals issue fixes; run it with `--ignored` to see the numbers.
+/// learns from those positives and the hand-overs: it must propose the tool within δ in ≥ 90 %
+/// of fresh start states within 40 positives and stay there. (With the paper's forward-model
+/// training, lr 10⁻⁴ and 100 iterations per update, the model was still so poor that surprise
+/// fired on the random and the locked heavy object as often as on the tool, and G lost the
+/// relation after ≈ 50 positives.)
 #[test]
 fn forward_model_surprise_and_hand_overs_teach_loco_to_tool() {
     use cwyc_core::{ForwardModel, ForwardModelConfig};
@@ -224,6 +222,7 @@ fn forward_model_surprise_and_hand_overs_teach_loco_to_tool() {
     let eval = eval_states(LOCO);
     let mut last = 0.0;
     let mut counts = [0usize; 5];
+    let mut reached: Option<usize> = None;
     for e in 0..30u64 {
         let mut r = real_rollout(&agent, &mut arena, 50_000 + e);
         let s = fm.surprise(&r).unwrap();
@@ -245,13 +244,22 @@ fn forward_model_surprise_and_hand_overs_teach_loco_to_tool() {
             })
             .count();
         last = ok as f64 / eval.len() as f64;
+        let positives = g.positives(LOCO, TOOL_TASK);
+        match (reached, last >= 0.9) {
+            (None, true) => reached = Some(positives),
+            (Some(n), false) => panic!("G(loco→tool) reached 0.9 at {n} positives, fell to {last}"),
+            _ => {}
+        }
         eprintln!(
             "rollout {e}: {} positives, {last:.2} within δ, surprise steps per task so far {counts:?}",
             g.positives(LOCO, TOOL_TASK)
         );
     }
     assert!(
-        last >= 0.9,
-        "G(loco→tool) within δ in {last} of the start states"
+        reached.is_some_and(|n| n <= 40),
+        "G(loco→tool) within δ in ≥ 90 % of the start states after {reached:?} positives"
     );
+    // Surprise stayed where the chain acts: no more flags on the random object than on the
+    // tool's early noise, and all of them early (the counts are cumulative).
+    assert!(counts[4] <= 10, "random object flagged {} times", counts[4]);
 }

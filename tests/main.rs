@@ -9,5 +9,7 @@ mod goal_proposal;
 mod sac_learning;
 /// The task selector driven by the outcomes of real rollouts.
 mod selector;
+/// Surprise on a small forward model trained in the real arena.
+mod surprise;
 /// The training loop end to end: presets, determinism, resume, checkpoint errors.
 mod training;

@@ -1,5 +1,8 @@
-//! The SAC learner masters locomotion (goal reaching) in a small arena, and is deterministic.
+//! The SAC learner masters locomotion (goal reaching) in a small arena, and is deterministic;
+//! the default learner (Suppl. D settings) learns locomotion and the tool in the real arena,
+//! trained as the training loop trains it.
 //!
+//! The small-arena test below:
 //! Setting, chosen so the test runs in well under two minutes on 2 cores in the test profile:
 //! the `tool-use` arena without objects (locomotion task only: obs `(x, y, ẋ, ẏ)`, goal
 //! `(x, y)`), interior `[-5, 5]²`, goals 1–4 from the centre, δ = 1 (the paper's), episodes cut
@@ -8,6 +11,9 @@
 //! per 5 rollouts of 1600). Success (reaching δ) ends the episode as a terminal transition; the
 //! time limit is a truncation and bootstraps.
 
+use cwyc_cli::agent::{Agent, RolloutSpec};
+use cwyc_cli::experiment::ConfigLayers;
+use cwyc_cli::policy::{ActRequest, Controller, Learned, Scripted};
 use cwyc_core::replay::Transition;
 use cwyc_core::{Entropy, ReplayBuffer, Rng, Sac, SacConfig, TaskLearner};
 use cwyc_env::{Arena, ArenaConfig};
@@ -125,3 +131,104 @@ fn sac_training_is_deterministic_for_a_seed() {
     assert!(a.2 > 0);
     assert_eq!(a, b);
 }
+
+/// The default learner in the real `tool-use` arena, trained by the training loop's own
+/// machinery: a `crafted` agent (Fig. S2's B and G) with its default SAC settings (Suppl. D:
+/// 2 × 256, lr 3·10⁻⁴, reward scale 5, batch 64, 200 gradient steps per cycle of 5 rollouts of
+/// up to T_T = 1600 steps), `final_task` forced, low-level control from `controller`. Runs
+/// cycles until the final task succeeded in ≥ `target` of the last 20 rollouts; returns the
+/// cycle at which it did (or `None` after `budget` cycles).
+fn cycles_to_learn(
+    task: &str,
+    controller: &dyn Fn(&Agent) -> Box<dyn Controller + '_>,
+    target: f64,
+    budget: u64,
+) -> Option<u64> {
+    let config = ConfigLayers {
+        preset: Some("crafted".into()),
+        ..ConfigLayers::default()
+    }
+    .resolve()
+    .unwrap();
+    let mut agent = Agent::new(&config).unwrap();
+    let mut arena = Arena::new(config.env.clone()).unwrap();
+    let final_task = agent.task_names().iter().position(|n| n == task).unwrap();
+    let spec = RolloutSpec {
+        final_task: Some(final_task),
+        ..RolloutSpec::default()
+    };
+    let mut outcomes = std::collections::VecDeque::new();
+    let mut env_steps = 0;
+    for cycle in 1..=budget {
+        let mut episodes = Vec::new();
+        {
+            let c = controller(&agent);
+            for w in 0..5 {
+                let (seed, mut rng) = agent.rollout_streams(cycle, w);
+                let ep = agent
+                    .rollout_with(c.as_ref(), &mut arena, seed, &spec, &mut rng)
+                    .unwrap();
+                env_steps += ep.len();
+                outcomes.push_back(ep.rollout.final_success);
+                episodes.push(ep);
+            }
+        }
+        while outcomes.len() > 20 {
+            outcomes.pop_front();
+        }
+        agent.learn(&mut episodes, 2).unwrap();
+        let rate = outcomes.iter().filter(|&&s| s).count() as f64 / outcomes.len() as f64;
+        eprintln!(
+            "{task}: cycle {cycle}, {env_steps} env steps, success over the last 20 {rate:.2}"
+        );
+        if outcomes.len() == 20 && rate >= target {
+            return Some(cycle);
+        }
+    }
+    None
+}
+
+/// Low-level control from the learners, except locomotion, which is scripted: the tool's
+/// learner then starts from the states a working chain delivers (the agent at the tool).
+struct ScriptedLocomotion<'a>(Learned<'a>);
+
+impl Controller for ScriptedLocomotion<'_> {
+    fn act(&self, r: &ActRequest<'_>, rng: &mut Rng) -> cwyc_cli::Result<Vec<f32>> {
+        if r.task == 0 {
+            Scripted.act(r, rng)
+        } else {
+            self.0.act(r, rng)
+        }
+    }
+}
+
+#[test]
+fn default_sac_learns_locomotion_in_the_arena() {
+    let cycle = cycles_to_learn(
+        "locomotion",
+        &|a: &Agent| Box::new(Learned(&a.learners)),
+        0.9,
+        BUDGET_CYCLES,
+    );
+    assert!(
+        cycle.is_some(),
+        "locomotion below 0.9 after {BUDGET_CYCLES} cycles"
+    );
+}
+
+#[test]
+fn default_sac_learns_the_tool_from_the_chains_start_states() {
+    let cycle = cycles_to_learn(
+        "tool",
+        &|a: &Agent| Box::new(ScriptedLocomotion(Learned(&a.learners))),
+        0.8,
+        BUDGET_CYCLES,
+    );
+    assert!(
+        cycle.is_some(),
+        "tool below 0.8 after {BUDGET_CYCLES} cycles"
+    );
+}
+
+/// Cycles of 5 rollouts allowed to each of the two tests above.
+const BUDGET_CYCLES: u64 = 150;
