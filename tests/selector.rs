@@ -10,7 +10,9 @@
 //! of a real learning history.
 
 use cwyc_core::history::{History, HistoryConfig, ProgressFrom};
-use cwyc_core::selector::{SelectorConfig, SelectorObservation, TaskSelector};
+use cwyc_core::selector::{
+    BanditConfig, LpScale, SelectorConfig, SelectorObservation, TaskSelector,
+};
 
 const TASKS: [&str; 5] = ["locomotion", "tool", "heavy", "unreliable", "random"];
 const LOCOMOTION: usize = 0;
@@ -51,8 +53,14 @@ fn replay(from: ProgressFrom) -> Replay {
         progress_from: from,
         ..HistoryConfig::default()
     };
-    let mut history = History::new(&cfg, TASKS.len()).unwrap();
-    let mut selector = TaskSelector::new(&SelectorConfig::default(), TASKS.len()).unwrap();
+    replay_with(&cfg, &BanditConfig::default())
+}
+
+/// Replays the fixture through a history and a bandit of these settings.
+fn replay_with(cfg: &HistoryConfig, bandit: &BanditConfig) -> Replay {
+    let mut history = History::new(cfg, TASKS.len()).unwrap();
+    let mut selector =
+        TaskSelector::new(&SelectorConfig::Bandit(bandit.clone()), TASKS.len()).unwrap();
     let none = [false; 5];
     let mut out = Replay {
         probs: Vec::new(),
@@ -136,8 +144,7 @@ fn a_task_learned_as_a_subtask_gets_attention_while_it_improves() {
     for (name, r) in [("all attempts", &all), ("final task", &fin)] {
         let mut a = 0;
         for b in [
-            250_000, 500_000, 600_000, 700_000, 800_000, 1_000_000, 1_250_000, 1_500_000,
-            2_000_000, 2_500_000, 3_100_000,
+            500_000, 1_000_000, 1_500_000, 2_000_000, 2_500_000, 3_100_000,
         ] {
             let p: Vec<String> = (0..5)
                 .map(|t| format!("{} {:.2}", TASKS[t], mean_p(r, t, a, b)))
@@ -175,4 +182,47 @@ fn a_task_learned_as_a_subtask_gets_attention_while_it_improves() {
     // The random object never succeeds: it keeps only the exploration floor.
     let random = mean_p(&all, RANDOM, 300_000, 3_100_000);
     assert!(random < 0.05, "p(random) {random:.3}");
+}
+
+/// Why the default learning progress is the shrunk windowed difference and not Suppl. G's
+/// finite difference of S12: on the same real outcomes the finite difference rewards the
+/// outcome noise of a task that never improves (the random object, solved by chance in 2 % of
+/// its attempts), which then takes attention from the tasks being learned; the original's
+/// additive floor (`Q + 0.1` on normalised LP) keeps every task near 0.1–0.2 whatever happens.
+#[test]
+fn finite_difference_rewards_noise_and_the_additive_floor_flattens() {
+    let fd = HistoryConfig {
+        progress_from: ProgressFrom::AllAttempts,
+        ..HistoryConfig::paper(50)
+    };
+    let original = BanditConfig {
+        lp_scale: LpScale::Normalized,
+        additive_floor: 0.1,
+        zero_below: 1e-3,
+        ..BanditConfig::default()
+    };
+    let default = replay(ProgressFrom::AllAttempts);
+    let finite = replay_with(&fd, &BanditConfig::default());
+    let flat = replay_with(&HistoryConfig::default(), &original);
+    let (d, f) = (
+        mean_p(&default, RANDOM, 1_000_000, 2_000_000),
+        mean_p(&finite, RANDOM, 1_000_000, 2_000_000),
+    );
+    eprintln!("p(random) 1–2·10⁶: default {d:.3}, finite difference {f:.3}");
+    assert!(
+        f > 0.1 && f > 3.0 * d,
+        "default {d:.3}, finite difference {f:.3}"
+    );
+    let (d, o) = (
+        mean_p(&default, LOCOMOTION, 500_000, 1_000_000),
+        mean_p(&flat, LOCOMOTION, 500_000, 1_000_000),
+    );
+    let o_random = mean_p(&flat, RANDOM, 300_000, 3_100_000);
+    eprintln!(
+        "p(locomotion) 0.5–1·10⁶: default {d:.3}, original floor {o:.3}; p(random) {o_random:.3}"
+    );
+    assert!(
+        o < d && o_random > 0.1,
+        "original floor: {o:.3}, p(random) {o_random:.3}"
+    );
 }

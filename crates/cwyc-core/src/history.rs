@@ -17,19 +17,25 @@
 //!   quantity measures outcome *variance*, not progress: with the window full, `|ρ| = 1/Z`
 //!   whenever the outcome entering the window differs from the one leaving it, so a task
 //!   stuck at success probability 0.5 earns `E|ρ| = 1/(2Z) = 0.01` per attempt while a task
-//!   learning from 0 to 1 in 400 attempts earns only ≈ 0.0067 (measured in `selector.rs`: the
-//!   50 % task then took p = 0.69–0.96 over the last 1000 of 3000 rollouts). The default,
+//!   learning from 0 to 1 in 400 attempts earns only ≈ 0.0067 (replayed on a real run's
+//!   outcomes, `tests/selector.rs`: the random object, solved by chance in 2 % of its
+//!   attempts, then took p = 0.20 while the tool and the heavy object were being learned,
+//!   against 0.04 with the default). The default,
 //!   `windowed_difference`, is the windowed form of the LP literature (Colas et al.,
 //!   CURIOUS; Forestier et al., IMGEP): the mean outcome over the last `h` attempts minus the
 //!   mean over the `h` before, shrunk towards 0 by `significance` standard errors of that
 //!   difference (ours): `ρ = sign(d)·max(0, |d| − c·se)`, `se = √(2 p̄(1 − p̄)/m)`, `m` the
 //!   half size (`h`, or half the attempts while fewer than `2h` exist), `p̄` the mean over both
 //!   halves. Without the shrinkage `|d|` is still dominated by noise (`E|d| ≈ 0.8·se` for a
-//!   stationary task). `h = 100, c = 2` were chosen by the measurement in `selector.rs`
-//!   (`lp_estimator_and_update_alternatives`): without shrinkage (`c = 0`, any `h` of 25, 50,
-//!   100) the learnable task never reached 0.8 within 3000 rollouts in 1–4 of 8 seeds; with
-//!   `c = 2`, `h = 50` left the 50 % task up to 0.25 while the learnable task improved, `h = 100`
-//!   0.11 (0.01 in 7 of 8 seeds).
+//!   stationary task). `h = 100, c = 2` were chosen on a synthetic 4-task bandit (a learnable
+//!   task, a coin, an unsolvable and a mastered one; `docs/components.md`): without shrinkage
+//!   the learnable task never reached 0.8 within 3000 rollouts in 1–4 of 8 seeds; with `c = 2`,
+//!   `h = 100` left the coin 0.11 while the learnable task improved.
+//! - Attempts ([`ProgressFrom`]): by default `ρ` is measured on every segment in which the
+//!   task was active, as the final task or as a subtask of a chain ([`History::record_subtask`];
+//!   ours, the paper says only "the attempts of task i", the original counted final tasks).
+//!   A task learned as a subtask (locomotion, the first link of nearly every chain) otherwise
+//!   shows Π no progress until its rare final attempts catch up.
 //! - `ρ` is updated per attempt (paper). The original computed `|Δ sr|` once per training
 //!   cycle for every task (0 for tasks not attempted); [`History::end_cycle`] offers that
 //!   quantity as well.

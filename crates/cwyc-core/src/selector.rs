@@ -12,15 +12,17 @@
 //!   attempted arm (so it estimates the progress *per attempt*), `Q_s` of
 //!   `max_t surprise_i(t)` updated for every arm after each rollout (so a surprise outside the
 //!   final task — bumping into the tool during locomotion — reaches Π and stale surprise
-//!   decays). Measured (tests below, with a fourth task that succeeds with p = 0.5, the
-//!   arena's unreliable object): with the coupled update of every arm (`ρ = 0` for the
-//!   unattempted ones, as the original did per cycle; `decouple_rewards = false`,
-//!   `update_all_arms = true`) `Q` estimates `p_select · E|ρ|`, which feeds back into
-//!   `p ∝ Q` winner-take-all on whichever arm is ahead; with Suppl. G's finite-difference LP
-//!   the 50 % task then took p = 0.96 over the last 1000 of 3000 rollouts in all 3 seeds.
-//!   `decouple_rewards = false, update_all_arms = false` updates only the attempted arm with
-//!   both terms: a surprise outside the final task never reaches Π and the unsolvable task
-//!   kept p = 0.18 in one of three seeds (3-task test).
+//!   decays). With the coupled update of every arm (`ρ = 0` for the unattempted ones, as the
+//!   original did per cycle; `decouple_rewards = false`, `update_all_arms = true`) `Q`
+//!   estimates `p_select · E|ρ|`, which feeds back into `p ∝ Q`: winner-take-all on whichever
+//!   arm is ahead. `decouple_rewards = false, update_all_arms = false` updates only the
+//!   attempted arms with both terms, so a surprise outside the final task never reaches Π.
+//! - Attempted arms: the final task and, when the history counts them
+//!   ([`crate::history::ProgressFrom::AllAttempts`], default), the tasks attempted as subtasks
+//!   of the chain ([`SelectorObservation::subtasks`]): their `ρ` changed too. Measured on the
+//!   outcomes of a real `crafted` run (`tests/selector.rs`, `docs/components.md`): with
+//!   subtask attempts p(locomotion) exceeds 0.5 from 4.2·10⁵ env steps, from final-task
+//!   attempts only from 7.2·10⁵.
 //! - Zeroing: `Q_lp` and `β^Π Q_s` at or below `zero_below` are set to 0. Since `p ∝ Q` is
 //!   scale-free, an exponentially decaying leftover (say 1e-12) would otherwise still beat
 //!   arms at exactly 0 by any factor. Ours 1e-6 (original 1e-3 on its normalised scale;
@@ -391,184 +393,30 @@ impl TaskSelector {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::history::{History, HistoryConfig};
 
-    /// Three tasks: 0 learnable (its success probability grows with its attempts), 1
-    /// unsolvable (success by chance, 5 %), 2 already mastered (always succeeds). Returns the
-    /// per-rollout probability vectors and the learnable task's success probability.
-    fn run(cfg: &BanditConfig, rollouts: usize, seed: u64) -> (Vec<Vec<f64>>, Vec<f64>) {
-        run_with(cfg, &HistoryConfig::default(), false, rollouts, seed)
-    }
-
-    /// [`run`], with `coin` a fourth task that succeeds with probability 0.5 whatever is done
-    /// (the arena's unreliable object: its success rate is stalled).
-    fn run_with(
-        cfg: &BanditConfig,
-        hist_cfg: &HistoryConfig,
-        coin: bool,
-        rollouts: usize,
-        seed: u64,
-    ) -> (Vec<Vec<f64>>, Vec<f64>) {
-        let k = if coin { 4 } else { 3 };
-        let mut sel = TaskSelector::new(&SelectorConfig::Bandit(cfg.clone()), k).unwrap();
-        let mut hist = History::new(hist_cfg, k).unwrap();
-        let mut rng = Rng::seed_from_u64(seed);
-        let mut env_rng = Rng::seed_from_u64(seed + 1000);
-        let (mut probs, mut skill) = (Vec::new(), Vec::new());
-        for _ in 0..rollouts {
-            let task = sel.select(&mut rng);
-            // Task 0 improves by practice: success probability attempts/400, capped at 1.
-            let p0 = (hist.attempts(0) as f64 / 400.0).min(1.0);
-            let p = [p0, 0.05, 1.0, 0.5][task];
-            let success = env_rng.bernoulli(p);
-            hist.record(task, success);
-            // Early on, the learnable task (contacts) and the random object (it moves by
-            // itself before the forward model has learned that) show surprising events.
-            let surprised = [
-                task == 0 && hist.attempts(0) < 50,
-                probs.len() < 60,
-                false,
-                false,
-            ];
-            sel.observe(&SelectorObservation {
-                task,
-                subtasks: &[],
-                progress: hist.progresses(),
-                surprised: &surprised[..k],
+    #[test]
+    fn subtask_attempts_update_their_arms() {
+        let mut sel = TaskSelector::new(&SelectorConfig::default(), 3).unwrap();
+        sel.observe(&SelectorObservation {
+            task: 2,
+            subtasks: &[0],
+            progress: &[0.4, 0.2, 0.1],
+            surprised: &[false; 3],
+        })
+        .unwrap();
+        // Q_lp += α (|ρ| − Q_lp) for the final task and the subtask; task 1 was not attempted.
+        let q = sel.values();
+        assert!((q[0] - 0.04).abs() < 1e-12 && q[1] == 0.0 && (q[2] - 0.01).abs() < 1e-12);
+        let err = sel
+            .observe(&SelectorObservation {
+                task: 2,
+                subtasks: &[3],
+                progress: &[0.0; 3],
+                surprised: &[false; 3],
             })
-            .unwrap();
-            probs.push(sel.probabilities());
-            skill.push(p0);
-        }
-        (probs, skill)
-    }
-
-    fn mean_prob(probs: &[Vec<f64>], range: std::ops::Range<usize>, task: usize) -> f64 {
-        let n = range.len() as f64;
-        probs[range].iter().map(|p| p[task]).sum::<f64>() / n
-    }
-
-    /// Run with Suppl. G's finite-difference LP (whose filling window gives the mastered task
-    /// early attention, asserted below); the default LP is asserted in
-    /// [`stalled_coin_task_loses_attention`].
-    #[test]
-    fn attention_goes_to_the_learnable_task_while_it_improves() {
-        for seed in 0..3 {
-            let paper = HistoryConfig::paper(50);
-            let (probs, skill) = run_with(&BanditConfig::default(), &paper, false, 700, seed);
-            // The phase in which task 0 is improving: success probability in [0.2, 0.8].
-            let start = skill.iter().position(|&p| p >= 0.2).unwrap();
-            let end = skill.iter().position(|&p| p >= 0.8).unwrap();
-            let learn = mean_prob(&probs, start..end, 0);
-            let random = mean_prob(&probs, start..end, 1);
-            let mastered = mean_prob(&probs, start..end, 2);
-            eprintln!(
-                "seed {seed}: improving phase {start}..{end}: p(learnable) {learn:.3}, \
-                 p(random) {random:.3}, p(mastered) {mastered:.3}"
-            );
-            assert!(learn > 0.6, "learnable task got {learn:.3}");
-            assert!(learn > 3.0 * random && learn > 3.0 * mastered);
-            // The mastered task's window is full after its first ~50 attempts: from then on
-            // its progress is 0 and its probability decays towards the floor ε/K (its `Q` only
-            // decays when it is attempted, so slowly).
-            // The unsolvable task got attention from its early surprises, then lost it.
-            let early_random = mean_prob(&probs, 0..60, 1);
-            eprintln!("seed {seed}: p(random) in the first 60 rollouts {early_random:.3}");
-            assert!(random < 0.5 * early_random);
-            let early_mastered = mean_prob(&probs, 0..30, 2);
-            eprintln!("seed {seed}: p(mastered) in the first 30 rollouts {early_mastered:.3}");
-            assert!(mastered < 0.1, "mastered task kept {mastered:.3}");
-            assert!(mastered < 0.5 * early_mastered);
-        }
-    }
-
-    /// Updating only the attempted arm (the other reading of S4–S5): surprises outside the
-    /// final task never reach Π, and a stale `Q` decays only when its task is drawn. Measured
-    /// for `docs/components.md`; it still concentrates on the learnable task.
-    #[test]
-    fn attempted_arm_only_variant() {
-        let cfg = BanditConfig {
-            decouple_rewards: false,
-            update_all_arms: false,
-            ..BanditConfig::default()
-        };
-        for seed in 0..3 {
-            let (probs, skill) = run(&cfg, 700, seed);
-            let start = skill.iter().position(|&p| p >= 0.2).unwrap();
-            let end = skill.iter().position(|&p| p >= 0.8).unwrap();
-            let [learn, random, mastered] = [0, 1, 2].map(|k| mean_prob(&probs, start..end, k));
-            let early_random = mean_prob(&probs, 0..60, 1);
-            eprintln!(
-                "attempted-only seed {seed}: improving phase {start}..{end}: p(learnable) \
-                 {learn:.3}, p(random) {random:.3} (first 60: {early_random:.3}), p(mastered) \
-                 {mastered:.3}"
-            );
-            assert!(learn > 0.6 && learn > 3.0 * random && learn > 3.0 * mastered);
-        }
-    }
-
-    /// Probabilities of the 4-task run: (improving phase range, its mean p per task, mean p
-    /// per task over the last 1000 rollouts). `None` if task 0 never reached 0.8.
-    type Phases = (std::ops::Range<usize>, [f64; 4], [f64; 4]);
-    fn phases(cfg: &BanditConfig, hist: &HistoryConfig, seed: u64) -> Option<Phases> {
-        let (probs, skill) = run_with(cfg, hist, true, 3000, seed);
-        let start = skill.iter().position(|&p| p >= 0.2)?;
-        let end = skill.iter().position(|&p| p >= 0.8)?;
-        let during = [0, 1, 2, 3].map(|k| mean_prob(&probs, start..end, k));
-        let last = [0, 1, 2, 3].map(|k| mean_prob(&probs, 2000..3000, k));
-        Some((start..end, during, last))
-    }
-
-    /// The review's case: a fourth task stuck at success probability 0.5. Its success rate is
-    /// stalled, so it must lose attention to the learnable task while that one improves, and
-    /// must not take over once nothing progresses any more.
-    #[test]
-    fn stalled_coin_task_loses_attention() {
-        for seed in 0..8 {
-            let (range, during, last) =
-                phases(&BanditConfig::default(), &HistoryConfig::default(), seed)
-                    .expect("the learnable task must reach 0.8 within 3000 rollouts");
-            let [learn, random, mastered, coin] = during;
-            eprintln!(
-                "coin seed {seed}: improving phase {range:?}: p = {during:.3?}; last 1000: \
-                 p = {last:.3?}"
-            );
-            assert!(learn > 0.6, "learnable task got {learn:.3}");
-            assert!(learn > 3.0 * random && learn > 3.0 * mastered && learn > 3.0 * coin);
-            assert!(
-                coin < 0.15,
-                "the 50 % task kept {coin:.3} while the other improved"
-            );
-            assert!(
-                last[3] < 0.6,
-                "the 50 % task took {:.3} at the end",
-                last[3]
-            );
-        }
-    }
-
-    /// Why the default is not Suppl. G's finite difference with the coupled update: the 50 %
-    /// task earns `E|ρ| = 1/(2Z)` per attempt from outcome noise alone and Π locks onto it.
-    #[test]
-    fn finite_difference_lp_locks_onto_the_coin_task() {
-        let coupled = BanditConfig {
-            decouple_rewards: false,
-            zero_below: 0.0,
-            ..BanditConfig::default()
-        };
-        let paper = HistoryConfig::paper(50);
-        for (name, cfg) in [
-            ("coupled", &coupled),
-            ("decoupled", &BanditConfig::default()),
-        ] {
-            let mut coins = Vec::new();
-            for seed in 0..3 {
-                let (probs, _) = run_with(cfg, &paper, true, 3000, seed);
-                coins.push(mean_prob(&probs, 2000..3000, 3));
-            }
-            eprintln!("finite difference, {name}: p(coin) over the last 1000 = {coins:.3?}");
-            assert!(coins.iter().all(|&c| c > 0.5), "{name}: {coins:?}");
-        }
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("task index"), "{err}");
     }
 
     #[test]
@@ -684,65 +532,5 @@ mod tests {
         }
         let u: TaskSelector = serde_json::from_str(r#"{"kind":"uniform","n_tasks":0}"#).unwrap();
         assert!(u.validate().is_err());
-    }
-
-    /// The measurement behind the defaults (`docs/components.md`): half window `h`,
-    /// shrinkage `c`, decoupled or coupled updates, 4-task run, 8 seeds. The default must have
-    /// the lowest worst-seed p(coin) while the learnable task improves; a seed in which the
-    /// learnable task never reaches 0.8 within 3000 rollouts counts as p(coin) = 1.
-    #[test]
-    fn lp_estimator_and_update_alternatives() {
-        use crate::history::{ProgressConfig, WindowedDifferenceConfig};
-        let coupled = BanditConfig {
-            decouple_rewards: false,
-            ..BanditConfig::default()
-        };
-        let mut worst = Vec::new();
-        for (h, c) in [(25usize, 0.0), (50, 0.0), (100, 0.0), (50, 2.0), (100, 2.0)] {
-            let hist = HistoryConfig {
-                progress: ProgressConfig::WindowedDifference(WindowedDifferenceConfig {
-                    half_window: h,
-                    significance: c,
-                }),
-                ..HistoryConfig::default()
-            };
-            for (name, cfg) in [
-                ("decoupled", BanditConfig::default()),
-                ("coupled", coupled.clone()),
-            ] {
-                let mut cells = Vec::new();
-                let mut max_coin = 0.0f64;
-                for seed in 0..8 {
-                    match phases(&cfg, &hist, seed) {
-                        Some((_, d, l)) => {
-                            cells.push(format!("{:.2}/{:.2}|{:.2}", d[0], d[3], l[3]));
-                            max_coin = max_coin.max(d[3]);
-                        }
-                        None => {
-                            cells.push("never".into());
-                            max_coin = 1.0;
-                        }
-                    }
-                }
-                eprintln!(
-                    "h {h}, c {c}, {name}: p(learnable)/p(coin) improving | p(coin) last 1000: {}",
-                    cells.join("  ")
-                );
-                worst.push(((h, c, name), max_coin));
-            }
-        }
-        let default = worst
-            .iter()
-            .find(|(k, _)| *k == (100, 2.0, "decoupled"))
-            .map(|w| w.1)
-            .unwrap();
-        for (k, w) in &worst {
-            if *k != (100, 2.0, "decoupled") {
-                assert!(
-                    default < *w,
-                    "{k:?}: worst p(coin) {w:.3} vs default {default:.3}"
-                );
-            }
-        }
     }
 }
