@@ -1,7 +1,7 @@
 <!--
   MuJoCo peer of cwyc's rapier "tool-use" arena (crates/cwyc-env/src/arena.rs, preset
   `tool-use`), for bench/mujoco_env.py. Not the original CWYC scene (that one is 30x30,
-  frictionless and teleports held objects; see shared/guides/rapier-notes.md §1).
+  frictionless and teleports held objects; see docs/original.md sections 2-3).
 
   Top-down 2-D world in the z = 0 plane: gravity is off, there is no floor, every body moves
   on two slide joints (x, y) and cannot rotate. Units: m, kg, s, N.

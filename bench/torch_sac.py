@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""PyTorch CPU peer of cwyc's SAC update (workload of shared/guides/perf-candle.md §1).
+"""PyTorch CPU peer of cwyc's SAC update (workload of docs/sac.md P1).
 
 Workload: batch 64, input 24 (obs+goal), action 2, hidden 2 x 256 ReLU; tanh-Gaussian policy
 with log-std = MIN + 0.5 (MAX - MIN)(tanh(x) + 1), MIN = -5, MAX = 2, stable log-prob; twin Q
@@ -10,7 +10,7 @@ temperature update -> soft target update. Batches are pre-generated (sampling no
 
 Layouts:
   tuned     one learner, nn.Linear; critics requires_grad_(False) in the actor loss,
-            Adam(fused=True) (else foreach), torch._foreach_lerp_ for Polyak (§9.5).
+            Adam(fused=True) (else foreach), torch._foreach_lerp_ for Polyak (docs/sac.md P14).
   ensemble  T tasks in one graph: policies (T,in,out), twin Q of all tasks (2T,in,out),
             layers via torch.baddbmm; one loss = sum of the tasks' losses (parameters are
             disjoint and Adam is elementwise, so each task gets exactly its own update).

@@ -29,7 +29,7 @@
 //!    truncated)`: terminal at the task's success (its episode ends there), truncated at the
 //!    time limit. The goal stored is the one the action was taken for, also for `s'`
 //!    (**deviation from the original**, which stored the re-proposed goal as `g'` while `r` used
-//!    the old one, reference §6 quirk 6: that mixes two goals in one Bellman target).
+//!    the old one, `docs/original.md` §15 item 6: that mixes two goals in one Bellman target).
 //!
 //! # Learning (Algorithm 1, lines 17–24)
 //! For each rollout in worker order: surprise from the forward model *before* it trains on the

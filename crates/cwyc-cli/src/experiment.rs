@@ -68,7 +68,7 @@ pub struct AgentConfig {
     /// when the target moves.
     pub resample_goal_every: usize,
     /// Margin kept between a proposed subgoal and the walls (subgoals are clamped to
-    /// `±(half_size − margin)`; Eq. S10 is unconstrained, reference §6 item 13).
+    /// `±(half_size − margin)`; Eq. S10 is unconstrained, `docs/original.md` §15 item 12).
     pub goal_margin: f32,
     /// One goal-conditioned SAC learner per task (Suppl. A.7, D).
     pub sac: SacConfig,

@@ -14,7 +14,7 @@ mod env_cmd;
 mod train_cmd;
 
 // mimalloc: candle's training step allocates many short-lived 256 KiB tensors; with glibc malloc
-// each is freshly mmapped and page-faulted (guides/perf-candle.md §6.1, −25 to −33 % per step).
+// each is freshly mmapped and page-faulted (docs/sac.md P4, −25 to −33 % per step).
 #[global_allocator]
 static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
 

@@ -1,4 +1,4 @@
-//! Benchmark of the SAC learner (not a test): the workload of `guides/perf-candle.md` §1.
+//! Benchmark of the SAC learner (not a test): the workload of `docs/sac.md` P1.
 //!
 //! ```text
 //! cargo run --release -p cwyc-core --example bench_sac [-- ROUNDS | --help]

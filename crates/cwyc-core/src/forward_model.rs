@@ -12,10 +12,10 @@
 //!   `n > 50` steps (a single spike needs `n > ~27`). A rollout that ends at its first contact
 //!   after 30 steps never reports it. [`SurpriseConfig::RobustDerivative`] (ours) uses the
 //!   median and the MAD instead, which one spike does not move.
-//! - The original's variant ([`SurpriseConfig::RunningError`], reference §2.3): per dimension,
-//!   `|ŝ_{t+1,d} − s_{t+1,d}| ≥ μ_d + 5 σ_d` with all-time running statistics of the absolute
-//!   error over the training batches, no surprise during a burn-in, task flag = any of its
-//!   dimensions.
+//! - The original's variant ([`SurpriseConfig::RunningError`], `docs/original.md` §8): per
+//!   dimension, `|ŝ_{t+1,d} − s_{t+1,d}| ≥ μ_d + 5 σ_d` with all-time running statistics of the
+//!   absolute error over the training batches, no surprise during a burn-in, task flag = any of
+//!   its dimensions.
 //!
 //! Choices (paper vs original):
 //! - Architecture: paper 2 × 64 (default); the original 9 × 100. Activation: paper silent, the
@@ -28,8 +28,8 @@
 //!   default; the original used 1e-5).
 //! - The replay holds transitions FIFO (capacity 10⁶ as the original) and batches draw
 //!   transitions uniformly (the original drew an episode, then a step).
-//! - Surprise is computed with `&self` before the model trains on the rollout
-//!   (`guides/architecture.md` §3.5).
+//! - Surprise is computed with `&self` before the model trains on the rollout, so each
+//!   rollout is judged by a model that has not yet seen it (the training loop's order).
 
 use candle_core::{Device, Tensor};
 use serde::{Deserialize, Serialize};

@@ -21,12 +21,13 @@
 //!   current task's coordinates.
 //!
 //! Subgoals are **not clipped** by [`GoalProposal::propose`] (paper: Eq. S10 is unconstrained;
-//! the original had the same gap, reference §6 item 13): trained offsets `w³` can put `s*`
-//! outside the arena, where the current task cannot reach it. [`GoalProposal::propose_within`]
-//! clamps every goal coordinate to [`GoalBounds`] (ours; e.g. the arena's half size minus the
-//! object's half size), so the training loop can keep subgoals inside the walls.
+//! the original had the same gap, `docs/original.md` §15 item 12): trained offsets `w³` can put
+//! `s*` outside the arena, where the current task cannot reach it.
+//! [`GoalProposal::propose_within`] clamps every goal coordinate to [`GoalBounds`] (ours; e.g.
+//! the arena's half size minus the object's half size), so the training loop can keep subgoals
+//! inside the walls.
 //!
-//! Choices (paper vs original, reference §2.7, §6), see the field docs of
+//! Choices (paper vs original, `docs/original.md` §11), see the field docs of
 //! [`LearnedGoalConfig`]; the defaults marked "measured" were chosen by the tests below
 //! (numbers in `docs/components.md`).
 //!

@@ -8,7 +8,7 @@
 //! Parallelism is across learners: a few OS threads (`std::thread::scope`) share the learners,
 //! chunk by chunk of steps (see [`train_parallel`]). candle's own intra-op threads must be off, otherwise each learner's
 //! matmuls and large elementwise ops also fan out and oversubscribe the cores (measured 1.5×
-//! slower, `guides/perf-candle.md` §3b): set `RAYON_NUM_THREADS=1` (read by candle on every
+//! slower, `docs/sac.md` P3): set `RAYON_NUM_THREADS=1` (read by candle on every
 //! matmul, and for its elementwise pool) in the environment of the process. candle offers no
 //! programmatic switch; [`intra_op_threads`] reports what candle will use.
 
@@ -68,7 +68,8 @@ impl TaskLearner {
 
     /// `iterations` gradient steps on batches of [`crate::sac::SacConfig::batch_size`] drawn
     /// from the buffer. Returns the mean losses, or `None` if the buffer is empty (nothing to
-    /// learn from yet; the original trained regardless of the amount of data, reference §3).
+    /// learn from yet; the original trained regardless of the amount of data,
+    /// `docs/original.md` §12).
     ///
     /// # Errors
     /// The first error of [`Sac::update`]; the steps before it are kept.

@@ -3,7 +3,7 @@
 //! candle's CPU random number generator cannot be seeded (`Device::Cpu.set_seed` fails and
 //! `Tensor::randn` draws from the thread RNG), so every initial weight here is drawn from our
 //! own [`Rng`] and turned into a tensor. Weights are stored `(in, out)` and applied as `x·W + b`
-//! (no transpose in the forward pass; `guides/perf-candle.md` §6.6).
+//! (no transpose in the forward pass, unlike `candle_nn::Linear`'s `x·Wᵀ`; `docs/sac.md` P9).
 
 use candle_core::{D, DType, Device, Tensor, Var};
 use serde::{Deserialize, Serialize};

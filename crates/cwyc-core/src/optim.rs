@@ -3,7 +3,7 @@
 //! `candle_nn::AdamW` keeps its moments private (so a checkpoint could not restore them) and
 //! issues about eleven tensor ops per parameter. [`Adam`] keeps the first and second moments in
 //! plain `Vec<f32>` next to each [`Var`] and updates parameter and moments in a single
-//! [`InplaceOp2`] pass (the "fused Adam" of `guides/perf-candle.md` §6). The update is exactly
+//! [`InplaceOp2`] pass (the "fused Adam" of `docs/sac.md` P5). The update is exactly
 //! `torch.optim.Adam` without weight decay: `m ← β₁m + (1-β₁)g`, `v ← β₂v + (1-β₂)g²`,
 //! `p ← p - lr·m̂/(√v̂ + ε)` with bias corrections.
 //!

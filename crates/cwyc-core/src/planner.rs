@@ -8,7 +8,7 @@
 //! - The chain κ is built backwards from the final task by ε-greedy draws from `B(cur, ·)`
 //!   until `S` is drawn.
 //!
-//! Choices (paper vs original, reference §2.5 and §6):
+//! Choices (paper vs original, `docs/original.md` §10):
 //! - `T_{i,j}`: paper, the time task `i` was active (default, [`TimeMeasure::Segment`]); the
 //!   original stored the absolute finish step since the rollout start ([`TimeMeasure::Absolute`]).
 //! - The start `S` is an explicit column (paper). It learns from every chain's first task; the

@@ -2,8 +2,8 @@
 //!
 //! Each field is one `capacity × dim` matrix stored column-major (coordinate `j` of transition
 //! `i` at `j·capacity + i`), so every coordinate is one contiguous column. Sampling draws
-//! `n` indices uniformly *with replacement* from our own [`Rng`] (as the original, reference §3)
-//! and gathers them into a row-major [`Batch`].
+//! `n` indices uniformly *with replacement* from our own [`Rng`] (as the original,
+//! `docs/original.md` §13) and gathers them into a row-major [`Batch`].
 //!
 //! The buffer is a FIFO ring: once full, the oldest transition is overwritten (current
 //! practice; the original overwrote a random slot once full, which only matters beyond its
@@ -13,7 +13,8 @@
 //! (e.g. the goal was reached and the task switched), so the target does not bootstrap;
 //! `truncated` means the time limit cut the episode, so the target still bootstraps through
 //! `V(s')` (Pardo et al. 2018, "Time limits in RL"). The original stored `d = 1` at the time limit
-//! (reference §3 and §6 bug 7); [`crate::sac::SacConfig::time_limit_as_terminal`] reproduces that.
+//! (`docs/original.md` §13, §15 item 7); [`crate::sac::SacConfig::time_limit_as_terminal`]
+//! reproduces that.
 
 use serde::{Deserialize, Serialize};
 

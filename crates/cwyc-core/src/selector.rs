@@ -5,7 +5,7 @@
 //! - Update, Eq. S5: `Q^Π(i) ← Q^Π(i) + α^Π (r^Π(i) − Q^Π(i))`.
 //! - Policy: `p^Π(i) = Q^Π(i) / Σ_j Q^Π(j)`, mixed with an exploration floor (below).
 //!
-//! Paper vs original (reference §2.4, §6), and what we do:
+//! Paper vs original (`docs/original.md` §9), and what we do:
 //! - Which arms are updated: S4 gives "the reward per rollout" for every task `i` without
 //!   saying whether only the attempted arm learns. Default (`decouple_rewards = true`, ours):
 //!   `Q^Π(i) = Q_lp(i) + β^Π Q_s(i)`, two S5 averages: `Q_lp` of `|ρ_i|` updated only for the

@@ -490,7 +490,8 @@ impl Arena {
             });
         }
 
-        // Goals: one per task, away from every object and from earlier goals (original §1.9).
+        // Goals: one per task, away from every object and from earlier goals
+        // (`docs/original.md` §4).
         let mut goals = Vec::with_capacity(2 * self.tasks.len());
         let mut taken: Vec<Vector> = Vec::with_capacity(self.tasks.len());
         for task in &self.tasks {

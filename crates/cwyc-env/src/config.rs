@@ -2,7 +2,7 @@
 //!
 //! Every value has a documented default. Where the paper is explicit we use its value (arena
 //! 20 × 20, T_T = 1600, Sec. 3.1 / Suppl. D); where it is silent we say what we chose and how
-//! it relates to the original code (`shared/reference/reference-implementation.md` §1), whose
+//! it relates to the original code (`docs/original.md` §2–§4), whose
 //! scene was 29.6 × 29.6 with object and goal rings of radius 5–10.
 //!
 //! Unknown keys are rejected (`deny_unknown_fields`), so a misspelt key is an error, not a
@@ -61,8 +61,8 @@ pub struct PhysicsConfig {
     /// Gravity used for the ground's normal force in Coulomb friction (m/s²).
     pub gravity: f32,
     /// Coulomb coefficient of friction between bodies and the ground (Suppl. C: "the motion of
-    /// the agent is subject to … friction"). The original had none (reference §1.2); 0.01 gives
-    /// the agent a deceleration of 0.098 m/s², a quarter of its full thrust.
+    /// the agent is subject to … friction"). The original had none (`docs/original.md` §2);
+    /// 0.01 gives the agent a deceleration of 0.098 m/s², a quarter of its full thrust.
     pub ground_friction: f32,
     /// Viscous drag of moving bodies, in 1/s (rapier's `linear_damping`).
     pub linear_damping: f32,
@@ -163,7 +163,7 @@ fn default_object_mass() -> f32 {
     0.5
 }
 
-/// The random object's motion (the original's MuJoCo joint parameters, reference §1.7).
+/// The random object's motion (the original's MuJoCo joint parameters, `docs/original.md` §3).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct RandomWalkConfig {

@@ -1,5 +1,5 @@
 //! The SAC gradient step written by hand over raw `f32` buffers (`docs/sac.md`, plan item 1;
-//! `guides/perf-candle.md` §9.4).
+//! `docs/sac.md` P13).
 //!
 //! candle's autograd spends most of a SAC step outside the matmuls: every gradient is
 //! accumulated as `zeros_like + add`, every broadcast bias gets a reduction op, every matmul

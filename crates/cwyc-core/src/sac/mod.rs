@@ -2,17 +2,17 @@
 //!
 //! The policy and critics see the goal next to the observation, `s̃ = [s, g]` (UVFA, Schaul et
 //! al. 2015; the original did the same with absolute goals and no input normalisation,
-//! reference §3).
+//! `docs/original.md` §12).
 //!
 //! # What is followed from where
 //!
-//! | aspect | here (default) | original (reference §3) | why |
+//! | aspect | here (default) | original (`docs/original.md` §12) | why |
 //! |---|---|---|---|
 //! | value function | twin Q + twin target Q, **no V network** (SAC v2, Haarnoja et al. 2018b) | V and target V (SAC v1) | v2 is the maintained form; one network fewer, same fixed point |
 //! | critic target | `y = c·r + γ(1−d)(min_k Q̄_k(s̃',a') − α log π(a'|s̃'))`, `a' ~ π(·|s̃')` | `c·r + γ(1−d)V̄(s')` | the soft state value estimated from the target Qs replaces V̄ |
 //! | actor loss | `E[α log π(ã|s̃) − min_k Q_k(s̃,ã)]` ([`ActorCritic::Min`]) | `Q₁` only ([`ActorCritic::Q1`]) | the min is SAC v2/TD3 practice and reduces over-estimation; `Q1` is offered |
 //! | temperature | fixed `α` with reward scale `c` = 5 ([`Entropy::Fixed`], Suppl. D) **or** tuned to a target entropy ([`Entropy::Auto`], SAC v2 Eq. 18) | fixed, α = 1 with c = 5 (≡ α = 0.2) | the paper's values are the default; auto-tuning is current practice |
-//! | time limit | bootstraps through truncation; only `terminal` stops it | treated as terminal (§6 bug 7) | Pardo et al. 2018; [`SacConfig::time_limit_as_terminal`] restores the original |
+//! | time limit | bootstraps through truncation; only `terminal` stops it | treated as terminal (`docs/original.md` §13) | Pardo et al. 2018; [`SacConfig::time_limit_as_terminal`] restores the original |
 //! | target init | copy of the online critics | independent random init of V̄ | standard; the original only delays learning |
 //! | update order | critic step, then actor step against the *updated* critics, then α, then Polyak | all four from the same pre-update parameters (one TF session call) | the sequential order is the reference PyTorch/SB3 order, matched by `bench/torch_sac.py` |
 //! | 10⁻³ policy regulariser | not applied | computed but never added | same effect as the original |
@@ -23,10 +23,10 @@
 //!
 //! # Performance
 //! The gradient step does not use candle's autograd: [`Sac::update`] runs the hand-written
-//! forward and backward of the whole step (`sac::fused`, the plan of `docs/sac.md` and
-//! `guides/perf-candle.md` §9.4): gemm-crate matmuls straight on the parameters' candle
-//! storage, activations and gradients in buffers preallocated per batch size, bias + ReLU and
-//! the tanh-Gaussian head as single passes, and one policy forward for `[s̃'; s̃]`. The
+//! forward and backward of the whole step (`sac::fused`, the plan of `docs/sac.md`, P13):
+//! gemm-crate matmuls straight on the parameters' candle storage, activations and gradients
+//! in buffers preallocated per batch size, bias + ReLU and the tanh-Gaussian head as single
+//! passes, and one policy forward for `[s̃'; s̃]`. The
 //! gradients feed the fused in-place [`Adam`] (which also checks the new weights), then the
 //! in-place Polyak update ([`ops::Polyak`]); the temperature stays on the host and the targets
 //! are plain tensors. The candle graph of the same losses is kept for the tests, as the
@@ -137,7 +137,7 @@ pub enum Entropy {
 pub enum ActorCritic {
     /// `min(Q₁, Q₂)` (SAC v2 / TD3 practice).
     Min,
-    /// `Q₁` only (the original, reference §3).
+    /// `Q₁` only (the original, `docs/original.md` §12).
     Q1,
 }
 
@@ -276,7 +276,7 @@ pub struct SacLosses {
 }
 
 /// Adam on the scalar `log α`, on the host (one value; a tensor graph would cost more than the
-/// arithmetic, `guides/perf-candle.md` §6.7).
+/// arithmetic, `docs/sac.md` P10).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct ScalarAdam {
     /// First moment.
@@ -484,7 +484,7 @@ impl Sac {
     ///
     /// `deterministic` gives the policy's mode `tanh(μ)` (evaluation) and draws nothing from
     /// `rng`; otherwise `tanh(μ + σ·ε)` with `ε` drawn from `rng` (exploration during
-    /// training, as the original; no random warm-up actions, reference §3).
+    /// training, as the original; no random warm-up actions, `docs/original.md` §12).
     ///
     /// # Errors
     /// [`SacError::Shape`] for wrong lengths, [`SacError::NonFinite`] for NaN/∞ in the inputs
@@ -789,7 +789,7 @@ impl Sac {
 
     /// The number of floating-point operations of the matmuls in one [`Sac::update`] with batch
     /// `n` (forward `2·n·in·out` per layer, weight gradient and input gradient the same again
-    /// where computed), as in `guides/perf-candle.md` §2.
+    /// where computed), as in `docs/sac.md` P2.
     pub fn update_flops(&self, n: usize) -> f64 {
         let (i, a) = (self.obs_dim + self.goal_dim, self.action_dim);
         let h = &self.config.hidden;

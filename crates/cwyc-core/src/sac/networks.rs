@@ -8,7 +8,7 @@
 //!
 //! Weights are [`Linear`] layers stored `(in, out)` and initialised from our own [`Rng`]
 //! (PyTorch's default uniform `±1/√in`; the original used Glorot-uniform weights and zero
-//! biases, reference §3 — both are standard and the choice does not matter for SAC).
+//! biases, `docs/original.md` §12 — both are standard and the choice does not matter for SAC).
 
 use candle_core::{Device, Tensor, Var};
 
@@ -90,7 +90,7 @@ pub(crate) const HALF_LN_2PI: f64 = 0.918_938_533_204_672_8;
 
 /// The tanh-squashed Gaussian policy `a = tanh(μ(s) + σ(s)·ε)`, `ε ~ N(0, I)` (SAC paper,
 /// Haarnoja et al. 2018, App. C): ReLU trunk, then two separate heads for the mean and the
-/// log-std (two heads rather than one split head: `narrow` gives strided views, pitfall §7.11).
+/// log-std (two heads rather than one split head: `narrow` gives strided views, `docs/sac.md` P11).
 #[derive(Clone, Debug)]
 pub struct Actor {
     pub(crate) trunk: Vec<Linear>,
@@ -130,8 +130,8 @@ impl Actor {
     }
 
     /// `(μ, log σ)`; `log σ = min + ½(max − min)(tanh(x) + 1)` keeps it in `[min, max]` smoothly
-    /// (CleanRL's form; a `clamp` would cost ~14 backward ops, pitfall §7.10). The original
-    /// clipped to `[−20, 2]` (reference §3).
+    /// (CleanRL's form; a `clamp` would cost ~14 backward ops, `docs/sac.md` P11). The original
+    /// clipped to `[−20, 2]` (`docs/original.md` §12).
     pub(crate) fn heads(&self, s: &Tensor, mode: Mode) -> candle_core::Result<(Tensor, Tensor)> {
         let h = trunk(&self.trunk, s, mode)?;
         let mean = linear(&self.mean, &h, mode)?;
@@ -148,7 +148,7 @@ impl Actor {
     /// `log π(a|s) = Σᵢ [log N(uᵢ; μᵢ, σᵢ) − log(1 − tanh² uᵢ)]`, with the stable identity
     /// `−log(1 − tanh² u) = 2(|u| + log(1 + e^{−2|u|})) − 2 ln 2` (the exponent is ≤ 0, so it never
     /// overflows, and no `1e-6` floor is needed as in the original's `log(1 − a² + 1e-6)`, which
-    /// loses precision in f32 once |u| ≳ 6; pitfall §7.9).
+    /// loses precision in f32 once |u| ≳ 6; `docs/sac.md` P11).
     #[cfg(test)]
     pub(crate) fn sample(
         &self,
@@ -172,7 +172,7 @@ impl Actor {
 }
 
 /// Twin Q critics `Q₁, Q₂: (s, a) → ℝ` (Fujimoto et al. 2018, "clipped double Q", as in SAC v2;
-/// the original also had twin Qs, reference §3).
+/// the original also had twin Qs, `docs/original.md` §12).
 #[derive(Clone, Debug)]
 pub struct TwinCritic {
     pub(crate) q: [Vec<Linear>; 2],
@@ -224,7 +224,7 @@ pub(crate) struct TargetCritic {
 
 impl TargetCritic {
     /// A copy of the online critics (SAC v2 practice; the original initialised its target V
-    /// independently, reference §3, which only delays learning).
+    /// independently, `docs/original.md` §12, which only delays learning).
     pub(crate) fn copy_of(c: &TwinCritic) -> candle_core::Result<Self> {
         let params = c
             .vars()

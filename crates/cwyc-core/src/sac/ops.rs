@@ -1,10 +1,11 @@
-//! Custom candle ops of the SAC learner (`guides/perf-candle.md` §6, §9.3).
+//! Custom candle ops of the SAC learner (`docs/sac.md` P5–P7, P12).
 //!
 //! * [`Polyak`]: the in-place soft target update `θ̄ ← θ̄ + τ(θ − θ̄)` as one pass, with no
-//!   tensor graph recorded (a graph-building `θ̄·(1−τ) + θ·τ` grows every step, pitfall §7.5).
+//!   tensor graph recorded (a graph-building `θ̄·(1−τ) + θ·τ` grows every step, `docs/sac.md` P7).
 //! * [`frozen_linear`]: `x·W + b` where `W, b` are constants but `x` is tracked. Its backward
 //!   returns only `∂L/∂x = g·Wᵀ`; candle's own matmul backward would also compute the weight
-//!   gradient (`xᵀ·g`) even for detached weights (pitfall §7.4), 18.5 MFLOP per SAC step wasted.
+//!   gradient (`xᵀ·g`) even for detached weights (`docs/sac.md` P6), 18.5 MFLOP per SAC step
+//!   wasted.
 //! * [`first_non_finite`]: scans a tensor's storage in place (no copy) for NaN/∞.
 //!
 //! The forward value of the frozen layer is computed by candle's own (untracked) matmul and
@@ -178,7 +179,7 @@ pub fn frozen_linear(x: &Tensor, w: &Tensor, b: &Tensor) -> candle_core::Result<
 
 /// `relu(z + b)` for `z: (n, out)`, `b: (1, out)` in one pass; its backward is one masking pass
 /// plus a column sum for the bias, instead of candle's ~6 ops for broadcast-add + ReLU
-/// (`guides/perf-candle.md` §5, §10).
+/// (`docs/sac.md` P12).
 struct BiasRelu {
     /// Whether the bias needs a gradient (false for constant biases).
     bias_grad: bool,
