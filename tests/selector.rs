@@ -26,7 +26,17 @@ struct Outcome {
 }
 
 fn outcomes() -> Vec<Outcome> {
-    let text = include_str!("fixtures/crafted-seed0-outcomes.csv");
+    parse(include_str!("fixtures/crafted-seed0-outcomes.csv"))
+}
+
+/// Every rollout of the `cwyc` run of `docs/results.md` (seed 0, 3·10⁶ env steps): locomotion
+/// learned by 1.5·10⁶, the tool oscillating between 0.4 and 0.8 from 1.5·10⁶ on, the heavy and
+/// 50 % objects never solved.
+fn cwyc_outcomes() -> Vec<Outcome> {
+    parse(include_str!("fixtures/cwyc-seed0-outcomes.csv"))
+}
+
+fn parse(text: &str) -> Vec<Outcome> {
     text.lines()
         .filter(|l| !l.starts_with('#'))
         .skip(1)
@@ -58,6 +68,11 @@ fn replay(from: ProgressFrom) -> Replay {
 
 /// Replays the fixture through a history and a bandit of these settings.
 fn replay_with(cfg: &HistoryConfig, bandit: &BanditConfig) -> Replay {
+    replay_outcomes(outcomes(), cfg, bandit)
+}
+
+/// Replays `outcomes` through a history and a bandit of these settings.
+fn replay_outcomes(outcomes: Vec<Outcome>, cfg: &HistoryConfig, bandit: &BanditConfig) -> Replay {
     let mut history = History::new(cfg, TASKS.len()).unwrap();
     let mut selector =
         TaskSelector::new(&SelectorConfig::Bandit(bandit.clone()), TASKS.len()).unwrap();
@@ -66,7 +81,7 @@ fn replay_with(cfg: &HistoryConfig, bandit: &BanditConfig) -> Replay {
         probs: Vec::new(),
         env_steps: Vec::new(),
     };
-    for o in outcomes() {
+    for o in outcomes {
         // A link is attempted when every link before it handed over (as `Rollout::segment`).
         let last = o.chain.len() - 1;
         let entered = o.solved[..last].iter().take_while(|&&s| s).count() + 1;
@@ -224,5 +239,47 @@ fn finite_difference_rewards_noise_and_the_additive_floor_flattens() {
     assert!(
         o < d && o_random > 0.1,
         "original floor: {o:.3}, p(random) {o_random:.3}"
+    );
+}
+
+/// The open problem of the `cwyc` run (`docs/results.md`): a task whose success oscillates
+/// keeps |ρ| > 0 and with it nearly all of Π's attention, while a task that has made no
+/// progress yet (the heavy object, never solved) gets only the floor ε/K and never starts. The
+/// original's additive floor gives it a share. Measured on that run's own outcomes, without
+/// surprise; the default is not changed until a training run confirms an alternative.
+#[test]
+fn an_oscillating_task_keeps_the_attention_and_the_floor_decides_the_rest() {
+    const HEAVY: usize = 2;
+    let original = BanditConfig {
+        lp_scale: LpScale::Normalized,
+        additive_floor: 0.1,
+        zero_below: 1e-3,
+        ..BanditConfig::default()
+    };
+    let default = replay_outcomes(
+        cwyc_outcomes(),
+        &HistoryConfig::default(),
+        &BanditConfig::default(),
+    );
+    let floor = replay_outcomes(cwyc_outcomes(), &HistoryConfig::default(), &original);
+    let (d_tool, d_heavy) = (
+        mean_p(&default, TOOL, 1_500_000, 3_100_000),
+        mean_p(&default, HEAVY, 1_500_000, 3_100_000),
+    );
+    let (f_loco, f_heavy) = (
+        mean_p(&floor, LOCOMOTION, 500_000, 1_500_000),
+        mean_p(&floor, HEAVY, 1_500_000, 3_100_000),
+    );
+    eprintln!(
+        "default: p(tool) {d_tool:.3}, p(heavy) {d_heavy:.3}; original floor: p(heavy) \
+         {f_heavy:.3}, p(locomotion) while it is learned {f_loco:.3}"
+    );
+    assert!(
+        d_tool > 0.5 && d_heavy < 0.06,
+        "default: tool {d_tool:.3}, heavy {d_heavy:.3}"
+    );
+    assert!(
+        f_heavy > 0.1 && f_loco > 0.35,
+        "floor: heavy {f_heavy:.3}, locomotion {f_loco:.3}"
     );
 }
