@@ -9,7 +9,7 @@ use cwyc_cli::experiment::{ConfigLayers, ExperimentConfig};
 use cwyc_cli::policy::PolicyKind;
 use cwyc_env::Arena;
 
-fn config(preset: &str, sets: &[&str]) -> ExperimentConfig {
+pub(crate) fn config(preset: &str, sets: &[&str]) -> ExperimentConfig {
     ConfigLayers {
         preset: Some(preset.into()),
         sets: sets.iter().map(|s| s.to_string()).collect(),

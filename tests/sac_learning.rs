@@ -12,7 +12,6 @@
 //! time limit is a truncation and bootstraps.
 
 use cwyc_cli::agent::{Agent, RolloutSpec};
-use cwyc_cli::experiment::ConfigLayers;
 use cwyc_cli::policy::{ActRequest, Controller, Learned, Scripted};
 use cwyc_core::replay::Transition;
 use cwyc_core::{Entropy, ReplayBuffer, Rng, Sac, SacConfig, TaskLearner};
@@ -144,12 +143,7 @@ fn cycles_to_learn(
     target: f64,
     budget: u64,
 ) -> Option<u64> {
-    let config = ConfigLayers {
-        preset: Some("crafted".into()),
-        ..ConfigLayers::default()
-    }
-    .resolve()
-    .unwrap();
+    let config = crate::chains::config("crafted", &[]);
     let mut agent = Agent::new(&config).unwrap();
     let mut arena = Arena::new(config.env.clone()).unwrap();
     let final_task = agent.task_names().iter().position(|n| n == task).unwrap();

@@ -11,19 +11,13 @@
 use cwyc_cli::agent::{Agent, RolloutSpec};
 use cwyc_cli::checkpoint::Progress;
 use cwyc_cli::eval::Loaded;
-use cwyc_cli::experiment::ConfigLayers;
 use cwyc_cli::policy::PolicyKind;
 use cwyc_cli::surprise_check::{Play, check};
 use cwyc_env::Arena;
 
 #[test]
 fn surprise_flags_pickups_and_attachments_and_nothing_else() {
-    let config = ConfigLayers {
-        preset: Some("crafted".into()),
-        ..ConfigLayers::default()
-    }
-    .resolve()
-    .unwrap();
+    let config = crate::chains::config("crafted", &[]);
     let mut agent = Agent::new(&config).unwrap();
     let mut arena = Arena::new(config.env.clone()).unwrap();
     let k = agent.task_names().len();
