@@ -19,6 +19,7 @@ const LOCOMOTION: usize = 0;
 const TOOL: usize = 1;
 const RANDOM: usize = 4;
 
+#[derive(Clone)]
 struct Outcome {
     env_steps: u64,
     chain: Vec<usize>,
@@ -168,92 +169,90 @@ fn a_task_learned_as_a_subtask_gets_attention_while_it_improves() {
             a = b;
         }
         eprintln!(
-            "{name}: p(locomotion) > 0.5 from {}",
-            first_above(r, LOCOMOTION, 0.5)
+            "{name}: p(locomotion) > 0.4 from {}",
+            first_above(r, LOCOMOTION, 0.4)
         );
     }
-    // Counting its attempts as a subtask, locomotion gets most of the attention while it
-    // improves, and earlier than from its final-task attempts alone.
+    // Counting its attempts as a subtask, locomotion gets about half of the attention while it
+    // improves (the paper's allocation plot peaks near 0.5), four times any other task's, and
+    // earlier than from its final-task attempts alone.
     let learning = mean_p(&all, LOCOMOTION, lo, hi);
+    let others = (1..5).map(|t| mean_p(&all, t, lo, hi)).fold(0.0, f64::max);
     assert!(
-        learning > 0.6,
-        "p(locomotion) while it improves: {learning:.3}"
+        learning > 0.45 && learning > 4.0 * others,
+        "p(locomotion) while it improves: {learning:.3}, others up to {others:.3}"
+    );
+    let final_only = mean_p(&fin, LOCOMOTION, lo, hi);
+    assert!(
+        final_only < learning - 0.05,
+        "final-task attempts only: {final_only:.3} against {learning:.3}"
     );
     let (early, late) = (
-        first_above(&all, LOCOMOTION, 0.5),
-        first_above(&fin, LOCOMOTION, 0.5),
+        first_above(&all, LOCOMOTION, 0.4),
+        first_above(&fin, LOCOMOTION, 0.4),
     );
     assert!(
         early + 100_000 <= late,
-        "p(locomotion) > 0.5 from {early} vs {late}"
+        "p(locomotion) > 0.4 from {early} vs {late}"
     );
     // Once it is mastered, the tool improves (1.0·10⁶–1.5·10⁶) and takes over.
     let tool = mean_p(&all, TOOL, 1_000_000, 1_500_000);
     let loco_after = mean_p(&all, LOCOMOTION, 1_000_000, 1_500_000);
     assert!(
-        tool > 0.6 && loco_after < 0.2,
+        tool > 0.4 && loco_after < 0.2,
         "tool {tool:.3}, locomotion {loco_after:.3}"
     );
-    // The random object never succeeds: it keeps only the exploration floor.
+    // The random object never succeeds: it keeps only the floor (`Q + 0.1`, ≈ 0.1–0.13).
     let random = mean_p(&all, RANDOM, 300_000, 3_100_000);
-    assert!(random < 0.05, "p(random) {random:.3}");
+    assert!(random < 0.15, "p(random) {random:.3}");
 }
 
 /// Why the default learning progress is the shrunk windowed difference and not Suppl. G's
 /// finite difference of S12: on the same real outcomes the finite difference rewards the
 /// outcome noise of a task that never improves (the random object, solved by chance in 2 % of
-/// its attempts), which then takes attention from the tasks being learned; the original's
-/// additive floor (`Q + 0.1` on normalised LP) keeps every task near 0.1–0.2 whatever happens.
+/// its attempts), which then takes attention from the tasks being learned.
 #[test]
-fn finite_difference_rewards_noise_and_the_additive_floor_flattens() {
+fn finite_difference_rewards_noise() {
     let fd = HistoryConfig {
         progress_from: ProgressFrom::AllAttempts,
         ..HistoryConfig::paper(50)
     };
-    let original = BanditConfig {
-        lp_scale: LpScale::Normalized,
-        additive_floor: 0.1,
-        zero_below: 1e-3,
-        ..BanditConfig::default()
-    };
-    let default = replay(ProgressFrom::AllAttempts);
-    let finite = replay_with(&fd, &BanditConfig::default());
-    let flat = replay_with(&HistoryConfig::default(), &original);
-    let (d, f) = (
-        mean_p(&default, RANDOM, 1_000_000, 2_000_000),
-        mean_p(&finite, RANDOM, 1_000_000, 2_000_000),
-    );
-    eprintln!("p(random) 1–2·10⁶: default {d:.3}, finite difference {f:.3}");
-    assert!(
-        f > 0.1 && f > 3.0 * d,
-        "default {d:.3}, finite difference {f:.3}"
-    );
-    let (d, o) = (
-        mean_p(&default, LOCOMOTION, 500_000, 1_000_000),
-        mean_p(&flat, LOCOMOTION, 500_000, 1_000_000),
-    );
-    let o_random = mean_p(&flat, RANDOM, 300_000, 3_100_000);
-    eprintln!(
-        "p(locomotion) 0.5–1·10⁶: default {d:.3}, original floor {o:.3}; p(random) {o_random:.3}"
-    );
-    assert!(
-        o < d && o_random > 0.1,
-        "original floor: {o:.3}, p(random) {o_random:.3}"
-    );
+    for (name, outcomes, lo, hi) in [
+        ("crafted", outcomes(), 1_000_000, 2_000_000),
+        ("cwyc", cwyc_outcomes(), 500_000, 1_500_000),
+    ] {
+        let default = replay_outcomes(
+            outcomes.clone(),
+            &HistoryConfig::default(),
+            &BanditConfig::default(),
+        );
+        let finite = replay_outcomes(outcomes, &fd, &BanditConfig::default());
+        let (d, f) = (
+            mean_p(&default, RANDOM, lo, hi),
+            mean_p(&finite, RANDOM, lo, hi),
+        );
+        eprintln!("{name}: p(random) {lo}..{hi}: default {d:.3}, finite difference {f:.3}");
+        assert!(
+            f > d + 0.05,
+            "{name}: default {d:.3}, finite difference {f:.3}"
+        );
+    }
 }
 
-/// The open problem of the `cwyc` run (`docs/results.md`): a task whose success oscillates
-/// keeps |ρ| > 0 and with it nearly all of Π's attention, while a task that has made no
-/// progress yet (the heavy object, never solved) gets only the floor ε/K and never starts. The
-/// original's additive floor gives it a share. Measured on that run's own outcomes, without
-/// surprise; the default is not changed until a training run confirms an alternative.
+/// The problem of our first `cwyc` run (`docs/results.md`), and why the default floor is the
+/// original's: a task whose success oscillates (the tool, 0.4–0.8) keeps |ρ| > 0, and with the
+/// scale-free floor `(1 − ε) Q/ΣQ + ε/K` it keeps nearly all of Π's attention while a task
+/// that has made no progress yet (the heavy object, never solved) gets ε/K and never starts.
+/// With the default `p ∝ Q + 0.1` on normalised progress, the heavy object keeps a share and
+/// locomotion still gets the most while it is learned. Measured on that run's own outcomes,
+/// without surprise.
 #[test]
-fn an_oscillating_task_keeps_the_attention_and_the_floor_decides_the_rest() {
+fn an_oscillating_task_does_not_starve_the_others() {
     const HEAVY: usize = 2;
-    let original = BanditConfig {
-        lp_scale: LpScale::Normalized,
-        additive_floor: 0.1,
-        zero_below: 1e-3,
+    let scale_free = BanditConfig {
+        lp_scale: LpScale::Absolute,
+        additive_floor: 0.0,
+        zero_below: 1e-6,
         ..BanditConfig::default()
     };
     let default = replay_outcomes(
@@ -261,25 +260,28 @@ fn an_oscillating_task_keeps_the_attention_and_the_floor_decides_the_rest() {
         &HistoryConfig::default(),
         &BanditConfig::default(),
     );
-    let floor = replay_outcomes(cwyc_outcomes(), &HistoryConfig::default(), &original);
-    let (d_tool, d_heavy) = (
-        mean_p(&default, TOOL, 1_500_000, 3_100_000),
+    let starving = replay_outcomes(cwyc_outcomes(), &HistoryConfig::default(), &scale_free);
+    let (s_tool, s_heavy) = (
+        mean_p(&starving, TOOL, 1_500_000, 3_100_000),
+        mean_p(&starving, HEAVY, 1_500_000, 3_100_000),
+    );
+    let (d_loco, d_heavy) = (
+        mean_p(&default, LOCOMOTION, 500_000, 1_500_000),
         mean_p(&default, HEAVY, 1_500_000, 3_100_000),
     );
-    let (f_loco, f_heavy) = (
-        mean_p(&floor, LOCOMOTION, 500_000, 1_500_000),
-        mean_p(&floor, HEAVY, 1_500_000, 3_100_000),
-    );
+    let d_others = (1..5)
+        .map(|t| mean_p(&default, t, 500_000, 1_500_000))
+        .fold(0.0, f64::max);
     eprintln!(
-        "default: p(tool) {d_tool:.3}, p(heavy) {d_heavy:.3}; original floor: p(heavy) \
-         {f_heavy:.3}, p(locomotion) while it is learned {f_loco:.3}"
+        "scale-free floor: p(tool) {s_tool:.3}, p(heavy) {s_heavy:.3}; default: p(heavy) \
+         {d_heavy:.3}, p(locomotion) while it is learned {d_loco:.3} (others up to {d_others:.3})"
     );
     assert!(
-        d_tool > 0.5 && d_heavy < 0.06,
-        "default: tool {d_tool:.3}, heavy {d_heavy:.3}"
+        s_tool > 0.5 && s_heavy < 0.06,
+        "scale-free: tool {s_tool:.3}, heavy {s_heavy:.3}"
     );
     assert!(
-        f_heavy > 0.1 && f_loco > 0.35,
-        "floor: heavy {f_heavy:.3}, locomotion {f_loco:.3}"
+        d_heavy > 0.1 && d_loco > 0.35 && d_loco > d_others + 0.1,
+        "default: heavy {d_heavy:.3}, locomotion {d_loco:.3}, others {d_others:.3}"
     );
 }

@@ -23,19 +23,24 @@
 //!   outcomes of a real `crafted` run (`tests/selector.rs`, `docs/components.md`): with
 //!   subtask attempts p(locomotion) exceeds 0.5 from 4.2·10⁵ env steps, from final-task
 //!   attempts only from 7.2·10⁵.
-//! - Zeroing: `Q_lp` and `β^Π Q_s` at or below `zero_below` are set to 0. Since `p ∝ Q` is
-//!   scale-free, an exponentially decaying leftover (say 1e-12) would otherwise still beat
-//!   arms at exactly 0 by any factor. Ours 1e-6 (original 1e-3 on its normalised scale;
-//!   paper none).
-//! - LP scale: paper `|ρ_i|` (default); the original normalised `|ρ|` across tasks to sum 1
-//!   ([`LpScale::Normalized`]).
+//! - Zeroing: `Q_lp` and `β^Π Q_s` at or below `zero_below` are set to 0, so that an
+//!   exponentially decaying leftover does not count as progress. Original and ours 1e-3 (on
+//!   the normalised scale); paper none.
+//! - LP scale: the paper's `|ρ_i|` ([`LpScale::Absolute`]) or, as the original and our
+//!   default, `|ρ_i|` normalised across tasks to sum 1 ([`LpScale::Normalized`]), so that the
+//!   floor below means the same whatever the size of the progress.
 //! - Policy: the paper's `p ∝ Q` starves every task whose `Q` decays to 0 and is undefined
-//!   while all `Q` are 0, so some floor is needed. The original added 0.1 to every `Q` and
-//!   drew uniformly with probability 0.05. With the paper's reward scale (`|ρ|` moves in steps
-//!   of `1/Z = 0.02`) an additive 0.1 would swamp the signal and make Π almost uniform, so
-//!   the default floor is the scale-free one: `p = (1 − ε) Q/ΣQ + ε/K` with ε = 0.05 (uniform
-//!   while `ΣQ = 0`), and `additive_floor` = 0. The original's values are `additive_floor =
-//!   0.1`, `epsilon = 0.05`.
+//!   while all `Q` are 0, so some floor is needed. Default (the original's): `p ∝ Q + 0.1`
+//!   (`additive_floor`), mixed with a uniform draw of probability ε = 0.05:
+//!   `p = (1 − ε) (Q + f)/Σ(Q + f) + ε/K`. We first used the scale-free `p = (1 − ε) Q/ΣQ +
+//!   ε/K` on the paper's absolute scale (`lp_scale = "absolute"`, `additive_floor = 0`,
+//!   `zero_below = 1e-6`): on the outcomes of our `cwyc` run (`tests/selector.rs`,
+//!   `docs/components.md`) a task whose success oscillates (the tool between 0.4 and 0.8)
+//!   kept |ρ| > 0 and 0.68 of Π's attention, and the heavy object, which had not improved yet,
+//!   got the floor ε/K = 0.01 and never started (0.03 in the replay). With the original's
+//!   floor it gets 0.14 while locomotion still peaks at 0.53 while it is learned (paper's
+//!   allocation plot: ≈ 0.5 near 10⁶ steps). The price is that a task that cannot be learned
+//!   (the random object) keeps ≈ 0.12 of the rollouts.
 //! - Recency-weighted surprise of the original (`0.1 · 0.99^age`) is not offered.
 //!
 //! Alternatives are an enum (`kind = "bandit" | "uniform"`), not a trait: the uniform selector
@@ -65,7 +70,7 @@ pub struct BanditConfig {
     pub alpha: f64,
     /// Surprise weight β^Π of Eq. S4. Paper 0.01 (Suppl. D); original 0.1 (recency-weighted).
     pub surprise_weight: f64,
-    /// Scale of the LP term. Paper `absolute`; original `normalized`.
+    /// Scale of the LP term. Paper `absolute`; original and ours `normalized`.
     pub lp_scale: LpScale,
     /// Keep the two terms of S4 as separate averages: `|ρ|` for the attempted arm only, the
     /// surprise for every arm after each rollout (ours, default `true`; module docs). When
@@ -78,10 +83,10 @@ pub struct BanditConfig {
     pub update_all_arms: bool,
     /// Probability of a uniformly random task. Paper: none (p ∝ Q); ours and original: 0.05.
     pub epsilon: f64,
-    /// Added to every `Q` before normalising. Paper: 0; original 0.1.
+    /// Added to every `Q` before normalising. Paper: 0; original and ours 0.1.
     pub additive_floor: f64,
     /// `Q` values (with `decouple_rewards`: `Q_lp` and `β^Π Q_s` separately) at or below this
-    /// are set to 0 after an update. Paper: none (0); original 1e-3; ours 1e-6 (module docs).
+    /// are set to 0 after an update. Paper: none (0); original and ours 1e-3.
     pub zero_below: f64,
 }
 
@@ -90,12 +95,12 @@ impl Default for BanditConfig {
         Self {
             alpha: 0.1,
             surprise_weight: 0.01,
-            lp_scale: LpScale::Absolute,
+            lp_scale: LpScale::Normalized,
             decouple_rewards: true,
             update_all_arms: true,
             epsilon: 0.05,
-            additive_floor: 0.0,
-            zero_below: 1e-6,
+            additive_floor: 0.1,
+            zero_below: 1e-3,
         }
     }
 }
@@ -404,9 +409,19 @@ mod tests {
             surprised: &[false; 3],
         })
         .unwrap();
-        // Q_lp += α (|ρ| − Q_lp) for the final task and the subtask; task 1 was not attempted.
+        // Q_lp += α (|ρ|/Σ|ρ| − Q_lp) for the final task and the subtask (Σ|ρ| = 0.7); task 1
+        // was not attempted.
         let q = sel.values();
-        assert!((q[0] - 0.04).abs() < 1e-12 && q[1] == 0.0 && (q[2] - 0.01).abs() < 1e-12);
+        assert!(
+            (q[0] - 0.04 / 0.7).abs() < 1e-12 && q[1] == 0.0 && (q[2] - 0.01 / 0.7).abs() < 1e-12
+        );
+        // p ∝ Q + 0.1, mixed with 5 % uniform.
+        let p = sel.probabilities();
+        let w = [q[0] + 0.1, 0.1, q[2] + 0.1];
+        let total: f64 = w.iter().sum();
+        for (p, w) in p.iter().zip(w) {
+            assert!((p - (0.95 * w / total + 0.05 / 3.0)).abs() < 1e-12);
+        }
         let err = sel
             .observe(&SelectorObservation {
                 task: 2,
@@ -436,11 +451,11 @@ mod tests {
             serde_json::from_str::<SelectorConfig>(r#"{"kind":"bandit","alpah":0.1}"#).is_err()
         );
         let b: SelectorConfig =
-            serde_json::from_str(r#"{"kind":"bandit","additive_floor":0.1}"#).unwrap();
+            serde_json::from_str(r#"{"kind":"bandit","additive_floor":0.2}"#).unwrap();
         assert_eq!(
             b,
             SelectorConfig::Bandit(BanditConfig {
-                additive_floor: 0.1,
+                additive_floor: 0.2,
                 ..BanditConfig::default()
             })
         );
