@@ -11,6 +11,10 @@
 //! from the one it is merged over *replaces* it (switching `agent.planner.kind` from `learned` to
 //! `crafted` drops the learned planner's settings instead of reporting them as unknown keys).
 //! The result is deserialised with unknown keys rejected, and errors name the dotted key path.
+//!
+//! `preset` and `env_preset` are not labels: whichever layer names them (the flags, a file's
+//! top-level keys, `--set preset=…`) chooses layers 1–2, layers that name different ones are an
+//! error, and unknown names are rejected, so a run's recorded identity is what it ran.
 
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
@@ -26,9 +30,11 @@ use crate::error::{Error, Result};
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct ExperimentConfig {
-    /// The agent preset this config started from (informational; `cwyc presets`).
+    /// The agent preset this config started from (`cwyc presets`). Wherever it is given
+    /// (`--preset`, a config file's `preset`, `--set preset=…`) it selects that preset's
+    /// layer, so the recorded name is what ran; layers that disagree are an error.
     pub preset: String,
-    /// The arena preset the `env` table started from (informational).
+    /// The arena preset the `env` table started from; selected like `preset`.
     pub env_preset: String,
     /// The one seed every random stream is derived from.
     pub seed: u64,
@@ -210,8 +216,53 @@ impl ConfigLayers {
     /// [`Error::UnknownPreset`] (agent or arena), [`Error::Config`] naming the key for a TOML
     /// syntax error, an unknown key, a wrong type or an invalid value.
     pub fn resolve(&self) -> Result<ExperimentConfig> {
-        let preset_name = self.preset.as_deref().unwrap_or("cwyc");
-        let env_name = self.env_preset.as_deref().unwrap_or("tool-use");
+        let file = match &self.file {
+            Some((name, text)) => Some((name.as_str(), parse_table(text, name)?)),
+            None => None,
+        };
+        let sets = self
+            .sets
+            .iter()
+            .map(|s| Ok((s.as_str(), parse_set(s)?)))
+            .collect::<Result<Vec<_>>>()?;
+        // `preset` and `env_preset` name what the run is: whichever layer gives them selects
+        // that preset's layer (so the recorded identity is what ran), and layers that disagree
+        // are an error.
+        let chosen = |key: &str, flag: &Option<String>, flag_name: &str| -> Result<String> {
+            let mut found: Option<(String, String)> =
+                flag.as_ref().map(|v| (v.clone(), flag_name.to_string()));
+            let from_layers = file
+                .iter()
+                .map(|(name, t)| (t.get(key), format!("{key} in {name}")))
+                .chain(sets.iter().map(|(s, v)| (v.get(key), format!("--set {s}"))));
+            for (value, source) in from_layers {
+                let Some(value) = value else { continue };
+                let Some(name) = value.as_str() else {
+                    return Err(Error::config(&source, format!("`{key}` must be a string")));
+                };
+                match &found {
+                    Some((prev, prev_source)) if prev != name => {
+                        return Err(Error::config(
+                            &source,
+                            format!("{key} `{name}` contradicts `{prev}` from {prev_source}"),
+                        ));
+                    }
+                    _ => found = Some((name.to_string(), source)),
+                }
+            }
+            Ok(found.map_or_else(
+                || {
+                    if key == "preset" {
+                        "cwyc".into()
+                    } else {
+                        "tool-use".into()
+                    }
+                },
+                |(v, _)| v,
+            ))
+        };
+        let preset_name = &chosen("preset", &self.preset, "--preset")?;
+        let env_name = &chosen("env_preset", &self.env_preset, "--env")?;
         let p = preset(preset_name)?;
         let env = ArenaConfig::preset(env_name).map_err(|_| Error::UnknownPreset {
             name: env_name.into(),
@@ -237,11 +288,11 @@ impl ConfigLayers {
         {
             merge(&mut value, extra);
         }
-        if let Some((name, text)) = &self.file {
-            merge(&mut value, toml::Value::Table(parse_table(text, name)?));
+        if let Some((_, table)) = file {
+            merge(&mut value, toml::Value::Table(table));
         }
-        for set in &self.sets {
-            merge(&mut value, parse_set(set)?);
+        for (_, set) in sets {
+            merge(&mut value, set);
         }
         let config = from_value(value)?;
         config.validate()?;
@@ -273,6 +324,21 @@ impl ExperimentConfig {
     /// # Errors
     /// [`Error::Config`] naming the section.
     pub fn validate(&self) -> Result<()> {
+        preset(&self.preset).map_err(|e| Error::config("preset", e.to_string()))?;
+        if !cwyc_env::PRESETS.iter().any(|(n, _)| *n == self.env_preset) {
+            return Err(Error::config(
+                "env_preset",
+                format!(
+                    "unknown arena preset `{}` (known: {})",
+                    self.env_preset,
+                    cwyc_env::PRESETS
+                        .iter()
+                        .map(|p| p.0)
+                        .collect::<Vec<_>>()
+                        .join(", ")
+                ),
+            ));
+        }
         self.env
             .validate()
             .map_err(|e| Error::config("env", e.to_string()))?;
@@ -414,6 +480,80 @@ mod tests {
             sets: sets.iter().map(|s| s.to_string()).collect(),
             ..ConfigLayers::default()
         }
+    }
+
+    #[test]
+    fn the_preset_key_selects_the_preset_wherever_it_is_given() {
+        let sac = layers("sac", &[]).resolve().unwrap();
+        let by_set = ConfigLayers {
+            sets: vec!["preset=sac".into()],
+            ..ConfigLayers::default()
+        }
+        .resolve()
+        .unwrap();
+        assert_eq!(by_set, sac);
+        let by_file = ConfigLayers {
+            file: Some(("f.toml".into(), "preset = \"sac\"\nseed = 3\n".into())),
+            ..ConfigLayers::default()
+        }
+        .resolve()
+        .unwrap();
+        assert_eq!(by_file.agent, sac.agent);
+        assert_eq!((by_file.preset.as_str(), by_file.seed), ("sac", 3));
+        // A run's own config.toml used as a file reproduces that run.
+        let own = ConfigLayers {
+            file: Some(("config.toml".into(), sac.to_toml_string().unwrap())),
+            ..ConfigLayers::default()
+        }
+        .resolve()
+        .unwrap();
+        assert_eq!(own, sac);
+        let env = ConfigLayers {
+            sets: vec!["env_preset=distractor".into()],
+            ..ConfigLayers::default()
+        }
+        .resolve()
+        .unwrap();
+        assert_eq!(env.env, ArenaConfig::preset("distractor").unwrap());
+        for (layers, needle) in [
+            (
+                layers("cwyc", &["preset=sac"]),
+                "contradicts `cwyc` from --preset",
+            ),
+            (
+                ConfigLayers {
+                    file: Some(("f.toml".into(), "preset = \"crafted\"".into())),
+                    sets: vec!["preset=sac".into()],
+                    ..ConfigLayers::default()
+                },
+                "contradicts `crafted` from preset in f.toml",
+            ),
+            (layers("cwyc", &["preset=bogus"]), "contradicts"),
+            (
+                ConfigLayers {
+                    sets: vec!["preset=bogus".into()],
+                    ..ConfigLayers::default()
+                },
+                "bogus",
+            ),
+            (
+                ConfigLayers {
+                    sets: vec!["env_preset=moon".into()],
+                    ..ConfigLayers::default()
+                },
+                "moon",
+            ),
+            (layers("cwyc", &["preset=3"]), "must be a string"),
+        ] {
+            let err = layers.resolve().unwrap_err().to_string();
+            assert!(err.contains(needle), "{err}");
+        }
+        let mut text = sac.to_toml_string().unwrap();
+        text = text.replace("preset = \"sac\"", "preset = \"bogus\"");
+        let err = ExperimentConfig::from_toml_str(&text, "config.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("bogus"), "{err}");
     }
 
     #[test]
