@@ -6,6 +6,8 @@ mod arena;
 mod chains;
 /// Goal proposal G learning from real pickups and attachments.
 mod goal_proposal;
+/// Run-directory hardening: the lock, rejected commands, checkpoint fallback, `--set` inputs.
+mod hardening;
 mod sac_learning;
 /// The task selector driven by the outcomes of real rollouts.
 mod selector;

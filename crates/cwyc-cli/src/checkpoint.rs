@@ -10,9 +10,11 @@
 //! - `graph.dot` and `graph.json`: the task graph B at that point (for people, not for resume).
 //!
 //! Atomicity: the directory is written as `.tmp-cycle-NNNNNNNN`, every file is synced, and the
-//! directory is renamed into place, so a checkpoint directory either is complete or does not
-//! exist; a crash leaves at worst a `.tmp-*` directory, which is ignored and removed by the next
-//! checkpoint. Rollout arenas need no state: each episode is rebuilt from its seed.
+//! directory is renamed into place; an old checkpoint is pruned by renaming it to
+//! `.old-cycle-NNNNNNNN` before deleting it. So a `cycle-*` directory either is complete or does
+//! not exist; a crash leaves at worst a `.tmp-*` or `.old-*` directory, which is ignored and
+//! removed by the next checkpoint, and a failed write removes its `.tmp-*` at once. Rollout
+//! arenas need no state: each episode is rebuilt from its seed.
 
 use std::fs;
 use std::io::Write;
@@ -112,13 +114,34 @@ pub fn save(
 ) -> Result<PathBuf> {
     let root = run_dir.join("checkpoints");
     fs::create_dir_all(&root).map_err(Error::io(&root))?;
+    remove_leftovers(&root)?;
     let name = format!("cycle-{:08}", progress.cycle);
     let tmp = root.join(format!(".tmp-{name}"));
     let dst = root.join(&name);
-    if tmp.exists() {
-        fs::remove_dir_all(&tmp).map_err(Error::io(&tmp))?;
+    if let Err(e) = write_dir(&tmp, config, agent, progress) {
+        // A failed write (a full disk) leaves no partial checkpoint behind.
+        let _ = fs::remove_dir_all(&tmp);
+        return Err(e);
     }
-    fs::create_dir_all(&tmp).map_err(Error::io(&tmp))?;
+    if dst.exists() {
+        discard(&root, &dst)?;
+    }
+    fs::rename(&tmp, &dst).map_err(Error::io(&dst))?;
+    sync_dir(&root);
+    let all = list(run_dir)?;
+    for (_, old) in all.iter().take(all.len().saturating_sub(keep.max(1))) {
+        discard(&root, old)?;
+    }
+    Ok(dst)
+}
+
+fn write_dir(
+    tmp: &Path,
+    config: &ExperimentConfig,
+    agent: &Agent,
+    progress: &Progress,
+) -> Result<()> {
+    fs::create_dir_all(tmp).map_err(Error::io(tmp))?;
     let state = RunState {
         config: config.to_toml_string()?,
         progress: progress.clone(),
@@ -138,20 +161,44 @@ pub fn save(
     }
     let graph = crate::graph::Graph::of(agent);
     write_synced(&tmp.join("graph.dot"), graph.to_dot().as_bytes())?;
-    write_synced(&tmp.join("graph.json"), graph.to_json().as_bytes())?;
-    if dst.exists() {
-        fs::remove_dir_all(&dst).map_err(Error::io(&dst))?;
-    }
-    fs::rename(&tmp, &dst).map_err(Error::io(&dst))?;
-    if let Ok(d) = fs::File::open(&root) {
-        // Make the rename durable; failure only weakens crash safety, so it is not an error.
+    write_synced(&tmp.join("graph.json"), graph.to_json().as_bytes())
+}
+
+fn sync_dir(dir: &Path) {
+    if let Ok(d) = fs::File::open(dir) {
+        // Make renames durable; failure only weakens crash safety, so it is not an error.
         let _ = d.sync_all();
     }
-    let all = list(run_dir)?;
-    for (_, old) in all.iter().take(all.len().saturating_sub(keep.max(1))) {
-        fs::remove_dir_all(old).map_err(Error::io(old))?;
+}
+
+/// Removes checkpoint directory `dir` so that it is never seen half-deleted: it is first
+/// renamed out of the `cycle-*` namespace (atomic), then deleted.
+fn discard(root: &Path, dir: &Path) -> Result<()> {
+    let name = dir
+        .file_name()
+        .map_or_else(String::new, |n| n.to_string_lossy().into_owned());
+    let gone = root.join(format!(".old-{name}"));
+    if gone.exists() {
+        fs::remove_dir_all(&gone).map_err(Error::io(&gone))?;
     }
-    Ok(dst)
+    fs::rename(dir, &gone).map_err(Error::io(dir))?;
+    sync_dir(root);
+    fs::remove_dir_all(&gone).map_err(Error::io(&gone))
+}
+
+/// Deletes what an interrupted [`save`] left: `.tmp-*` (an unfinished checkpoint) and `.old-*`
+/// (a discarded one).
+fn remove_leftovers(root: &Path) -> Result<()> {
+    for entry in fs::read_dir(root).map_err(Error::io(root))? {
+        let entry = entry.map_err(Error::io(root))?;
+        let name = entry.file_name();
+        let name = name.to_string_lossy();
+        if name.starts_with(".tmp-") || name.starts_with(".old-") {
+            let p = entry.path();
+            fs::remove_dir_all(&p).map_err(Error::io(&p))?;
+        }
+    }
+    Ok(())
 }
 
 /// Reads `state.bin` of checkpoint directory `dir`.

@@ -132,17 +132,40 @@ pub fn run(cmd: EnvCommand) -> Result<()> {
             if every == 0 {
                 bail!("--every must be at least 1");
             }
-            if size < 16 {
-                bail!("--size must be at least 16 pixels");
-            }
+            cwyc_env::render::check_frame_size(size).context("--size")?;
+            let ext = out
+                .extension()
+                .map(|e| e.to_string_lossy().to_ascii_lowercase());
+            let is_png = match ext.as_deref() {
+                Some("png") => true,
+                Some("gif") => false,
+                _ => bail!(
+                    "--out {}: the file name must end in .gif (the episode) or .png (its first frame)",
+                    out.display()
+                ),
+            };
             let mut env = Arena::new(arena.load()?)?;
             let task_index = env.task_index(&task)?;
             env.reset(seed)?;
             let steps = steps.unwrap_or(env.episode_len());
+            // Frames are kept in memory for the GIF: bound what they take.
+            const MAX_BYTES: u64 = 1 << 30;
+            let frame_bytes = 3 * u64::from(size) * u64::from(size);
+            let frames_needed = if is_png {
+                1
+            } else {
+                steps as u64 / every as u64 + 1
+            };
+            if frames_needed.saturating_mul(frame_bytes) > MAX_BYTES {
+                bail!(
+                    "{frames_needed} frames of {size}×{size} px need more than 1 GiB: lower \
+                     --steps or --size, or raise --every"
+                );
+            }
             let spec = env.tasks()[task_index].clone();
             let goal = env.goal(task_index).to_vec();
             let mut rng = Rng::derive(seed, &[cwyc_core::rng::tag("cli/render-policy")]);
-            let mut frames = vec![render(&env, size, Some(task_index))];
+            let mut frames = vec![render(&env, size, Some(task_index))?];
             let mut action = [0.0f32; 2];
             let mut solved_at = None;
             for t in 0..steps {
@@ -157,16 +180,13 @@ pub fn run(cmd: EnvCommand) -> Result<()> {
                 if solved_at.is_none() && spec.within(obs, &goal) {
                     solved_at = Some(t + 1);
                 }
-                if (t + 1) % every == 0 {
-                    frames.push(render(&env, size, Some(task_index)));
+                if !is_png && (t + 1) % every == 0 {
+                    frames.push(render(&env, size, Some(task_index))?);
                 }
                 if solved_at.is_some_and(|s| t + 1 >= s + 10 * every) {
                     break;
                 }
             }
-            let is_png = out
-                .extension()
-                .is_some_and(|e| e.eq_ignore_ascii_case("png"));
             if is_png {
                 save_png(&frames[0], &out)?;
             } else {

@@ -138,6 +138,9 @@ pub struct EvalOptions {
     pub policy: PolicyKind,
 }
 
+/// Most episodes per task (each has its own arena while the task is evaluated).
+pub const MAX_EPISODES: usize = 10_000;
+
 /// [`evaluate_agent`] on a checkpoint: the report names it and its env steps.
 ///
 /// # Errors
@@ -159,8 +162,11 @@ pub fn evaluate_agent(
     config: &ExperimentConfig,
     opts: &EvalOptions,
 ) -> Result<EvalReport> {
-    if opts.episodes == 0 {
-        return Err(Error::config("episodes", "must be at least 1"));
+    if !(1..=MAX_EPISODES).contains(&opts.episodes) {
+        return Err(Error::config(
+            "episodes",
+            format!("must be in 1..={MAX_EPISODES}, got {}", opts.episodes),
+        ));
     }
     let seed = config.seed;
     let mut arenas: Vec<Arena> = (0..opts.episodes)

@@ -361,6 +361,44 @@ impl ExperimentConfig {
         if a.rollouts == 0 {
             return Err(Error::config("agent.rollouts", "must be at least 1"));
         }
+        // Sizes that allocate: bounded so that a typo is an error, not an aborted process.
+        let sizes: [(&str, usize, usize); 8] = [
+            ("agent.rollouts", a.rollouts, 1024),
+            ("env.episode_len", self.env.episode_len, 100_000),
+            ("env.physics.substeps", self.env.physics.substeps, 1000),
+            ("agent.sac.batch_size", a.sac.batch_size, 65_536),
+            ("agent.sac.buffer_size", a.sac.buffer_size, 100_000_000),
+            (
+                "agent.forward_model.batch_size",
+                a.forward_model.batch_size,
+                65_536,
+            ),
+            (
+                "agent.forward_model.capacity",
+                a.forward_model.capacity,
+                100_000_000,
+            ),
+            ("agent.history.window", a.history.window, 1_000_000),
+        ];
+        for (key, v, max) in sizes {
+            if v > max {
+                return Err(Error::config(
+                    key,
+                    format!("must be at most {max}, got {v}"),
+                ));
+            }
+        }
+        for (key, hidden) in [
+            ("agent.sac.hidden", &a.sac.hidden),
+            ("agent.forward_model.hidden", &a.forward_model.hidden),
+        ] {
+            if hidden.len() > 16 || hidden.iter().any(|&h| h > 4096) {
+                return Err(Error::config(
+                    key,
+                    format!("at most 16 layers of at most 4096 units, got {hidden:?}"),
+                ));
+            }
+        }
         if !(a.goal_margin.is_finite()
             && a.goal_margin >= 0.0
             && a.goal_margin < self.env.half_size)

@@ -35,6 +35,9 @@ pub struct GoalValueMap {
     pub proposed: Vec<f32>,
 }
 
+/// Largest grid side of [`goal_value_map`] (10⁶ network evaluations).
+pub const MAX_GRID: usize = 1000;
+
 /// Computes the map of network `current → next` (task names) on a `grid × grid` grid over the
 /// arena, from the start state of episode seed `derive(seed, [goal_map, start])`.
 ///
@@ -58,10 +61,13 @@ pub fn goal_value_map(
         })
     };
     let (c, n) = (find(current)?, find(next)?);
-    if c == n || grid == 0 {
+    if c == n {
+        return Err(Error::config("goal map", "needs two different tasks"));
+    }
+    if !(1..=MAX_GRID).contains(&grid) {
         return Err(Error::config(
-            "goal map",
-            "needs two different tasks and a grid of at least 1",
+            "grid",
+            format!("must be in 1..={MAX_GRID}, got {grid}"),
         ));
     }
     let space = &loaded.agent.tasks()[c].goal_space;

@@ -15,6 +15,7 @@ pub mod graph;
 pub mod logging;
 pub mod policy;
 pub mod reachability;
+pub mod run_lock;
 pub mod surprise_check;
 pub mod train;
 

@@ -285,10 +285,20 @@ impl RunLog {
     /// [`crate::Error::Record`] / [`crate::Error::Io`] if the new log cannot be written.
     pub fn resume(path: &Path, flush_every: usize, keep: u64) -> Result<Self> {
         let tmp = path.with_extension("mcap.resume");
-        let mut log = Self::create(&tmp, flush_every)?;
+        let result = Self::copy_prefix(path, &tmp, flush_every, keep);
+        if result.is_err() {
+            // A refused resume leaves the run directory as it was.
+            let _ = std::fs::remove_file(&tmp);
+        }
+        result
+    }
+
+    fn copy_prefix(path: &Path, tmp: &Path, flush_every: usize, keep: u64) -> Result<Self> {
+        let mut log = Self::create(tmp, flush_every)?;
         let mut failed = None;
         if keep > 0 {
-            // Copy the raw payloads: a long run's log need not be parsed to be resumed.
+            // Copy the raw payloads: a long run's log need not be parsed to be resumed. The
+            // reader checks CRCs, so damage is reported, not copied under fresh CRCs.
             let read = for_each_raw(path, |topic, _schema, time, data| {
                 let Some(ch) = Topic::from_name(topic).map(|t| log.channel(t)) else {
                     return true; // not ours: left out
@@ -303,14 +313,10 @@ impl RunLog {
             if let Some(e) = failed {
                 return Err(e.into());
             }
-            if let Err(e) = read
-                && log.written < keep
-            {
-                return Err(e.into());
-            }
+            // The copy stops at `keep`, so an error is damage before it.
+            read?;
         }
         if log.written < keep {
-            let _ = std::fs::remove_file(&tmp);
             return Err(crate::error::Error::RunDir {
                 path: path.to_path_buf(),
                 reason: format!(
@@ -320,7 +326,7 @@ impl RunLog {
             });
         }
         log.flush()?;
-        std::fs::rename(&tmp, path).map_err(crate::error::Error::io(path))?;
+        std::fs::rename(tmp, path).map_err(crate::error::Error::io(path))?;
         Ok(log)
     }
 

@@ -66,7 +66,21 @@ fn single_threaded_kernels() {
     }
 }
 
+/// A closed stdout (`cwyc eval … | head -1`) ends the program quietly, as it does any Unix
+/// filter, instead of making `println!` panic: Rust ignores SIGPIPE by default, so its default
+/// action is restored.
+#[allow(unsafe_code)]
+fn default_sigpipe() {
+    #[cfg(unix)]
+    // SAFETY: called at the start of `main`, before any thread exists; SIG_DFL is a valid
+    // disposition for SIGPIPE.
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+    }
+}
+
 fn main() -> ExitCode {
+    default_sigpipe();
     let cli = Cli::parse();
     single_threaded_kernels();
     let result = match cli.command {

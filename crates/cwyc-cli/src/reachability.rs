@@ -38,6 +38,11 @@ pub struct ReachabilityMap {
     pub coverage: f64,
 }
 
+/// Largest grid side of [`reachability`] (its PNG is 24 px per point).
+pub const MAX_GRID: usize = 100;
+/// Most start states per grid point.
+pub const MAX_STARTS: usize = 1000;
+
 /// Computes the map for `task`.
 ///
 /// # Errors
@@ -56,8 +61,17 @@ pub fn reachability(
             format!("unknown task `{task}` (tasks: {})", names.join(", ")),
         ));
     };
-    if grid == 0 || starts == 0 {
-        return Err(Error::config("--grid/--starts", "must be at least 1"));
+    if !(1..=MAX_GRID).contains(&grid) {
+        return Err(Error::config(
+            "--grid",
+            format!("must be in 1..={MAX_GRID}, got {grid}"),
+        ));
+    }
+    if !(1..=MAX_STARTS).contains(&starts) {
+        return Err(Error::config(
+            "--starts",
+            format!("must be in 1..={MAX_STARTS}, got {starts}"),
+        ));
     }
     let cfg = &loaded.config;
     let e = cfg.env.half_size - cfg.agent.goal_margin;

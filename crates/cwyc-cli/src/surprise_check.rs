@@ -149,8 +149,14 @@ pub fn check(
     window: usize,
     rule: Option<SurpriseConfig>,
 ) -> Result<SurpriseReport> {
-    if episodes == 0 {
-        return Err(Error::config("episodes", "must be at least 1"));
+    if !(1..=crate::eval::MAX_EPISODES).contains(&episodes) {
+        return Err(Error::config(
+            "episodes",
+            format!(
+                "must be in 1..={}, got {episodes}",
+                crate::eval::MAX_EPISODES
+            ),
+        ));
     }
     if let Some(rule) = rule {
         if matches!(rule, SurpriseConfig::RunningError { .. })

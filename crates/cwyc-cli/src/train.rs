@@ -22,6 +22,7 @@ use crate::logging::{
     Allocation, Competence, GoalWeights, Losses, NetWeights, PlannerMatrix, RolloutRecord, RunLog,
     RunMeta, SacLossRecord, SurpriseEvent, Timing, Topic,
 };
+use crate::run_lock::RunLock;
 
 /// Whether to continue a run.
 #[derive(Clone, Debug, PartialEq, Eq)]
@@ -95,6 +96,9 @@ pub struct Summary {
     pub max_competence: f64,
     /// The newest checkpoint.
     pub checkpoint: Option<PathBuf>,
+    /// What the session warned about (a newest checkpoint that could not be used).
+    #[serde(default)]
+    pub warnings: Vec<String>,
 }
 
 /// The best overall competence an arena allows: locomotion and every movable object 1, an
@@ -275,23 +279,21 @@ impl Session<'_> {
     }
 }
 
-/// Trains (or continues) the run of `config` in `opts.run_dir`. `config = None` resumes with
-/// the run directory's own `config.toml`. `should_stop` is polled after every cycle; when it
-/// returns true a checkpoint is written and [`Error::Interrupted`] returned.
-///
-/// # Errors
-/// [`Error::RunDir`] for a run directory that holds another run (without resume) or no
-/// checkpoint (resume required); [`Error::Checkpoint`] for a bad checkpoint; any component's
-/// error (a NaN names its component); [`Error::Interrupted`].
-pub fn train(
-    config: Option<&ExperimentConfig>,
-    opts: &TrainOptions,
-    should_stop: &mut dyn FnMut() -> bool,
-) -> Result<Summary> {
+/// What [`prepare`] found: the config to run and, when resuming, the checkpoint loaded.
+struct Start {
+    config: ExperimentConfig,
+    resumed: Option<(PathBuf, Agent, Progress)>,
+    warnings: Vec<String>,
+}
+
+/// Every check of [`train`] before anything is written: whether the directory may be
+/// (re)started, the config, and, when resuming, the newest usable checkpoint (an unusable
+/// newest one, corrupt or foreign, is skipped with a warning naming both). Reads only.
+fn prepare(config: Option<&ExperimentConfig>, opts: &TrainOptions) -> Result<Start> {
     let dir = &opts.run_dir;
-    let latest = checkpoint::latest(dir)?;
-    let resuming = match (&opts.resume, &latest) {
-        (Resume::Never, Some(_)) => {
+    let checkpoints = checkpoint::list(dir)?;
+    let resuming = match (&opts.resume, checkpoints.is_empty()) {
+        (Resume::Never, false) => {
             return Err(Error::RunDir {
                 path: dir.clone(),
                 reason: "already holds a run (checkpoints/); pass --resume auto to continue it \
@@ -299,14 +301,13 @@ pub fn train(
                     .into(),
             });
         }
-        (Resume::Required, None) => {
+        (Resume::Required, true) => {
             return Err(Error::RunDir {
                 path: dir.clone(),
                 reason: "has no checkpoint to resume from".into(),
             });
         }
-        (_, Some(_)) => true,
-        (_, None) => false,
+        (_, empty) => !empty,
     };
     let stored = if resuming {
         Some(read_run_config(dir)?)
@@ -335,20 +336,112 @@ pub fn train(
         }
     };
     config.validate()?;
-    std::fs::create_dir_all(dir).map_err(Error::io(dir))?;
-    let config_path = dir.join("config.toml");
-    let tmp = dir.join(".config.toml.tmp");
-    std::fs::write(&tmp, config.to_toml_string()?).map_err(Error::io(&tmp))?;
-    std::fs::rename(&tmp, &config_path).map_err(Error::io(&config_path))?;
+    let mut warnings = Vec::new();
+    let mut resumed = None;
+    if resuming {
+        let mut failures: Vec<(PathBuf, Error)> = Vec::new();
+        for (_, ckpt) in checkpoints.iter().rev() {
+            match checkpoint::load(ckpt, &config) {
+                Ok((agent, progress)) => {
+                    for (bad, e) in &failures {
+                        warnings.push(format!(
+                            "checkpoint {} cannot be used ({e}); resuming from the older {}",
+                            bad.display(),
+                            ckpt.display()
+                        ));
+                    }
+                    resumed = Some((ckpt.clone(), agent, progress));
+                    break;
+                }
+                Err(e) => failures.push((ckpt.clone(), e)),
+            }
+        }
+        if resumed.is_none() {
+            let mut failures = failures.into_iter();
+            let (_, newest) = failures
+                .next()
+                .expect("invariant: resuming has checkpoints");
+            let older: Vec<String> = failures
+                .map(|(p, e)| format!("{}: {e}", p.display()))
+                .collect();
+            if older.is_empty() {
+                return Err(newest);
+            }
+            return Err(Error::RunDir {
+                path: dir.clone(),
+                reason: format!(
+                    "no usable checkpoint: {newest}; the older ones: {}",
+                    older.join("; ")
+                ),
+            });
+        }
+    }
+    Ok(Start {
+        config,
+        resumed,
+        warnings,
+    })
+}
 
+/// Writes `bytes` to `path` atomically: a synced temporary file beside it, renamed into place.
+///
+/// # Errors
+/// [`Error::Io`]; the temporary file is removed.
+pub(crate) fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+    use std::io::Write;
+    let name = path
+        .file_name()
+        .map_or_else(|| "file".into(), |n| n.to_string_lossy().into_owned());
+    let tmp = path.with_file_name(format!(".{name}.tmp"));
+    let result = (|| {
+        let mut f = std::fs::File::create(&tmp)?;
+        f.write_all(bytes)?;
+        f.sync_all()?;
+        std::fs::rename(&tmp, path)
+    })();
+    if let Err(e) = result {
+        let _ = std::fs::remove_file(&tmp);
+        return Err(Error::io(path)(e));
+    }
+    Ok(())
+}
+
+/// Trains (or continues) the run of `config` in `opts.run_dir`. `config = None` resumes with
+/// the run directory's own `config.toml`. `should_stop` is polled after every cycle; when it
+/// returns true a checkpoint is written and [`Error::Interrupted`] returned.
+///
+/// # Errors
+/// [`Error::RunDir`] for a run directory that holds another run (without resume) or no
+/// checkpoint (resume required); [`Error::Checkpoint`] for a bad checkpoint; any component's
+/// error (a NaN names its component); [`Error::Interrupted`].
+pub fn train(
+    config: Option<&ExperimentConfig>,
+    opts: &TrainOptions,
+    should_stop: &mut dyn FnMut() -> bool,
+) -> Result<Summary> {
+    let dir = &opts.run_dir;
+    // Nothing is written before every check has passed, so a rejected command leaves the run
+    // directory as it was (a directory that does not exist is created only then). The checks
+    // run again once this process holds the directory's lock, as its only writer.
+    if !dir.exists() {
+        prepare(config, opts)?;
+        std::fs::create_dir_all(dir).map_err(Error::io(dir))?;
+    }
+    let mut lock = RunLock::acquire(dir)?;
+    let Start {
+        config,
+        resumed,
+        warnings,
+    } = prepare(config, opts)?;
     let log_path = dir.join("log.mcap");
-    let (mut agent, mut progress, log) = match &latest {
-        Some(ckpt) if resuming => {
-            let (agent, progress) = checkpoint::load(ckpt, &config)?;
+    let resuming = resumed.is_some();
+    let latest = resumed.as_ref().map(|r| r.0.clone());
+    let (mut agent, mut progress, log) = match resumed {
+        Some((_, agent, progress)) => {
             let log = RunLog::resume(&log_path, config.run.flush_every, progress.log_messages)?;
             (agent, progress, log)
         }
-        _ => {
+        None => {
             let agent = Agent::new(&config)?;
             let k = agent.tasks().len();
             let log = RunLog::create(&log_path, config.run.flush_every)?;
@@ -359,6 +452,16 @@ pub fn train(
             (agent, progress, log)
         }
     };
+    lock.record_holder()?;
+    write_atomic(
+        &dir.join("config.toml"),
+        config.to_toml_string()?.as_bytes(),
+    )?;
+    if opts.report != Report::Quiet {
+        for w in &warnings {
+            eprintln!("warning: {w}");
+        }
+    }
     let names = agent.task_names();
     let frame_ns = crate::logging::step_ns(config.env.physics.dt);
     let mut s = Session {
@@ -483,12 +586,10 @@ pub fn train(
         best_overall: progress.best_overall,
         max_competence: max_competence(&config.env),
         checkpoint: last_checkpoint,
+        warnings,
     };
-    let path = dir.join("summary.json");
-    let tmp = dir.join(".summary.json.tmp");
     let text = serde_json::to_string_pretty(&summary).expect("invariant: summary serialises");
-    std::fs::write(&tmp, text).map_err(Error::io(&tmp))?;
-    std::fs::rename(&tmp, &path).map_err(Error::io(&path))?;
+    write_atomic(&dir.join("summary.json"), text.as_bytes())?;
     if interrupted && opts.max_cycles.is_none_or(|m| cycles_this_session < m) {
         return Err(Error::Interrupted {
             cycle: progress.cycle,

@@ -92,8 +92,13 @@ pub struct TrainArgs {
     max_cycles: Option<u64>,
 }
 
-fn default_threads() -> usize {
-    std::thread::available_parallelism().map_or(1, |n| n.get())
+/// The `--threads` value: all cores by default, at least 1.
+fn threads(given: Option<usize>) -> Result<usize> {
+    match given {
+        Some(0) => bail!("--threads must be at least 1"),
+        Some(n) => Ok(n),
+        None => Ok(std::thread::available_parallelism().map_or(1, |n| n.get())),
+    }
 }
 
 /// Runs `cwyc train`.
@@ -138,7 +143,7 @@ pub fn run_train(args: TrainArgs) -> Result<()> {
     let opts = TrainOptions {
         run_dir: run_dir.clone(),
         resume,
-        threads: args.threads.unwrap_or_else(default_threads).max(1),
+        threads: threads(args.threads)?,
         report: if args.no_bar {
             Report::Lines
         } else {
@@ -188,7 +193,7 @@ pub fn run_eval(args: EvalArgs) -> Result<()> {
         bail!("--episodes must be at least 1");
     }
     let policy: PolicyKind = args.policy.parse()?;
-    let threads = args.threads.unwrap_or_else(default_threads).max(1);
+    let threads = threads(args.threads)?;
     let opts = eval::EvalOptions {
         episodes: args.episodes,
         deterministic: !args.stochastic,
@@ -355,7 +360,7 @@ pub struct ReachabilityArgs {
 /// Runs `cwyc reachability`.
 pub fn run_reachability(args: ReachabilityArgs) -> Result<()> {
     let loaded = eval::load_latest(&args.run_dir)?;
-    let threads = args.threads.unwrap_or_else(default_threads);
+    let threads = threads(args.threads)?;
     let map = reachability::reachability(&loaded, &args.task, args.grid, args.starts, threads)?;
     let text = serde_json::to_string_pretty(&map)?;
     std::fs::write(&args.out, text).with_context(|| format!("writing {}", args.out.display()))?;

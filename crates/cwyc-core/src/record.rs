@@ -51,6 +51,19 @@ pub enum RecordError {
         /// The serde error.
         source: serde_json::Error,
     },
+    /// The file is damaged: a chunk whose CRC does not match, a record that does not parse
+    /// before the end of a complete file, or a message that is not JSON.
+    #[error("log {path}: corrupt at message #{message}{}: {reason}", topic.as_ref().map_or(String::new(), |t| format!(" (topic {t})")))]
+    Corrupt {
+        /// The log file.
+        path: PathBuf,
+        /// How many messages were read before the damage (the damaged one's index).
+        message: u64,
+        /// The damaged message's topic, when it is known.
+        topic: Option<String>,
+        /// What is wrong.
+        reason: String,
+    },
     /// A topic was written before it was declared with [`McapLog::channel`].
     #[error("log {path}: unknown channel {channel}")]
     UnknownChannel {
@@ -255,13 +268,18 @@ pub struct LoggedMessage {
     pub json: serde_json::Value,
 }
 
-/// Calls `f(topic, schema name, log_time, data)` for the messages of a log in file order, with the raw
-/// (JSON) payload, until `f` returns `false`; a log whose writer was killed is read up to its
-/// last flush. Returns whether the whole file was read without error (`false` for a killed
-/// writer's log or an early stop). For copying logs without parsing every message.
+/// Calls `f(topic, schema name, log_time, data)` for the messages of a log in file order, with
+/// the raw (JSON) payload, until `f` returns `false`; a log whose writer was killed is read up
+/// to its last flush. Returns whether the whole file was read (`false` for a killed writer's
+/// log or an early stop). For copying logs without parsing every message.
+///
+/// Chunk CRCs are checked. A file that ends in the middle of a record without the closing
+/// magic is a killed writer's log (its flushed chunks are read); any other damage is an
+/// error, so corruption is never read as data.
 ///
 /// # Errors
-/// As [`read_messages`].
+/// [`RecordError::Io`] if the file cannot be read, [`RecordError::Mcap`] if it is not an MCAP
+/// file, [`RecordError::Corrupt`] for damage.
 pub fn for_each_raw(
     path: &Path,
     mut f: impl FnMut(&str, &str, u64, &[u8]) -> bool,
@@ -276,42 +294,134 @@ pub fn for_each_raw(
             source: mcap::McapError::BadMagic,
         });
     }
-    let stream = mcap::MessageStream::new(&bytes).map_err(|source| RecordError::Mcap {
+    // A finished log ends with the magic; only an unfinished one may end mid-record.
+    let finished = bytes.len() >= 2 * mcap::MAGIC.len() && bytes.ends_with(mcap::MAGIC);
+    use mcap::read::Options;
+    let options = if finished {
+        Options::ValidateChunkCrcs.into()
+    } else {
+        Options::ValidateChunkCrcs | Options::IgnoreEndMagic
+    };
+    let corrupt = |message: u64, reason: String| RecordError::Corrupt {
         path: path.to_path_buf(),
-        source,
-    })?;
+        message,
+        topic: None,
+        reason,
+    };
+    if finished {
+        check_data_section_crc(&bytes).map_err(|reason| corrupt(0, reason))?;
+    }
+    let stream = mcap::MessageStream::new_with_options(&bytes, options)
+        .map_err(|e| corrupt(0, e.to_string()))?;
+    let mut read = 0u64;
     for m in stream {
         match m {
             Ok(m) => {
+                // Our writer numbers messages 0, 1, 2, … (`McapLog::write_raw`): a gap means
+                // a damaged record was skipped as unknown.
+                if u64::from(m.sequence) != read & u64::from(u32::MAX) {
+                    return Err(RecordError::Corrupt {
+                        path: path.to_path_buf(),
+                        message: read,
+                        topic: Some(m.channel.topic.clone()),
+                        reason: format!(
+                            "sequence number {} where {read} was expected (records lost)",
+                            m.sequence
+                        ),
+                    });
+                }
                 let schema = m.channel.schema.as_ref().map_or("", |s| s.name.as_str());
+                read += 1;
                 if !f(&m.channel.topic, schema, m.log_time, &m.data) {
                     return Ok(false);
                 }
             }
-            Err(_) => return Ok(false),
+            // The tail a killed writer left: a record cut off at the end of the file.
+            Err(mcap::McapError::UnexpectedEof | mcap::McapError::UnexpectedEoc) if !finished => {
+                return Ok(false);
+            }
+            Err(e) => return Err(corrupt(read, e.to_string())),
         }
     }
-    Ok(true)
+    Ok(finished)
+}
+
+/// Checks the data section CRC of a finished log (the Data End record's, computed by the
+/// writer over every byte before it; MCAP spec). A CRC of 0 means "not computed".
+fn check_data_section_crc(bytes: &[u8]) -> std::result::Result<(), String> {
+    const FOOTER: usize = 1 + 8 + 8 + 8 + 4;
+    const DATA_END: usize = 1 + 8 + 4;
+    let magic = mcap::MAGIC.len();
+    let footer = bytes
+        .len()
+        .checked_sub(magic + FOOTER)
+        .filter(|&at| at >= magic && bytes[at] == 0x02)
+        .ok_or("no footer record before the closing magic")?;
+    let summary_start = u64::from_le_bytes(
+        bytes[footer + 9..footer + 17]
+            .try_into()
+            .expect("invariant: 8 bytes"),
+    );
+    let data_end = if summary_start == 0 {
+        footer.checked_sub(DATA_END)
+    } else {
+        usize::try_from(summary_start)
+            .ok()
+            .filter(|&s| s <= footer)
+            .and_then(|s| s.checked_sub(DATA_END))
+    }
+    .filter(|&at| at >= magic && bytes[at] == 0x0F)
+    .ok_or("no data end record where the footer points")?;
+    let saved = u32::from_le_bytes(
+        bytes[data_end + 9..data_end + 13]
+            .try_into()
+            .expect("invariant: 4 bytes"),
+    );
+    let calculated = crc32fast::hash(&bytes[..data_end]);
+    if saved != 0 && saved != calculated {
+        return Err(format!(
+            "data section CRC mismatch (saved {saved:08x}, calculated {calculated:08x})"
+        ));
+    }
+    Ok(())
 }
 
 /// Reads every message of a log in file order, including a log whose writer was killed: then
 /// the messages up to the last flush are returned and `complete` is `false`.
 ///
 /// # Errors
-/// [`RecordError::Io`] if the file cannot be read, [`RecordError::Mcap`] if it is not an MCAP
-/// file at all.
+/// As [`for_each_raw`]; [`RecordError::Corrupt`] naming the topic for a message that is not
+/// JSON.
 pub fn read_messages(path: &Path) -> Result<(Vec<LoggedMessage>, bool), RecordError> {
     let mut out = Vec::new();
-    let complete = for_each_raw(path, |topic, schema, log_time, data| {
-        out.push(LoggedMessage {
-            topic: topic.to_string(),
-            schema: schema.to_string(),
-            log_time,
-            json: serde_json::from_slice(data).unwrap_or(serde_json::Value::Null),
-        });
-        true
-    })?;
-    Ok((out, complete))
+    let mut bad = None;
+    let complete = for_each_raw(
+        path,
+        |topic, schema, log_time, data| match serde_json::from_slice(data) {
+            Ok(json) => {
+                out.push(LoggedMessage {
+                    topic: topic.to_string(),
+                    schema: schema.to_string(),
+                    log_time,
+                    json,
+                });
+                true
+            }
+            Err(e) => {
+                bad = Some(RecordError::Corrupt {
+                    path: path.to_path_buf(),
+                    message: out.len() as u64,
+                    topic: Some(topic.to_string()),
+                    reason: format!("not JSON: {e}"),
+                });
+                false
+            }
+        },
+    )?;
+    match bad {
+        Some(e) => Err(e),
+        None => Ok((out, complete)),
+    }
 }
 
 #[cfg(test)]
@@ -437,5 +547,92 @@ mod tests {
         let junk = tmp("junk");
         std::fs::write(&junk, b"not an mcap file").unwrap();
         assert!(read_messages(&junk).is_err());
+    }
+
+    fn small_log(name: &str, finish: bool) -> (PathBuf, Vec<LoggedMessage>) {
+        let path = tmp(name);
+        let mut log = McapLog::create(&path, 4).unwrap();
+        let c = log
+            .channel::<Competence>("/competence", "cwyc.Competence")
+            .unwrap();
+        for i in 0..12u64 {
+            log.write(
+                c,
+                i,
+                &Competence {
+                    env_steps: i,
+                    per_task: vec![0.25, 0.5],
+                },
+            )
+            .unwrap();
+        }
+        if finish {
+            log.finish().unwrap();
+        } else {
+            log.flush().unwrap();
+            std::mem::forget(log);
+        }
+        let (msgs, complete) = read_messages(&path).unwrap();
+        assert_eq!((msgs.len(), complete), (12, finish));
+        (path, msgs)
+    }
+
+    /// Every single flipped byte of a finished or a killed writer's log is either reported or
+    /// leaves the messages read unchanged: damage is never read as data.
+    #[test]
+    fn a_flipped_byte_is_an_error_or_changes_nothing() {
+        for finish in [true, false] {
+            let (path, good) = small_log(&format!("flip-{finish}"), finish);
+            let bytes = std::fs::read(&path).unwrap();
+            let (mut errors, mut same) = (0, 0);
+            for at in 0..bytes.len() {
+                let mut b = bytes.clone();
+                b[at] ^= 0x10;
+                std::fs::write(&path, &b).unwrap();
+                match read_messages(&path) {
+                    Err(_) => errors += 1,
+                    // A killed writer's log may also lose its damaged tail.
+                    Ok((msgs, _)) => {
+                        let n = if finish { good.len() } else { msgs.len() };
+                        assert_eq!(
+                            msgs[..],
+                            good[..n],
+                            "byte {at} of {} changed the data",
+                            b.len()
+                        );
+                        same += 1;
+                    }
+                }
+            }
+            assert!(
+                errors > bytes.len() / 2,
+                "{errors} errors, {same} unchanged"
+            );
+        }
+    }
+
+    /// A log cut anywhere reads as a prefix of its messages, marked incomplete.
+    #[test]
+    fn a_truncated_log_reads_as_a_prefix() {
+        let (path, good) = small_log("truncated", true);
+        let bytes = std::fs::read(&path).unwrap();
+        for len in mcap::MAGIC.len()..bytes.len() {
+            std::fs::write(&path, &bytes[..len]).unwrap();
+            let (msgs, complete) = read_messages(&path).unwrap();
+            assert!(!complete || len == bytes.len());
+            assert_eq!(msgs[..], good[..msgs.len()], "cut at {len}");
+        }
+    }
+
+    #[test]
+    fn a_message_that_is_not_json_is_an_error_naming_its_topic() {
+        let path = tmp("not-json");
+        let mut log = McapLog::create(&path, 4).unwrap();
+        let c = log.channel::<Note>("/note", "cwyc.Note").unwrap();
+        log.write(c, 0, &Note { text: "ok".into() }).unwrap();
+        log.write_raw(c, 1, b"{not json").unwrap();
+        log.finish().unwrap();
+        let e = read_messages(&path).unwrap_err().to_string();
+        assert!(e.contains("message #1") && e.contains("/note"), "{e}");
     }
 }

@@ -451,8 +451,14 @@ impl ArenaConfig {
             );
         }
         positive("tasks.delta", self.tasks.delta)?;
-        if self.tasks.hold_steps == 0 {
-            return err("tasks.hold_steps", "must be at least 1".into());
+        if self.tasks.hold_steps == 0 || self.tasks.hold_steps as usize > self.episode_len {
+            return err(
+                "tasks.hold_steps",
+                format!(
+                    "must be in 1..=episode_len ({}): a goal must be holdable within an episode",
+                    self.episode_len
+                ),
+            );
         }
         let mut names: Vec<&str> = vec!["agent", "locomotion"];
         let max_half = self

@@ -50,14 +50,35 @@ fn paint(c: [u8; 3]) -> Paint<'static> {
     p
 }
 
+/// Smallest frame side in pixels.
+pub const MIN_FRAME_SIZE: u32 = 16;
+/// Largest frame side in pixels (a 4096² frame is 48 MiB of RGB).
+pub const MAX_FRAME_SIZE: u32 = 4096;
+
+/// Checks a frame side against [`MIN_FRAME_SIZE`]`..=`[`MAX_FRAME_SIZE`].
+///
+/// # Errors
+/// [`ArenaError::Render`] stating the allowed range.
+pub fn check_frame_size(size: u32) -> Result<()> {
+    if (MIN_FRAME_SIZE..=MAX_FRAME_SIZE).contains(&size) {
+        Ok(())
+    } else {
+        Err(ArenaError::Render(format!(
+            "frame size {size} px: must be in {MIN_FRAME_SIZE}..={MAX_FRAME_SIZE}"
+        )))
+    }
+}
+
 /// Renders the arena's current state as a square `size × size` RGB frame. `highlight` draws
 /// that task's goal with a thicker ring.
 ///
-/// # Panics
-/// If `size` is 0.
-pub fn render(arena: &Arena, size: u32, highlight: Option<usize>) -> Frame {
+/// # Errors
+/// [`ArenaError::Render`] if `size` is outside [`check_frame_size`]'s range.
+pub fn render(arena: &Arena, size: u32, highlight: Option<usize>) -> Result<Frame> {
+    check_frame_size(size)?;
     let cfg = arena.config();
-    let mut pm = Pixmap::new(size, size).expect("invariant: a non-zero frame size");
+    let mut pm = Pixmap::new(size, size)
+        .ok_or_else(|| ArenaError::Render(format!("cannot allocate a {size}×{size} frame")))?;
     pm.fill(Color::from_rgba8(
         BACKGROUND[0],
         BACKGROUND[1],
@@ -153,11 +174,11 @@ pub fn render(arena: &Arena, size: u32, highlight: Option<usize>) -> Frame {
         .chunks_exact(4)
         .flat_map(|p| [p[0], p[1], p[2]])
         .collect();
-    Frame {
+    Ok(Frame {
         width: size,
         height: size,
         rgb,
-    }
+    })
 }
 
 /// Writes a frame as PNG.
@@ -233,7 +254,7 @@ mod tests {
     fn frame_shows_agent_objects_and_walls_where_they_are() {
         let mut arena = Arena::from_preset("tool-use").unwrap();
         arena.reset(3).unwrap();
-        let f = render(&arena, 200, Some(1));
+        let f = render(&arena, 200, Some(1)).unwrap();
         assert_eq!(f.rgb.len(), 3 * 200 * 200);
         let [ax, ay] = arena.agent_position();
         assert_eq!(pixel(&f, ax, ay, &arena), AGENT);

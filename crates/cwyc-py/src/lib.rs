@@ -171,7 +171,7 @@ impl PyArena {
         if size < 16 {
             return Err(ConfigError::new_err("size must be at least 16 pixels"));
         }
-        let frame = self.with(|a| render(a, size, highlight));
+        let frame = self.with(|a| render(a, size, highlight)).map_err(to_py)?;
         let arr =
             Array3::from_shape_vec((frame.height as usize, frame.width as usize, 3), frame.rgb)
                 .map_err(|e| CwycError::new_err(e.to_string()))?;

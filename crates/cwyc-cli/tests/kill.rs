@@ -1,0 +1,119 @@
+//! Crash safety of `cwyc train` as a process: SIGKILL at 20 random moments (checkpoints are
+//! written and pruned every cycle, so many land inside those), each followed by
+//! `--resume auto`; after every kill each `cycle-*` checkpoint is complete, and the finished
+//! run's log equals an uninterrupted run's.
+
+use std::path::Path;
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use cwyc_cli::logging::REPRODUCIBLE_TOPICS;
+use cwyc_core::record::read_messages;
+use cwyc_core::rng::Rng;
+
+const SETS: &[&str] = &[
+    "env.episode_len=100",
+    "agent.rollouts=3",
+    "agent.sac.hidden=[16, 16]",
+    "agent.sac.train_iterations=4",
+    "agent.sac.batch_size=16",
+    "agent.forward_model.iterations=10",
+    "run.checkpoint_every=1",
+    "run.keep_checkpoints=2",
+    "run.flush_every=4",
+];
+
+fn start(dir: &Path) -> Child {
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_cwyc"));
+    cmd.args([
+        "train", "--preset", "cwyc", "--steps", "6000", "--seed", "3",
+    ])
+    .arg("--run-dir")
+    .arg(dir)
+    .args(["--resume", "auto", "--threads", "1", "--no-bar"])
+    .stdout(Stdio::null())
+    .stderr(Stdio::null());
+    for s in SETS {
+        cmd.args(["--set", s]);
+    }
+    cmd.spawn().unwrap()
+}
+
+fn stream(dir: &Path) -> Vec<(String, u64, serde_json::Value)> {
+    let (msgs, complete) = read_messages(&dir.join("log.mcap")).unwrap();
+    assert!(complete);
+    msgs.into_iter()
+        .filter(|m| REPRODUCIBLE_TOPICS.contains(&m.topic.as_str()))
+        .map(|m| (m.topic, m.log_time, m.json))
+        .collect()
+}
+
+/// Every `cycle-*` directory holds all of a checkpoint's files.
+fn checkpoints_complete(dir: &Path) -> usize {
+    let mut n = 0;
+    for (_, c) in cwyc_cli::checkpoint::list(dir).unwrap() {
+        for f in ["state.bin", "graph.dot", "graph.json"]
+            .into_iter()
+            .map(String::from)
+            .chain((0..5).map(|i| format!("learner-{i}.bin")))
+        {
+            assert!(c.join(&f).is_file(), "{} lacks {f}", c.display());
+        }
+        n += 1;
+    }
+    n
+}
+
+#[test]
+fn twenty_sigkills_lose_nothing() {
+    let straight = tempfile::tempdir().unwrap();
+    let t0 = Instant::now();
+    assert!(start(straight.path()).wait().unwrap().success());
+    let full = t0.elapsed();
+
+    let dir = tempfile::tempdir().unwrap();
+    let mut rng = Rng::seed_from_u64(11);
+    let (mut kills, mut leftovers, mut finished_early) = (0, 0, 0);
+    while kills < 20 {
+        let mut child = start(dir.path());
+        // A moment in the first 60 % of a whole run's time (start-up and resume included).
+        let wait = full.mul_f32(0.6 * rng.uniform());
+        std::thread::sleep(wait);
+        if child.try_wait().unwrap().is_some() {
+            finished_early += 1;
+            assert!(
+                finished_early < 5,
+                "the run keeps finishing before the kill"
+            );
+            // Finished: start over from scratch so that every kill lands inside a run.
+            std::fs::remove_dir_all(dir.path()).unwrap();
+            std::fs::create_dir_all(dir.path()).unwrap();
+            continue;
+        }
+        child.kill().unwrap();
+        child.wait().unwrap();
+        kills += 1;
+        checkpoints_complete(dir.path());
+        let root = dir.path().join("checkpoints");
+        if root.exists()
+            && std::fs::read_dir(&root)
+                .unwrap()
+                .any(|e| e.unwrap().file_name().to_string_lossy().starts_with('.'))
+        {
+            leftovers += 1;
+        }
+    }
+    let t = Instant::now();
+    let mut last = start(dir.path());
+    while last.try_wait().unwrap().is_none() {
+        assert!(t.elapsed() < Duration::from_secs(600), "resume hangs");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    assert!(last.wait().unwrap().success());
+    eprintln!(
+        "20 SIGKILLs ({leftovers} inside a checkpoint write or pruning, {finished_early} runs \
+         finished before their kill); whole run {full:?}"
+    );
+    checkpoints_complete(dir.path());
+    assert_eq!(stream(straight.path()), stream(dir.path()));
+}
