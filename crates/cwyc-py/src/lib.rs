@@ -7,18 +7,16 @@
 // pyo3's macros expand to code that the workspace's `unsafe_code = "deny"` lint would reject.
 #![allow(unsafe_code)]
 
+mod args;
 mod training;
 
 use std::sync::Mutex;
 
 use numpy::ndarray::{Array2, Array3};
-use numpy::{
-    IntoPyArray, PyArray1, PyArray2, PyArray3, PyReadonlyArray1, PyReadonlyArray2,
-    PyUntypedArrayMethods,
-};
+use numpy::{IntoPyArray, PyArray1, PyArray2, PyArray3};
 use pyo3::exceptions::PyException;
 use pyo3::prelude::*;
-use pyo3::types::PyDict;
+use pyo3::types::{PyDict, PyString};
 
 use cwyc_env::render::render;
 use cwyc_env::{Arena, ArenaConfig, ArenaError, PRESETS};
@@ -89,14 +87,23 @@ fn to_py(err: ArenaError) -> PyErr {
     }
 }
 
-/// The arena config from a TOML text if given, else from a preset name.
-fn load_config(preset: &str, config: Option<&str>) -> PyResult<ArenaConfig> {
-    match config {
-        Some(text) => ArenaConfig::from_toml_str(text),
+/// The arena config from a TOML text if given, else from a preset name (both checked to be
+/// strings).
+fn load_config(
+    preset: Option<&Bound<'_, PyAny>>,
+    config: Option<&Bound<'_, PyAny>>,
+) -> PyResult<ArenaConfig> {
+    let preset = args::opt_string(preset, "preset")?;
+    let preset = preset.as_deref().unwrap_or(DEFAULT_PRESET);
+    match args::opt_string(config, "config")? {
+        Some(text) => ArenaConfig::from_toml_str(&text),
         None => ArenaConfig::preset(preset),
     }
     .map_err(to_py)
 }
+
+/// The arena preset of `Arena()` and `VecArena(n)`.
+const DEFAULT_PRESET: &str = "tool-use";
 
 /// The tool-use arena (paper Sec. 3.1): a reward-free physics world.
 ///
@@ -116,30 +123,42 @@ impl PyArena {
 #[pymethods]
 impl PyArena {
     #[new]
-    #[pyo3(signature = (preset = "tool-use", config = None))]
-    fn new(preset: &str, config: Option<&str>) -> PyResult<Self> {
+    #[pyo3(signature = (preset = None, config = None))]
+    fn new(preset: Option<&Bound<'_, PyAny>>, config: Option<&Bound<'_, PyAny>>) -> PyResult<Self> {
         let cfg = load_config(preset, config)?;
         Ok(Self {
             inner: Mutex::new(Arena::new(cfg).map_err(to_py)?),
         })
     }
 
-    /// Starts an episode from `seed`; returns the observation (float32).
-    fn reset<'py>(&self, py: Python<'py>, seed: u64) -> PyResult<Bound<'py, PyArray1<f32>>> {
+    /// Starts an episode from `seed` (an integer in [0, 2⁶⁴ − 1]); returns the observation
+    /// (float32).
+    fn reset<'py>(
+        &self,
+        py: Python<'py>,
+        seed: &Bound<'py, PyAny>,
+    ) -> PyResult<Bound<'py, PyArray1<f32>>> {
+        let seed = args::int_in(seed, "seed", args::SEED)?;
         self.with(|a| a.reset(seed).map(|o| PyArray1::from_slice(py, o)))
             .map_err(to_py)
     }
 
-    /// Applies the force `(F_x, F_y)` (clipped to [-1, 1]) for one step; returns the observation.
+    /// Applies the force `(F_x, F_y)` (clipped to [-1, 1]) for one step; returns the
+    /// observation. `action` is any 1-d array-like of 2 real numbers.
     fn step<'py>(
         &self,
         py: Python<'py>,
-        action: PyReadonlyArray1<'py, f32>,
+        action: &Bound<'py, PyAny>,
     ) -> PyResult<Bound<'py, PyArray1<f32>>> {
-        let action = action
-            .as_slice()
-            .map_err(|e| ActionError::new_err(format!("action must be contiguous: {e}")))?;
-        self.with(|a| a.step(action).map(|o| PyArray1::from_slice(py, o)))
+        let (shape, action) = args::real_array(action, "action")?;
+        if shape.len() != 1 {
+            return Err(ActionError::new_err(format!(
+                "action must be a 1-d array of {} components, got shape {}",
+                cwyc_env::ACTION_DIM,
+                args::shape_str(&shape)
+            )));
+        }
+        self.with(|a| a.step(&action).map(|o| PyArray1::from_slice(py, o)))
             .map_err(to_py)
     }
 
@@ -160,17 +179,23 @@ impl PyArena {
         })
     }
 
-    /// An RGB frame of the arena, shape `(size, size, 3)`, dtype uint8.
-    #[pyo3(signature = (size = 320, highlight = None))]
+    /// An RGB frame of the arena, shape `(size, size, 3)`, dtype uint8; `size` in
+    /// [16, 4096]. `highlight` (a task index) draws that task's goal bold.
+    #[pyo3(signature = (size = None, highlight = None))]
     fn render<'py>(
         &self,
         py: Python<'py>,
-        size: u32,
-        highlight: Option<usize>,
+        size: Option<&Bound<'py, PyAny>>,
+        highlight: Option<&Bound<'py, PyAny>>,
     ) -> PyResult<Bound<'py, PyArray3<u8>>> {
-        if size < 16 {
-            return Err(ConfigError::new_err("size must be at least 16 pixels"));
-        }
+        let size = match size {
+            Some(s) => args::int_in(s, "size", args::RENDER_SIZE)?,
+            None => 320,
+        };
+        let size = u32::try_from(size).expect("invariant: within RENDER_SIZE");
+        let tasks = self.with(|a| a.tasks().len());
+        let highlight =
+            args::opt_usize_in(highlight, "highlight", (0, tasks.saturating_sub(1) as u64))?;
         let frame = self.with(|a| render(a, size, highlight));
         let arr =
             Array3::from_shape_vec((frame.height as usize, frame.width as usize, 3), frame.rgb)
@@ -268,11 +293,13 @@ impl PyVecArena {
 #[pymethods]
 impl PyVecArena {
     #[new]
-    #[pyo3(signature = (n, preset = "tool-use", config = None))]
-    fn new(n: usize, preset: &str, config: Option<&str>) -> PyResult<Self> {
-        if n == 0 {
-            return Err(ConfigError::new_err("a VecArena needs at least one arena"));
-        }
+    #[pyo3(signature = (n, preset = None, config = None))]
+    fn new(
+        n: &Bound<'_, PyAny>,
+        preset: Option<&Bound<'_, PyAny>>,
+        config: Option<&Bound<'_, PyAny>>,
+    ) -> PyResult<Self> {
+        let n = args::usize_in(n, "n", args::NUM_ENVS)?;
         let cfg = load_config(preset, config)?;
         let arenas = (0..n)
             .map(|_| Arena::new(cfg.clone()))
@@ -294,15 +321,15 @@ impl PyVecArena {
     fn reset_one<'py>(
         &self,
         py: Python<'py>,
-        i: usize,
-        seed: u64,
+        i: &Bound<'py, PyAny>,
+        seed: &Bound<'py, PyAny>,
     ) -> PyResult<Bound<'py, PyArray1<f32>>> {
         let mut arenas = self.inner.lock().unwrap_or_else(|e| e.into_inner());
         let n = arenas.len();
-        let a = arenas.get_mut(i).ok_or_else(|| {
-            ConfigError::new_err(format!("arena index {i} out of range ({n} arenas)"))
-        })?;
-        a.reset(seed)
+        let i = args::usize_in(i, "i", (0, n as u64 - 1))?;
+        let seed = args::int_in(seed, "seed", args::SEED)?;
+        arenas[i]
+            .reset(seed)
             .map(|o| PyArray1::from_slice(py, o))
             .map_err(to_py)
     }
@@ -312,19 +339,18 @@ impl PyVecArena {
     fn step<'py>(
         &self,
         py: Python<'py>,
-        actions: PyReadonlyArray2<'py, f32>,
+        actions: &Bound<'py, PyAny>,
     ) -> PyResult<Bound<'py, PyArray2<f32>>> {
+        let (shape, flat) = args::real_array(actions, "actions")?;
         let mut arenas = self.inner.lock().unwrap_or_else(|e| e.into_inner());
-        let shape = actions.shape().to_vec();
         if shape != [arenas.len(), cwyc_env::ACTION_DIM] {
             return Err(ActionError::new_err(format!(
-                "actions must have shape ({}, {}), got {:?}",
+                "actions must have shape ({}, {}), got {}",
                 arenas.len(),
                 cwyc_env::ACTION_DIM,
-                shape
+                args::shape_str(&shape)
             )));
         }
-        let flat: Vec<f32> = actions.as_array().iter().copied().collect();
         for (i, row) in flat.chunks_exact(cwyc_env::ACTION_DIM).enumerate() {
             Arena::check_action(row)
                 .map_err(|e| ActionError::new_err(format!("arena {i}: {e}")))?;
@@ -349,39 +375,35 @@ impl PyVecArena {
         Self::gather(py, &arenas, self.obs_dim)
     }
 
-    /// The goals of task `task` (index) in every arena, `(n, 2)`.
-    fn goals<'py>(&self, py: Python<'py>, task: usize) -> PyResult<Bound<'py, PyArray2<f32>>> {
+    /// The goals of task `task` (index or name) in every arena, `(n, goal_dim)`.
+    fn goals<'py>(
+        &self,
+        py: Python<'py>,
+        task: &Bound<'py, PyAny>,
+    ) -> PyResult<Bound<'py, PyArray2<f32>>> {
         let arenas = self.inner.lock().unwrap_or_else(|e| e.into_inner());
-        let k = arenas[0].tasks().len();
-        if task >= k {
-            return Err(ConfigError::new_err(format!(
-                "task index {task} out of range (there are {k} tasks)"
-            )));
-        }
+        let task = task_index(&arenas[0], task)?;
+        let dim = arenas[0].goal(task).len();
         let flat: Vec<f32> = arenas
             .iter()
             .flat_map(|a| a.goal(task).iter().copied())
             .collect();
-        let arr = Array2::from_shape_vec((arenas.len(), 2), flat)
+        let arr = Array2::from_shape_vec((arenas.len(), dim), flat)
             .map_err(|e| CwycError::new_err(e.to_string()))?;
         Ok(arr.into_pyarray(py))
     }
 }
 
+/// A task argument: its name, or its index (an integer, not a bool or a float).
 fn task_index(a: &Arena, task: &Bound<'_, PyAny>) -> PyResult<usize> {
-    if let Ok(i) = task.extract::<usize>() {
-        if i < a.tasks().len() {
-            return Ok(i);
-        }
-        return Err(ConfigError::new_err(format!(
-            "task index {i} out of range (there are {} tasks)",
-            a.tasks().len()
-        )));
+    if let Ok(name) = task.cast::<PyString>() {
+        let name = name
+            .to_cow()
+            .map_err(|e| ConfigError::new_err(format!("task: {e}")))?;
+        return a.task_index(&name).map_err(to_py);
     }
-    let name: String = task
-        .extract()
-        .map_err(|_| ConfigError::new_err("task must be an index or a name"))?;
-    a.task_index(&name).map_err(to_py)
+    let k = a.tasks().len();
+    args::usize_in(task, "task (a task name or index)", (0, k as u64 - 1))
 }
 
 /// The built-in arena presets with a one-line description each.
@@ -400,6 +422,7 @@ fn _cwyc(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyArena>()?;
     m.add_class::<PyVecArena>()?;
     m.add_function(wrap_pyfunction!(arena_presets, m)?)?;
+    m.add("LIMITS", args::limits(py)?)?;
     m.add("CwycError", py.get_type::<CwycError>())?;
     m.add("ConfigError", py.get_type::<ConfigError>())?;
     m.add("ActionError", py.get_type::<ActionError>())?;
@@ -415,6 +438,7 @@ fn _cwyc(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(training::reachability_map, m)?)?;
     m.add_function(wrap_pyfunction!(training::evaluate, m)?)?;
     m.add_function(wrap_pyfunction!(training::goal_value_map, m)?)?;
+    m.add_function(wrap_pyfunction!(training::_write_raw_log, m)?)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     Ok(())
 }

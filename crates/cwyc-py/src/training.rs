@@ -12,8 +12,10 @@ use pyo3::prelude::*;
 use cwyc_cli::error::Error;
 use cwyc_cli::experiment::{ConfigLayers, ExperimentConfig, PRESETS};
 use cwyc_cli::{Report, Resume, TrainOptions, eval, goal_map, reachability};
-use cwyc_core::record::{RecordError, read_messages};
+use cwyc_core::GoalProposalConfig;
+use cwyc_core::record::{McapLog, RecordError, for_each_raw};
 
+use crate::args::{self, Bounds};
 use crate::{CheckpointError, ConfigError, CwycError, LogError, RunDirError, TrainingError, to_py};
 
 /// Maps a training-side error onto the Python exception hierarchy.
@@ -41,8 +43,8 @@ fn record_err(err: RecordError) -> PyErr {
     }
 }
 
-fn parse_resume(resume: &str) -> PyResult<Resume> {
-    match resume {
+fn parse_resume(resume: &Bound<'_, PyAny>) -> PyResult<Resume> {
+    match args::string(resume, "resume")?.as_str() {
         "never" => Ok(Resume::Never),
         "auto" => Ok(Resume::Auto),
         "required" => Ok(Resume::Required),
@@ -88,19 +90,84 @@ fn layers(
     })
 }
 
+/// Checks the sizes and counts of a resolved config that allocate memory up front (arenas,
+/// episode buffers, network layers, batches) against the wheel's bounds: the config's own
+/// validation accepts any `usize` there, and a typo such as `agent.rollouts = 1000000` would
+/// abort the process on a failed allocation instead of raising.
+fn check_config_sizes(cfg: &ExperimentConfig) -> PyResult<()> {
+    let check = |key: &str, value: usize, (lo, hi): Bounds| {
+        let v = value as u64;
+        if v < lo || v > hi {
+            return Err(ConfigError::new_err(format!(
+                "{key} must be in [{lo}, {hi}] (the wheel's bound), got {value}"
+            )));
+        }
+        Ok(())
+    };
+    let hidden = |key: &str, widths: &[usize]| {
+        check(
+            &format!("{key} (layers)"),
+            widths.len(),
+            args::HIDDEN_LAYERS,
+        )?;
+        widths
+            .iter()
+            .try_for_each(|&w| check(key, w, args::HIDDEN_WIDTH))
+    };
+    check("agent.rollouts", cfg.agent.rollouts, args::ROLLOUTS)?;
+    check("env.episode_len", cfg.env.episode_len, args::EPISODE_LEN)?;
+    hidden("agent.sac.hidden", &cfg.agent.sac.hidden)?;
+    check(
+        "agent.sac.batch_size",
+        cfg.agent.sac.batch_size,
+        args::BATCH_SIZE,
+    )?;
+    hidden(
+        "agent.forward_model.hidden",
+        &cfg.agent.forward_model.hidden,
+    )?;
+    check(
+        "agent.forward_model.batch_size",
+        cfg.agent.forward_model.batch_size,
+        args::BATCH_SIZE,
+    )?;
+    if let GoalProposalConfig::Learned(g) = &cfg.agent.goal_proposal {
+        check(
+            "agent.goal_proposal.batch_size",
+            g.batch_size,
+            args::BATCH_SIZE,
+        )?;
+    }
+    Ok(())
+}
+
+/// `threads`: `None` (all cores) or a count within [`args::THREADS`].
+fn thread_count(threads: Option<&Bound<'_, PyAny>>) -> PyResult<usize> {
+    Ok(
+        args::opt_usize_in(threads, "threads", args::THREADS)?.unwrap_or_else(|| {
+            std::thread::available_parallelism()
+                .map_or(1, |n| n.get())
+                .min(args::THREADS.1 as usize)
+        }),
+    )
+}
+
 /// Resolves a config from its layers: `(preset, env, (file name, TOML text), ["key=value"])`.
 /// Returns the resolved config as TOML.
 #[pyfunction]
 #[pyo3(signature = (preset = None, env = None, config = None, sets = Vec::new()))]
 pub(crate) fn resolve_config(
-    preset: Option<String>,
-    env: Option<String>,
+    preset: Option<&Bound<'_, PyAny>>,
+    env: Option<&Bound<'_, PyAny>>,
     config: Option<(String, String)>,
     sets: Vec<String>,
 ) -> PyResult<String> {
+    let preset = args::opt_string(preset, "preset")?;
+    let env = args::opt_string(env, "env")?;
     let cfg = layers(preset, env, config, sets, None)?
         .resolve()
         .map_err(cli_err)?;
+    check_config_sizes(&cfg)?;
     cfg.to_toml_string().map_err(cli_err)
 }
 
@@ -120,22 +187,36 @@ pub(crate) fn presets() -> Vec<(String, String)> {
 #[pyfunction]
 #[pyo3(signature = (
     preset = None, env = None, config = None, sets = Vec::new(), run_dir = None,
-    resume = "never", threads = None, progress = false, max_cycles = None
+    resume = None, threads = None, progress = None, max_cycles = None
 ))]
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn train(
     py: Python<'_>,
-    preset: Option<String>,
-    env: Option<String>,
+    preset: Option<&Bound<'_, PyAny>>,
+    env: Option<&Bound<'_, PyAny>>,
     config: Option<(String, String)>,
     sets: Vec<String>,
     run_dir: Option<PathBuf>,
-    resume: &str,
-    threads: Option<usize>,
-    progress: bool,
-    max_cycles: Option<u64>,
+    resume: Option<&Bound<'_, PyAny>>,
+    threads: Option<&Bound<'_, PyAny>>,
+    progress: Option<&Bound<'_, PyAny>>,
+    max_cycles: Option<&Bound<'_, PyAny>>,
 ) -> PyResult<(String, String)> {
-    let resume = parse_resume(resume)?;
+    let preset = args::opt_string(preset, "preset")?;
+    let env = args::opt_string(env, "env")?;
+    let resume = match resume {
+        Some(r) => parse_resume(r)?,
+        None => Resume::Never,
+    };
+    let threads = thread_count(threads)?;
+    let progress = match progress {
+        Some(p) => args::boolean(p, "progress")?,
+        None => false,
+    };
+    let max_cycles = match max_cycles {
+        Some(m) if !m.is_none() => Some(args::int_in(m, "max_cycles", (0, u64::MAX))?),
+        _ => None,
+    };
     let resume_dir = match (&resume, &run_dir) {
         (Resume::Never, _) => None,
         (_, dir) => dir.as_deref(),
@@ -143,15 +224,13 @@ pub(crate) fn train(
     let cfg: ExperimentConfig = layers(preset, env, config, sets, resume_dir)?
         .resolve()
         .map_err(cli_err)?;
+    check_config_sizes(&cfg)?;
     let run_dir = run_dir.unwrap_or_else(|| {
         PathBuf::from(format!(
             "runs/{}-{}-seed{}",
             cfg.preset, cfg.env_preset, cfg.seed
         ))
     });
-    let threads = threads
-        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
-        .max(1);
     let opts = TrainOptions {
         run_dir: run_dir.clone(),
         resume,
@@ -194,12 +273,14 @@ pub(crate) fn train(
     }
 }
 
-/// `(messages as (topic, log_time_ns, json), complete)`.
-type LogMessages = (Vec<(String, u64, String)>, bool);
+/// `(messages as (index, topic, log_time_ns, json), complete)`.
+type LogMessages = (Vec<(u64, String, u64, String)>, bool);
 
-/// Every message of an MCAP run log in file order, as `(topic, log_time_ns, json)`, and
-/// whether the log is complete (false: its writer was killed; the messages up to the last
-/// flush are returned). `topics` keeps only those topics.
+/// The messages of an MCAP run log in file order, as `(index, topic, log_time_ns, json)`
+/// (`index`: the message's position among all messages of the file, 0-based), and whether the
+/// log is complete (false: its writer was killed; the messages up to the last flush are
+/// returned). `topics` keeps only those topics (the others are not parsed). A message whose
+/// payload is not JSON is a `LogError` naming its topic and index.
 #[pyfunction]
 #[pyo3(signature = (path, topics = None))]
 pub(crate) fn read_log_messages(
@@ -208,37 +289,100 @@ pub(crate) fn read_log_messages(
     topics: Option<Vec<String>>,
 ) -> PyResult<LogMessages> {
     py.detach(|| {
-        let (messages, complete) = read_messages(&path)?;
-        let out = messages
-            .into_iter()
-            .filter(|m| topics.as_ref().is_none_or(|t| t.contains(&m.topic)))
-            .map(|m| (m.topic, m.log_time, m.json.to_string()))
-            .collect();
-        Ok::<_, RecordError>((out, complete))
+        let mut out = Vec::new();
+        let mut index = 0u64;
+        let mut bad: Option<String> = None;
+        let complete = for_each_raw(&path, |topic, _schema, log_time, data| {
+            let i = index;
+            index += 1;
+            if topics
+                .as_ref()
+                .is_some_and(|t| !t.iter().any(|x| x == topic))
+            {
+                return true;
+            }
+            match serde_json::from_slice::<serde_json::Value>(data) {
+                Ok(json) => {
+                    out.push((i, topic.to_string(), log_time, json.to_string()));
+                    true
+                }
+                Err(e) => {
+                    bad = Some(format!(
+                        "log {}: message #{i} (topic {topic}, log_time {log_time}) is not \
+                         JSON: {e}",
+                        path.display()
+                    ));
+                    false
+                }
+            }
+        })
+        .map_err(record_err)?;
+        match bad {
+            Some(msg) => Err(LogError::new_err(msg)),
+            None => Ok((out, complete)),
+        }
     })
-    .map_err(record_err)
+}
+
+/// Writes an MCAP log in the run-log format from raw payloads `(topic, log_time_ns, bytes)`,
+/// one channel per topic, for tests of damaged logs (`finish=False` leaves the file as a
+/// killed writer would). Not part of the API.
+#[pyfunction]
+#[pyo3(signature = (path, messages, finish = true))]
+pub(crate) fn _write_raw_log(
+    path: PathBuf,
+    messages: Vec<(String, u64, Vec<u8>)>,
+    finish: bool,
+) -> PyResult<()> {
+    let mut log = McapLog::create(&path, usize::MAX).map_err(record_err)?;
+    let mut channels = std::collections::BTreeMap::new();
+    for (topic, t, data) in &messages {
+        let channel = match channels.get(topic) {
+            Some(&c) => c,
+            None => {
+                let c = log
+                    .channel::<serde_json::Value>(topic, "cwyc.Test")
+                    .map_err(record_err)?;
+                channels.insert(topic.clone(), c);
+                c
+            }
+        };
+        log.write_raw(channel, *t, data).map_err(record_err)?;
+    }
+    if finish {
+        log.finish().map_err(record_err)
+    } else {
+        log.flush().map_err(record_err)?;
+        std::mem::forget(log);
+        Ok(())
+    }
 }
 
 /// `cwyc eval`: per-task success and chain hand-overs from the run's newest checkpoint, with
 /// the learned or the scripted low-level control, as the JSON of
 /// `cwyc_cli::eval::EvalReport`.
 #[pyfunction]
-#[pyo3(signature = (run_dir, episodes = 20, stochastic = false, threads = None, policy = "learned"))]
+#[pyo3(signature = (run_dir, episodes = None, stochastic = None, threads = None, policy = None))]
 pub(crate) fn evaluate(
     py: Python<'_>,
     run_dir: PathBuf,
-    episodes: usize,
-    stochastic: bool,
-    threads: Option<usize>,
-    policy: &str,
+    episodes: Option<&Bound<'_, PyAny>>,
+    stochastic: Option<&Bound<'_, PyAny>>,
+    threads: Option<&Bound<'_, PyAny>>,
+    policy: Option<&Bound<'_, PyAny>>,
 ) -> PyResult<String> {
-    if episodes == 0 {
-        return Err(ConfigError::new_err("episodes must be at least 1"));
-    }
-    let policy: cwyc_cli::PolicyKind = policy.parse().map_err(cli_err)?;
-    let threads = threads
-        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
-        .max(1);
+    let episodes = args::opt_usize_in(episodes, "episodes", args::EPISODES)?.unwrap_or(20);
+    let stochastic = match stochastic {
+        Some(s) => args::boolean(s, "stochastic")?,
+        None => false,
+    };
+    let policy = args::opt_string(policy, "policy")?;
+    let policy: cwyc_cli::PolicyKind = policy
+        .as_deref()
+        .unwrap_or("learned")
+        .parse()
+        .map_err(cli_err)?;
+    let threads = thread_count(threads)?;
     py.detach(|| {
         let loaded = eval::load_latest(&run_dir).map_err(cli_err)?;
         let opts = eval::EvalOptions {
@@ -255,22 +399,23 @@ pub(crate) fn evaluate(
 /// The reachability map of `task` from the run's newest checkpoint (paper Fig. 4b), as the
 /// JSON that `cwyc reachability` writes.
 #[pyfunction]
-#[pyo3(signature = (run_dir, task = "heavy", grid = 10, starts = 20, threads = None))]
+#[pyo3(signature = (run_dir, task = None, grid = None, starts = None, threads = None))]
 pub(crate) fn reachability_map(
     py: Python<'_>,
     run_dir: PathBuf,
-    task: &str,
-    grid: usize,
-    starts: usize,
-    threads: Option<usize>,
+    task: Option<&Bound<'_, PyAny>>,
+    grid: Option<&Bound<'_, PyAny>>,
+    starts: Option<&Bound<'_, PyAny>>,
+    threads: Option<&Bound<'_, PyAny>>,
 ) -> PyResult<String> {
-    let threads = threads
-        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
-        .max(1);
+    let task = args::opt_string(task, "task")?.unwrap_or_else(|| "heavy".into());
+    let grid = args::opt_usize_in(grid, "grid", args::REACH_GRID)?.unwrap_or(10);
+    let starts = args::opt_usize_in(starts, "starts", args::STARTS)?.unwrap_or(20);
+    let threads = thread_count(threads)?;
     py.detach(|| {
         let loaded = eval::load_latest(&run_dir).map_err(cli_err)?;
         let map =
-            reachability::reachability(&loaded, task, grid, starts, threads).map_err(cli_err)?;
+            reachability::reachability(&loaded, &task, grid, starts, threads).map_err(cli_err)?;
         Ok(serde_json::to_string(&map).expect("invariant: the map serialises"))
     })
 }
@@ -279,18 +424,27 @@ pub(crate) fn reachability_map(
 /// the JSON of `cwyc_cli::goal_map::GoalValueMap` plus `varied` (the names of the two
 /// coordinates moved over the grid: the current task's goal space).
 #[pyfunction]
-#[pyo3(signature = (run_dir, current, next, grid = 41, start = 0))]
+#[pyo3(signature = (run_dir, current, next, grid = None, start = None))]
 pub(crate) fn goal_value_map(
     py: Python<'_>,
     run_dir: PathBuf,
-    current: &str,
-    next: &str,
-    grid: usize,
-    start: u64,
+    current: &Bound<'_, PyAny>,
+    next: &Bound<'_, PyAny>,
+    grid: Option<&Bound<'_, PyAny>>,
+    start: Option<&Bound<'_, PyAny>>,
 ) -> PyResult<String> {
+    let current = args::string(current, "current")?;
+    let next = args::string(next, "next")?;
+    let grid = args::opt_usize_in(grid, "grid", args::VALUE_GRID)?.unwrap_or(41);
+    let start = match start {
+        Some(s) if !s.is_none() => args::int_in(s, "start", args::SEED)?,
+        _ => 0,
+    };
+    let current = current.as_str();
     py.detach(|| {
         let loaded = eval::load_latest(&run_dir).map_err(cli_err)?;
-        let map = goal_map::goal_value_map(&loaded, current, next, grid, start).map_err(cli_err)?;
+        let map =
+            goal_map::goal_value_map(&loaded, current, &next, grid, start).map_err(cli_err)?;
         let varied: Vec<String> = loaded
             .agent
             .tasks()

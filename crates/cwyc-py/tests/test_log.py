@@ -91,7 +91,7 @@ def test_topics_can_be_chosen(tiny_run):
     log = cwyc.read_log(tiny_run[0], topics=["competence", "/planner"])
     assert set(log) == {"competence", "planner"}
     assert log.meta["tasks"] == TASKS
-    with pytest.raises(ValueError, match="unknown topic"):
+    with pytest.raises(cwyc.ConfigError, match="unknown topic"):
         cwyc.read_log(tiny_run[0], topics=["nope"])
     with_arena = cwyc.read_log(tiny_run[0], topics=["competence"], arena=True)
     assert "arena" in with_arena
@@ -176,3 +176,73 @@ def test_the_log_of_a_killed_training_process(tmp_path):
     assert comp["cycle"].tolist() == list(range(1, len(comp) + 1))
     assert len(log["rollouts"]) >= len(comp) * TINY["agent.rollouts"]
     assert not (run_dir / "summary.json").exists()
+
+
+# -- damaged messages: LogError naming the topic and the message's index ------------------
+def _copy(src, dst, topics, replace=None, finish=True):
+    """Rewrites the messages of ``topics`` of log ``src`` into ``dst`` (one channel per topic),
+    payload ``i`` replaced by ``replace[i]``; returns the ``(topic, payload)`` written."""
+    messages, _ = cwyc._cwyc.read_log_messages(str(src), topics)
+    raw = [(topic, t, text.encode()) for _, topic, t, text in messages]
+    for i, payload in (replace or {}).items():
+        raw[i] = (raw[i][0], raw[i][1], payload)
+    cwyc._cwyc._write_raw_log(str(dst), raw, finish)
+    return [(topic, data) for topic, _, data in raw]
+
+
+def _first(written, topic, skip=0):
+    return [i for i, (t, _) in enumerate(written) if t == topic][skip]
+
+
+def test_a_rewritten_log_reads_the_same(tiny_run, tiny_log, tmp_path):
+    dst = tmp_path / "copy.mcap"
+    _copy(tiny_run[0] / "log.mcap", dst, ["/meta", "/competence", "/planner"])
+    log = cwyc.read_log(dst, topics=["competence", "planner"])
+    assert log.complete and log.meta == tiny_log.meta
+    for key in ["competence", "planner"]:
+        pd.testing.assert_frame_equal(log[key], tiny_log[key], obj=key)
+
+
+@pytest.mark.parametrize("finish", [True, False])
+def test_a_message_that_is_not_json_is_a_log_error_naming_topic_and_index(tiny_run, tmp_path, finish):
+    src, dst = tiny_run[0] / "log.mcap", tmp_path / "bad.mcap"
+    written = _copy(src, dst, ["/meta", "/competence"])
+    i = _first(written, "/competence", skip=2)
+    _copy(src, dst, ["/meta", "/competence"], {i: written[i][1][:-7]}, finish=finish)
+    with pytest.raises(cwyc.LogError, match=rf"message #{i} \(topic /competence.*not JSON"):
+        cwyc.read_log(dst)
+    # Not a TypeError, not a row of NaNs: also when only that topic is read.
+    with pytest.raises(cwyc.LogError, match="/competence"):
+        cwyc.read_log(dst, topics="competence")
+
+
+def test_a_damaged_scene_is_a_log_error_not_none(tiny_run, tmp_path):
+    src, dst = tiny_run[0] / "log.mcap", tmp_path / "scene.mcap"
+    topics = ["/meta", "/competence", "/arena"]
+    written = _copy(src, dst, topics)
+    i = _first(written, "/arena", skip=3)
+    _copy(src, dst, topics, {i: written[i][1][: len(written[i][1]) // 2]})
+    with pytest.raises(cwyc.LogError, match=rf"message #{i} \(topic /arena"):
+        cwyc.read_log(dst, arena=True)
+    # Scenes are only parsed when asked for.
+    assert len(cwyc.read_log(dst)["competence"]) == sum(t == "/competence" for t, _ in written)
+    _copy(src, dst, topics, {i: b"[1, 2]"})
+    with pytest.raises(cwyc.LogError, match=rf"message #{i} \(topic /arena.*scene"):
+        cwyc.read_log(dst, arena=True)
+
+
+@pytest.mark.parametrize("payload", [b"null", b"[]", b'{"cycle": 1}', b'{"cycle": 1, "env_steps": 2, "overall": 0.5, "per_task": 3}'])
+def test_a_message_without_its_topics_layout_is_a_log_error(tiny_run, tmp_path, payload):
+    src, dst = tiny_run[0] / "log.mcap", tmp_path / "layout.mcap"
+    written = _copy(src, dst, ["/meta", "/competence"])
+    i = _first(written, "/competence", skip=1)
+    _copy(src, dst, ["/meta", "/competence"], {i: payload})
+    with pytest.raises(cwyc.LogError, match=rf"message #{i} \(topic /competence, its #1\).*layout"):
+        cwyc.read_log(dst)
+
+
+def test_a_meta_message_with_bad_tasks_is_a_log_error(tiny_run, tmp_path):
+    src, dst = tiny_run[0] / "log.mcap", tmp_path / "meta.mcap"
+    _copy(src, dst, ["/meta", "/competence"], {0: b'{"tasks": [1, 2]}'})
+    with pytest.raises(cwyc.LogError, match=r"message #0 \(topic /meta"):
+        cwyc.read_log(dst)

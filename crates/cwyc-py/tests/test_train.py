@@ -49,9 +49,9 @@ def test_overrides_become_toml_sets():
     assert toml_literal(2.0) == "2.0"
     assert toml_literal('a"b') == '"a\\"b"'
     assert toml_literal(float("inf")) == "inf"
-    with pytest.raises(TypeError):
+    with pytest.raises(cwyc.ConfigError):
         toml_literal(object())
-    with pytest.raises(TypeError):
+    with pytest.raises(cwyc.ConfigError):
         override_sets({3: 1})
 
 

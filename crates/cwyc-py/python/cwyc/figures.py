@@ -47,6 +47,8 @@ import pandas as pd  # noqa: E402
 from matplotlib.patches import FancyArrowPatch  # noqa: E402
 from matplotlib.ticker import FuncFormatter, MaxNLocator  # noqa: E402
 
+from . import _args  # noqa: E402
+from ._cwyc import ConfigError  # noqa: E402
 from .log import RunLog, planner_matrix, read_log, weight_matrix  # noqa: E402
 
 __all__ = [
@@ -531,9 +533,24 @@ def make_figures(
     value_map: bool = True,
     value_grid: int = 41,
 ) -> dict[str, str]:
-    """Draws every figure the runs have data for into ``out``; returns name → file."""
+    """Draws every figure the runs have data for into ``out``; returns name → file.
+
+    ``top`` is an integer ≥ 1, ``value_grid`` within ``cwyc.LIMITS["value_grid"]``
+    ([1, 512]); bad arguments raise :class:`~cwyc.ConfigError` naming them.
+    """
+    if isinstance(run_dirs, (str, os.PathLike)):
+        run_dirs = [run_dirs]
+    run_dirs = [_args.path(d, "run_dirs") for d in run_dirs]
     if not run_dirs:
-        raise ValueError("no run directories given")
+        raise ConfigError("run_dirs: no run directories given")
+    out = _args.path(out, "out")
+    top = _args.integer(top, "top", 1, 10**6)
+    value_map = _args.boolean(value_map, "value_map")
+    value_grid = _args.integer(value_grid, "value_grid", *_args.bounds("value_grid"))
+    if networks is not None:
+        if isinstance(networks, str):
+            networks = [networks]
+        networks = [_args.string(n, "networks") for n in networks]
     os.makedirs(out, exist_ok=True)
     groups = group_runs(load_runs(run_dirs))
     written: dict[str, str] = {}

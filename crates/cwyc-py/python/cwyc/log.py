@@ -12,12 +12,14 @@ from __future__ import annotations
 import json
 import os
 import re
-from typing import Any, Iterable, Optional, Union
+from collections.abc import Iterable
+from typing import Any, Optional, Union
 
 import numpy as np
 import pandas as pd
 
-from . import _cwyc
+from . import _args, _cwyc
+from ._cwyc import ConfigError, LogError
 
 PathLike = Union[str, "os.PathLike[str]"]
 
@@ -155,8 +157,62 @@ def _arena(t: int, m: dict[str, Any]) -> dict[str, Any]:
     return {"log_time": t, "scene": m}
 
 
+def _wanted(topics: Any, arena: bool) -> list[str]:
+    """The topic names ``topics`` selects (``None``: all but ``/arena``; a ``str``: one topic;
+    else an iterable of topic keys or names)."""
+    if topics is None:
+        return [t for t in TOPICS if t != "/arena" or arena]
+    if isinstance(topics, str):
+        topics = [topics]
+    elif isinstance(topics, (bytes, bytearray)) or not isinstance(topics, Iterable):
+        raise ConfigError(
+            f"topics must be None, a topic or an iterable of topics, got {_args.describe(topics)}"
+        )
+    keys = {v: k for k, v in TOPICS.items()}
+    wanted = []
+    for t in topics:
+        if not isinstance(t, str):
+            raise ConfigError(f"topics: every topic must be a str, got {_args.describe(t)}")
+        name = t if t.startswith("/") else keys.get(t, "/" + t)
+        if name not in TOPICS:
+            raise ConfigError(f"topics: unknown topic {t!r} (topics: {', '.join(TOPICS.values())})")
+        if name not in wanted:
+            wanted.append(name)
+    if arena and "/arena" not in wanted:
+        wanted.append("/arena")
+    return wanted
+
+
+def _row(topic: str, t: int, m: Any, rows: dict[str, list[dict[str, Any]]]) -> None:
+    """Appends the row(s) of one message; a message without the topic's layout raises
+    (KeyError, TypeError, ...), which :func:`read_log` turns into a :class:`LogError`."""
+    if topic != "/arena" and not isinstance(m, dict):
+        raise TypeError(f"a {type(m).__name__} where a JSON object was expected")
+    if topic == "/meta":
+        tasks = m.get("tasks", [])
+        if not isinstance(tasks, list) or not all(isinstance(x, str) for x in tasks):
+            raise TypeError(f"meta: tasks must be a list of names, got {_args.describe(tasks)}")
+        rows[topic].append({"log_time": t, **m})
+    elif topic == "/competence":
+        rows[topic].append(_competence(t, m))
+    elif topic == "/planner":
+        rows[topic].append(_planner(t, m))
+    elif topic == "/rollouts":
+        rows[topic].append(_rollout(t, m))
+    elif topic == "/surprise":
+        rows[topic].append(_surprise(t, m))
+    elif topic == "/goal_proposal/weights":
+        rows[topic].extend(_weights(t, m))
+    elif topic == "/arena":
+        if not isinstance(m, dict) or not isinstance(m.get("entities", []), list):
+            raise TypeError("a scene must be a JSON object (a foxglove.SceneUpdate)")
+        rows[topic].append(_arena(t, m))
+    elif topic in rows:
+        rows[topic].append(_generic(t, m))
+
+
 def read_log(
-    path: PathLike, topics: Optional[Iterable[str]] = None, *, arena: bool = False
+    path: PathLike, topics: Union[str, Iterable[str], None] = None, *, arena: bool = False
 ) -> RunLog:
     """Reads a run log into one DataFrame per topic.
 
@@ -165,8 +221,8 @@ def read_log(
 
     Args:
         path: ``log.mcap``, or a run directory holding one.
-        topics: Topic keys or names to read (``"competence"`` or ``"/competence"``); default:
-            all but ``arena``.
+        topics: A topic key or name (``"competence"`` or ``"/competence"``), or an iterable of
+            them; default: all but ``arena``.
         arena: Also read ``/arena`` (the Foxglove scenes, large: one raw dict per message).
 
     Returns:
@@ -176,46 +232,33 @@ def read_log(
 
     Raises:
         FileNotFoundError: no such file.
-        LogError: not an MCAP file.
+        ConfigError: ``path``, ``topics`` or ``arena`` of the wrong type, an unknown topic.
+        LogError: not an MCAP file, a damaged file, or a message that is not JSON or lacks its
+            topic's layout (the message names the topic and the message's index in the file).
     """
-    path = os.fspath(path)
+    path = _args.path(path, "path")
+    arena = _args.boolean(arena, "arena")
+    wanted = _wanted(topics, arena)
     if os.path.isdir(path):
         path = os.path.join(path, "log.mcap")
-    keys = {v: k for k, v in TOPICS.items()}
-    if topics is None:
-        wanted = [t for t in TOPICS if t != "/arena" or arena]
-    else:
-        wanted = []
-        for t in topics:
-            name = t if t.startswith("/") else keys.get(t, "/" + t)
-            if name not in TOPICS:
-                raise ValueError(f"unknown topic {t!r} (topics: {', '.join(TOPICS.values())})")
-            wanted.append(name)
-        if arena and "/arena" not in wanted:
-            wanted.append("/arena")
     request = sorted(set(wanted) | {"/meta"})
     messages, complete = _cwyc.read_log_messages(path, request)
     rows: dict[str, list[dict[str, Any]]] = {t: [] for t in request}
     meta: dict[str, Any] = {}
-    for topic, t, text in messages:
-        m = json.loads(text)
+    seen: dict[str, int] = {}
+    for index, topic, t, text in messages:
+        k = seen.get(topic, 0)
+        seen[topic] = k + 1
+        try:
+            m = json.loads(text)
+            _row(topic, t, m, rows)
+        except (KeyError, TypeError, ValueError, AttributeError, IndexError) as e:
+            raise LogError(
+                f"log {path}: message #{index} (topic {topic}, its #{k}) does not have the "
+                f"topic's layout: {type(e).__name__}: {e}"
+            ) from None
         if topic == "/meta":
             meta = m
-            rows[topic].append({"log_time": t, **m})
-        elif topic == "/competence":
-            rows[topic].append(_competence(t, m))
-        elif topic == "/planner":
-            rows[topic].append(_planner(t, m))
-        elif topic == "/rollouts":
-            rows[topic].append(_rollout(t, m))
-        elif topic == "/surprise":
-            rows[topic].append(_surprise(t, m))
-        elif topic == "/goal_proposal/weights":
-            rows[topic].extend(_weights(t, m))
-        elif topic == "/arena":
-            rows[topic].append(_arena(t, m))
-        elif topic in rows:
-            rows[topic].append(_generic(t, m))
     out = RunLog()
     tasks = list(meta.get("tasks", []))
     for topic in wanted:

@@ -9,7 +9,10 @@ import math
 import os
 from typing import Any, Mapping, Optional, Union
 
-from . import _cwyc
+import numpy as np
+
+from . import _args, _cwyc
+from ._cwyc import ConfigError
 
 PathLike = Union[str, "os.PathLike[str]"]
 
@@ -26,8 +29,13 @@ __all__ = [
 ]
 
 
+#: Seeds of runs: unsigned 64-bit integers.
+_SEED_MAX = 2**64 - 1
+
+
 def toml_literal(value: Any) -> str:
-    """``value`` written as a TOML literal (bool, int, float, str, list/tuple, dict).
+    """``value`` written as a TOML literal (bool, int, float, str, list/tuple, dict, NumPy
+    scalars and arrays). Anything else is a :class:`ConfigError`.
 
     >>> toml_literal([32, 32]), toml_literal(True), toml_literal("a\\"b"), toml_literal(1e-3)
     ('[32, 32]', 'true', '"a\\\\"b"', '0.001')
@@ -45,20 +53,32 @@ def toml_literal(value: Any) -> str:
         return text if any(c in text for c in ".en") else text + ".0"
     if isinstance(value, str):
         # JSON string escapes are valid TOML basic-string escapes.
+        _utf8(value, "value")
         return json.dumps(value, ensure_ascii=False)
     if isinstance(value, (list, tuple)):
         return "[" + ", ".join(toml_literal(v) for v in value) + "]"
     if isinstance(value, Mapping):
         items = ", ".join(f"{_toml_key(k)} = {toml_literal(v)}" for k, v in value.items())
         return "{ " + items + " }" if items else "{}"
-    if hasattr(value, "item"):  # numpy scalars
+    if isinstance(value, np.ndarray):
+        return toml_literal(value.tolist())
+    if isinstance(value, np.generic) and value.dtype.kind in "biuf":  # numpy scalars
         return toml_literal(value.item())
-    raise TypeError(f"cannot write {type(value).__name__} {value!r} as a TOML value")
+    raise ConfigError(f"cannot write {_args.describe(value)} as a TOML value")
+
+
+def _utf8(text: str, what: str) -> None:
+    try:
+        text.encode("utf-8")
+    except UnicodeEncodeError as e:
+        raise ConfigError(f"{what} {text[:60]!r} is not valid Unicode: {e}") from None
 
 
 def _toml_key(key: Any) -> str:
-    key = str(key)
-    if key and all(c.isalnum() or c in "_-" for c in key):
+    if not isinstance(key, str) or not key:
+        raise ConfigError(f"keys must be non-empty strings, got {_args.describe(key)}")
+    _utf8(key, "key")
+    if all(c.isascii() and (c.isalnum() or c in "_-") for c in key):
         return key
     return json.dumps(key)
 
@@ -74,34 +94,68 @@ def override_sets(overrides: Optional[Mapping[str, Any]]) -> list[str]:
     def walk(prefix: str, value: Any) -> None:
         if isinstance(value, Mapping) and value:
             for k, v in value.items():
-                walk(f"{prefix}.{k}" if prefix else str(k), v)
+                if not isinstance(k, str) or not k:
+                    raise ConfigError(
+                        f"overrides: keys must be non-empty strings, got {_args.describe(k)} in {prefix!r}"
+                    )
+                walk(f"{prefix}.{k}", v)
         else:
-            sets.append(f"{prefix}={toml_literal(value)}")
+            try:
+                sets.append(f"{prefix}={toml_literal(value)}")
+            except ConfigError as e:
+                raise ConfigError(f"overrides: {prefix}: {e}") from None
+            except RecursionError:
+                raise ConfigError(f"overrides: {prefix}: the value is nested too deeply (or contains itself)") from None
 
-    for key, value in (overrides or {}).items():
+    for key, value in _args.mapping(overrides, "overrides").items():
         if not isinstance(key, str) or not key:
-            raise TypeError(f"override keys must be non-empty strings, got {key!r}")
+            raise ConfigError(f"overrides: keys must be non-empty strings, got {_args.describe(key)}")
+        _utf8(key, "overrides: key")
         walk(key, value)
     return sets
 
 
 def _config_layer(config: Optional[PathLike]) -> Optional[tuple[str, str]]:
-    if config is None:
+    path = _args.optional_path(config, "config")
+    if path is None:
         return None
-    path = os.fspath(config)
-    with open(path, encoding="utf-8") as f:
-        return (path, f.read())
+    try:
+        with open(path, encoding="utf-8") as f:
+            return (path, f.read())
+    except (OSError, UnicodeDecodeError) as e:
+        raise ConfigError(f"config: cannot read {path}: {e}") from None
 
 
 def _sets(
     overrides: Optional[Mapping[str, Any]], seed: Optional[int], steps: Optional[int]
 ) -> list[str]:
+    seed = _args.optional_integer(seed, "seed", 0, _SEED_MAX)
+    steps = _args.optional_integer(steps, "steps", 1, _SEED_MAX)
     sets = override_sets(overrides)
     if seed is not None:
-        sets.append(f"seed={int(seed)}")
+        sets.append(f"seed={seed}")
     if steps is not None:
-        sets.append(f"steps={int(steps)}")
+        sets.append(f"steps={steps}")
     return sets
+
+
+def _names(preset: Any, env: Any) -> tuple[Optional[str], Optional[str]]:
+    """``preset`` and ``env``: ``None`` or the name of a built-in agent / arena preset."""
+    preset = _args.optional_string(preset, "preset")
+    env = _args.optional_string(env, "env")
+    if preset is not None:
+        known = [n for n, _ in _cwyc.presets()]
+        if preset not in known:
+            raise ConfigError(f"preset: unknown agent preset {preset!r} (known: {', '.join(known)})")
+    if env is not None:
+        known = [n for n, _ in _cwyc.arena_presets()]
+        if env not in known:
+            raise ConfigError(f"env: unknown arena preset {env!r} (known: {', '.join(known)})")
+    return preset, env
+
+
+def _threads(threads: Any) -> Optional[int]:
+    return _args.optional_integer(threads, "threads", *_args.bounds("threads"))
 
 
 def train(
@@ -146,20 +200,32 @@ def train(
     Returns:
         The summary (as in ``summary.json``) plus ``run_dir``.
 
+    Every argument is checked before anything is written: ``steps`` (an integer ≥ 1),
+    ``seed`` (an integer in [0, 2⁶⁴ − 1]), ``threads`` (``cwyc.LIMITS["threads"]``),
+    ``max_cycles`` (an integer ≥ 0) must be integers (not bools, floats or strings),
+    ``progress`` a bool, ``overrides`` a dict.
+
     Raises:
-        ConfigError: unknown preset, unknown config key or invalid value (the key is named).
+        ConfigError: an argument of the wrong type or out of range, unknown preset, unknown
+            config key or invalid value (the argument or key is named).
         RunDirError: the directory holds another run, or has no checkpoint to resume.
         CheckpointError: a corrupt checkpoint, or one of another version.
         TrainingError: a learning component failed (e.g. a non-finite loss).
         KeyboardInterrupt: on Ctrl-C (SIGINT), after the current cycle has finished and a
             checkpoint has been written; ``train(..., resume="auto")`` continues the run.
     """
-    run_dir_s = None if run_dir is None else os.fspath(run_dir)
+    preset, env = _names(preset, env)
+    run_dir_s = _args.optional_path(run_dir, "run_dir")
+    resume = _args.string(resume, "resume", ("never", "auto", "required"))
+    threads = _threads(threads)
+    progress = _args.boolean(progress, "progress")
+    max_cycles = _args.optional_integer(max_cycles, "max_cycles", 0, _SEED_MAX)
+    sets = _sets(overrides, seed, steps)
     path, text = _cwyc.train(
         preset=preset,
         env=env,
         config=_config_layer(config),
-        sets=_sets(overrides, seed, steps),
+        sets=sets,
         run_dir=run_dir_s,
         resume=resume,
         threads=threads,
@@ -184,9 +250,9 @@ def resolve_config(
 
     Raises :class:`ConfigError` exactly as :func:`train` would.
     """
-    return _cwyc.resolve_config(
-        preset=preset, env=env, config=_config_layer(config), sets=_sets(overrides, seed, steps)
-    )
+    preset, env = _names(preset, env)
+    sets = _sets(overrides, seed, steps)
+    return _cwyc.resolve_config(preset=preset, env=env, config=_config_layer(config), sets=sets)
 
 
 def presets() -> list[tuple[str, str]]:
@@ -196,8 +262,14 @@ def presets() -> list[tuple[str, str]]:
 
 def read_summary(run_dir: PathLike) -> dict[str, Any]:
     """``summary.json`` of a run directory (written when a training call stops)."""
-    with open(os.path.join(os.fspath(run_dir), "summary.json"), encoding="utf-8") as f:
-        return json.load(f)
+    path = os.path.join(_args.path(run_dir, "run_dir"), "summary.json")
+    try:
+        with open(path, encoding="utf-8") as f:
+            return json.load(f)
+    except FileNotFoundError:
+        raise
+    except (OSError, ValueError) as e:  # unreadable, not UTF-8, not JSON
+        raise _cwyc.RunDirError(f"{path}: {e}") from None
 
 
 def evaluate(
@@ -219,9 +291,14 @@ def evaluate(
     chains`` and ``links``: per chain link ``from, to, reached, handed_over, rate, median_steps,
     mean_steps, reached_when_responsive, handed_over_when_responsive``).
     """
+    run_dir = _args.path(run_dir, "run_dir")
+    episodes = _args.integer(episodes, "episodes", *_args.bounds("episodes"))
+    stochastic = _args.boolean(stochastic, "stochastic")
+    threads = _threads(threads)
+    policy = _args.string(policy, "policy")
     return json.loads(
-        _cwyc.evaluate(os.fspath(run_dir), episodes=episodes, stochastic=stochastic,
-                       threads=threads, policy=policy)
+        _cwyc.evaluate(run_dir, episodes=episodes, stochastic=stochastic, threads=threads,
+                       policy=policy)
     )
 
 
@@ -242,12 +319,19 @@ def reachability(
     ``(xs[col], ys[row])``) and ``coverage``. With ``out``, the JSON is also written there
     (``cwyc.figures`` draws ``<run_dir>/reachability.json``).
     """
-    text = _cwyc.reachability_map(
-        os.fspath(run_dir), task=task, grid=grid, starts=starts, threads=threads
-    )
+    run_dir = _args.path(run_dir, "run_dir")
+    task = _args.string(task, "task")
+    grid = _args.integer(grid, "grid", *_args.bounds("reachability_grid"))
+    starts = _args.integer(starts, "starts", *_args.bounds("starts"))
+    threads = _threads(threads)
+    out = _args.optional_path(out, "out")
+    text = _cwyc.reachability_map(run_dir, task=task, grid=grid, starts=starts, threads=threads)
     if out is not None:
-        with open(os.fspath(out), "w", encoding="utf-8") as f:
-            f.write(text)
+        try:
+            with open(out, "w", encoding="utf-8") as f:
+                f.write(text)
+        except OSError as e:
+            raise _cwyc.CwycError(f"out: cannot write {out}: {e}") from None
     return json.loads(text)
 
 
@@ -269,9 +353,12 @@ def goal_value_map(
             whose goal proposal is not learned (the ``crafted``/``random-goals`` presets).
         RunDirError: no checkpoint.
     """
-    import numpy as np
-
-    text = _cwyc.goal_value_map(os.fspath(run_dir), current, next, grid=grid, start=start)
+    run_dir = _args.path(run_dir, "run_dir")
+    current = _args.string(current, "current")
+    next = _args.string(next, "next")
+    grid = _args.integer(grid, "grid", *_args.bounds("value_grid"))
+    start = _args.integer(start, "start", 0, _SEED_MAX)
+    text = _cwyc.goal_value_map(run_dir, current, next, grid=grid, start=start)
     out = json.loads(text)
     out["value"] = np.asarray(out["value"], dtype=np.float32)
     return out

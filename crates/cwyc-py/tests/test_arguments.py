@@ -1,0 +1,229 @@
+"""Bad Python arguments: a cwyc exception naming the argument, never a builtin one, a silent
+coercion or an aborted process; sizes and counts are bounded with the range in the message."""
+
+import numpy as np
+import pytest
+
+import cwyc
+from cwyc import _cwyc
+
+
+# -- types: a bool is not an int, a float is not an int, a string is not a number -----------
+@pytest.mark.parametrize("steps", [1.5, True, "16000", 0, -5, 2**64, [10]])
+def test_train_steps_must_be_a_positive_integer(tmp_path, steps):
+    with pytest.raises(cwyc.ConfigError, match="steps"):
+        cwyc.train(steps=steps, run_dir=tmp_path / "r")
+    assert not (tmp_path / "r").exists()
+
+
+@pytest.mark.parametrize("seed", [1.9, False, "3", -1, 2**64])
+def test_train_seed_must_be_an_unsigned_64_bit_integer(tmp_path, seed):
+    with pytest.raises(cwyc.ConfigError, match="seed"):
+        cwyc.train(steps=10, seed=seed, run_dir=tmp_path / "r")
+    assert not (tmp_path / "r").exists()
+
+
+@pytest.mark.parametrize(
+    "kwargs, name",
+    [
+        ({"overrides": [("agent.rollouts", 2)]}, "overrides"),
+        ({"overrides": "agent.rollouts=2"}, "overrides"),
+        ({"overrides": {3: 1}}, "overrides"),
+        ({"overrides": {"agent": {1: 2}}}, "overrides"),
+        ({"overrides": {"agent.rollouts": object()}}, "agent.rollouts"),
+        ({"threads": 1.0}, "threads"),
+        ({"threads": True}, "threads"),
+        ({"threads": 0}, "threads"),
+        ({"max_cycles": -1}, "max_cycles"),
+        ({"max_cycles": 2.0}, "max_cycles"),
+        ({"progress": 1}, "progress"),
+        ({"progress": "yes"}, "progress"),
+        ({"resume": None}, "resume"),
+        ({"resume": "sometimes"}, "resume"),
+        ({"preset": 3}, "preset"),
+        ({"env": ["tool-use"]}, "env"),
+        ({"run_dir": 3}, "run_dir"),
+        ({"config": 3}, "config"),
+    ],
+)
+def test_train_arguments_of_the_wrong_type(tmp_path, kwargs, name):
+    kwargs.setdefault("run_dir", tmp_path / "r")
+    with pytest.raises(cwyc.ConfigError, match=name):
+        cwyc.train(steps=10, **kwargs)
+    assert not (tmp_path / "r").exists()
+
+
+def test_a_missing_config_file_is_a_config_error_naming_it(tmp_path):
+    with pytest.raises(cwyc.ConfigError, match="nope.toml"):
+        cwyc.resolve_config(config=tmp_path / "nope.toml")
+
+
+def test_resolve_config_checks_like_train():
+    with pytest.raises(cwyc.ConfigError, match="steps"):
+        cwyc.resolve_config(steps=True)
+    with pytest.raises(cwyc.ConfigError, match="overrides"):
+        cwyc.resolve_config(overrides=["steps=3"])
+    assert "seed = 3" in cwyc.resolve_config(seed=np.int64(3))
+
+
+@pytest.mark.parametrize("seed", [-1, True, 1.5, "0", 2**64, [1]])
+def test_arena_reset_seed(seed):
+    with pytest.raises(cwyc.ConfigError, match="seed"):
+        cwyc.Arena().reset(seed)
+
+
+def test_arena_accepts_numpy_integers_and_array_likes():
+    arena = cwyc.Arena()
+    np.testing.assert_array_equal(arena.reset(np.uint64(7)), cwyc.Arena().reset(7))
+    a = arena.step([0.5, -0.5])  # a list, float64
+    b = cwyc.Arena()
+    b.reset(7)
+    np.testing.assert_array_equal(a, b.step(np.array([0.5, -0.5], dtype=np.float32)))
+    # Finite values beyond float32 are forces beyond the clip, not an error.
+    assert np.isfinite(arena.step(np.array([1e300, -1e300]))).all()
+
+
+@pytest.mark.parametrize("action, match", [
+    (np.zeros((1, 2), np.float32), "1-d"),
+    (np.array([True, False]), "real numbers"),
+    (np.array([1 + 1j, 0]), "real numbers"),
+    (["a", "b"], "real numbers"),
+    ([[1.0], [2.0, 3.0]], "real numbers"),
+    (np.array([np.nan, 0.0]), "not finite"),
+    (np.array([0.0, np.inf]), "not finite"),
+])
+def test_arena_step_action_errors(action, match):
+    arena = cwyc.Arena()
+    arena.reset(0)
+    with pytest.raises(cwyc.ActionError, match=match):
+        arena.step(action)
+
+
+@pytest.mark.parametrize("call, name", [
+    (lambda a: a.goal(True), "task"),
+    (lambda a: a.goal(1.0), "task"),
+    (lambda a: a.goal(-1), "task"),
+    (lambda a: a.render(32, 99), "highlight"),
+    (lambda a: a.render(32, True), "highlight"),
+    (lambda a: a.render("32"), "size"),
+    (lambda a: cwyc.Arena(3), "preset"),
+    (lambda a: cwyc.Arena(config=3), "config"),
+])
+def test_arena_method_arguments(call, name):
+    arena = cwyc.Arena()
+    arena.reset(0)
+    with pytest.raises(cwyc.ConfigError, match=name):
+        call(arena)
+
+
+def test_read_log_topics_as_one_string(tiny_run):
+    log = cwyc.read_log(tiny_run[0], topics="competence")
+    assert set(log) == {"competence"}
+    assert set(cwyc.read_log(tiny_run[0], topics="/planner")) == {"planner"}
+    assert set(cwyc.read_log(tiny_run[0], topics=("competence", "competence"))) == {"competence"}
+
+
+@pytest.mark.parametrize("kwargs, name", [
+    ({"topics": 3}, "topics"),
+    ({"topics": b"competence"}, "topics"),
+    ({"topics": ["competence", 3]}, "topics"),
+    ({"topics": "c"}, "unknown topic"),
+    ({"arena": 1}, "arena"),
+])
+def test_read_log_argument_errors(tiny_run, kwargs, name):
+    with pytest.raises(cwyc.ConfigError, match=name):
+        cwyc.read_log(tiny_run[0], **kwargs)
+
+
+def test_read_log_path_type():
+    with pytest.raises(cwyc.ConfigError, match="path"):
+        cwyc.read_log(3)
+
+
+def test_override_helpers_raise_config_errors():
+    from cwyc.training import override_sets, toml_literal
+
+    with pytest.raises(cwyc.ConfigError):
+        toml_literal(object())
+    with pytest.raises(cwyc.ConfigError, match="overrides"):
+        override_sets({3: 1})
+    assert toml_literal(np.array([1, 2])) == "[1, 2]"
+    assert toml_literal(np.float32(0.5)) == "0.5"
+    loop: list = []
+    loop.append(loop)
+    with pytest.raises(cwyc.ConfigError, match="x"):
+        override_sets({"x": loop})
+
+
+# -- bounds: every size and count has a range, checked before anything is allocated -------
+def test_limits_are_exported_and_documented():
+    assert cwyc.LIMITS["render_size"] == (16, 4096)
+    assert cwyc.LIMITS["num_envs"] == (1, 4096)
+    assert cwyc.LIMITS["value_grid"] == (1, 512)
+    assert cwyc.LIMITS["reachability_grid"] == (1, 100)
+    assert cwyc.LIMITS["threads"] == (1, 256)
+    import pathlib
+
+    doc = (pathlib.Path(__file__).resolve().parents[3] / "docs" / "python.md").read_text()
+    for name, (lo, hi) in cwyc.LIMITS.items():
+        assert f"`{name}`" in doc, name
+
+
+def test_huge_render_sizes_are_rejected_with_the_range():
+    arena = cwyc.Arena()
+    arena.reset(0)
+    with pytest.raises(cwyc.ConfigError, match=r"size must be an integer in \[16, 4096\]"):
+        arena.render(10**6)
+    assert arena.render(16).shape == (16, 16, 3)
+
+
+def test_analysis_sizes_are_bounded(tmp_path):
+    # An empty directory: valid arguments would fail with RunDirError (no checkpoint), so a
+    # ConfigError shows the bound was checked first.
+    with pytest.raises(cwyc.ConfigError, match=r"grid must be an integer in \[1, 512\]"):
+        cwyc.goal_value_map(tmp_path, "tool", "heavy", grid=10**5)
+    with pytest.raises(cwyc.ConfigError, match=r"grid.*\[1, 512\]"):
+        _cwyc.goal_value_map(str(tmp_path), "tool", "heavy", grid=10**5)
+    with pytest.raises(cwyc.ConfigError, match=r"grid.*\[1, 100\]"):
+        cwyc.reachability(tmp_path, grid=10**5)
+    with pytest.raises(cwyc.ConfigError, match=r"starts.*\[1, 1000\]"):
+        cwyc.reachability(tmp_path, starts=10**9)
+    with pytest.raises(cwyc.ConfigError, match=r"threads.*\[1, 256\]"):
+        cwyc.reachability(tmp_path, threads=10**6)
+    with pytest.raises(cwyc.ConfigError, match=r"threads.*\[1, 256\]"):
+        _cwyc.reachability_map(str(tmp_path), threads=10**6)
+    with pytest.raises(cwyc.ConfigError, match=r"episodes.*\[1, 1000\]"):
+        cwyc.evaluate(tmp_path, episodes=10**7)
+    with pytest.raises(cwyc.ConfigError, match=r"episodes"):
+        _cwyc.evaluate(str(tmp_path), episodes=2.0)
+    with pytest.raises(cwyc.ConfigError, match="stochastic"):
+        cwyc.evaluate(tmp_path, stochastic=1)
+    with pytest.raises(cwyc.RunDirError):
+        cwyc.goal_value_map(tmp_path, "tool", "heavy", grid=3)
+
+
+@pytest.mark.parametrize("key, value", [
+    ("agent.rollouts", 10**6),
+    ("env.episode_len", 10**12),
+    ("agent.sac.hidden", [10**6, 10**6]),
+    ("agent.sac.hidden", [8] * 40),
+    ("agent.sac.batch_size", 10**9),
+    ("agent.forward_model.hidden", [10**6]),
+])
+def test_config_sizes_that_would_abort_are_bounded(tmp_path, key, value):
+    with pytest.raises(cwyc.ConfigError, match=key.replace(".", r"\.")):
+        cwyc.resolve_config(overrides={key: value})
+    with pytest.raises(cwyc.ConfigError, match=key.replace(".", r"\.")):
+        cwyc.train(steps=10, run_dir=tmp_path / "r", overrides={key: value})
+    assert not (tmp_path / "r").exists()
+
+
+def test_figures_arguments(tmp_path):
+    from cwyc.figures import make_figures
+
+    with pytest.raises(cwyc.ConfigError, match="value_grid"):
+        make_figures([tmp_path], tmp_path / "out", value_grid=10**5)
+    with pytest.raises(cwyc.ConfigError, match="top"):
+        make_figures([tmp_path], tmp_path / "out", top=0)
+    with pytest.raises(cwyc.ConfigError, match="run_dirs"):
+        make_figures([], tmp_path / "out")
