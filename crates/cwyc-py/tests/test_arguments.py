@@ -66,6 +66,33 @@ def test_resolve_config_checks_like_train():
     assert "seed = 3" in cwyc.resolve_config(seed=np.int64(3))
 
 
+@pytest.mark.parametrize("task", [1.0, True, -1, 5, "hammer", None, [1]])
+def test_env_task_must_be_a_name_or_an_index(task):
+    with pytest.raises(cwyc.ConfigError, match="task"):
+        cwyc.ToolUseEnv(task=task)
+
+
+def test_env_task_by_index_and_numpy_integer():
+    assert cwyc.ToolUseEnv(task=1).task == "tool"
+    assert cwyc.ToolUseEnv(task=np.int64(2)).task == "heavy"
+
+
+@pytest.mark.parametrize("kwargs, name", [
+    ({"render_size": 0}, "render_size"),
+    ({"render_size": 15}, "render_size"),
+    ({"render_size": 10**6}, "render_size"),
+    ({"render_size": 64.0}, "render_size"),
+    ({"render_size": True}, "render_size"),
+    ({"render_mode": "human"}, "render_mode"),
+    ({"render_mode": 1}, "render_mode"),
+    ({"preset": 3}, "preset"),
+    ({"config": b"x"}, "config"),
+])
+def test_env_constructor_arguments(kwargs, name):
+    with pytest.raises(cwyc.ConfigError, match=name):
+        cwyc.ToolUseEnv(**kwargs)
+
+
 @pytest.mark.parametrize("seed", [-1, True, 1.5, "0", 2**64, [1]])
 def test_arena_reset_seed(seed):
     with pytest.raises(cwyc.ConfigError, match="seed"):
@@ -114,6 +141,46 @@ def test_arena_method_arguments(call, name):
     arena.reset(0)
     with pytest.raises(cwyc.ConfigError, match=name):
         call(arena)
+
+
+def test_vector_env_actions_of_the_wrong_shape_or_type():
+    venv = cwyc.ToolUseVectorEnv(3, task="tool")
+    venv.reset(seed=0)
+    for bad in [np.zeros(2, np.float32), np.zeros((2, 2)), np.zeros((3, 3)), [[0, 0]] * 4]:
+        with pytest.raises(cwyc.ActionError, match=r"shape \(3, 2\)"):
+            venv.step(bad)
+    with pytest.raises(cwyc.ActionError, match="real numbers"):
+        venv.step(np.zeros((3, 2), dtype=bool))
+    venv.step(np.zeros((3, 2), dtype=np.int64))  # integers and float64 are converted
+    venv.step(np.zeros((3, 2)).tolist())
+
+
+@pytest.mark.parametrize("num_envs", [0, -1, 2.0, True, "4", None])
+def test_vector_env_num_envs_type(num_envs):
+    with pytest.raises(cwyc.ConfigError, match="num_envs"):
+        cwyc.ToolUseVectorEnv(num_envs)
+
+
+@pytest.mark.parametrize("kwargs, name", [
+    ({"seed": -1}, "seed"),
+    ({"seed": 1.5}, "seed"),
+    ({"seed": True}, "seed"),
+    ({"seed": [0, 1]}, "seed"),
+    ({"seed": [0, -1, 2]}, r"seed\[1\]"),
+    ({"options": [1]}, "options"),
+    ({"options": {"reset_mask": [True] * 3}}, "reset_mask"),
+    ({"options": {"reset_mask": np.zeros(3, bool)}}, "reset_mask"),
+])
+def test_vector_env_reset_arguments(kwargs, name):
+    venv = cwyc.ToolUseVectorEnv(3)
+    with pytest.raises(cwyc.ConfigError, match=name):
+        venv.reset(**kwargs)
+
+
+@pytest.mark.parametrize("seed", [-1, 1.5, True, "0"])
+def test_env_reset_seed(seed):
+    with pytest.raises(cwyc.ConfigError, match="seed"):
+        cwyc.ToolUseEnv().reset(seed=seed)
 
 
 def test_read_log_topics_as_one_string(tiny_run):
@@ -175,6 +242,20 @@ def test_huge_render_sizes_are_rejected_with_the_range():
     with pytest.raises(cwyc.ConfigError, match=r"size must be an integer in \[16, 4096\]"):
         arena.render(10**6)
     assert arena.render(16).shape == (16, 16, 3)
+
+
+def test_huge_env_render_sizes_are_rejected_with_the_range():
+    with pytest.raises(cwyc.ConfigError, match=r"render_size must be an integer in \[16, 4096\]"):
+        cwyc.ToolUseEnv(render_mode="rgb_array", render_size=10**6)
+
+
+def test_huge_env_counts_are_rejected_before_allocating():
+    with pytest.raises(cwyc.ConfigError, match=r"num_envs must be an integer in \[1, 4096\]"):
+        cwyc.ToolUseVectorEnv(10**6)
+    with pytest.raises(cwyc.ConfigError, match=r"\[1, 4096\]"):
+        cwyc.VecArena(10**6)
+    with pytest.raises(cwyc.ConfigError, match=r"\[1, 4096\]"):
+        cwyc.VecArena(2**80)
 
 
 def test_analysis_sizes_are_bounded(tmp_path):

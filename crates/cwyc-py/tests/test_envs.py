@@ -41,9 +41,48 @@ def test_goal_env_passes_the_checker_and_rewards_are_vectorised():
 def test_registered_with_gymnasium_make():
     env = gymnasium.make("cwyc/ToolUse-v0", task="locomotion")
     obs, info = env.reset(seed=0)
-    assert obs.shape == (16,) and "is_success" in info
+    assert obs.shape == (18,) and "is_success" in info
     assert env.unwrapped.coordinate_names[0] == "agent.x"
     env.close()
+
+
+@pytest.mark.parametrize("task", ["locomotion", "tool", "heavy"])
+def test_the_flat_observation_holds_the_goal_it_is_asked_to_reach(task):
+    """The paper's UVFA input [s, g]: the policy sees the goal, not only the arena state."""
+    env = gymnasium.make("cwyc/ToolUse-v0", task=task)
+    raw = env.unwrapped
+    assert raw.observation_names[-2:] == ("goal.x", "goal.y")
+    assert raw.observation_names[:16] == tuple(cwyc.Arena().coordinate_names)
+    assert raw.observation_space.shape == (18,)
+    assert raw.goal_slice == slice(16, 18)
+    half = cwyc.Arena().half_size
+    np.testing.assert_array_equal(raw.observation_space.low[16:], [-half, -half])
+    np.testing.assert_array_equal(raw.observation_space.high[16:], [half, half])
+    goals = []
+    obs, info = env.reset(seed=3)
+    for episode in range(3):
+        if episode:
+            obs, info = env.reset()  # a new episode without reseeding: a new goal
+        assert raw.observation_space.contains(obs)
+        np.testing.assert_array_equal(obs[raw.goal_slice], info["goal"])
+        np.testing.assert_array_equal(obs[raw.goal_slice], raw.goal)
+        # The state part is the arena's observation, the goal the one the arena drew.
+        np.testing.assert_array_equal(obs[raw.state_slice], raw._arena.observation())
+        np.testing.assert_array_equal(info["goal"], raw._arena.goal(task))
+        for _ in range(3):
+            obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
+            np.testing.assert_array_equal(obs[16:], info["goal"])
+            assert reward == pytest.approx(-np.linalg.norm(obs[raw.goal_indices] - obs[16:]), abs=1e-5)
+        goals.append(obs[16:].copy())
+    assert len({tuple(g) for g in goals}) == 3, goals
+    env.close()
+
+
+def test_the_goal_env_keeps_the_state_and_goal_apart():
+    env = cwyc.ToolUseGoalEnv(task="heavy")
+    obs, info = env.reset(seed=0)
+    assert obs["observation"].shape == (16,) and env.observation_names == env.state_names
+    np.testing.assert_array_equal(obs["desired_goal"], info["goal"])
 
 
 def _rollout(env, seed, steps=200):
@@ -111,7 +150,8 @@ def test_bad_actions_raise_clear_errors():
 def test_vector_env_steps_many_arenas_and_autoresets():
     venv = cwyc.ToolUseVectorEnv(4, task="locomotion")
     obs, info = venv.reset(seed=0)
-    assert obs.shape == (4, 16)
+    assert obs.shape == (4, 18)
+    np.testing.assert_array_equal(obs[:, venv.goal_slice], info["goal"])
     assert venv.action_space.shape == (4, 2)
     # The batched arenas evolve exactly like single arenas with the same actions.
     single = [cwyc.Arena() for _ in range(4)]
@@ -121,8 +161,9 @@ def test_vector_env_steps_many_arenas_and_autoresets():
     actions = rng.uniform(-1, 1, size=(4, 2)).astype(np.float32)
     before = venv._arenas.observations()
     out, reward, terminated, truncated, info = venv.step(actions)
-    assert out.shape == (4, 16) and reward.shape == (4,) and terminated.dtype == bool
-    assert not np.array_equal(before, out)
+    assert out.shape == (4, 18) and reward.shape == (4,) and terminated.dtype == bool
+    assert not np.array_equal(before, out[:, :16])
+    np.testing.assert_array_equal(out[:, 16:], info["goal"])
     with pytest.raises(cwyc.ActionError, match="shape"):
         venv.step(np.zeros((3, 2), dtype=np.float32))
     bad = np.zeros((4, 2), dtype=np.float32)
@@ -156,3 +197,67 @@ def test_vec_arena_matches_single_arenas():
     assert len(vec) == 3
     with pytest.raises(cwyc.ConfigError):
         cwyc.VecArena(0)
+
+
+def _sync(num_envs, task):
+    return gymnasium.vector.SyncVectorEnv(
+        [lambda: cwyc.ToolUseEnv(task) for _ in range(num_envs)],
+        autoreset_mode=gymnasium.vector.AutoresetMode.NEXT_STEP,
+    )
+
+
+def _assert_same_info(ours, theirs):
+    assert set(ours) == set(theirs), (sorted(ours), sorted(theirs))
+    for key in theirs:
+        np.testing.assert_array_equal(ours[key], theirs[key], err_msg=key)
+        assert ours[key].dtype == theirs[key].dtype, key
+
+
+def test_vector_env_follows_gymnasiums_sync_vector_env_step_for_step():
+    """Seeds ``seed + i``, ``_key`` masks, next-step autoreset: as SyncVectorEnv over
+    ToolUseEnv, to the bit."""
+    n = 3
+    ours, theirs = cwyc.ToolUseVectorEnv(n, task="tool"), _sync(n, "tool")
+    # Short episodes, so that the autoreset happens within the test.
+    ours.max_steps = 4
+    for env in theirs.envs:
+        env.max_steps = 4
+    o1, i1 = ours.reset(seed=11)
+    o2, i2 = theirs.reset(seed=11)
+    np.testing.assert_array_equal(o1, o2)
+    _assert_same_info(i1, i2)
+    assert i1["_goal"].all() and i1["_distance"].all()
+    for k in range(n):
+        single = cwyc.ToolUseEnv("tool")
+        np.testing.assert_array_equal(o1[k], single.reset(seed=11 + k)[0])
+    rng = np.random.default_rng(0)
+    for step in range(11):
+        actions = rng.uniform(-1, 1, size=(n, 2)).astype(np.float32)
+        r1, r2 = ours.step(actions), theirs.step(actions)
+        for a, b, what in zip(r1[:4], r2[:4], ["obs", "reward", "terminated", "truncated"]):
+            np.testing.assert_array_equal(a, b, err_msg=f"{what} at step {step}")
+            assert a.dtype == b.dtype, what
+        _assert_same_info(r1[4], r2[4])
+    # A reset without a seed continues each sub-env's stream; a list of seeds seeds each.
+    for kw in [{}, {"seed": [5, None, 7]}]:
+        o1, i1 = ours.reset(**kw)
+        o2, i2 = theirs.reset(**kw)
+        np.testing.assert_array_equal(o1, o2)
+        _assert_same_info(i1, i2)
+
+
+def test_vector_env_reset_mask_resets_only_the_masked_envs():
+    n = 3
+    ours, theirs = cwyc.ToolUseVectorEnv(n, task="heavy"), _sync(n, "heavy")
+    ours.reset(seed=1)
+    theirs.reset(seed=1)
+    actions = np.full((n, 2), 0.5, dtype=np.float32)
+    ours.step(actions)
+    theirs.step(actions)
+    mask = np.array([False, True, False])
+    o1, i1 = ours.reset(seed=9, options={"reset_mask": mask})
+    o2, i2 = theirs.reset(seed=9, options={"reset_mask": mask.copy()})
+    np.testing.assert_array_equal(o1, o2)
+    _assert_same_info(i1, i2)
+    assert list(i1["_goal"]) == [False, True, False]
+    assert ours._t.tolist() == [1, 0, 1]
