@@ -23,13 +23,13 @@ pub(crate) const NUM_ENVS: Bounds = (1, 4096);
 /// Worker threads of training and the analyses (`reachability` keeps 8 arenas per thread).
 pub(crate) const THREADS: Bounds = (1, 256);
 /// Episodes per task of `evaluate` (one arena each).
-pub(crate) const EPISODES: Bounds = (1, 1000);
+pub(crate) const EPISODES: Bounds = (1, 10_000);
 /// Points per side of `reachability`'s grid (each tried from `starts` start states).
 pub(crate) const REACH_GRID: Bounds = (1, 100);
 /// Start states per grid point of `reachability`.
 pub(crate) const STARTS: Bounds = (1, 1000);
 /// Points per side of `goal_value_map`'s grid.
-pub(crate) const VALUE_GRID: Bounds = (1, 512);
+pub(crate) const VALUE_GRID: Bounds = (1, 1000);
 /// Seeds (of the arena's episodes and of runs): any unsigned 64-bit integer.
 pub(crate) const SEED: Bounds = (0, u64::MAX);
 /// `agent.rollouts` of a training config: arenas and episode buffers per cycle.

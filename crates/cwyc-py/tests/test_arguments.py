@@ -226,7 +226,7 @@ def test_override_helpers_raise_config_errors():
 def test_limits_are_exported_and_documented():
     assert cwyc.LIMITS["render_size"] == (16, 4096)
     assert cwyc.LIMITS["num_envs"] == (1, 4096)
-    assert cwyc.LIMITS["value_grid"] == (1, 512)
+    assert cwyc.LIMITS["value_grid"] == (1, 1000)
     assert cwyc.LIMITS["reachability_grid"] == (1, 100)
     assert cwyc.LIMITS["threads"] == (1, 256)
     import pathlib
@@ -261,9 +261,9 @@ def test_huge_env_counts_are_rejected_before_allocating():
 def test_analysis_sizes_are_bounded(tmp_path):
     # An empty directory: valid arguments would fail with RunDirError (no checkpoint), so a
     # ConfigError shows the bound was checked first.
-    with pytest.raises(cwyc.ConfigError, match=r"grid must be an integer in \[1, 512\]"):
+    with pytest.raises(cwyc.ConfigError, match=r"grid must be an integer in \[1, 1000\]"):
         cwyc.goal_value_map(tmp_path, "tool", "heavy", grid=10**5)
-    with pytest.raises(cwyc.ConfigError, match=r"grid.*\[1, 512\]"):
+    with pytest.raises(cwyc.ConfigError, match=r"grid.*\[1, 1000\]"):
         _cwyc.goal_value_map(str(tmp_path), "tool", "heavy", grid=10**5)
     with pytest.raises(cwyc.ConfigError, match=r"grid.*\[1, 100\]"):
         cwyc.reachability(tmp_path, grid=10**5)
@@ -273,7 +273,7 @@ def test_analysis_sizes_are_bounded(tmp_path):
         cwyc.reachability(tmp_path, threads=10**6)
     with pytest.raises(cwyc.ConfigError, match=r"threads.*\[1, 256\]"):
         _cwyc.reachability_map(str(tmp_path), threads=10**6)
-    with pytest.raises(cwyc.ConfigError, match=r"episodes.*\[1, 1000\]"):
+    with pytest.raises(cwyc.ConfigError, match=r"episodes.*\[1, 10000\]"):
         cwyc.evaluate(tmp_path, episodes=10**7)
     with pytest.raises(cwyc.ConfigError, match=r"episodes"):
         _cwyc.evaluate(str(tmp_path), episodes=2.0)

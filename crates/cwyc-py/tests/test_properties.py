@@ -289,13 +289,13 @@ def test_analysis_counts(scratch, which, count):
     d = scratch  # no checkpoint: valid counts fail with RunDirError
     if which == "value":
         _, err = call(cwyc.goal_value_map, d, "tool", "heavy", grid=count)
-        ok, name = is_int(count) and 1 <= int(count) <= 512, "grid"
+        ok, name = is_int(count) and 1 <= int(count) <= 1000, "grid"
     elif which == "reach":
         _, err = call(cwyc.reachability, d, starts=count)
         ok, name = is_int(count) and 1 <= int(count) <= 1000, "starts"
     else:
         _, err = call(cwyc.evaluate, d, episodes=count)
-        ok, name = is_int(count) and 1 <= int(count) <= 1000, "episodes"
+        ok, name = is_int(count) and 1 <= int(count) <= 10_000, "episodes"
     assert err is not None
     if ok:
         assert isinstance(err, cwyc.RunDirError), err

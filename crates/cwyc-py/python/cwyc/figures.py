@@ -536,7 +536,7 @@ def make_figures(
     """Draws every figure the runs have data for into ``out``; returns name → file.
 
     ``top`` is an integer ≥ 1, ``value_grid`` within ``cwyc.LIMITS["value_grid"]``
-    ([1, 512]); bad arguments raise :class:`~cwyc.ConfigError` naming them.
+    ([1, 1000]); bad arguments raise :class:`~cwyc.ConfigError` naming them.
     """
     if isinstance(run_dirs, (str, os.PathLike)):
         run_dirs = [run_dirs]
