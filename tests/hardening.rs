@@ -96,6 +96,7 @@ fn a_second_session_on_a_run_directory_is_refused_while_the_first_runs() {
                 }
                 false
             })
+            .map_err(Box::new)
         })
     };
     held_rx.recv().unwrap();
@@ -324,15 +325,15 @@ fn no_set_line_panics_and_every_error_names_its_key() {
             sets: sets.clone(),
             ..ConfigLayers::default()
         };
-        match std::panic::catch_unwind(|| layers.resolve()) {
+        match std::panic::catch_unwind(|| layers.resolve().map_err(Box::new)) {
             Err(_) => panic!("--set {sets:?} panicked"),
             Ok(Ok(c)) => {
                 c.validate().unwrap();
                 ok += 1;
             }
             Ok(Err(e)) => {
-                let Error::Config { key, reason } = &e else {
-                    if matches!(e, Error::UnknownPreset { .. }) {
+                let Error::Config { key, reason } = &*e else {
+                    if matches!(*e, Error::UnknownPreset { .. }) {
                         errors += 1;
                         continue;
                     }
