@@ -1,6 +1,6 @@
 //! One writer per run directory: an advisory lock on `run_dir/.lock`.
 //!
-//! [`crate::train`] holds it for the whole session, so a second `cwyc train --resume auto` on
+//! [`crate::train()`] holds it for the whole session, so a second `cwyc train --resume auto` on
 //! the same directory (a requeued Slurm job, a second terminal, a second `cwyc.train`) fails at
 //! once, naming the holder, instead of interleaving two runs' checkpoints and logs. The lock
 //! is the operating system's, taken on the directory itself (`flock` on Unix): it is released
