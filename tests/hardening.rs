@@ -354,3 +354,44 @@ fn no_set_line_panics_and_every_error_names_its_key() {
     eprintln!("2000 random --set combinations: {ok} valid, {errors} rejected, 0 panics");
     assert!(ok > 20 && errors > 100, "{ok} / {errors}");
 }
+
+/// Random damage to a checkpoint's files (a flipped byte anywhere, a cut) is never a panic:
+/// with one checkpoint kept, resuming is an error naming the damaged file.
+#[test]
+fn damaged_checkpoint_bytes_are_errors_naming_the_file() {
+    let c = tiny(600, &["run.keep_checkpoints=1"]);
+    let dir = tempfile::tempdir().unwrap();
+    let s = train(Some(&c), &opts(dir.path(), Resume::Never), &mut || false).unwrap();
+    let ckpt = s.checkpoint.unwrap();
+    let mut rng = Rng::seed_from_u64(5);
+    let mut longer = c.clone();
+    longer.steps = 1200;
+    for round in 0..24 {
+        let name = if round % 2 == 0 {
+            "state.bin".to_string()
+        } else {
+            format!("learner-{}.bin", round % 5)
+        };
+        let path = ckpt.join(&name);
+        let good = std::fs::read(&path).unwrap();
+        let mut bad = good.clone();
+        if round % 3 == 0 {
+            bad.truncate((rng.uniform() * good.len() as f32) as usize);
+        } else {
+            let at = ((rng.uniform() * good.len() as f32) as usize).min(good.len() - 1);
+            bad[at] ^= 1 << (round % 8);
+        }
+        std::fs::write(&path, &bad).unwrap();
+        let r = std::panic::catch_unwind(|| {
+            train(Some(&longer), &opts(dir.path(), Resume::Auto), &mut || {
+                false
+            })
+            .map_err(|e| e.to_string())
+        });
+        let msg = r
+            .unwrap_or_else(|_| panic!("round {round}: damaged {name} panicked"))
+            .unwrap_err();
+        assert!(msg.contains(&name), "round {round}: {msg}");
+        std::fs::write(&path, &good).unwrap();
+    }
+}

@@ -117,3 +117,30 @@ fn twenty_sigkills_lose_nothing() {
     checkpoints_complete(dir.path());
     assert_eq!(stream(straight.path()), stream(dir.path()));
 }
+
+/// A closed stdout ends the program as SIGPIPE does any Unix filter, without a panic.
+#[test]
+fn a_closed_pipe_is_not_a_panic() {
+    use std::os::unix::process::ExitStatusExt;
+    for args in [&["presets"][..], &["env", "info"], &["config"]] {
+        let mut child = Command::new(env!("CARGO_BIN_EXE_cwyc"))
+            .args(args)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap();
+        drop(child.stdout.take());
+        let out = child.wait_with_output().unwrap();
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(!stderr.contains("panicked"), "{args:?}: {stderr}");
+        assert!(
+            out.status.success() || out.status.signal() == Some(libc_sigpipe()),
+            "{args:?}: {:?}",
+            out.status
+        );
+    }
+}
+
+const fn libc_sigpipe() -> i32 {
+    13
+}
