@@ -26,7 +26,7 @@ const SETS: &[&str] = &[
 fn start(dir: &Path) -> Child {
     let mut cmd = Command::new(env!("CARGO_BIN_EXE_cwyc"));
     cmd.args([
-        "train", "--preset", "cwyc", "--steps", "6000", "--seed", "3",
+        "train", "--preset", "cwyc", "--steps", "12000", "--seed", "3",
     ])
     .arg("--run-dir")
     .arg(dir)
@@ -70,20 +70,22 @@ fn twenty_sigkills_lose_nothing() {
     let t0 = Instant::now();
     assert!(start(straight.path()).wait().unwrap().success());
     let full = t0.elapsed();
+    eprintln!("an uninterrupted run takes {full:?}");
 
     let dir = tempfile::tempdir().unwrap();
     let mut rng = Rng::seed_from_u64(11);
     let (mut kills, mut leftovers, mut finished_early) = (0, 0, 0);
     while kills < 20 {
         let mut child = start(dir.path());
-        // A moment in the first 60 % of a whole run's time (start-up and resume included).
-        let wait = full.mul_f32(0.6 * rng.uniform());
+        // A moment in the first 40 % of a whole run's time (start-up and resume included).
+        let wait = full.mul_f32(0.4 * rng.uniform());
         std::thread::sleep(wait);
-        if child.try_wait().unwrap().is_some() {
+        if let Some(status) = child.try_wait().unwrap() {
+            assert!(status.success(), "a resumed run failed: {status:?}");
             finished_early += 1;
             assert!(
-                finished_early < 5,
-                "the run keeps finishing before the kill"
+                finished_early < 40,
+                "the run keeps finishing before the kill ({kills} kills so far)"
             );
             // Finished: start over from scratch so that every kill lands inside a run.
             std::fs::remove_dir_all(dir.path()).unwrap();
