@@ -146,3 +146,77 @@ fn a_closed_pipe_is_not_a_panic() {
 const fn libc_sigpipe() -> i32 {
     13
 }
+
+/// Bad sizes and names on the command line are clear errors (exit status 2), never an abort,
+/// and write nothing.
+#[test]
+fn bad_command_line_values_are_clear_errors() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("x.bmp");
+    let cases: Vec<(Vec<String>, &str)> = vec![
+        (
+            vec![
+                "env".into(),
+                "render".into(),
+                "--size".into(),
+                "65536".into(),
+            ],
+            "must be in 16..=4096",
+        ),
+        (
+            vec![
+                "env".into(),
+                "render".into(),
+                "--out".into(),
+                out.display().to_string(),
+            ],
+            "must end in .gif",
+        ),
+        (
+            vec![
+                "train".into(),
+                "--threads".into(),
+                "0".into(),
+                "--steps".into(),
+                "10".into(),
+            ],
+            "--threads must be at least 1",
+        ),
+        (
+            vec![
+                "config".into(),
+                "--set".into(),
+                "env.tasks.hold_steps=5000".into(),
+            ],
+            "hold_steps",
+        ),
+        (
+            vec![
+                "config".into(),
+                "--set".into(),
+                "agent.rollouts=1000000".into(),
+            ],
+            "at most 1024",
+        ),
+        (
+            vec!["config".into(), "--set".into(), "preset=bogus".into()],
+            "bogus",
+        ),
+    ];
+    for (args, needle) in cases {
+        let o = Command::new(env!("CARGO_BIN_EXE_cwyc"))
+            .args(&args)
+            .current_dir(dir.path())
+            .output()
+            .unwrap();
+        let stderr = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {stderr}");
+        assert!(stderr.contains(needle), "{args:?}: {stderr}");
+        assert!(!stderr.contains("panicked"), "{args:?}: {stderr}");
+    }
+    assert_eq!(
+        std::fs::read_dir(dir.path()).unwrap().count(),
+        0,
+        "nothing written"
+    );
+}
