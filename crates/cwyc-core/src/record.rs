@@ -296,12 +296,6 @@ pub fn for_each_raw(
     }
     // A finished log ends with the magic; only an unfinished one may end mid-record.
     let finished = bytes.len() >= 2 * mcap::MAGIC.len() && bytes.ends_with(mcap::MAGIC);
-    use mcap::read::Options;
-    let options = if finished {
-        Options::ValidateChunkCrcs.into()
-    } else {
-        Options::ValidateChunkCrcs | Options::IgnoreEndMagic
-    };
     let corrupt = |message: u64, reason: String| RecordError::Corrupt {
         path: path.to_path_buf(),
         message,
@@ -311,7 +305,33 @@ pub fn for_each_raw(
     if finished {
         check_data_section_crc(&bytes).map_err(|reason| corrupt(0, reason))?;
     }
-    let stream = mcap::MessageStream::new_with_options(&bytes, options)
+    // The mcap reader can overflow on damaged lengths (a panic in debug builds): that is
+    // damage too, reported as such.
+    std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+        read_stream(path, &bytes, finished, &mut f)
+    }))
+    .unwrap_or_else(|_| Err(corrupt(0, "unreadable record (the reader failed)".into())))
+}
+
+fn read_stream(
+    path: &Path,
+    bytes: &[u8],
+    finished: bool,
+    f: &mut impl FnMut(&str, &str, u64, &[u8]) -> bool,
+) -> Result<bool, RecordError> {
+    let corrupt = |message: u64, reason: String| RecordError::Corrupt {
+        path: path.to_path_buf(),
+        message,
+        topic: None,
+        reason,
+    };
+    use mcap::read::Options;
+    let options = if finished {
+        Options::ValidateChunkCrcs.into()
+    } else {
+        Options::ValidateChunkCrcs | Options::IgnoreEndMagic
+    };
+    let stream = mcap::MessageStream::new_with_options(bytes, options)
         .map_err(|e| corrupt(0, e.to_string()))?;
     let mut read = 0u64;
     for m in stream {
