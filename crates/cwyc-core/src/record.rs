@@ -296,12 +296,7 @@ pub fn for_each_raw(
     }
     // A finished log ends with the magic; only an unfinished one may end mid-record.
     let finished = bytes.len() >= 2 * mcap::MAGIC.len() && bytes.ends_with(mcap::MAGIC);
-    let corrupt = |message: u64, reason: String| RecordError::Corrupt {
-        path: path.to_path_buf(),
-        message,
-        topic: None,
-        reason,
-    };
+    let corrupt = |message, reason| corrupt(path, message, reason);
     if finished {
         check_data_section_crc(&bytes).map_err(|reason| corrupt(0, reason))?;
     }
@@ -313,18 +308,23 @@ pub fn for_each_raw(
     .unwrap_or_else(|_| Err(corrupt(0, "unreadable record (the reader failed)".into())))
 }
 
+/// A [`RecordError::Corrupt`] whose topic is not known.
+fn corrupt(path: &Path, message: u64, reason: String) -> RecordError {
+    RecordError::Corrupt {
+        path: path.to_path_buf(),
+        message,
+        topic: None,
+        reason,
+    }
+}
+
 fn read_stream(
     path: &Path,
     bytes: &[u8],
     finished: bool,
     f: &mut impl FnMut(&str, &str, u64, &[u8]) -> bool,
 ) -> Result<bool, RecordError> {
-    let corrupt = |message: u64, reason: String| RecordError::Corrupt {
-        path: path.to_path_buf(),
-        message,
-        topic: None,
-        reason,
-    };
+    let corrupt = |message, reason| corrupt(path, message, reason);
     use mcap::read::Options;
     let options = if finished {
         Options::ValidateChunkCrcs.into()
