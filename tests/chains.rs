@@ -71,6 +71,12 @@ fn crafted_chains_hand_over_at_every_link_with_scripted_control() {
             );
             // A hand-over takes a real approach, not a lucky first step.
             assert!(l.median_steps.unwrap() >= 20.0, "{task}: {l:?}");
+            // The crafted subgoal is the next object's position, and reaching it (within
+            // δ = 1 < the contact distance 1.1) means holding the object: the hand-over
+            // delivers it on the agent (or the held tool), not beside it.
+            assert_eq!(l.median_subgoal_error, Some(0.0), "{task}: {l:?}");
+            let gap = l.median_gap_at_hand_over.unwrap();
+            assert!(gap < 0.5, "{task}: {}->{} gap {gap}: {l:?}", l.from, l.to);
         }
     }
     for task in ["tool", "heavy"] {

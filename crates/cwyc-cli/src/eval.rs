@@ -14,8 +14,8 @@
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-use cwyc_core::Rng;
 use cwyc_core::rng::{derive_seed, tag};
+use cwyc_core::{Rng, TaskSpec};
 use cwyc_env::Arena;
 use serde::Serialize;
 
@@ -86,6 +86,15 @@ pub struct LinkEval {
     pub reached_when_responsive: usize,
     /// `handed_over`, counting only episodes in which the final task's object responded.
     pub handed_over_when_responsive: usize,
+    /// Median distance, in the hand-over state, between the coordinates `from` controls and
+    /// those of `to` (loco → tool: agent to tool). 0 when the hand-over delivers the next
+    /// object already held; a gap above the contact distance (1.1) means `to`'s learner must
+    /// first fetch its object. `None` without hand-overs or for goal spaces of unequal width.
+    pub median_gap_at_hand_over: Option<f64>,
+    /// Median distance between `from`'s first subgoal in the link and the ideal one, `to`'s
+    /// current coordinates (the crafted subgoal, Suppl. F), when `from` becomes active: the
+    /// error of G's proposal (0 for `crafted`). `None` for unequal widths.
+    pub median_subgoal_error: Option<f64>,
 }
 
 /// Success of one task as final task.
@@ -190,7 +199,7 @@ pub fn evaluate_agent(
             })
             .collect();
         let eps = agent.collect(&mut arenas, jobs, opts.threads)?;
-        let t = task_eval(&eps, i, &names);
+        let t = task_eval(&eps, i, agent.tasks());
         total += t.success;
         tasks.insert(name.clone(), t);
     }
@@ -204,8 +213,40 @@ pub fn evaluate_agent(
     })
 }
 
+/// One link's tallies while the episodes are read.
+struct LinkTally {
+    from: usize,
+    to: usize,
+    reached: usize,
+    steps: Vec<usize>,
+    reached_resp: usize,
+    handed_resp: usize,
+    gaps: Vec<f64>,
+    errors: Vec<f64>,
+}
+
+fn median(mut v: Vec<f64>) -> Option<f64> {
+    v.sort_by(f64::total_cmp);
+    let h = v.len();
+    (h > 0).then(|| {
+        if h % 2 == 1 {
+            v[h / 2]
+        } else {
+            0.5 * (v[h / 2 - 1] + v[h / 2])
+        }
+    })
+}
+
+/// Distance between task `a`'s and task `b`'s coordinates in `obs` (`None` for unequal
+/// widths).
+fn gap(tasks: &[TaskSpec], a: usize, b: usize, obs: &[f32]) -> Option<f64> {
+    let g = tasks[b].goal_space.achieved(obs);
+    (tasks[a].goal_space.dim() == g.len()).then(|| tasks[a].goal_space.distance(obs, &g) as f64)
+}
+
 /// Task `i`'s numbers over its episodes (task 0 is locomotion, task `o + 1` object `o`).
-fn task_eval(eps: &[Episode], i: usize, names: &[String]) -> TaskEval {
+fn task_eval(eps: &[Episode], i: usize, tasks: &[TaskSpec]) -> TaskEval {
+    let names: Vec<&str> = tasks.iter().map(|t| t.name.as_str()).collect();
     let n = eps.len();
     let solved: Vec<usize> = eps
         .iter()
@@ -219,29 +260,59 @@ fn task_eval(eps: &[Episode], i: usize, names: &[String]) -> TaskEval {
         .filter(|e| responsive(e) && e.rollout.final_success)
         .count();
     let mut chains = BTreeMap::new();
-    // (from, to, reached, steps of each hand-over, reached and handed over when responsive)
-    let mut links: Vec<(usize, usize, usize, Vec<usize>, usize, usize)> = Vec::new();
+    let mut links: Vec<LinkTally> = Vec::new();
     for e in eps {
         let r = &e.rollout;
         let resp = responsive(e) as usize;
-        let label: Vec<&str> = r.chain.iter().map(|&c| names[c].as_str()).collect();
+        let label: Vec<&str> = r.chain.iter().map(|&c| names[c]).collect();
         *chains.entry(label.join(" -> ")).or_insert(0) += 1;
+        // Where step t's goal starts in `e.goals` (each step holds its active task's goal).
+        let mut goal_at = Vec::with_capacity(r.len());
+        let mut offset = 0;
+        for &c in &r.active {
+            goal_at.push(offset);
+            offset += tasks[c].goal_space.dim();
+        }
         let mut start = 0;
         for m in 0..r.chain.len().saturating_sub(1) {
             let (from, to) = (r.chain[m], r.chain[m + 1]);
-            let k = match links.iter().position(|l| l.0 == from && l.1 == to) {
+            let k = match links.iter().position(|l| l.from == from && l.to == to) {
                 Some(k) => k,
                 None => {
-                    links.push((from, to, 0, Vec::new(), 0, 0));
+                    links.push(LinkTally {
+                        from,
+                        to,
+                        reached: 0,
+                        steps: Vec::new(),
+                        reached_resp: 0,
+                        handed_resp: 0,
+                        gaps: Vec::new(),
+                        errors: Vec::new(),
+                    });
                     links.len() - 1
                 }
             };
-            links[k].2 += 1;
-            links[k].4 += resp;
+            let l = &mut links[k];
+            l.reached += 1;
+            l.reached_resp += resp;
+            if start < r.len() {
+                let dim = tasks[from].goal_space.dim();
+                let goal = &e.goals[goal_at[start]..goal_at[start] + dim];
+                let ideal = tasks[to].goal_space.achieved(r.obs(start));
+                if ideal.len() == dim {
+                    let d: f32 = goal
+                        .iter()
+                        .zip(&ideal)
+                        .map(|(a, b)| (a - b) * (a - b))
+                        .sum();
+                    l.errors.push(d.sqrt() as f64);
+                }
+            }
             match r.solved_at[m] {
                 Some(t) => {
-                    links[k].3.push(t + 1 - start);
-                    links[k].5 += resp;
+                    l.steps.push(t + 1 - start);
+                    l.handed_resp += resp;
+                    l.gaps.extend(gap(tasks, from, to, r.obs(t + 1)));
                     start = t + 1;
                 }
                 None => break,
@@ -250,33 +321,27 @@ fn task_eval(eps: &[Episode], i: usize, names: &[String]) -> TaskEval {
     }
     let links = links
         .into_iter()
-        .map(
-            |(from, to, reached, mut steps, reached_resp, handed_resp)| {
-                steps.sort_unstable();
-                let h = steps.len();
-                LinkEval {
-                    from: names[from].clone(),
-                    to: names[to].clone(),
-                    reached,
-                    handed_over: h,
-                    rate: if reached > 0 {
-                        h as f64 / reached as f64
-                    } else {
-                        0.0
-                    },
-                    median_steps: (h > 0).then(|| {
-                        if h % 2 == 1 {
-                            steps[h / 2] as f64
-                        } else {
-                            0.5 * (steps[h / 2 - 1] + steps[h / 2]) as f64
-                        }
-                    }),
-                    mean_steps: (h > 0).then(|| steps.iter().sum::<usize>() as f64 / h as f64),
-                    reached_when_responsive: reached_resp,
-                    handed_over_when_responsive: handed_resp,
-                }
-            },
-        )
+        .map(|l| {
+            let h = l.steps.len();
+            let steps: Vec<f64> = l.steps.iter().map(|&s| s as f64).collect();
+            LinkEval {
+                from: names[l.from].to_string(),
+                to: names[l.to].to_string(),
+                reached: l.reached,
+                handed_over: h,
+                rate: if l.reached > 0 {
+                    h as f64 / l.reached as f64
+                } else {
+                    0.0
+                },
+                mean_steps: (h > 0).then(|| steps.iter().sum::<f64>() / h as f64),
+                median_steps: median(steps),
+                reached_when_responsive: l.reached_resp,
+                handed_over_when_responsive: l.handed_resp,
+                median_gap_at_hand_over: median(l.gaps),
+                median_subgoal_error: median(l.errors),
+            }
+        })
         .collect();
     TaskEval {
         success: solved.len() as f64 / n.max(1) as f64,

@@ -289,7 +289,8 @@ def evaluate(
     checkpoint. Keys: ``checkpoint, preset, env_steps, policy, overall`` and ``tasks`` (per task
     ``success, mean_steps_when_solved, episodes, responsive_episodes, success_when_responsive,
     chains`` and ``links``: per chain link ``from, to, reached, handed_over, rate, median_steps,
-    mean_steps, reached_when_responsive, handed_over_when_responsive``).
+    mean_steps, reached_when_responsive, handed_over_when_responsive, median_gap_at_hand_over,
+    median_subgoal_error``).
     """
     run_dir = _args.path(run_dir, "run_dir")
     episodes = _args.integer(episodes, "episodes", *_args.bounds("episodes"))
