@@ -24,6 +24,10 @@ const SETS: &[&str] = &[
 ];
 
 fn start(dir: &Path) -> Child {
+    command(dir).spawn().unwrap()
+}
+
+fn command(dir: &Path) -> Command {
     let mut cmd = Command::new(env!("CARGO_BIN_EXE_cwyc"));
     cmd.args([
         "train", "--preset", "cwyc", "--steps", "12000", "--seed", "3",
@@ -36,7 +40,7 @@ fn start(dir: &Path) -> Child {
     for s in SETS {
         cmd.args(["--set", s]);
     }
-    cmd.spawn().unwrap()
+    cmd
 }
 
 fn stream(dir: &Path) -> Vec<(String, u64, serde_json::Value)> {
@@ -118,6 +122,88 @@ fn twenty_sigkills_lose_nothing() {
     );
     checkpoints_complete(dir.path());
     assert_eq!(stream(straight.path()), stream(dir.path()));
+}
+
+/// Names of leftovers (dot files: temporary or retired checkpoints) in `dir/checkpoints`.
+fn dot_files(dir: &Path) -> Vec<String> {
+    let root = dir.join("checkpoints");
+    if !root.exists() {
+        return Vec::new();
+    }
+    std::fs::read_dir(&root)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .filter(|n| n.starts_with('.'))
+        .collect()
+}
+
+/// A disk that refuses writes, stood in for by a file-size limit (`ulimit -f`, SIGXFSZ
+/// ignored): every write past it fails with EFBIG through the same paths ENOSPC takes
+/// (the log writer, a checkpoint file, `config.toml`), without needing a small filesystem.
+/// At each limit the run stops with a clear error (exit status 2, no panic, no abort), leaves
+/// no temporary checkpoint behind, keeps every checkpoint complete, and a resume without the
+/// limit finishes with the log of an uninterrupted run.
+#[test]
+fn a_disk_that_refuses_writes_is_a_clear_error_that_loses_nothing() {
+    let straight = tempfile::tempdir().unwrap();
+    assert!(start(straight.path()).wait().unwrap().success());
+    let log_kib = std::fs::metadata(straight.path().join("log.mcap"))
+        .unwrap()
+        .len()
+        / 1024;
+    let mut failed = 0;
+    for kib in [1, 32, 1024, 16384] {
+        let dir = tempfile::tempdir().unwrap();
+        let inner = command(dir.path());
+        let mut line = format!("ulimit -f {kib}; trap '' XFSZ; exec");
+        for a in std::iter::once(inner.get_program()).chain(inner.get_args()) {
+            line.push_str(&format!(" '{}'", a.to_str().unwrap()));
+        }
+        let o = Command::new("bash").args(["-c", &line]).output().unwrap();
+        let stderr = String::from_utf8_lossy(&o.stderr);
+        assert!(!stderr.contains("panicked"), "limit {kib} KiB: {stderr}");
+        if !o.status.success() {
+            failed += 1;
+            eprintln!(
+                "limit {kib} KiB: {}",
+                stderr.trim().lines().last().unwrap_or("")
+            );
+            assert_eq!(o.status.code(), Some(2), "limit {kib} KiB: {stderr}");
+            assert!(
+                stderr.contains("File too large"),
+                "limit {kib} KiB: the error names the cause: {stderr}"
+            );
+            assert_eq!(
+                dot_files(dir.path()),
+                Vec::<String>::new(),
+                "limit {kib} KiB"
+            );
+            checkpoints_complete(dir.path());
+            let out = command(dir.path()).output().unwrap();
+            assert!(
+                out.status.success(),
+                "limit {kib} KiB: resume failed: {}",
+                String::from_utf8_lossy(&out.stderr)
+            );
+        } else {
+            assert!(
+                kib > log_kib,
+                "a {kib} KiB limit below the log's {log_kib} KiB held"
+            );
+        }
+        assert_eq!(
+            dot_files(dir.path()),
+            Vec::<String>::new(),
+            "limit {kib} KiB"
+        );
+        checkpoints_complete(dir.path());
+        assert_eq!(
+            stream(straight.path()),
+            stream(dir.path()),
+            "limit {kib} KiB"
+        );
+    }
+    assert!(failed >= 2, "only {failed} limits made a write fail");
 }
 
 /// A closed stdout ends the program as SIGPIPE does any Unix filter, without a panic.
