@@ -298,14 +298,10 @@ fn task_eval(eps: &[Episode], i: usize, tasks: &[TaskSpec]) -> TaskEval {
             if start < r.len() {
                 let dim = tasks[from].goal_space.dim();
                 let goal = &e.goals[goal_at[start]..goal_at[start] + dim];
-                let ideal = tasks[to].goal_space.achieved(r.obs(start));
-                if ideal.len() == dim {
-                    let d: f32 = goal
-                        .iter()
-                        .zip(&ideal)
-                        .map(|(a, b)| (a - b) * (a - b))
-                        .sum();
-                    l.errors.push(d.sqrt() as f64);
+                // The ideal subgoal is `to`'s coordinates: the error is their distance to it.
+                let ideal = &tasks[to].goal_space;
+                if ideal.dim() == dim {
+                    l.errors.push(ideal.distance(r.obs(start), goal) as f64);
                 }
             }
             match r.solved_at[m] {

@@ -100,12 +100,7 @@ fn twenty_sigkills_lose_nothing() {
         child.wait().unwrap();
         kills += 1;
         checkpoints_complete(dir.path());
-        let root = dir.path().join("checkpoints");
-        if root.exists()
-            && std::fs::read_dir(&root)
-                .unwrap()
-                .any(|e| e.unwrap().file_name().to_string_lossy().starts_with('.'))
-        {
+        if !dot_files(dir.path()).is_empty() {
             leftovers += 1;
         }
     }
@@ -135,6 +130,12 @@ fn dot_files(dir: &Path) -> Vec<String> {
         .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
         .filter(|n| n.starts_with('.'))
         .collect()
+}
+
+/// No leftover temporary or retired checkpoint, and every checkpoint complete.
+fn assert_intact(dir: &Path, kib: u64) {
+    assert_eq!(dot_files(dir), Vec::<String>::new(), "limit {kib} KiB");
+    checkpoints_complete(dir);
 }
 
 /// A disk that refuses writes, stood in for by a file-size limit (`ulimit -f`, SIGXFSZ
@@ -173,12 +174,7 @@ fn a_disk_that_refuses_writes_is_a_clear_error_that_loses_nothing() {
                 stderr.contains("File too large"),
                 "limit {kib} KiB: the error names the cause: {stderr}"
             );
-            assert_eq!(
-                dot_files(dir.path()),
-                Vec::<String>::new(),
-                "limit {kib} KiB"
-            );
-            checkpoints_complete(dir.path());
+            assert_intact(dir.path(), kib);
             let out = command(dir.path()).output().unwrap();
             assert!(
                 out.status.success(),
@@ -191,12 +187,7 @@ fn a_disk_that_refuses_writes_is_a_clear_error_that_loses_nothing() {
                 "a {kib} KiB limit below the log's {log_kib} KiB held"
             );
         }
-        assert_eq!(
-            dot_files(dir.path()),
-            Vec::<String>::new(),
-            "limit {kib} KiB"
-        );
-        checkpoints_complete(dir.path());
+        assert_intact(dir.path(), kib);
         assert_eq!(
             stream(straight.path()),
             stream(dir.path()),

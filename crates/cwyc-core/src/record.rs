@@ -300,12 +300,7 @@ pub fn for_each_raw(
     if finished {
         check_data_section_crc(&bytes).map_err(|reason| corrupt(0, reason))?;
     }
-    // The mcap reader can overflow on damaged lengths (a panic in debug builds): that is
-    // damage too, reported as such.
-    std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-        read_stream(path, &bytes, finished, &mut f)
-    }))
-    .unwrap_or_else(|_| Err(corrupt(0, "unreadable record (the reader failed)".into())))
+    read_stream(path, &bytes, finished, &mut f)
 }
 
 /// A [`RecordError::Corrupt`] whose topic is not known.
@@ -331,10 +326,15 @@ fn read_stream(
     } else {
         Options::ValidateChunkCrcs | Options::IgnoreEndMagic
     };
-    let stream = mcap::MessageStream::new_with_options(bytes, options)
+    let mut stream = mcap::MessageStream::new_with_options(bytes, options)
         .map_err(|e| corrupt(0, e.to_string()))?;
     let mut read = 0u64;
-    for m in stream {
+    loop {
+        // The mcap reader can overflow on damaged lengths (a panic in debug builds): that is
+        // damage too, reported as such. Only the reader is guarded, never the caller's `f`.
+        let next = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| stream.next()))
+            .map_err(|_| corrupt(read, "unreadable record (the reader failed)".into()))?;
+        let Some(m) = next else { break };
         match m {
             Ok(m) => {
                 // Our writer numbers messages 0, 1, 2, … (`McapLog::write_raw`): a gap means
