@@ -33,6 +33,15 @@
 //!   only if `j` handed over, i.e. when `i` then starts where its coordinates were surprised
 //!   (the paper's example: the agent bumps into the tool while moving and arrives there); a
 //!   segment that failed counts as a sample of 0.
+//! - The edges after a chain's first unsolved task (`AfterFailure`): the original recorded
+//!   nothing for them, so an edge `j → i` whose predecessor stops handing over keeps the times
+//!   it had and is never corrected. Measured in a `cwyc` run (seed 0, `pu_discard = 0`): one
+//!   lucky rollout at 1.05·10⁶ steps (the random object "reached" its subgoal by drifting, then
+//!   locomotion in 143 steps) gave `random → locomotion` a Q of 0.91 against 0.4–0.6 for
+//!   `S → locomotion`; the random object never handed over again, and B kept 0.55–0.67 on that
+//!   edge for the next 1.2·10⁶ steps, with locomotion falling from 0.40 to 0.02. By default
+//!   (`time_limit`) every later edge records `T_T`, Eq. S7's "`T_T` if `i` was not solved" read
+//!   literally: a chain whose predecessor fails did not solve `i`.
 //! - No data yet: `⟨T⟩ = T_T` and no surprise, so `Q = 0` and `B` is uniform (the paper's
 //!   "initially uniform"). Greedy ties are broken uniformly at random (paper-neutral default)
 //!   or toward the lowest task index, which in the original made every early chain start with
@@ -98,6 +107,16 @@ pub enum SurpriseCredit {
     HandedOver,
 }
 
+/// What the edges after a chain's first unsolved task record.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum AfterFailure {
+    /// `T_T`: task `i` was not solved (Eq. S7 read literally, default; module docs).
+    TimeLimit,
+    /// Nothing (original).
+    Skip,
+}
+
 /// What a chain may not repeat.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -132,6 +151,9 @@ pub struct LearnedPlannerConfig {
     /// Which segments of `j` credit `j → i` with `i`'s surprise. Paper: silent; original
     /// `any_segment`; ours `handed_over`.
     pub surprise_credit: SurpriseCredit,
+    /// What the edges after the first unsolved task of a chain record. Paper: `T_T` "if `i`
+    /// was not solved", default `time_limit`; original `skip`.
+    pub after_failure: AfterFailure,
 }
 
 impl Default for LearnedPlannerConfig {
@@ -146,6 +168,7 @@ impl Default for LearnedPlannerConfig {
             max_chain_len: 10,
             repeats: Repeats::ForbidTasks,
             surprise_credit: SurpriseCredit::HandedOver,
+            after_failure: AfterFailure::TimeLimit,
         }
     }
 }
@@ -310,20 +333,23 @@ impl LearnedPlanner {
 
     fn observe(&mut self, r: &Rollout) {
         let w = self.config.window;
-        // Times of the chain's edges, up to and including the first unsolved task.
+        // Times of the chain's edges: up to and including the first unsolved task, and `T_T`
+        // for the edges after it unless `after_failure = "skip"`.
         let mut start = 0usize;
+        let mut failed = false;
         for (m, &task) in r.chain.iter().enumerate() {
             let pred = if m == 0 { None } else { Some(r.chain[m - 1]) };
-            let t = match (r.solved_at[m], self.config.time) {
-                (Some(s), TimeMeasure::Segment) => (s + 1 - start) as f64,
-                (Some(s), TimeMeasure::Absolute) => (s + 1) as f64,
-                (None, _) => self.max_steps as f64,
+            let t = match (failed, r.solved_at[m], self.config.time) {
+                (false, Some(s), TimeMeasure::Segment) => (s + 1 - start) as f64,
+                (false, Some(s), TimeMeasure::Absolute) => (s + 1) as f64,
+                _ => self.max_steps as f64,
             };
             let c = self.cell(task, pred);
             Self::push(w, &mut self.times[c], t);
             match r.solved_at[m] {
-                Some(s) => start = s + 1,
-                None => break,
+                Some(s) if !failed => start = s + 1,
+                _ if self.config.after_failure == AfterFailure::Skip => break,
+                _ => failed = true,
             }
         }
         // The start column: the first task's own surprise during its segment (S7 for `S → i`).
@@ -796,6 +822,7 @@ mod tests {
             tie_break: TieBreak::LowestIndex,
             time: TimeMeasure::Absolute,
             repeats: Repeats::ForbidTransitions,
+            after_failure: AfterFailure::Skip,
             ..LearnedPlannerConfig::default()
         };
         // The original's proportional ε branch never draws an edge whose Q is exactly 0 once
@@ -911,6 +938,66 @@ mod tests {
         late.surprise.set(50, 1, true);
         p.observe(&late).unwrap();
         assert!((p.learned().unwrap().q(1, Some(0)) - 1.0 / 30.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn a_lucky_edge_is_corrected_once_its_predecessor_stops_handing_over() {
+        // Task 0 is solvable from the start in half of the attempts (800 steps); task 4 (a
+        // random object) hands over to it once, by luck and fast, then never again: the
+        // situation of a `cwyc` run at 1.05·10⁶ steps (module docs).
+        let rollout = |chain: Vec<usize>, solved_at: Vec<Option<usize>>| {
+            let ok = solved_at.last().copied().flatten();
+            let steps = ok.map_or(1600, |s| s + 1);
+            let mut r = Rollout {
+                obs_dim: 1,
+                action_dim: 1,
+                observations: vec![0.0; steps + 1],
+                actions: vec![0.0; steps],
+                active: vec![chain[0]; steps],
+                final_success: ok.is_some(),
+                chain,
+                solved_at,
+                max_steps: 1600,
+                surprise: Surprise::none(steps, NAMES.len()),
+            };
+            for m in 0..r.chain.len() {
+                for t in r.segment(m) {
+                    r.active[t] = r.chain[m];
+                }
+            }
+            r
+        };
+        let run = |after_failure: AfterFailure| {
+            let cfg = PlannerConfig::Learned(LearnedPlannerConfig {
+                after_failure,
+                ..LearnedPlannerConfig::default()
+            });
+            let mut p = TaskPlanner::new(&cfg, &NAMES, 1600).unwrap();
+            for k in 0..40 {
+                let solved = (k % 2 == 0).then_some(799);
+                p.observe(&rollout(vec![0], vec![solved])).unwrap();
+            }
+            p.observe(&rollout(vec![4, 0], vec![Some(100), Some(243)]))
+                .unwrap();
+            let lucky = p.learned().unwrap().q(0, Some(4));
+            for _ in 0..30 {
+                p.observe(&rollout(vec![4, 0], vec![None, None])).unwrap();
+            }
+            let l = p.learned().unwrap();
+            (lucky, l.q(0, Some(4)), l.q(0, None))
+        };
+        // Right after the lucky rollout the edge beats the start (0.91 against 0.25).
+        let (lucky, after, start) = run(AfterFailure::TimeLimit);
+        assert!(lucky > 0.9 && start < 0.3, "{lucky} {start}");
+        // Each failed chain through it counts as "task 0 not solved": 1 success in 31.
+        assert!(
+            (after - (1600.0 - 143.0) / 1600.0 / 31.0).abs() < 1e-12,
+            "{after}"
+        );
+        assert!(after < start);
+        // The original records nothing after the failed predecessor: the edge keeps its luck.
+        let (_, after, start) = run(AfterFailure::Skip);
+        assert!(after > 0.9 && after > start, "{after} {start}");
     }
 
     #[test]
