@@ -7,7 +7,8 @@
 use cwyc_cli::agent::{Agent, RolloutSpec};
 use cwyc_cli::experiment::ConfigLayers;
 use cwyc_cli::policy::PolicyKind;
-use cwyc_core::goal_proposal::{GoalProposalConfig, LearnedGoalConfig};
+use cwyc_cli::policy::{ActRequest, Controller, Scripted};
+use cwyc_core::goal_proposal::{GoalProposalConfig, LearnedGoalConfig, SwitchingState};
 use cwyc_core::{GoalProposal, GoalSpace, Rng, Rollout};
 use cwyc_env::Arena;
 use cwyc_env::scripted::scripted_action;
@@ -54,6 +55,13 @@ fn real_rollout(agent: &Agent, arena: &mut Arena, seed: u64) -> Rollout {
     };
     let mut rng = Rng::seed_from_u64(seed);
     let mut r = agent.rollout(arena, seed, &spec, &mut rng).unwrap().rollout;
+    possession_surprise(&mut r);
+    r
+}
+
+/// Marks the transitions in which the tool's or the heavy object's `held` flag flips as
+/// surprising in that object's goal space.
+fn possession_surprise(r: &mut Rollout) {
     let n = r.obs_dim;
     for t in 0..r.len() {
         for (object, task) in [(TOOL, TOOL_TASK), (HEAVY, HEAVY_TASK)] {
@@ -67,7 +75,6 @@ fn real_rollout(agent: &Agent, arena: &mut Arena, seed: u64) -> Rollout {
             }
         }
     }
-    r
 }
 
 fn dist(a: &[f32], b: &[f32]) -> f32 {
@@ -261,4 +268,141 @@ fn forward_model_surprise_and_hand_overs_teach_loco_to_tool() {
     // Surprise stayed where the chain acts: the random object was flagged 7 times, all in the
     // first 4 rollouts (the counts are cumulative).
     assert!(counts[4] <= 10, "random object flagged {} times", counts[4]);
+}
+
+/// Scripted control with a tool learner that can carry the tool but fetch it only from
+/// nearby: the tool task acts only while the tool is held or within `reach` of the agent, and
+/// stands still otherwise. (Measured for the SAC tool learner of a `cwyc` run at 3·10⁶ steps:
+/// its segment succeeded in 52 of 80 chains handed over 1.9 from the tool; the SAC baseline
+/// never solved the tool from the start.)
+struct NearbyToolLearner {
+    reach: f32,
+}
+
+impl Controller for NearbyToolLearner {
+    fn act(&self, r: &ActRequest<'_>, rng: &mut Rng) -> cwyc_cli::error::Result<Vec<f32>> {
+        if r.task == TOOL_TASK && !r.arena.is_held(TOOL) {
+            let d = dist(&r.obs[0..2], &r.obs[2..4]);
+            if d > self.reach {
+                return Ok(vec![0.0, 0.0]);
+            }
+        }
+        Scripted.act(r, rng)
+    }
+}
+
+/// G driving its own chains (the loop of a `cwyc` run, with scripted control for the
+/// learners): even episodes are locomotion toward a goal near the tool, approached from the
+/// start at the centre as the arena's agent does, so the agent bumps into the tool on the way
+/// (the surprise positives); odd episodes run `locomotion → tool → heavy` with G's subgoals and
+/// the nearby-only tool learner, so a hand-over short of the tool succeeds only if it is close
+/// enough (the switching positives). Returns, after each episode, the positives of
+/// G(loco → tool), the median distance of its subgoal from the tool over fresh start states,
+/// and the median distance between agent and tool at the last 5 hand-overs.
+fn self_driven(cfg: LearnedGoalConfig, seed: u64, episodes: u64) -> Vec<(usize, f32, f32, f32)> {
+    let (mut agent, mut arena, n, spaces) = crafted();
+    let mut rng = Rng::seed_from_u64(seed);
+    agent.goals =
+        GoalProposal::new(&GoalProposalConfig::Learned(cfg), n, spaces, &mut rng).unwrap();
+    let eval = eval_states(LOCO);
+    let eval_heavy = eval_states(HEAVY_TASK);
+    let controller = NearbyToolLearner { reach: 2.5 };
+    let mut gaps = Vec::new();
+    let mut curve = Vec::new();
+    for e in 0..episodes {
+        let env_seed = 70_000 + 1000 * seed + e;
+        let spec = if e % 2 == 0 {
+            let start = arena.reset(env_seed).unwrap().to_vec();
+            let (ox, oy) = (rng.uniform_range(-1.5, 1.5), rng.uniform_range(-1.5, 1.5));
+            RolloutSpec {
+                final_task: Some(LOCO),
+                final_goal: Some(vec![start[2] + ox, start[3] + oy]),
+                ..RolloutSpec::default()
+            }
+        } else {
+            RolloutSpec {
+                final_task: Some(HEAVY_TASK),
+                ..RolloutSpec::default()
+            }
+        };
+        let mut r = agent
+            .rollout_with(&controller, &mut arena, env_seed, &spec, &mut rng)
+            .unwrap()
+            .rollout;
+        possession_surprise(&mut r);
+        if r.chain.len() > 1
+            && let Some(t) = r.solved_at[0]
+        {
+            gaps.push(dist(&r.obs(t + 1)[0..2], &r.obs(t + 1)[2..4]));
+        }
+        agent.goals.observe(&r, &mut rng).unwrap();
+        agent.goals.update(rng.next_u64()).unwrap();
+        let mut d: Vec<f32> = eval
+            .iter()
+            .map(|s| {
+                let goal = agent
+                    .goals
+                    .propose(&[LOCO, TOOL_TASK, HEAVY_TASK], 0, s, &mut rng)
+                    .unwrap();
+                dist(&goal, &s[2..4])
+            })
+            .collect();
+        d.sort_by(f32::total_cmp);
+        let mut g = gaps[gaps.len().saturating_sub(5)..].to_vec();
+        g.sort_by(f32::total_cmp);
+        let mut h: Vec<f32> = eval_heavy
+            .iter()
+            .map(|s| {
+                let goal = agent
+                    .goals
+                    .propose(&[LOCO, TOOL_TASK, HEAVY_TASK], 1, s, &mut rng)
+                    .unwrap();
+                dist(&goal, &s[4..6])
+            })
+            .collect();
+        h.sort_by(f32::total_cmp);
+        curve.push((
+            agent.goals.positives(LOCO, TOOL_TASK),
+            d[d.len() / 2],
+            g.get(g.len() / 2).copied().unwrap_or(f32::NAN),
+            h[h.len() / 2],
+        ));
+    }
+    curve
+}
+
+/// The feedback loop of a real run: with the paper's labels (the touch state, every
+/// coordinate pair) the touches, all on the centre side of the tool, teach a scale relation
+/// whose subgoal lies short of the tool, locomotion hands over before the pickup and those
+/// hand-overs become positives that keep it (measured in a `cwyc` run: subgoal 1.1–1.2 from
+/// the tool, hand-over gap 1.9). With the defaults (`surprise_delay`, goal-space pairs) the
+/// subgoal converges onto the tool and locomotion hands over with the tool held.
+#[test]
+fn g_driving_its_own_chains_proposes_the_tool_itself() {
+    let paper = LearnedGoalConfig {
+        surprise_delay: 0,
+        switching_state: SwitchingState::HandOver,
+        ..LearnedGoalConfig::default()
+    };
+    for seed in 0..2 {
+        let mut last = Vec::new();
+        for (name, cfg) in [
+            ("paper labels", paper.clone()),
+            ("default", LearnedGoalConfig::default()),
+        ] {
+            let curve = self_driven(cfg, seed, 80);
+            for (e, (p, d, gap, h)) in curve.iter().enumerate() {
+                eprintln!(
+                    "{name} seed {seed} episode {e}: {p} positives, subgoal {d:.2} from the tool, hand-over gap {gap:.2}; tool→heavy subgoal {h:.2} from the heavy object"
+                );
+            }
+            last.push(curve[70..].to_vec());
+        }
+        let tail = &last[1];
+        assert!(
+            tail.iter().all(|c| c.1 <= 0.5 && c.2 <= 0.5),
+            "seed {seed}: G(loco→tool) subgoal or hand-overs not at the tool in the last 10 \
+             episodes (positives, subgoal error, hand-over gap): {tail:?}"
+        );
+    }
 }

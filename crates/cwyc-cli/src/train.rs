@@ -472,7 +472,6 @@ pub fn train(
     };
     if !resuming {
         let arena = Arena::new(config.env.clone())?;
-        let n = arena.obs_dim();
         let meta = RunMeta {
             version: env!("CARGO_PKG_VERSION").into(),
             preset: config.preset.clone(),
@@ -480,9 +479,7 @@ pub fn train(
             seed: config.seed,
             tasks: names.clone(),
             coordinates: arena.coordinate_names().to_vec(),
-            pairs: (0..n)
-                .flat_map(|k| (k + 1..n).map(move |l| [k, l]))
-                .collect(),
+            pairs: agent.goals.pairs().iter().map(|&(k, l)| [k, l]).collect(),
             max_competence: max_competence(&config.env),
             half_size: config.env.half_size,
             config: config.to_toml_string()?,

@@ -77,6 +77,18 @@ pub enum FreeCoordinates {
     Original,
 }
 
+/// Which state a successful switch `current → next` labels positive (`Γ` of Eq. S9).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SwitchingState {
+    /// The state in which the current task succeeded and the chain moved on (paper, original).
+    HandOver,
+    /// The hand-over state, unless the next task's coordinates were surprised later in its own
+    /// segment: then the state [`LearnedGoalConfig::surprise_delay`] steps after the first such
+    /// surprise, where the next learner got hold of its object (ours, default).
+    FirstResponse,
+}
+
 /// Where the undetermined (negative) states come from.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -133,6 +145,33 @@ pub struct LearnedGoalConfig {
     /// `s*` instead of pulling the subgoal; both give "agent and tool at the heavy object"
     /// for tool → heavy.
     pub free_coordinates: FreeCoordinates,
+    /// A surprise of the next task at transition `t` labels the state `s_{t+d}` (clamped to the
+    /// rollout's last state). Paper and original 0: the state the surprising transition started
+    /// from (the agent touching the tool, 1.1–1.2 from its centre). Ours 5: the arena pulls a
+    /// touched object onto the agent over `physics.pull_steps` = 4 steps, so `s_{t+5}` is the
+    /// state the event led to, the object held at the agent (the original teleported it there
+    /// at once). Why: the agent approaches objects from the centre, where it starts, so touch
+    /// states lie on the centre side of the object and Eq. S8's linear pairs fit them with a
+    /// scale, `agent ≈ 0.8·tool` (measured at the 3·10⁶ checkpoint of a `cwyc` run: subgoal
+    /// 1.1–1.2 short of the tool); locomotion then hands over before the pickup, and those
+    /// hand-overs become switching positives that keep the scale. The held state has
+    /// `agent = tool` whatever the direction of approach. The states between `t` and `t + d`
+    /// are neither positives nor negatives. Measured in chains driven by G
+    /// (`tests/goal_proposal.rs`, 80 episodes, 3 seeds): the paper's labels left the
+    /// loco → tool subgoal 1.1–1.6 from the tool (hand-overs 1.8–2.3 from it) and the
+    /// tool → heavy subgoal 5.8 from the heavy object; with this delay and
+    /// [`SwitchingState::FirstResponse`] 0.13 and 0.08–0.13, hand-overs with the tool held.
+    pub surprise_delay: usize,
+    /// Which state a successful switch labels. Paper and original `hand_over`; ours
+    /// `first_response`. Why: a hand-over short of the object that the next learner then
+    /// completed by fetching the object itself is a positive where the switch should not have
+    /// been, and it pulls G toward where it already proposes: in a chain driven by G
+    /// (`tests/goal_proposal.rs`) hand-overs 1.3–1.5 from the tool that the tool learner
+    /// completed kept the subgoal 0.7–0.8 short of the tool. The state where the next task's
+    /// object first responded in its segment is where the switch would have let it start in
+    /// control; a hand-over after which the object never had to be acquired (it was already
+    /// held) keeps the paper's label.
+    pub switching_state: SwitchingState,
     /// Positive buffer per network (FIFO). Paper: silent; original 1000.
     pub positive_capacity: usize,
     /// Negative buffer per network. Paper: silent; original 10⁵; ours 10⁴ to keep
@@ -174,6 +213,8 @@ impl Default for LearnedGoalConfig {
             only_first_positive: false,
             negatives: NegativeSource::CurrentTask,
             free_coordinates: FreeCoordinates::Paper,
+            surprise_delay: 5,
+            switching_state: SwitchingState::FirstResponse,
             positive_capacity: 1000,
             negative_capacity: 10_000,
             negative_replacement: Replacement::Random,
@@ -566,11 +607,13 @@ impl LearnedGoals {
             }
             for n in (0..k).filter(|&n| n != c) {
                 // Positives as (ordering key, state index): a surprise of `next` at transition
-                // t labels s_t; a successful switch c → n after transition t labels s_{t+1}.
+                // t labels s_{t+d} (d = `surprise_delay`); a successful switch c → n after
+                // transition t labels s_{t+1} (or, `first_response`, s_{t'+d} for the first
+                // surprise t' of `next` in its own segment). Negatives come before the first key.
                 let mut pos: Vec<(f64, usize)> = steps
                     .iter()
                     .filter(|&&t| r.surprise.get(t, n))
-                    .map(|&t| (t as f64, t))
+                    .map(|&t| (t as f64, t.saturating_add(cfg.surprise_delay).min(r.len())))
                     .collect();
                 for m in 0..r.chain.len().saturating_sub(1) {
                     if r.chain[m] == c
@@ -578,7 +621,16 @@ impl LearnedGoals {
                         && r.solved_at[m + 1].is_some()
                         && let Some(ts) = r.solved_at[m]
                     {
-                        pos.push((ts as f64 + 0.5, ts + 1));
+                        let state = match cfg.switching_state {
+                            SwitchingState::HandOver => ts + 1,
+                            SwitchingState::FirstResponse => r
+                                .segment(m + 1)
+                                .find(|&t| r.surprise.get(t, n))
+                                .map_or(ts + 1, |t| {
+                                    t.saturating_add(cfg.surprise_delay).min(r.len())
+                                }),
+                        };
+                        pos.push((ts as f64 + 0.5, state));
                     }
                 }
                 pos.sort_by(|a, b| a.0.total_cmp(&b.0));
@@ -1093,10 +1145,20 @@ impl GoalProposal {
             .map_err(terr)
     }
 
-    /// `min(|w¹_kl|, |w²_kl|)` of network `(current, next)` for every coordinate pair `k < l`
-    /// (pairs in row-major order: `(0,1), (0,2), …, (1,2), …`), the quantity drawn in the paper's
-    /// Fig. 4a / S1: a pair matters to `G` only if both of its coordinates do. `None` for the
-    /// fixed kinds and for `current == next`.
+    /// The coordinate pairs `(k, l)`, `k < l`, that Eq. S8 relates, in the order of
+    /// [`Self::pair_weights`] (row-major: `(0,1), (0,2), …, (1,2), …`). Empty for the fixed
+    /// kinds.
+    pub fn pairs(&self) -> Vec<(usize, usize)> {
+        match self {
+            Self::Learned(l) => l.pairs.clone(),
+            _ => Vec::new(),
+        }
+    }
+
+    /// `min(|w¹_kl|, |w²_kl|)` of network `(current, next)` for every coordinate pair of
+    /// [`Self::pairs`], the quantity drawn in the paper's Fig. 4a / S1: a pair matters to `G`
+    /// only if both of its coordinates do. `None` for the fixed kinds and for
+    /// `current == next`.
     pub fn pair_weights(&self, current: usize, next: usize) -> Option<Vec<f32>> {
         let Self::Learned(l) = self else {
             return None;
@@ -1355,10 +1417,11 @@ mod tests {
 
     /// One rollout of 60 steps with static objects, in the arena's geometry. `LocoTool`:
     /// chain [0], the agent wanders, and at step 40 it touches the tool (contact distance
-    /// 1.1–1.2 from the tool's centre, flag not yet set) and the tool is surprised.
-    /// `ToolHeavy`: chain [1, 2], the agent holds the tool (pulled onto the agent, so within
-    /// a few cm of it, flag 1), and at step 40 agent and tool touch the heavy object and the
-    /// heavy object is surprised.
+    /// 1.1–1.2 from the tool's centre, flag not yet set) and the tool is surprised; from then
+    /// on the tool is held at the agent. `ToolHeavy`: chain [1, 2], the agent holds the tool
+    /// (pulled onto the agent, so within a few cm of it, flag 1), and at step 40 agent and
+    /// tool touch the heavy object and the heavy object is surprised; from then on it is held
+    /// at the agent too.
     fn rollout(stage: Stage, rng: &mut Rng) -> Rollout {
         let steps = 60;
         let base = random_state(rng);
@@ -1380,6 +1443,17 @@ mod tests {
                 s[2] = near(rng, s[0], 0.02);
                 s[3] = near(rng, s[1], 0.02);
                 s[12] = 1.0;
+            }
+            // After the touch the object is held at the agent (the arena pulls it in within 5
+            // steps), flag set.
+            if t > 40 {
+                let (ix, flag) = match stage {
+                    Stage::LocoTool => (2, 12),
+                    Stage::ToolHeavy => (4, 13),
+                };
+                s[ix] = near(rng, s[0], 0.02);
+                s[ix + 1] = near(rng, s[1], 0.02);
+                s[flag] = 1.0;
             }
             obs.extend_from_slice(&s);
         }
@@ -1502,7 +1576,8 @@ mod tests {
             ),
             (
                 "original (γ trainable, ½, lr 1e-4, 100 iters, reset < 20, no PU, first \
-                 positive, whole rollout, original free coordinates, no L1/L2)",
+                 positive, whole rollout, original free coordinates, no L1/L2, touch-state and \
+                 hand-over labels)",
                 LearnedGoalConfig {
                     lr: 1e-4,
                     iterations: 100,
@@ -1515,6 +1590,8 @@ mod tests {
                     only_first_positive: true,
                     negatives: NegativeSource::WholeRollout,
                     free_coordinates: FreeCoordinates::Original,
+                    surprise_delay: 0,
+                    switching_state: SwitchingState::HandOver,
                     ..LearnedGoalConfig::default()
                 },
             ),
@@ -1541,10 +1618,12 @@ mod tests {
 
     fn rule_rollout() -> Rollout {
         // Chain [0, 1] over 20 steps: task 0 solved in step 9, task 1 in step 19; task 1's
-        // coordinates are surprised in step 5 (while task 0 is active).
+        // coordinates are surprised in step 5 (while task 0 is active) and in step 13 (in its
+        // own segment: task 1's learner getting hold of its object).
         let steps = 20;
         let mut surprise = Surprise::none(steps, 5);
         surprise.set(5, 1, true);
+        surprise.set(13, 1, true);
         let mut active = vec![0; 10];
         active.extend(vec![1; 10]);
         Rollout {
@@ -1586,11 +1665,22 @@ mod tests {
             g.observe(&rule_rollout(), rng).unwrap();
             g
         };
-        let g = mk(LearnedGoalConfig::default(), &mut rng);
-        // 0 → 1: the surprise state s_5 and the switching state s_10 are positives; the
+        let paper = LearnedGoalConfig {
+            surprise_delay: 0,
+            switching_state: SwitchingState::HandOver,
+            ..LearnedGoalConfig::default()
+        };
+        let g = mk(paper.clone(), &mut rng);
+        // 0 → 1, paper: the surprise state s_5 and the switching state s_10 are positives; the
         // undetermined states after the first positive (s_6 … s_9) are discarded.
         let (pos, neg) = stored(&g, 0, 1);
         assert_eq!(pos, vec![5.0, 10.0]);
+        assert_eq!(neg, vec![0.0, 1.0, 2.0, 3.0, 4.0]);
+        // Default: the surprise labels the state 5 steps on (s_10), the switch the state 5
+        // steps after task 1's first surprise in its own segment (s_18); same negatives.
+        let g = mk(LearnedGoalConfig::default(), &mut rng);
+        let (pos, neg) = stored(&g, 0, 1);
+        assert_eq!(pos, vec![10.0, 18.0]);
         assert_eq!(neg, vec![0.0, 1.0, 2.0, 3.0, 4.0]);
         // 0 → 2: no positive, so every state of task 0 is undetermined.
         let (pos, neg) = stored(&g, 0, 2);
@@ -1604,7 +1694,7 @@ mod tests {
             LearnedGoalConfig {
                 only_first_positive: true,
                 negatives: NegativeSource::WholeRollout,
-                ..LearnedGoalConfig::default()
+                ..paper
             },
             &mut rng,
         );
