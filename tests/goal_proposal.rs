@@ -8,7 +8,9 @@ use cwyc_cli::agent::{Agent, RolloutSpec};
 use cwyc_cli::experiment::ConfigLayers;
 use cwyc_cli::policy::PolicyKind;
 use cwyc_cli::policy::{ActRequest, Controller, Scripted};
-use cwyc_core::goal_proposal::{GoalProposalConfig, LearnedGoalConfig, SwitchingState};
+use cwyc_core::goal_proposal::{
+    GoalProposalConfig, LearnedGoalConfig, PairCoordinates, SwitchingState,
+};
 use cwyc_core::{GoalProposal, GoalSpace, Rng, Rollout};
 use cwyc_env::Arena;
 use cwyc_env::scripted::scripted_action;
@@ -381,6 +383,7 @@ fn self_driven(cfg: LearnedGoalConfig, seed: u64, episodes: u64) -> Vec<(usize, 
 fn g_driving_its_own_chains_proposes_the_tool_itself() {
     let paper = LearnedGoalConfig {
         surprise_delay: 0,
+        pairs: PairCoordinates::All,
         switching_state: SwitchingState::HandOver,
         ..LearnedGoalConfig::default()
     };

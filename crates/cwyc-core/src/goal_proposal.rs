@@ -77,6 +77,25 @@ pub enum FreeCoordinates {
     Original,
 }
 
+/// Which coordinates Eq. S8 relates pairwise.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PairCoordinates {
+    /// Every coordinate of the observation (paper S8, original).
+    All,
+    /// The tasks' goal-space coordinates, i.e. the entities' positions (ours, default;
+    /// [`LearnedGoalConfig::pairs`]).
+    GoalSpaces,
+}
+
+impl PairCoordinates {
+    /// The value of a stored config that predates the field: the behaviour it was trained
+    /// with (checkpoints keep loading and continue as they were).
+    fn before_field() -> Self {
+        Self::All
+    }
+}
+
 /// Which state a successful switch `current → next` labels positive (`Γ` of Eq. S9).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -87,6 +106,13 @@ pub enum SwitchingState {
     /// segment: then the state [`LearnedGoalConfig::surprise_delay`] steps after the first such
     /// surprise, where the next learner got hold of its object (ours, default).
     FirstResponse,
+}
+
+impl SwitchingState {
+    /// The value of a stored config that predates the field (as [`PairCoordinates`]).
+    fn before_field() -> Self {
+        Self::HandOver
+    }
 }
 
 /// Where the undetermined (negative) states come from.
@@ -145,6 +171,19 @@ pub struct LearnedGoalConfig {
     /// `s*` instead of pulling the subgoal; both give "agent and tool at the heavy object"
     /// for tool → heavy.
     pub free_coordinates: FreeCoordinates,
+    /// Which coordinates are related pairwise. Paper and original `all` (S8 sums over every
+    /// pair of the observation); ours `goal_spaces`, the tasks' coordinates (the entities'
+    /// positions: the "positional relations between entities" of Suppl. E). Why: the held
+    /// flags separate positives from negatives on their own (with [`Self::surprise_delay`]
+    /// the positives hold the object, the negatives do not), the argmax may move them (they
+    /// are free coordinates of S10), and once the flags fit a batch the positional weights get
+    /// no gradient and the L1/L2 penalties shrink them. Measured in two `cwyc` runs (seed 0,
+    /// 3·10⁶ steps): `tool → heavy`'s strongest pair was `tool.held`–`heavy.held` (2.1 with the
+    /// paper's labels, 2.3 with ours), `tool.x`–`heavy.x` ≈ 0, and the subgoal lay 4.4 and 7.8
+    /// from the heavy object, although 70 of the 76 positives of the second run had
+    /// `agent = tool = heavy`.
+    #[serde(default = "PairCoordinates::before_field")]
+    pub pairs: PairCoordinates,
     /// A surprise of the next task at transition `t` labels the state `s_{t+d}` (clamped to the
     /// rollout's last state). Paper and original 0: the state the surprising transition started
     /// from (the agent touching the tool, 1.1–1.2 from its centre). Ours 5: the arena pulls a
@@ -161,6 +200,7 @@ pub struct LearnedGoalConfig {
     /// loco → tool subgoal 1.1–1.6 from the tool (hand-overs 1.8–2.3 from it) and the
     /// tool → heavy subgoal 5.8 from the heavy object; with this delay and
     /// [`SwitchingState::FirstResponse`] 0.13 and 0.08–0.13, hand-overs with the tool held.
+    #[serde(default)]
     pub surprise_delay: usize,
     /// Which state a successful switch labels. Paper and original `hand_over`; ours
     /// `first_response`. Why: a hand-over short of the object that the next learner then
@@ -171,6 +211,7 @@ pub struct LearnedGoalConfig {
     /// object first responded in its segment is where the switch would have let it start in
     /// control; a hand-over after which the object never had to be acquired (it was already
     /// held) keeps the paper's label.
+    #[serde(default = "SwitchingState::before_field")]
     pub switching_state: SwitchingState,
     /// Positive buffer per network (FIFO). Paper: silent; original 1000.
     pub positive_capacity: usize,
@@ -213,6 +254,7 @@ impl Default for LearnedGoalConfig {
             only_first_positive: false,
             negatives: NegativeSource::CurrentTask,
             free_coordinates: FreeCoordinates::Paper,
+            pairs: PairCoordinates::GoalSpaces,
             surprise_delay: 5,
             switching_state: SwitchingState::FirstResponse,
             positive_capacity: 1000,
@@ -469,8 +511,19 @@ impl LearnedGoals {
         rng: &mut Rng,
     ) -> Result<Self> {
         let dev = Device::Cpu;
-        let pairs: Vec<(usize, usize)> = (0..obs_dim)
-            .flat_map(|k| (k + 1..obs_dim).map(move |l| (k, l)))
+        let mut coords: Vec<usize> = match config.pairs {
+            PairCoordinates::All => (0..obs_dim).collect(),
+            PairCoordinates::GoalSpaces => goal_spaces
+                .iter()
+                .flat_map(|g| g.indices.iter().copied())
+                .collect(),
+        };
+        coords.sort_unstable();
+        coords.dedup();
+        let pairs: Vec<(usize, usize)> = coords
+            .iter()
+            .enumerate()
+            .flat_map(|(i, &k)| coords[i + 1..].iter().map(move |&l| (k, l)))
             .collect();
         let p = pairs.len();
         let (mut e1, mut e2) = (vec![0.0f32; obs_dim * p], vec![0.0f32; obs_dim * p]);
@@ -1146,8 +1199,8 @@ impl GoalProposal {
     }
 
     /// The coordinate pairs `(k, l)`, `k < l`, that Eq. S8 relates, in the order of
-    /// [`Self::pair_weights`] (row-major: `(0,1), (0,2), …, (1,2), …`). Empty for the fixed
-    /// kinds.
+    /// [`Self::pair_weights`] (row-major over the related coordinates,
+    /// [`LearnedGoalConfig::pairs`]). Empty for the fixed kinds.
     pub fn pairs(&self) -> Vec<(usize, usize)> {
         match self {
             Self::Learned(l) => l.pairs.clone(),

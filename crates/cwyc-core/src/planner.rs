@@ -153,7 +153,16 @@ pub struct LearnedPlannerConfig {
     pub surprise_credit: SurpriseCredit,
     /// What the edges after the first unsolved task of a chain record. Paper: `T_T` "if `i`
     /// was not solved", default `time_limit`; original `skip`.
+    #[serde(default = "AfterFailure::before_field")]
     pub after_failure: AfterFailure,
+}
+
+impl AfterFailure {
+    /// The value of a stored config that predates the field: the behaviour it was trained
+    /// with (checkpoints keep loading and continue as they were).
+    fn before_field() -> Self {
+        Self::Skip
+    }
 }
 
 impl Default for LearnedPlannerConfig {
