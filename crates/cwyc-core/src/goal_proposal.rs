@@ -4,12 +4,16 @@
 //! task `i` (the *next* one) becomes solvable; the original code called it `G[j][i]`. Here
 //! the network is addressed by `(current, next)` to avoid both conventions.
 //!
-//! - Eq. S8: `G(s) = exp(−γ Σ_{k<l} ‖w¹_kl s_k + w²_kl s_l + w³_kl‖²)` over all coordinate pairs
-//!   of the observation (trainable `w¹, w², w³`; γ as configured).
+//! - Eq. S8: `G(s) = exp(−γ Σ_{k<l} ‖w¹_kl s_k + w²_kl s_l + w³_kl‖²)` over coordinate pairs
+//!   (trainable `w¹, w², w³`; γ as configured): all pairs of the observation (paper, default)
+//!   or the pairs of the goal-space coordinates ([`LearnedGoalConfig::pairs`]).
 //! - Eq. S9, target: `r^G(s_t) = min(1, succ_next · Γ(s_t) + surprise_next(t))` for the states
 //!   `s_t` during the current task; `Γ(s) = 1` for the switching state (the state in which the
 //!   current task succeeded and the chain moved on to `next`), counted only if `next` then
-//!   succeeded. A surprise at transition `t` labels the state `s_t` it started from.
+//!   succeeded. A surprise at transition `t` labels the state `s_t` it started from (paper) or
+//!   the state `s_{t+d}` it led to (default, [`LearnedGoalConfig::surprise_delay`]); a switch
+//!   labels the hand-over state (paper) or the next task's first response
+//!   ([`LearnedGoalConfig::switching_state`]).
 //! - Suppl. E data rules: undetermined (label-0) states after the first positive of a rollout
 //!   are discarded; in each batch the undetermined candidates are scored with the current
 //!   network and the 20 % most positive-like are dropped (PU learning); positives and
@@ -81,9 +85,9 @@ pub enum FreeCoordinates {
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum PairCoordinates {
-    /// Every coordinate of the observation (paper S8, original).
+    /// Every coordinate of the observation (paper S8, original, default).
     All,
-    /// The tasks' goal-space coordinates, i.e. the entities' positions (ours, default;
+    /// The tasks' goal-space coordinates, i.e. the entities' positions (ours, an option;
     /// [`LearnedGoalConfig::pairs`]).
     GoalSpaces,
 }
@@ -171,17 +175,19 @@ pub struct LearnedGoalConfig {
     /// `s*` instead of pulling the subgoal; both give "agent and tool at the heavy object"
     /// for tool → heavy.
     pub free_coordinates: FreeCoordinates,
-    /// Which coordinates are related pairwise. Paper and original `all` (S8 sums over every
-    /// pair of the observation); ours `goal_spaces`, the tasks' coordinates (the entities'
-    /// positions: the "positional relations between entities" of Suppl. E). Why: the held
-    /// flags separate positives from negatives on their own (with [`Self::surprise_delay`]
-    /// the positives hold the object, the negatives do not), the argmax may move them (they
-    /// are free coordinates of S10), and once the flags fit a batch the positional weights get
-    /// no gradient and the L1/L2 penalties shrink them. Measured in two `cwyc` runs (seed 0,
-    /// 3·10⁶ steps): `tool → heavy`'s strongest pair was `tool.held`–`heavy.held` (2.1 with the
-    /// paper's labels, 2.3 with ours), `tool.x`–`heavy.x` ≈ 0, and the subgoal lay 4.4 and 7.8
-    /// from the heavy object, although 70 of the 76 positives of the second run had
-    /// `agent = tool = heavy`.
+    /// Which coordinates are related pairwise. Paper, original and default `all` (S8 sums over
+    /// every pair of the observation); `goal_spaces` relates only the tasks' coordinates (the
+    /// entities' positions: the "positional relations between entities" of Suppl. E). Why the
+    /// option: the held flags separate positives from negatives on their own (with
+    /// [`Self::surprise_delay`] the positives hold the object, the negatives do not), the
+    /// argmax may move them (they are free coordinates of S10), and once the flags fit, the
+    /// positional weights get no gradient and the L1/L2 penalties shrink them. Measured in a
+    /// `cwyc` run (seed 0, 3·10⁶ steps, `all`): `tool → heavy`'s strongest pair was
+    /// `tool.held`–`heavy.held` (2.3), `tool.x`–`heavy.x` ≈ 0, its subgoal 7.8 from the heavy
+    /// object, although 70 of its 76 positives had `agent = tool = heavy`; the same run with
+    /// `goal_spaces` handed the heavy object over held (gap 0 in 32 of 33 chains). Not the
+    /// default because in the crafted-chain tests of `tests/goal_proposal.rs` it needs more
+    /// positives (loco → tool 46–54 instead of ≤ 40, `docs/components.md`).
     #[serde(default = "PairCoordinates::before_field")]
     pub pairs: PairCoordinates,
     /// A surprise of the next task at transition `t` labels the state `s_{t+d}` (clamped to the
@@ -254,7 +260,7 @@ impl Default for LearnedGoalConfig {
             only_first_positive: false,
             negatives: NegativeSource::CurrentTask,
             free_coordinates: FreeCoordinates::Paper,
-            pairs: PairCoordinates::GoalSpaces,
+            pairs: PairCoordinates::All,
             surprise_delay: 5,
             switching_state: SwitchingState::FirstResponse,
             positive_capacity: 1000,
@@ -1755,6 +1761,42 @@ mod tests {
         assert_eq!(pos, vec![5.0]);
         assert_eq!(neg.len(), 5);
         assert_eq!(stored(&g, 2, 0).1.len(), 20);
+    }
+
+    #[test]
+    fn pairs_relate_the_goal_spaces_and_old_configs_keep_their_behaviour() {
+        let mut rng = Rng::seed_from_u64(0);
+        let positions = LearnedGoalConfig {
+            pairs: PairCoordinates::GoalSpaces,
+            ..LearnedGoalConfig::default()
+        };
+        let g = GoalProposal::new(
+            &GoalProposalConfig::Learned(positions),
+            16,
+            goal_spaces(),
+            &mut rng,
+        )
+        .unwrap();
+        // The 5 tasks' coordinates are the first 10 (positions); velocities and flags are in
+        // no pair.
+        let pairs = g.pairs();
+        assert_eq!(pairs.len(), 45);
+        assert!(pairs.iter().all(|&(k, l)| k < l && l < 10));
+        assert_eq!(g.pair_weights(1, 2).unwrap().len(), 45);
+        let g =
+            GoalProposal::new(&GoalProposalConfig::default(), 16, goal_spaces(), &mut rng).unwrap();
+        assert_eq!(g.pairs().len(), 120);
+        // A stored config without the fields (runs before they existed) loads with the
+        // behaviour it was trained with, not the new defaults.
+        let old: LearnedGoalConfig = serde_json::from_str(r#"{"lr": 0.001}"#).unwrap();
+        assert_eq!(old.pairs, PairCoordinates::All);
+        assert_eq!(old.surprise_delay, 0);
+        assert_eq!(old.switching_state, SwitchingState::HandOver);
+        let new = LearnedGoalConfig::default();
+        assert_eq!(
+            (new.pairs, new.surprise_delay, new.switching_state),
+            (PairCoordinates::All, 5, SwitchingState::FirstResponse)
+        );
     }
 
     #[test]

@@ -1007,6 +1007,13 @@ mod tests {
         // The original records nothing after the failed predecessor: the edge keeps its luck.
         let (_, after, start) = run(AfterFailure::Skip);
         assert!(after > 0.9 && after > start, "{after} {start}");
+        // A stored config from before the setting existed keeps the original's behaviour.
+        let old: LearnedPlannerConfig = serde_json::from_str(r#"{"window": 100}"#).unwrap();
+        assert_eq!(old.after_failure, AfterFailure::Skip);
+        assert_eq!(
+            LearnedPlannerConfig::default().after_failure,
+            AfterFailure::TimeLimit
+        );
     }
 
     #[test]
