@@ -373,11 +373,11 @@ fn self_driven(cfg: LearnedGoalConfig, seed: u64, episodes: u64) -> Vec<(usize, 
     curve
 }
 
-/// The feedback loop of a real run: with the paper's labels (the touch state, every
-/// coordinate pair) the touches, all on the centre side of the tool, teach a scale relation
+/// The feedback loop of a real run: with the paper's labels (the touch state and the
+/// hand-over state) the touches, all on the centre side of the tool, teach a scale relation
 /// whose subgoal lies short of the tool, locomotion hands over before the pickup and those
 /// hand-overs become positives that keep it (measured in a `cwyc` run: subgoal 1.1–1.2 from
-/// the tool, hand-over gap 1.9). With the defaults (`surprise_delay`, goal-space pairs) the
+/// the tool, hand-over gap 1.9). With the defaults (`surprise_delay`, `first_response`) the
 /// subgoal converges onto the tool and locomotion hands over with the tool held.
 #[test]
 fn g_driving_its_own_chains_proposes_the_tool_itself() {
