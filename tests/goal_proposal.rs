@@ -79,6 +79,12 @@ fn possession_surprise(r: &mut Rollout) {
     }
 }
 
+/// The median (upper of the two middle values; NaN when empty).
+fn median(mut v: Vec<f32>) -> f32 {
+    v.sort_by(f32::total_cmp);
+    v.get(v.len() / 2).copied().unwrap_or(f32::NAN)
+}
+
 fn dist(a: &[f32], b: &[f32]) -> f32 {
     ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt()
 }
@@ -339,35 +345,29 @@ fn self_driven(cfg: LearnedGoalConfig, seed: u64, episodes: u64) -> Vec<(usize, 
         }
         agent.goals.observe(&r, &mut rng).unwrap();
         agent.goals.update(rng.next_u64()).unwrap();
-        let mut d: Vec<f32> = eval
-            .iter()
-            .map(|s| {
-                let goal = agent
-                    .goals
-                    .propose(&[LOCO, TOOL_TASK, HEAVY_TASK], 0, s, &mut rng)
-                    .unwrap();
-                dist(&goal, &s[2..4])
-            })
-            .collect();
-        d.sort_by(f32::total_cmp);
-        let mut g = gaps[gaps.len().saturating_sub(5)..].to_vec();
-        g.sort_by(f32::total_cmp);
-        let mut h: Vec<f32> = eval_heavy
-            .iter()
-            .map(|s| {
-                let goal = agent
-                    .goals
-                    .propose(&[LOCO, TOOL_TASK, HEAVY_TASK], 1, s, &mut rng)
-                    .unwrap();
-                dist(&goal, &s[4..6])
-            })
-            .collect();
-        h.sort_by(f32::total_cmp);
+        // Median distance of the subgoal at chain position `pos` from the ideal one (the
+        // coordinates `ideal` of each state).
+        let mut error = |states: &[Vec<f32>], pos: usize, ideal: std::ops::Range<usize>| {
+            median(
+                states
+                    .iter()
+                    .map(|s| {
+                        let goal = agent
+                            .goals
+                            .propose(&[LOCO, TOOL_TASK, HEAVY_TASK], pos, s, &mut rng)
+                            .unwrap();
+                        dist(&goal, &s[ideal.clone()])
+                    })
+                    .collect(),
+            )
+        };
+        let loco = error(&eval, 0, 2..4);
+        let heavy = error(&eval_heavy, 1, 4..6);
         curve.push((
             agent.goals.positives(LOCO, TOOL_TASK),
-            d[d.len() / 2],
-            g.get(g.len() / 2).copied().unwrap_or(f32::NAN),
-            h[h.len() / 2],
+            loco,
+            median(gaps[gaps.len().saturating_sub(5)..].to_vec()),
+            heavy,
         ));
     }
     curve
