@@ -85,9 +85,9 @@ pub enum FreeCoordinates {
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum PairCoordinates {
-    /// Every coordinate of the observation (paper S8, original, default).
+    /// Every coordinate of the observation (paper S8, original).
     All,
-    /// The tasks' goal-space coordinates, i.e. the entities' positions (ours, an option;
+    /// The tasks' goal-space coordinates, i.e. the entities' positions (ours, default;
     /// [`LearnedGoalConfig::pairs`]).
     GoalSpaces,
 }
@@ -138,7 +138,15 @@ pub struct LearnedGoalConfig {
     pub lr: f64,
     /// Batch size, half positives and half negatives. Paper 64; original 64 + 64.
     pub batch_size: usize,
-    /// Gradient steps per [`GoalProposal::update`]. Paper 30; original 100.
+    /// Gradient steps per [`GoalProposal::update`]. Paper 30; original and default 100.
+    /// Why the original's: with [`PairCoordinates::GoalSpaces`] no constant (held-flag) pair
+    /// separates positives from negatives, and the positional weights have to grow to O(1)
+    /// at Adam's step of ≈ lr per iteration, so learning is limited by gradient steps rather
+    /// than positives. Measured on the crafted-chain tests of `tests/goal_proposal.rs`
+    /// (goal-space pairs, no PU discard): loco → tool within δ in 90 % of start states after
+    /// 18 and 22 positives (seeds 0, 1) with 100 iterations, not within 60 with 30; a 3× larger
+    /// lr instead learned in 20 but did not stay. Cost: 3.3× the G update time (≈ 0.1–0.3 s
+    /// of a training cycle).
     pub iterations: usize,
     /// L1 penalty on `w`. Paper 1e-5; original 0.
     pub l1: f64,
@@ -163,7 +171,13 @@ pub struct LearnedGoalConfig {
     /// many. Paper: none (0); original 20.
     pub reset_below_positives: usize,
     /// Fraction of the most positive-like undetermined candidates dropped per batch.
-    /// Paper 0.2 (Suppl. E); original 0 (not implemented).
+    /// Paper 0.2 (Suppl. E); original and default 0 (the original did not implement it).
+    /// Why not the paper's: the discarded "most positive-like" negatives are exactly the
+    /// states that pin a relation down (the agent holding the tool beside, not at, the heavy
+    /// object). Measured on the stored buffers of a `cwyc` run at 5·10⁶ steps (339
+    /// `tool → heavy` positives, 335 of them with `agent = tool = heavy`; a fresh network,
+    /// goal-space pairs, 300 updates): with 0.2 the subgoal lay 0.3–8.1 from the heavy object
+    /// (the y relation lost), with 0 0.02–0.04.
     pub pu_discard: f64,
     /// Keep only the first positive of a rollout (original) instead of all (paper, default).
     pub only_first_positive: bool,
@@ -185,9 +199,9 @@ pub struct LearnedGoalConfig {
     /// `cwyc` run (seed 0, 3·10⁶ steps, `all`): `tool → heavy`'s strongest pair was
     /// `tool.held`–`heavy.held` (2.3), `tool.x`–`heavy.x` ≈ 0, its subgoal 7.8 from the heavy
     /// object, although 70 of its 76 positives had `agent = tool = heavy`; the same run with
-    /// `goal_spaces` handed the heavy object over held (gap 0 in 32 of 33 chains). Not the
-    /// default because in the crafted-chain tests of `tests/goal_proposal.rs` it needs more
-    /// positives (loco → tool 46–54 instead of ≤ 40, `docs/components.md`).
+    /// `goal_spaces` handed the heavy object over held (gap 0 in 32 of 33 chains). With the
+    /// paper's 30 [`Self::iterations`] it learns more slowly on the crafted-chain tests (loco
+    /// → tool after 46–54 positives instead of ≤ 40), hence the original's 100 with it.
     #[serde(default = "PairCoordinates::before_field")]
     pub pairs: PairCoordinates,
     /// A surprise of the next task at transition `t` labels the state `s_{t+d}` (clamped to the
@@ -248,7 +262,7 @@ impl Default for LearnedGoalConfig {
         Self {
             lr: 1e-3,
             batch_size: 64,
-            iterations: 30,
+            iterations: 100,
             l1: 1e-5,
             l2: 1e-5,
             gamma: 1.0,
@@ -256,11 +270,11 @@ impl Default for LearnedGoalConfig {
             half: false,
             init: GoalInit::ZeroNoise { sigma: 1e-5 },
             reset_below_positives: 0,
-            pu_discard: 0.2,
+            pu_discard: 0.0,
             only_first_positive: false,
             negatives: NegativeSource::CurrentTask,
             free_coordinates: FreeCoordinates::Paper,
-            pairs: PairCoordinates::All,
+            pairs: PairCoordinates::GoalSpaces,
             surprise_delay: 5,
             switching_state: SwitchingState::FirstResponse,
             positive_capacity: 1000,
@@ -1766,25 +1780,26 @@ mod tests {
     #[test]
     fn pairs_relate_the_goal_spaces_and_old_configs_keep_their_behaviour() {
         let mut rng = Rng::seed_from_u64(0);
-        let positions = LearnedGoalConfig {
-            pairs: PairCoordinates::GoalSpaces,
-            ..LearnedGoalConfig::default()
-        };
-        let g = GoalProposal::new(
-            &GoalProposalConfig::Learned(positions),
-            16,
-            goal_spaces(),
-            &mut rng,
-        )
-        .unwrap();
+        let g =
+            GoalProposal::new(&GoalProposalConfig::default(), 16, goal_spaces(), &mut rng).unwrap();
         // The 5 tasks' coordinates are the first 10 (positions); velocities and flags are in
         // no pair.
         let pairs = g.pairs();
         assert_eq!(pairs.len(), 45);
         assert!(pairs.iter().all(|&(k, l)| k < l && l < 10));
         assert_eq!(g.pair_weights(1, 2).unwrap().len(), 45);
-        let g =
-            GoalProposal::new(&GoalProposalConfig::default(), 16, goal_spaces(), &mut rng).unwrap();
+        // The paper's S8: every pair of the 16 coordinates.
+        let all = LearnedGoalConfig {
+            pairs: PairCoordinates::All,
+            ..LearnedGoalConfig::default()
+        };
+        let g = GoalProposal::new(
+            &GoalProposalConfig::Learned(all),
+            16,
+            goal_spaces(),
+            &mut rng,
+        )
+        .unwrap();
         assert_eq!(g.pairs().len(), 120);
         // A stored config without the fields (runs before they existed) loads with the
         // behaviour it was trained with, not the new defaults.
@@ -1795,7 +1810,11 @@ mod tests {
         let new = LearnedGoalConfig::default();
         assert_eq!(
             (new.pairs, new.surprise_delay, new.switching_state),
-            (PairCoordinates::All, 5, SwitchingState::FirstResponse)
+            (
+                PairCoordinates::GoalSpaces,
+                5,
+                SwitchingState::FirstResponse
+            )
         );
     }
 
@@ -1831,10 +1850,11 @@ mod tests {
         let after = g.state().unwrap().nets[1].clone().unwrap();
         assert!(!after.needs_reset);
         assert_eq!(after.positives, before.positives);
-        // A fresh init plus 30 steps: the Adam step count restarted.
-        assert_eq!(after.adam.t, 30);
+        // A fresh init plus one update's steps: the Adam step count restarted.
+        let it = LearnedGoalConfig::default().iterations as u64;
+        assert_eq!(after.adam.t, it);
         g.update(rng.next_u64()).unwrap();
-        assert_eq!(g.state().unwrap().nets[1].as_ref().unwrap().adam.t, 60);
+        assert_eq!(g.state().unwrap().nets[1].as_ref().unwrap().adam.t, 2 * it);
     }
 
     #[test]
