@@ -125,51 +125,57 @@ fn no_task_is_solved_in_the_first_steps_of_its_segment() {
     // order 1, near where the agent starts, and untrained policies move little. Under plain S2
     // these "succeed" at t = 0; under our rule no segment is solved in fewer than `hold_steps`
     // steps, and a segment whose subgoal was already within δ when it became active is solved
-    // only after leaving the goal and coming back.
-    let config = config("cwyc", &["env.episode_len=300"]);
-    let agent = Agent::new(&config).unwrap();
-    let hold = config.env.tasks.hold_steps as usize;
-    assert!(hold >= 5, "the default hold is the original's 5 steps");
-    let mut arena = Arena::new(config.env.clone()).unwrap();
-    let (mut started_inside, mut segments) = (0, 0);
-    for w in 0..40 {
-        let (seed, mut rng) = agent.rollout_streams(0, w);
-        let ep = agent
-            .rollout(&mut arena, seed, &RolloutSpec::default(), &mut rng)
-            .unwrap();
-        let r = &ep.rollout;
-        for m in 0..r.chain.len() {
-            let seg = r.segment(m);
-            if seg.is_empty() {
-                break;
-            }
-            segments += 1;
-            let task = &agent.tasks()[r.chain[m]];
-            let goal = &ep.goals[2 * seg.start..2 * seg.start + 2];
-            let inside = task.within(r.obs(seg.start), goal);
-            started_inside += inside as usize;
-            if let Some(t) = r.solved_at[m] {
-                let len = t + 1 - seg.start;
-                assert!(
-                    len >= hold,
-                    "rollout {w}: segment {m} solved after {len} steps"
-                );
-                // Solved means the goal was out of reach at some step of the segment before.
-                let left = !inside
-                    || (seg.start..=t)
-                        .any(|s| !task.within(r.obs(s + 1), &ep.goals[2 * s..2 * s + 2]));
-                assert!(
-                    left,
-                    "rollout {w}: segment {m} solved without reaching its goal"
-                );
+    // only after leaving the goal and coming back. With the default goal-space pairs the
+    // untrained argmax rarely lands on the agent; with the paper's pairs over every coordinate
+    // it does, so both are checked and the latter must exercise the rule.
+    for (pairs, must_start_inside) in [("goal_spaces", false), ("all", true)] {
+        let set = format!("agent.goal_proposal.pairs=\"{pairs}\"");
+        let config = config("cwyc", &["env.episode_len=300", &set]);
+        let agent = Agent::new(&config).unwrap();
+        let hold = config.env.tasks.hold_steps as usize;
+        assert!(hold >= 5, "the default hold is the original's 5 steps");
+        let mut arena = Arena::new(config.env.clone()).unwrap();
+        let (mut started_inside, mut segments) = (0, 0);
+        for w in 0..40 {
+            let (seed, mut rng) = agent.rollout_streams(0, w);
+            let ep = agent
+                .rollout(&mut arena, seed, &RolloutSpec::default(), &mut rng)
+                .unwrap();
+            let r = &ep.rollout;
+            for m in 0..r.chain.len() {
+                let seg = r.segment(m);
+                if seg.is_empty() {
+                    break;
+                }
+                segments += 1;
+                let task = &agent.tasks()[r.chain[m]];
+                let goal = &ep.goals[2 * seg.start..2 * seg.start + 2];
+                let inside = task.within(r.obs(seg.start), goal);
+                started_inside += inside as usize;
+                if let Some(t) = r.solved_at[m] {
+                    let len = t + 1 - seg.start;
+                    assert!(
+                        len >= hold,
+                        "{pairs}: rollout {w}: segment {m} solved after {len} steps"
+                    );
+                    // Solved means the goal was out of reach at some step of the segment before.
+                    let left = !inside
+                        || (seg.start..=t)
+                            .any(|s| !task.within(r.obs(s + 1), &ep.goals[2 * s..2 * s + 2]));
+                    assert!(
+                        left,
+                        "{pairs}: rollout {w}: segment {m} solved without reaching its goal"
+                    );
+                }
             }
         }
+        eprintln!("{pairs}: {started_inside} of {segments} segments started inside their goal");
+        assert!(segments >= 40);
+        assert!(
+            started_inside > 0 || !must_start_inside,
+            "the untrained G never proposed a subgoal at the agent: the test would be vacuous"
+        );
     }
-    assert!(segments >= 40);
-    assert!(
-        started_inside > 0,
-        "the untrained G never proposed a subgoal at the agent: the test would be vacuous"
-    );
 }
 
 #[test]

@@ -377,20 +377,23 @@ fn self_driven(cfg: LearnedGoalConfig, seed: u64, episodes: u64) -> Vec<(usize, 
 /// hand-over state) the touches, all on the centre side of the tool, teach a scale relation
 /// whose subgoal lies short of the tool, locomotion hands over before the pickup and those
 /// hand-overs become positives that keep it (measured in a `cwyc` run: subgoal 1.1–1.2 from
-/// the tool, hand-over gap 1.9). With the defaults (`surprise_delay`, `first_response`) the
-/// subgoal converges onto the tool and locomotion hands over with the tool held.
+/// the tool, hand-over gap 1.9). With the defaults (`surprise_delay`, `first_response`,
+/// goal-space pairs) the subgoal converges onto the tool and locomotion hands over with the
+/// tool held. (The paper's G is printed beside it for comparison.)
 #[test]
 fn g_driving_its_own_chains_proposes_the_tool_itself() {
     let paper = LearnedGoalConfig {
         surprise_delay: 0,
         pairs: PairCoordinates::All,
         switching_state: SwitchingState::HandOver,
+        pu_discard: 0.2,
+        iterations: 30,
         ..LearnedGoalConfig::default()
     };
     for seed in 0..2 {
         let mut last = Vec::new();
         for (name, cfg) in [
-            ("paper labels", paper.clone()),
+            ("paper", paper.clone()),
             ("default", LearnedGoalConfig::default()),
         ] {
             let curve = self_driven(cfg, seed, 80);

@@ -1650,8 +1650,9 @@ mod tests {
             (
                 "original (γ trainable, ½, lr 1e-4, 100 iters, reset < 20, no PU, first \
                  positive, whole rollout, original free coordinates, no L1/L2, touch-state and \
-                 hand-over labels)",
+                 hand-over labels, all pairs)",
                 LearnedGoalConfig {
+                    pairs: PairCoordinates::All,
                     lr: 1e-4,
                     iterations: 100,
                     l1: 0.0,
