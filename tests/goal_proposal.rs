@@ -140,11 +140,10 @@ fn learn_curve(
             d_all.push(d);
             ok += (d <= 1.0) as usize;
         }
-        d_all.sort_by(f32::total_cmp);
         curve.push((
             g.positives(current, next),
             ok as f64 / eval.len() as f64,
-            d_all[eval.len() / 2],
+            median(d_all),
         ));
     }
     curve

@@ -5,8 +5,8 @@
 //! the network is addressed by `(current, next)` to avoid both conventions.
 //!
 //! - Eq. S8: `G(s) = exp(−γ Σ_{k<l} ‖w¹_kl s_k + w²_kl s_l + w³_kl‖²)` over coordinate pairs
-//!   (trainable `w¹, w², w³`; γ as configured): all pairs of the observation (paper, default)
-//!   or the pairs of the goal-space coordinates ([`LearnedGoalConfig::pairs`]).
+//!   (trainable `w¹, w², w³`; γ as configured): the pairs of the goal-space coordinates
+//!   (default) or all pairs of the observation (paper; [`LearnedGoalConfig::pairs`]).
 //! - Eq. S9, target: `r^G(s_t) = min(1, succ_next · Γ(s_t) + surprise_next(t))` for the states
 //!   `s_t` during the current task; `Γ(s) = 1` for the switching state (the state in which the
 //!   current task succeeded and the chain moved on to `next`), counted only if `next` then
@@ -15,9 +15,10 @@
 //!   labels the hand-over state (paper) or the next task's first response
 //!   ([`LearnedGoalConfig::switching_state`]).
 //! - Suppl. E data rules: undetermined (label-0) states after the first positive of a rollout
-//!   are discarded; in each batch the undetermined candidates are scored with the current
-//!   network and the 20 % most positive-like are dropped (PU learning); positives and
-//!   negatives are balanced (half a batch each); L1 and L2 penalties on `w`.
+//!   are discarded; optionally (paper 20 %, default 0, [`LearnedGoalConfig::pu_discard`]) the
+//!   undetermined candidates of each batch are scored with the current network and the most
+//!   positive-like dropped (PU learning); positives and negatives are balanced (half a batch
+//!   each); L1 and L2 penalties on `w`.
 //! - Eq. S10, subgoal: `s* = argmax G(s')` subject to fixed coordinates. Maximising `G` is
 //!   minimising `Σ_p (w¹_p s_k + w²_p s_l + w³_p)²`, linear least squares in the free
 //!   coordinates: stack one row per pair, move the fixed coordinates to the right-hand side,
