@@ -30,10 +30,16 @@
 //!   transitions uniformly (the original drew an episode, then a step).
 //! - Surprise is computed with `&self` before the model trains on the rollout, so each
 //!   rollout is judged by a model that has not yet seen it (the training loop's order).
+//! - Training and prediction run through a hand-written forward and backward pass
+//!   (`dense::MlpStep`, tested against candle's autograd) with `tanh` as a rational
+//!   approximation (max error 4.3·10⁻⁷, `dense::fast_tanh`): the 1000 steps of an update took
+//!   0.29 s through candle and take 0.07 s (`docs/benchmarks.md`). The parameters stay candle
+//!   variables, so checkpoints are unchanged.
 
-use candle_core::{Device, Tensor};
+use candle_core::Device;
 use serde::{Deserialize, Serialize};
 
+use crate::dense::{MlpStep, Params};
 use crate::episode::{Rollout, Surprise};
 use crate::error::{Error, Result};
 use crate::nn::{self, Activation, Mlp};
@@ -267,7 +273,8 @@ pub struct ForwardModel {
     buffer: Vec<f32>,
     next: usize,
     updates: u64,
-    dev: Device,
+    /// Buffers of the hand-written training step.
+    step: MlpStep,
 }
 
 impl ForwardModel {
@@ -303,6 +310,7 @@ impl ForwardModel {
             &dev,
         )
         .map_err(tensor_err)?;
+        let step = MlpStep::new(&mlp);
         let adam = Adam::new(
             mlp.vars(),
             AdamConfig {
@@ -324,7 +332,7 @@ impl ForwardModel {
             buffer: Vec::new(),
             next: 0,
             updates: 0,
-            dev,
+            step,
         })
     }
 
@@ -408,10 +416,10 @@ impl ForwardModel {
         Ok(())
     }
 
-    /// Network input `[norm(s), norm(a)]` for `n` rows.
-    fn input(&self, s: &[f32], a: &[f32], n: usize) -> Result<Tensor> {
+    /// Network input `[norm(s), norm(a)]` for `n` rows, written into `x` (cleared first).
+    fn input_into(&self, s: &[f32], a: &[f32], n: usize, x: &mut Vec<f32>) {
         let (od, ad) = (self.obs_dim, self.act_dim);
-        let mut x = Vec::with_capacity(n * (od + ad));
+        x.clear();
         for i in 0..n {
             for d in 0..od {
                 x.push(self.norm(&self.obs_stats, d, s[i * od + d]));
@@ -420,7 +428,14 @@ impl ForwardModel {
                 x.push(self.norm(&self.act_stats, d, a[i * ad + d]));
             }
         }
-        nn::matrix(&x, n, od + ad, &self.dev).map_err(tensor_err)
+    }
+
+    /// The network's output for the `n` rows of (normalised) input `x`, through the
+    /// hand-written forward pass that training uses ([`MlpStep`]).
+    fn net_forward(&self, x: &[f32], n: usize) -> Result<Vec<f32>> {
+        let vars = self.mlp.vars();
+        let p = Params::of_vars(&vars).map_err(tensor_err)?;
+        Ok(MlpStep::new(&self.mlp).forward(&p, x, n).to_vec())
     }
 
     fn norm(&self, st: &RunningStats, d: usize, x: f32) -> f32 {
@@ -456,11 +471,9 @@ impl ForwardModel {
         if n == 0 {
             return Ok(Vec::new());
         }
-        let out = self
-            .mlp
-            .forward(&self.input(s, a, n)?)
-            .and_then(|t| t.flatten_all()?.to_vec1::<f32>())
-            .map_err(tensor_err)?;
+        let mut x = Vec::with_capacity(n * (self.obs_dim + self.act_dim));
+        self.input_into(s, a, n, &mut x);
+        let out = self.net_forward(&x, n)?;
         Ok(out
             .iter()
             .enumerate()
@@ -574,7 +587,8 @@ impl ForwardModel {
     ///
     /// # Errors
     /// [`Error::NonFiniteLoss`] naming `forward_model` (the parameters are left as they were
-    /// before that batch), [`Error::Optim`] for a non-finite gradient, [`Error::Tensor`].
+    /// before that batch), [`Error::Optim`] for a non-finite gradient (nothing is updated),
+    /// [`Error::NonFinite`] for a weight that a finite step made non-finite, [`Error::Tensor`].
     pub fn update(&mut self, rng: &mut Rng) -> Result<Option<f32>> {
         if self.is_empty() {
             return Ok(None);
@@ -582,13 +596,19 @@ impl ForwardModel {
         let (od, ad, row) = (self.obs_dim, self.act_dim, self.row());
         let bs = self.config.batch_size;
         let mut total = 0.0f32;
+        let vars = self.mlp.vars();
+        let (mut s, mut a, mut target, mut next, mut x) = (
+            Vec::with_capacity(bs * od),
+            Vec::with_capacity(bs * ad),
+            Vec::with_capacity(bs * od),
+            Vec::with_capacity(bs * od),
+            Vec::with_capacity(bs * (od + ad)),
+        );
+        let scales: Vec<f32> = (0..od).map(|d| self.delta_scale(d)).collect();
         for _ in 0..self.config.iterations {
-            let (mut s, mut a, mut target, mut next) = (
-                Vec::with_capacity(bs * od),
-                Vec::with_capacity(bs * ad),
-                Vec::with_capacity(bs * od),
-                Vec::with_capacity(bs * od),
-            );
+            for v in [&mut s, &mut a, &mut target, &mut next] {
+                v.clear();
+            }
             for _ in 0..bs {
                 let i = rng.below(self.len()) * row;
                 let tr = &self.buffer[i..i + row];
@@ -596,14 +616,14 @@ impl ForwardModel {
                 a.extend_from_slice(&tr[od..od + ad]);
                 next.extend_from_slice(&tr[od + ad..]);
                 for d in 0..od {
-                    target.push((tr[od + ad + d] - tr[d]) / self.delta_scale(d));
+                    target.push((tr[od + ad + d] - tr[d]) / scales[d]);
                 }
             }
-            let x = self.input(&s, &a, bs)?;
-            let y = nn::matrix(&target, bs, od, &self.dev).map_err(tensor_err)?;
-            let pred = self.mlp.forward(&x).map_err(tensor_err)?;
-            let loss = nn::mse(&pred, &y).map_err(tensor_err)?;
-            let l = loss.to_scalar::<f32>().map_err(tensor_err)?;
+            self.input_into(&s, &a, bs, &mut x);
+            let l = {
+                let p = Params::of_vars(&vars).map_err(tensor_err)?;
+                self.step.mse(&p, &x, &target, bs)
+            };
             if !l.is_finite() {
                 return Err(Error::NonFiniteLoss {
                     component: COMPONENT.into(),
@@ -611,25 +631,29 @@ impl ForwardModel {
                 });
             }
             if matches!(self.config.surprise, SurpriseConfig::RunningError { .. }) {
-                let p = pred
-                    .flatten_all()
-                    .and_then(|t| t.to_vec1::<f32>())
-                    .map_err(tensor_err)?;
+                let p = self.step.output();
                 for b in 0..bs {
                     let err: Vec<f32> = (0..od)
                         .map(|d| {
                             let k = b * od + d;
-                            (s[k] + self.delta_scale(d) * p[k] - next[k]).abs()
+                            (s[k] + scales[d] * p[k] - next[k]).abs()
                         })
                         .collect();
                     self.err_stats.push(&err);
                 }
             }
-            let grads = loss.backward().map_err(tensor_err)?;
-            self.adam.step(&grads).map_err(|source| Error::Optim {
-                component: COMPONENT.into(),
-                source,
-            })?;
+            let bad = self
+                .adam
+                .step_flat(self.step.grads())
+                .map_err(|source| Error::Optim {
+                    component: COMPONENT.into(),
+                    source,
+                })?;
+            if bad.is_some() {
+                return Err(Error::NonFinite {
+                    what: format!("{COMPONENT}: a weight after a gradient step"),
+                });
+            }
             total += l;
         }
         self.updates += 1;

@@ -9,6 +9,7 @@
 //! arena (crate `cwyc-env`) produces observations with named coordinates, and tasks here turn
 //! them into goals, rewards and success.
 
+mod dense;
 pub mod episode;
 pub mod error;
 pub mod forward_model;

@@ -115,6 +115,11 @@ impl Mlp {
         &self.layers
     }
 
+    /// The hidden layers' activation.
+    pub fn activation(&self) -> Activation {
+        self.activation
+    }
+
     /// All parameters in a fixed order (`W₀, b₀, W₁, b₁, …`), for optimisers and checkpoints.
     pub fn vars(&self) -> Vec<Var> {
         self.layers

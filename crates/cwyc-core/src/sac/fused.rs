@@ -8,7 +8,7 @@
 //! matmuls go straight to the `gemm` crate on the parameters' candle storage (read in place,
 //! no copy), activations and gradients live in a [`Workspace`] preallocated per batch size, and
 //! bias + ReLU, ReLU mask + bias gradient, and the tanh-Gaussian head are one pass each. The
-//! parameters stay candle [`Var`]s (acting, checkpoints and the public
+//! parameters stay candle [`Var`](candle_core::Var)s (acting, checkpoints and the public
 //! [`Actor`](super::networks::Actor)/[`TwinCritic`](super::networks::TwinCritic) views are
 //! unchanged); the gradients, in the order of the networks' `vars()`, go to
 //! [`Adam::step_flat`](crate::optim::Adam::step_flat).
@@ -23,163 +23,10 @@
 
 use std::ops::Range;
 
-use candle_core::{CpuStorage, Storage, StorageRef, Tensor, Var};
-
 use super::networks::HALF_LN_2PI;
+pub(crate) use crate::dense::Params;
+use crate::dense::{Dense, Mat, col_sum, matmul};
 use crate::replay::Batch;
-
-/// A strided view of a row-major buffer as a `rows × cols` matrix: element `(r, c)` is
-/// `data[r·rs + c·cs]`.
-#[derive(Clone, Copy)]
-struct Mat<'a> {
-    data: &'a [f32],
-    rows: usize,
-    cols: usize,
-    rs: usize,
-    cs: usize,
-}
-
-impl<'a> Mat<'a> {
-    /// The first `rows·cols` values of `data` as a row-major `rows × cols` matrix.
-    fn rm(data: &'a [f32], rows: usize, cols: usize) -> Self {
-        Self {
-            data,
-            rows,
-            cols,
-            rs: cols,
-            cs: 1,
-        }
-    }
-
-    /// The transpose (a view; nothing is copied).
-    fn t(self) -> Self {
-        Self {
-            rows: self.cols,
-            cols: self.rows,
-            rs: self.cs,
-            cs: self.rs,
-            ..self
-        }
-    }
-
-    /// Whether every element the view addresses lies inside `data`.
-    fn in_bounds(&self) -> bool {
-        self.rows == 0
-            || self.cols == 0
-            || (self.rows - 1) * self.rs + (self.cols - 1) * self.cs < self.data.len()
-    }
-}
-
-/// `C ← A·B` (or `C ← C + A·B` with `acc`), `C` row-major `a.rows × b.cols` in the first
-/// values of `c`. One call of the `gemm` crate's kernel on the calling thread.
-///
-/// # Panics
-/// If the shapes do not match or a view reaches outside its buffer (checked before the call,
-/// which is what makes the `unsafe` block sound).
-#[allow(unsafe_code)]
-fn matmul(c: &mut [f32], a: Mat<'_>, b: Mat<'_>, acc: bool) {
-    let (m, k, n) = (a.rows, a.cols, b.cols);
-    assert_eq!(k, b.rows, "matmul: inner dimensions");
-    assert!(a.in_bounds() && b.in_bounds(), "matmul: view out of bounds");
-    assert!(c.len() >= m * n, "matmul: output too small");
-    if m == 0 || n == 0 {
-        return;
-    }
-    if k == 0 {
-        if !acc {
-            c[..m * n].fill(0.0);
-        }
-        return;
-    }
-    // SAFETY: `a` and `b` are valid for reads at every `(i, p)` / `(p, j)` they address
-    // (`in_bounds`), `c` for writes at `i·n + j < m·n ≤ c.len()`; `c` is a unique borrow, so it
-    // aliases neither input. With `read_dst = false` gemm never reads `c`.
-    unsafe {
-        gemm::gemm(
-            m,
-            n,
-            k,
-            c.as_mut_ptr(),
-            1,
-            n as isize,
-            acc,
-            a.data.as_ptr(),
-            a.cs as isize,
-            a.rs as isize,
-            b.data.as_ptr(),
-            b.cs as isize,
-            b.rs as isize,
-            1.0,
-            1.0,
-            false,
-            false,
-            false,
-            gemm::Parallelism::None,
-        );
-    }
-}
-
-/// Read access to the storage of a list of parameter tensors, held for one gradient step
-/// (the read locks are released when this is dropped, before any parameter is written).
-pub(crate) struct Params<'a> {
-    guards: Vec<(StorageRef<'a>, Range<usize>)>,
-}
-
-impl<'a> Params<'a> {
-    /// Locks `tensors` for reading.
-    ///
-    /// # Errors
-    /// If a tensor is not a contiguous f32 CPU tensor.
-    pub(crate) fn of_tensors(
-        tensors: impl Iterator<Item = &'a Tensor>,
-    ) -> candle_core::Result<Self> {
-        let mut guards = Vec::new();
-        for t in tensors {
-            let (s, l) = t.storage_and_layout();
-            let Some((a, b)) = l.contiguous_offsets() else {
-                candle_core::bail!("fused SAC step: non-contiguous parameter")
-            };
-            if !matches!(&*s, Storage::Cpu(CpuStorage::F32(_))) {
-                candle_core::bail!("fused SAC step: f32 CPU parameters only");
-            }
-            guards.push((s, a..b));
-        }
-        Ok(Self { guards })
-    }
-
-    /// Locks the tensors of `vars` for reading.
-    ///
-    /// # Errors
-    /// As [`Params::of_tensors`].
-    pub(crate) fn of_vars(vars: &'a [Var]) -> candle_core::Result<Self> {
-        Self::of_tensors(vars.iter().map(|v| v.as_tensor()))
-    }
-
-    /// The values of parameter `i`.
-    fn get(&self, i: usize) -> &[f32] {
-        let (s, r) = &self.guards[i];
-        match &**s {
-            Storage::Cpu(CpuStorage::F32(v)) => &v[r.clone()],
-            _ => unreachable!("checked in of_tensors"),
-        }
-    }
-
-    /// Layer `l` of the `W, b` pairs starting at parameter `first`, `W: (i, o)`.
-    fn dense(&self, first: usize, l: usize, i: usize, o: usize) -> Dense<'_> {
-        let (w, b) = (self.get(first + 2 * l), self.get(first + 2 * l + 1));
-        debug_assert_eq!((w.len(), b.len()), (i * o, o));
-        Dense { w, b, i, o }
-    }
-}
-
-/// One dense layer's parameters: `W: (i, o)` row-major and `b: (o)`.
-#[derive(Clone, Copy)]
-struct Dense<'a> {
-    w: &'a [f32],
-    b: &'a [f32],
-    i: usize,
-    o: usize,
-}
 
 /// `out = x·W + b` for `x: (n, i)`, then `max(0, ·)` if `relu` (the bias and the ReLU in the
 /// same pass over the gemm output). As candle's `relu`, a NaN pre-activation gives 0; NaN
@@ -200,16 +47,6 @@ fn dense_param_grad(x: &[f32], dy: &[f32], n: usize, i: usize, o: usize, g: &mut
     let (gw, gb) = g[..i * o + o].split_at_mut(i * o);
     matmul(gw, Mat::rm(x, n, i).t(), Mat::rm(dy, n, o), false);
     col_sum(dy, n, o, gb);
-}
-
-/// `gb[j] = Σ_r d[r·o + j]` (the gradient of a broadcast bias).
-fn col_sum(d: &[f32], n: usize, o: usize, gb: &mut [f32]) {
-    gb.fill(0.0);
-    for row in d[..n * o].chunks_exact(o) {
-        for (g, &x) in gb.iter_mut().zip(row) {
-            *g += x;
-        }
-    }
 }
 
 /// The ReLU backward in place, `d ← d·[h > 0]` given the ReLU's output `h` (so `d` becomes
