@@ -35,8 +35,9 @@
 //! For each rollout in worker order: surprise from the forward model *before* it trains on the
 //! rollout (Eq. S13–S14), the history's success and learning progress (S12), the selector (S4–S5),
 //! the planner (S6–S7), G's positives and negatives (S9, Suppl. E), the forward model's replay,
-//! the learners' replays. Then: SAC on every learner (200 steps each, in parallel), the forward
-//! model (100 steps) and every G network (30 steps), as in Suppl. D.
+//! the learners' replays. Then, together on the threads: SAC on every learner (200 steps each),
+//! and beside them the forward model (Suppl. D: 100 steps; our default 1000) and every G
+//! network (Suppl. D: 30 steps; our default 100), see `train_components`.
 
 use cwyc_core::forward_model::ForwardModelState;
 use cwyc_core::goal_proposal::GoalProposalState;
@@ -45,7 +46,7 @@ use cwyc_core::selector::SelectorObservation;
 use cwyc_core::{
     ForwardModel, GoalBounds, GoalProposal, History, ReplayBuffer, Rng, RngState, Rollout, Sac,
     SacLosses, SuccessTracker, Surprise, TaskLearner, TaskPlanner, TaskSelector, TaskSpec,
-    Transition, train_parallel,
+    Transition, train_parallel_with,
 };
 use cwyc_env::scene::{SceneUpdate, scene_update};
 use cwyc_env::{ACTION_DIM, Arena, ArenaConfig};
@@ -118,8 +119,12 @@ pub struct LearnReport {
     pub goal_proposal: Vec<(usize, usize, f32)>,
     /// Learning progress ρ of every task after the cycle.
     pub progress: Vec<f64>,
-    /// Seconds spent in SAC updates, the forward model and G.
+    /// Seconds of the SAC updates (from the start of the phase until the last learner's last
+    /// step), of the forward model's update and of G's update. They overlap: the forward model
+    /// and G train beside the learners.
     pub seconds: [f64; 3],
+    /// Wall-clock seconds of the whole learning phase (all three together).
+    pub learn_s: f64,
 }
 
 /// The serialisable state of everything but the SAC learners (those are saved by
@@ -616,21 +621,43 @@ impl Agent {
         Ok(())
     }
 
+    /// The SAC learners, the forward model and G train on `threads` threads together: the
+    /// forward model's and G's updates run as side jobs beside the learners' chunks
+    /// ([`train_parallel_with`]). None of them reads what another writes in this phase, and
+    /// each draws from its own stream, so the result does not depend on `threads`. G's seed
+    /// material is drawn from the agent's stream before the forward model draws its batches
+    /// from it (it was drawn after while the two ran one after the other, so a run of an older
+    /// binary differs from here on in the bits, not in its distribution).
     fn train_components(&mut self, threads: usize) -> Result<LearnReport> {
+        use std::time::Instant;
         let mut report = LearnReport::default();
-        let clock = std::time::Instant::now();
+        let clock = Instant::now();
         let iterations = self.config.sac.train_iterations;
-        for r in train_parallel(&mut self.learners, iterations, threads) {
+        let base = self.rng.next_u64();
+        let (forward_model, goals, rng) = (&mut self.forward_model, &mut self.goals, &mut self.rng);
+        let (mut fm, mut g) = ((None, 0.0), (None, 0.0));
+        let outcome = train_parallel_with(
+            &mut self.learners,
+            iterations,
+            threads,
+            vec![
+                Box::new(|| {
+                    let t = Instant::now();
+                    g = (Some(goals.update(base)), t.elapsed().as_secs_f64());
+                }),
+                Box::new(|| {
+                    let t = Instant::now();
+                    fm = (Some(forward_model.update(rng)), t.elapsed().as_secs_f64());
+                }),
+            ],
+        );
+        report.learn_s = clock.elapsed().as_secs_f64();
+        for r in outcome.results {
             report.sac.push(r?);
         }
-        report.seconds[0] = clock.elapsed().as_secs_f64();
-        let clock = std::time::Instant::now();
-        report.forward_model = self.forward_model.update(&mut self.rng)?;
-        report.seconds[1] = clock.elapsed().as_secs_f64();
-        let clock = std::time::Instant::now();
-        let base = self.rng.next_u64();
-        report.goal_proposal = self.goals.update(base)?;
-        report.seconds[2] = clock.elapsed().as_secs_f64();
+        report.forward_model = fm.0.expect("invariant: every side job ran")?;
+        report.goal_proposal = g.0.expect("invariant: every side job ran")?;
+        report.seconds = [outcome.sac_seconds, fm.1, g.1];
         report.progress = self.history.progresses().to_vec();
         Ok(report)
     }

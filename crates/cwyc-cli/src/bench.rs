@@ -118,7 +118,7 @@ fn bench_cycle(
     let mut arenas: Vec<Arena> = (0..config.agent.rollouts)
         .map(|_| Arena::new(config.env.clone()))
         .collect::<Result<_, _>>()?;
-    let mut totals = [0.0f64; 5]; // rollouts, sac, fm, g, whole
+    let mut totals = [0.0f64; 6]; // rollouts, sac, fm, g, learn, whole
     let mut steps = 0u64;
     for c in 0..warmup + cycles {
         let t0 = Instant::now();
@@ -139,6 +139,7 @@ fn bench_cycle(
                 rep.seconds[0],
                 rep.seconds[1],
                 rep.seconds[2],
+                rep.learn_s,
                 whole,
             ]) {
                 *t += x;
@@ -146,34 +147,58 @@ fn bench_cycle(
         }
     }
     let n = cycles as f64;
-    let rate = steps as f64 / totals[4];
+    let rate = steps as f64 / totals[5];
     let hours_1e7 = 1e7 / rate / 3600.0;
     let rss = peak_rss().unwrap_or(0) as f64 / (1u64 << 20) as f64;
+    // Run time against rollout length: a cycle costs its learning phase (fixed: 200 SAC steps
+    // per learner, the forward model's and G's updates, whatever the rollouts' length) plus
+    // its rollouts (proportional to their env steps), so 10⁷ env steps at an average rollout
+    // length ℓ take 10⁷ / (N ℓ) cycles of `learn + N ℓ · rollout_per_step` seconds.
+    let rollouts = config.agent.rollouts as f64;
+    let learn = totals[4] / n;
+    let per_step = totals[0] / steps.max(1) as f64;
+    let predict = |len: f64| 1e7 / (rollouts * len) * (learn + rollouts * len * per_step) / 3600.0;
+    let lengths = [1600.0, 800.0, 400.0, 200.0];
     if json {
         println!(
             "{}",
             serde_json::json!({
                 "preset": config.preset, "threads": threads, "cycles": cycles,
-                "env_steps_per_s": rate, "cycle_s": totals[4] / n,
-                "rollout_s": totals[0] / n, "sac_s": totals[1] / n,
+                "env_steps_per_s": rate, "cycle_s": totals[5] / n,
+                "rollout_s": totals[0] / n, "learn_s": learn, "sac_s": totals[1] / n,
                 "forward_model_s": totals[2] / n, "goal_proposal_s": totals[3] / n,
                 "steps_per_cycle": steps as f64 / n, "hours_per_1e7_steps": hours_1e7,
+                "rollout_s_per_env_step": per_step,
+                "hours_per_1e7_steps_at_rollout_length": lengths
+                    .iter()
+                    .map(|&l| serde_json::json!({"rollout_length": l, "hours": predict(l)}))
+                    .collect::<Vec<_>>(),
                 "peak_rss_mib": rss,
             })
         );
     } else {
         println!(
             "{} on {threads} thread(s): {rate:.0} env steps/s, {:.3} s/cycle ({:.0} steps): \
-             rollouts {:.3} s, SAC {:.3} s, forward model {:.3} s, G {:.3} s; \
-             10^7 steps at this rate: {:.2} h; peak RSS {rss:.0} MiB",
+             rollouts {:.3} s, learning {learn:.3} s (together: SAC {:.3} s, forward model \
+             {:.3} s, G {:.3} s); 10^7 steps at this rate: {:.2} h; peak RSS {rss:.0} MiB",
             config.preset,
-            totals[4] / n,
+            totals[5] / n,
             steps as f64 / n,
             totals[0] / n,
             totals[1] / n,
             totals[2] / n,
             totals[3] / n,
             hours_1e7
+        );
+        let table: Vec<String> = lengths
+            .iter()
+            .map(|&l| format!("{l:.0} steps: {:.2} h", predict(l)))
+            .collect();
+        println!(
+            "  10^7 steps at an average rollout length of {} (learning {learn:.3} s per cycle, \
+             rollouts {:.1} µs per env step)",
+            table.join(", "),
+            per_step * 1e6
         );
     }
     Ok(())

@@ -208,11 +208,14 @@ pub struct Timing {
     pub cycle_s: f64,
     /// Seconds of rollouts.
     pub rollout_s: f64,
-    /// Seconds of SAC updates.
+    /// Seconds of the learning phase (SAC, forward model and G together: they overlap).
+    pub learn_s: f64,
+    /// Seconds of SAC updates (from the start of the learning phase to the last learner's
+    /// last step).
     pub sac_s: f64,
-    /// Seconds of forward-model updates.
+    /// Seconds of the forward model's update (beside the SAC updates).
     pub forward_model_s: f64,
-    /// Seconds of goal-proposal updates.
+    /// Seconds of G's update (beside the SAC updates).
     pub goal_proposal_s: f64,
     /// Environment steps per second of this cycle (rollouts and learning).
     pub steps_per_s: f64,

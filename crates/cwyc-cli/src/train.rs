@@ -545,6 +545,7 @@ pub fn train(
             wall_time_s: progress.wall_time_s,
             cycle_s,
             rollout_s,
+            learn_s: report.learn_s,
             sac_s: report.seconds[0],
             forward_model_s: report.seconds[1],
             goal_proposal_s: report.seconds[2],
@@ -640,13 +641,14 @@ impl Reporter {
         } else if self.lines && (p.cycle <= 3 || self.last_line.elapsed().as_secs_f64() >= 10.0) {
             self.last_line = Instant::now();
             eprintln!(
-                "cycle {} | {} env steps | {:.0} steps/s | cycle {:.2} s (rollouts {:.2}, sac {:.2}, \
-                 fm {:.2}, G {:.2}) | {}",
+                "cycle {} | {} env steps | {:.0} steps/s | cycle {:.2} s (rollouts {:.2}, learn {:.2}: \
+                 sac {:.2}, fm {:.2}, G {:.2}) | {}",
                 p.cycle,
                 p.env_steps,
                 t.steps_per_s,
                 t.cycle_s,
                 t.rollout_s,
+                t.learn_s,
                 t.sac_s,
                 t.forward_model_s,
                 t.goal_proposal_s,

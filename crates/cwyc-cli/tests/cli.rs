@@ -55,13 +55,31 @@ fn train_args<'a>(dir: &'a str, extra: &[&'a str]) -> Vec<&'a str> {
     v
 }
 
-fn wait_for(path: &Path, timeout: Duration) {
+/// Waits until the run in `dir` has a finished checkpoint of cycle `at_least` or later. (Not
+/// one exact name: with `checkpoint_every = 1` and cycles of a few tens of milliseconds each
+/// checkpoint is replaced within one poll.)
+fn wait_for_checkpoint(dir: &Path, at_least: u64, timeout: Duration) {
     let start = Instant::now();
-    while !path.exists() {
+    loop {
+        let newest = std::fs::read_dir(dir.join("checkpoints"))
+            .into_iter()
+            .flatten()
+            .filter_map(|e| e.ok())
+            .filter_map(|e| {
+                e.file_name()
+                    .to_str()?
+                    .strip_prefix("cycle-")?
+                    .parse::<u64>()
+                    .ok()
+            })
+            .max();
+        if newest.is_some_and(|c| c >= at_least) {
+            return;
+        }
         assert!(
             start.elapsed() < timeout,
-            "{} never appeared",
-            path.display()
+            "no checkpoint of cycle {at_least} or later in {}",
+            dir.display()
         );
         std::thread::sleep(Duration::from_millis(50));
     }
@@ -78,10 +96,7 @@ fn a_killed_run_resumes_and_the_analysis_commands_work() {
         .stderr(Stdio::null())
         .spawn()
         .unwrap();
-    wait_for(
-        &dir.join("checkpoints/cycle-00000002"),
-        Duration::from_secs(300),
-    );
+    wait_for_checkpoint(&dir, 2, Duration::from_secs(300));
     child.kill().unwrap(); // SIGKILL: no chance to clean up
     child.wait().unwrap();
     // The log is readable up to its last flush although it has no summary section.
@@ -246,10 +261,7 @@ fn sigterm_and_sigint_checkpoint_and_stop() {
             .stderr(Stdio::piped())
             .spawn()
             .unwrap();
-        wait_for(
-            &dir.join("checkpoints/cycle-00000001"),
-            Duration::from_secs(300),
-        );
+        wait_for_checkpoint(&dir, 1, Duration::from_secs(300));
         let status = Command::new("kill")
             .args([signal, &child.id().to_string()])
             .status()

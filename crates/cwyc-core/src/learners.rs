@@ -155,6 +155,20 @@ struct Job {
     result: Option<Result<Option<SacLosses>, SacError>>,
 }
 
+/// A job that runs beside the SAC learners in [`train_parallel_with`] (in the training loop:
+/// the forward model's update, G's update), on one thread, start to end.
+pub type SideJob<'a> = Box<dyn FnOnce() + Send + 'a>;
+
+/// What [`train_parallel_with`] did.
+#[derive(Debug)]
+pub struct ParallelOutcome {
+    /// Each learner's mean losses, in order (as [`train_parallel`]).
+    pub results: Vec<Result<Option<SacLosses>, SacError>>,
+    /// Seconds from the start until the last learner's last step (the side jobs may end
+    /// earlier or later).
+    pub sac_seconds: f64,
+}
+
 /// Trains every learner for `iterations` steps on `threads` OS threads (clamped to
 /// `1..=learners.len()`), and returns each learner's mean losses in order.
 ///
@@ -172,14 +186,47 @@ pub fn train_parallel(
     iterations: usize,
     threads: usize,
 ) -> Vec<Result<Option<SacLosses>, SacError>> {
-    if learners.is_empty() {
-        return Vec::new();
-    }
-    let threads = threads.clamp(1, learners.len());
-    if threads == 1 {
-        return learners.iter_mut().map(|l| l.train(iterations)).collect();
-    }
+    train_parallel_with(learners, iterations, threads, Vec::new()).results
+}
+
+/// [`train_parallel`] with `side` jobs run on the same threads (clamped to `1..=learners +
+/// side jobs`): each thread first takes a waiting side job, if any, and runs it whole, then
+/// joins the learners' chunks, so the learners' chunks fill the time around the side jobs
+/// and all threads end together within a chunk. On one thread the learners train first,
+/// then the side jobs run in order.
+///
+/// The side jobs must not touch the learners (the borrow checker sees to that); each runs on
+/// one thread start to end, so if its own result does not depend on the thread it runs on,
+/// nothing here depends on `threads`. A panicking side job propagates its panic to the
+/// caller after the other threads finish.
+///
+/// # Errors
+/// As [`train_parallel`]; side jobs report their own errors through what they capture.
+pub fn train_parallel_with<'a>(
+    learners: &mut [TaskLearner],
+    iterations: usize,
+    threads: usize,
+    side: Vec<SideJob<'a>>,
+) -> ParallelOutcome {
     use std::sync::{Condvar, Mutex, PoisonError};
+    let start = std::time::Instant::now();
+    let threads = threads.clamp(1, (learners.len() + side.len()).max(1));
+    if threads == 1 {
+        let results = learners.iter_mut().map(|l| l.train(iterations)).collect();
+        let sac_seconds = start.elapsed().as_secs_f64();
+        for job in side {
+            job();
+        }
+        return ParallelOutcome {
+            results,
+            sac_seconds,
+        };
+    }
+    struct State<'a> {
+        jobs: Vec<Job>,
+        side: Vec<SideJob<'a>>,
+        sac_done: Option<f64>,
+    }
     let jobs: Vec<Job> = learners
         .iter()
         .map(|l| {
@@ -192,7 +239,13 @@ pub fn train_parallel(
             }
         })
         .collect();
-    let state = Mutex::new(jobs);
+    let mut side = side;
+    side.reverse(); // taken from the back: in the caller's order
+    let state = Mutex::new(State {
+        jobs,
+        side,
+        sac_done: None,
+    });
     let wake = Condvar::new();
     let slots: Vec<Mutex<&mut TaskLearner>> = learners.iter_mut().map(Mutex::new).collect();
     std::thread::scope(|scope| {
@@ -200,23 +253,33 @@ pub fn train_parallel(
             scope.spawn(|| {
                 let mut guard = state.lock().unwrap_or_else(PoisonError::into_inner);
                 loop {
+                    if let Some(job) = guard.side.pop() {
+                        drop(guard);
+                        job();
+                        guard = state.lock().unwrap_or_else(PoisonError::into_inner);
+                        continue;
+                    }
                     let pick = guard
+                        .jobs
                         .iter()
                         .enumerate()
                         .filter(|(_, j)| !j.busy && j.remaining > 0)
                         .max_by_key(|(i, j)| (j.remaining, std::cmp::Reverse(*i)))
                         .map(|(i, _)| i);
                     let Some(i) = pick else {
-                        if guard.iter().all(|j| j.remaining == 0) {
+                        if guard.jobs.iter().all(|j| j.remaining == 0) {
+                            if guard.sac_done.is_none() {
+                                guard.sac_done = Some(start.elapsed().as_secs_f64());
+                            }
                             wake.notify_all();
                             return;
                         }
                         guard = wake.wait(guard).unwrap_or_else(PoisonError::into_inner);
                         continue;
                     };
-                    let k = guard[i].remaining.min(CHUNK);
-                    guard[i].busy = true;
-                    let mut sum = guard[i].sum;
+                    let k = guard.jobs[i].remaining.min(CHUNK);
+                    guard.jobs[i].busy = true;
+                    let mut sum = guard.jobs[i].sum;
                     drop(guard);
                     let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
                         slots[i]
@@ -225,7 +288,7 @@ pub fn train_parallel(
                             .train_into(k, &mut sum)
                     }));
                     guard = state.lock().unwrap_or_else(PoisonError::into_inner);
-                    let job = &mut guard[i];
+                    let job = &mut guard.jobs[i];
                     job.busy = false;
                     job.sum = sum;
                     let r = match r {
@@ -255,12 +318,17 @@ pub fn train_parallel(
             });
         }
     });
-    state
-        .into_inner()
-        .unwrap_or_else(PoisonError::into_inner)
-        .into_iter()
-        .map(|j| j.result.unwrap_or(Ok(None)))
-        .collect()
+    let state = state.into_inner().unwrap_or_else(PoisonError::into_inner);
+    ParallelOutcome {
+        sac_seconds: state
+            .sac_done
+            .unwrap_or_else(|| start.elapsed().as_secs_f64()),
+        results: state
+            .jobs
+            .into_iter()
+            .map(|j| j.result.unwrap_or(Ok(None)))
+            .collect(),
+    }
 }
 
 #[cfg(test)]
@@ -326,6 +394,45 @@ mod tests {
         }
         // Different learners really differ.
         assert_ne!(weights(&one[0]), weights(&one[1]));
+    }
+
+    /// Side jobs run once each beside the learners, whatever the thread count, and do not
+    /// change what the learners learn; with no learners they still run.
+    #[test]
+    fn side_jobs_run_once_beside_the_learners() {
+        use std::sync::atomic::{AtomicUsize, Ordering};
+        let mut reference = learners(3);
+        let want = train_parallel(&mut reference, 23, 1);
+        for threads in [1, 2, 3, 8] {
+            let mut ls = learners(3);
+            let (mut a, mut b) = (0u64, Vec::new());
+            let calls = AtomicUsize::new(0);
+            let out = train_parallel_with(
+                &mut ls,
+                23,
+                threads,
+                vec![
+                    Box::new(|| {
+                        a = (0..1000u64).sum();
+                        calls.fetch_add(1, Ordering::Relaxed);
+                    }),
+                    Box::new(|| {
+                        b.push(7);
+                        calls.fetch_add(1, Ordering::Relaxed);
+                    }),
+                ],
+            );
+            assert_eq!((a, b.as_slice()), (499_500, &[7][..]), "{threads} threads");
+            assert_eq!(calls.load(Ordering::Relaxed), 2);
+            assert!(out.sac_seconds >= 0.0);
+            for k in 0..3 {
+                assert_eq!(out.results[k].as_ref().unwrap(), want[k].as_ref().unwrap());
+                assert_eq!(weights(&ls[k]), weights(&reference[k]));
+            }
+        }
+        let mut ran = false;
+        let out = train_parallel_with(&mut [], 5, 2, vec![Box::new(|| ran = true)]);
+        assert!(ran && out.results.is_empty());
     }
 
     #[test]

@@ -36,7 +36,7 @@ pub use history::{
     Denominator, FiniteDifferenceConfig, History, HistoryConfig, ProgressConfig, ProgressFrom,
     WindowedDifferenceConfig,
 };
-pub use learners::{TaskLearner, train_parallel};
+pub use learners::{ParallelOutcome, SideJob, TaskLearner, train_parallel, train_parallel_with};
 pub use optim::{Adam, AdamConfig, AdamState};
 pub use planner::{PlannerConfig, TaskPlanner};
 pub use replay::{Batch, ReplayBuffer, Transition};
