@@ -386,6 +386,7 @@ fn g_driving_its_own_chains_proposes_the_tool_itself() {
         pairs: PairCoordinates::All,
         switching_state: SwitchingState::HandOver,
         pu_discard: 0.2,
+        l1: 1e-5,
         iterations: 30,
         ..LearnedGoalConfig::default()
     };

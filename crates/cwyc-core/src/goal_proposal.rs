@@ -18,7 +18,7 @@
 //!   are discarded; optionally (paper 20 %, default 0, [`LearnedGoalConfig::pu_discard`]) the
 //!   undetermined candidates of each batch are scored with the current network and the most
 //!   positive-like dropped (PU learning); positives and negatives are balanced (half a batch
-//!   each); L1 and L2 penalties on `w`.
+//!   each); L1 (paper 1e-5, default 0: [`LearnedGoalConfig::l1`]) and L2 penalties on `w`.
 //! - Eq. S10, subgoal: `s* = argmax G(s')` subject to fixed coordinates. Maximising `G` is
 //!   minimising `Σ_p (w¹_p s_k + w²_p s_l + w³_p)²`, linear least squares in the free
 //!   coordinates: stack one row per pair, move the fixed coordinates to the right-hand side,
@@ -149,7 +149,19 @@ pub struct LearnedGoalConfig {
     /// lr instead learned in 20 but did not stay. Cost: 3.3× the G update time (≈ 0.1–0.3 s
     /// of a training cycle).
     pub iterations: usize,
-    /// L1 penalty on `w`. Paper 1e-5; original 0.
+    /// L1 penalty on `w`. Paper 1e-5; original and default 0. Why the original's: in a
+    /// carrying chain the agent holds the tool in every stored state, positives and negatives
+    /// alike, so `agent.x`–`heavy.x` and `tool.x`–`heavy.x` are the same function of the data
+    /// and only the sum of their quadratic forms is identified. L1 prefers the sparse end of
+    /// that family, and Adam scales its small gradient up once the square loss is fitted, so
+    /// over hundreds of updates the weight can move onto the agent's pair alone; S10 moves
+    /// the agent freely, the tool's coordinate is then unconstrained and the subgoal drifts
+    /// off the heavy object. Measured (`docs/results.md`): `cwyc` seed 0 with L1 had
+    /// `tool.x`–`heavy.x` 0.000 and a tool → heavy subgoal 4.28 from the object at 5·10⁶
+    /// (0.10 at 3.8·10⁶); the same run with `l1 = 0` kept both pairs (2.19 and 0.25) and the
+    /// subgoal within 0.002, and solved the heavy task in 9 of 40 evaluation episodes instead
+    /// of 4. Without L1 nothing moves weight between equivalent pairs (the unit fixture keeps
+    /// them equal to three digits).
     pub l1: f64,
     /// L2 penalty on `w`. Paper 1e-5; original 0.
     pub l2: f64,
@@ -264,7 +276,7 @@ impl Default for LearnedGoalConfig {
             lr: 1e-3,
             batch_size: 64,
             iterations: 100,
-            l1: 1e-5,
+            l1: 0.0,
             l2: 1e-5,
             gamma: 1.0,
             train_gamma: false,
