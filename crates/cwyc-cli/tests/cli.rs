@@ -441,3 +441,52 @@ fn bad_input_exits_non_zero_naming_the_problem() {
         &["no checkpoint"],
     );
 }
+
+#[test]
+fn bench_cycle_reports_the_run_time_against_rollout_length() {
+    // `cwyc bench cycle --json`: per thread count, where a cycle's time goes, and 10⁷ steps'
+    // run time predicted from the fixed learning cost and the per-step rollout cost.
+    let mut args = vec![
+        "bench",
+        "cycle",
+        "--cycles",
+        "2",
+        "--warmup",
+        "1",
+        "--threads",
+        "1,2",
+        "--json",
+    ];
+    args.extend_from_slice(TINY);
+    let out = ok(&args);
+    let lines: Vec<serde_json::Value> = out
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(lines.len(), 2, "{out}");
+    for (r, threads) in lines.iter().zip([1, 2]) {
+        assert_eq!(r["threads"], threads);
+        let f = |k: &str| r[k].as_f64().unwrap_or_else(|| panic!("{k} in {r}"));
+        let (learn, per_step) = (f("learn_s"), f("rollout_s_per_env_step"));
+        // Two rollouts of at most 100 steps per cycle.
+        assert!(f("steps_per_cycle") > 0.0 && f("steps_per_cycle") <= 200.0);
+        assert!(learn > 0.0 && per_step > 0.0 && f("cycle_s") >= learn);
+        // The components overlap inside the learning phase, none lasts longer than it.
+        for k in ["sac_s", "forward_model_s", "goal_proposal_s"] {
+            assert!(f(k) <= learn + 1e-9, "{k} {} > learn {learn}", f(k));
+        }
+        let table = r["hours_per_1e7_steps_at_rollout_length"]
+            .as_array()
+            .unwrap();
+        let mut last = 0.0;
+        for row in table {
+            let len = row["rollout_length"].as_f64().unwrap();
+            let hours = row["hours"].as_f64().unwrap();
+            let want = 1e7 / (2.0 * len) * (learn + 2.0 * len * per_step) / 3600.0;
+            assert!((hours - want).abs() <= 1e-9 * want, "{row}");
+            // Shorter rollouts: more cycles, each with the same learning cost.
+            assert!(hours > last, "{table:?}");
+            last = hours;
+        }
+    }
+}
