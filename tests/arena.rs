@@ -688,3 +688,80 @@ kind = "tool"
         assert!(err.contains(needle), "`{err}` should name `{needle}`");
     }
 }
+
+/// `physics.held_mass_fraction`: with the default 1 the held tool and heavy object load the
+/// agent with their mass and ground friction (it accelerates at a fraction of its free rate);
+/// with 0.01 (close to the original, where held objects cost nothing) it accelerates almost as
+/// when free. The default's episodes are unchanged by the option (the hash test above).
+#[test]
+fn held_mass_fraction_sets_what_carrying_costs() {
+    // Mean acceleration along x over 20 steps of full thrust towards the centre from rest: at
+    // the start of the episode, and where the scripted heavy task is 8 steps after the heavy
+    // object is attached (`None` if it never is).
+    fn accelerations(fraction: f32, seed: u64) -> (f32, Option<f32>) {
+        let mut cfg = tool_use().config().clone();
+        cfg.physics.held_mass_fraction = fraction;
+        let mut arena = Arena::new(cfg).unwrap();
+        let dt = arena.config().physics.dt;
+        let vx = 2 + 2 * 4; // velocity columns follow the positions and the 4 flags
+        let push = |arena: &mut Arena| {
+            // Coast to rest first (ground friction stops the agent), so that friction does not
+            // help the thrust.
+            for _ in 0..600 {
+                let o = arena.step(&[0.0, 0.0]).unwrap();
+                if o[vx].abs() + o[vx + 1].abs() < 1e-4 {
+                    break;
+                }
+            }
+            let x = arena.agent_position()[0];
+            let dir = if x > 0.0 { -1.0 } else { 1.0 };
+            let v0 = arena.step(&[0.0, 0.0]).unwrap()[vx];
+            let mut v = v0;
+            for _ in 0..20 {
+                v = arena.step(&[dir, 0.0]).unwrap()[vx];
+            }
+            (v - v0) * dir / (20.0 * dt)
+        };
+        arena.reset(seed).unwrap();
+        let free = push(&mut arena);
+        arena.reset(seed).unwrap();
+        let mut held_for = 0;
+        for _ in 0..arena.episode_len() {
+            let a = scripted_action(&arena, 2);
+            arena.step(&a).unwrap();
+            if arena.is_held(HEAVY) {
+                held_for += 1;
+                if held_for == 8 {
+                    return (free, Some(push(&mut arena)));
+                }
+            }
+        }
+        (free, None)
+    }
+    let mut measured = 0;
+    for seed in 0..6 {
+        let (free, Some(loaded)) = accelerations(1.0, seed) else {
+            continue;
+        };
+        let (free2, Some(light)) = accelerations(0.01, seed) else {
+            panic!("seed {seed}: the heavy object was attached with the full mass only");
+        };
+        eprintln!("seed {seed}: free {free:.3} m/s², loaded {loaded:.3}, with 0.01 {light:.3}");
+        assert_eq!(free, free2, "nothing is held at the start");
+        assert!(free > 0.2, "seed {seed}: free {free}");
+        assert!(
+            loaded < 0.35 * free,
+            "seed {seed}: loaded {loaded} free {free}"
+        );
+        assert!(light > 0.8 * free, "seed {seed}: light {light} free {free}");
+        measured += 1;
+    }
+    assert!(
+        measured >= 4,
+        "the scripted heavy task attached the object in {measured} of 6"
+    );
+    let mut bad = tool_use().config().clone();
+    bad.physics.held_mass_fraction = 0.0;
+    let err = Arena::new(bad).err().unwrap().to_string();
+    assert!(err.contains("physics.held_mass_fraction"), "{err}");
+}

@@ -19,7 +19,8 @@
 //!   `physics.pull_steps` env steps, so the joint force pulls the object in; from then on the
 //!   object is carried at the agent's centre (as in the original, where a held object was
 //!   placed on the agent). It moves physically with the agent: its mass and ground friction
-//!   load the agent. A held object collides only with the walls: not with the agent it sits
+//!   load the agent (scaled by `physics.held_mass_fraction`, default 1; the original's held
+//!   objects cost nothing). A held object collides only with the walls: not with the agent it sits
 //!   on, not with other held objects, and not with free objects (the original's held objects
 //!   collided with nothing), so carrying the tool does not keep the agent from touching the
 //!   next object. Its possession flag `p^i` is 1 while it is held. Nothing is released before
@@ -572,7 +573,12 @@ impl Arena {
                 ObjectKind::Random | ObjectKind::Static => {}
                 _ if b.is_translation_locked() => {}
                 _ => {
-                    let f = ground_friction(b.linvel(), Vector::ZERO, o.mass, mu_g, dt);
+                    let m = if o.held {
+                        o.mass * phys.held_mass_fraction
+                    } else {
+                        o.mass
+                    };
+                    let f = ground_friction(b.linvel(), Vector::ZERO, m, mu_g, dt);
                     b.add_force(f, true);
                 }
             }
@@ -648,6 +654,11 @@ impl Arena {
         let v = self.world.bodies[self.agent].linvel();
         self.world.bodies[body].set_linvel(v, true);
         self.world.colliders[collider].set_collision_groups(groups(Role::Held));
+        let fraction = self.config.physics.held_mass_fraction;
+        if fraction != 1.0 {
+            let m = self.objects[i].mass * fraction;
+            self.world.colliders[collider].set_mass(m);
+        }
         let offset = pos - agent_pos;
         let first = if self.config.physics.pull_steps == 0 {
             Vector::ZERO

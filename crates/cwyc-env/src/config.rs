@@ -79,6 +79,13 @@ pub struct PhysicsConfig {
     /// the gap as fast as its solver can). Afterwards a held object sits at the agent's centre,
     /// as in the original, so the subgoal "agent at the tool" is reachable (`docs/arena.md`).
     pub pull_steps: u32,
+    /// Fraction of a held object's mass (and so of its ground friction) that the agent carries,
+    /// in `(0, 1]`. 1 (default): physical, carrying the tool and the heavy object the agent
+    /// accelerates at 0.066 m/s² instead of 0.277 m/s² (`docs/arena.md`). The original
+    /// placed a held object on the agent every step, so carrying cost nothing; a small value
+    /// such as 0.01 comes close to that while the joint stays well conditioned (rapier needs a
+    /// positive mass).
+    pub held_mass_fraction: f32,
 }
 
 /// The controllable ball.
@@ -229,6 +236,7 @@ impl Default for PhysicsConfig {
             restitution: 0.0,
             touch_distance: 0.05,
             pull_steps: 4,
+            held_mass_fraction: 1.0,
         }
     }
 }
@@ -436,6 +444,12 @@ impl ArenaConfig {
             );
         }
         non_negative("physics.touch_distance", p.touch_distance)?;
+        if !(p.held_mass_fraction > 0.0 && p.held_mass_fraction <= 1.0) {
+            return err(
+                "physics.held_mass_fraction",
+                format!("must be in (0, 1], got {}", p.held_mass_fraction),
+            );
+        }
         let a = &self.agent;
         positive("agent.radius", a.radius)?;
         positive("agent.mass", a.mass)?;
