@@ -24,8 +24,9 @@
 //!   observations and actions, and the network predicts the normalised `Δs` (original; the
 //!   paper is silent). Without it, coordinates in ±10 next to flags in {0, 1} make the square
 //!   loss dominated by the large coordinates ([`ForwardModelConfig::normalize`]).
-//! - lr 1e-4, batch 64, 100 iterations per cycle (paper = original). Adam ε 1e-8 (PyTorch
-//!   default; the original used 1e-5).
+//! - Paper and original: lr 1e-4, batch 64, 100 iterations per cycle; ours lr 1e-3 and 1000
+//!   iterations, batch 64 (why: `docs/components.md`, forward model). Adam ε 1e-8
+//!   (PyTorch default; the original used 1e-5).
 //! - The replay holds transitions FIFO (capacity 10⁶ as the original) and batches draw
 //!   transitions uniformly (the original drew an episode, then a step).
 //! - Surprise is computed with `&self` before the model trains on the rollout, so each
