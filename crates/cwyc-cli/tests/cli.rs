@@ -55,27 +55,29 @@ fn train_args<'a>(dir: &'a str, extra: &[&'a str]) -> Vec<&'a str> {
     v
 }
 
+/// The cycle of the newest finished checkpoint of the run in `dir` (`checkpoints/cycle-N`), if
+/// any.
+fn newest_checkpoint(dir: &Path) -> Option<u64> {
+    std::fs::read_dir(dir.join("checkpoints"))
+        .into_iter()
+        .flatten()
+        .filter_map(|e| e.ok())
+        .filter_map(|e| {
+            e.file_name()
+                .to_str()?
+                .strip_prefix("cycle-")?
+                .parse::<u64>()
+                .ok()
+        })
+        .max()
+}
+
 /// Waits until the run in `dir` has a finished checkpoint of cycle `at_least` or later. (Not
 /// one exact name: with `checkpoint_every = 1` and cycles of a few tens of milliseconds each
 /// checkpoint is replaced within one poll.)
 fn wait_for_checkpoint(dir: &Path, at_least: u64, timeout: Duration) {
     let start = Instant::now();
-    loop {
-        let newest = std::fs::read_dir(dir.join("checkpoints"))
-            .into_iter()
-            .flatten()
-            .filter_map(|e| e.ok())
-            .filter_map(|e| {
-                e.file_name()
-                    .to_str()?
-                    .strip_prefix("cycle-")?
-                    .parse::<u64>()
-                    .ok()
-            })
-            .max();
-        if newest.is_some_and(|c| c >= at_least) {
-            return;
-        }
+    while newest_checkpoint(dir).is_none_or(|c| c < at_least) {
         assert!(
             start.elapsed() < timeout,
             "no checkpoint of cycle {at_least} or later in {}",
@@ -104,18 +106,7 @@ fn a_killed_run_resumes_and_the_analysis_commands_work() {
     assert!(!complete);
     assert!(msgs.iter().any(|m| m.topic == "/competence"));
     // `--resume auto` with the same command line continues from the newest checkpoint.
-    let before = std::fs::read_dir(dir.join("checkpoints"))
-        .unwrap()
-        .filter_map(|e| e.ok())
-        .filter_map(|e| {
-            e.file_name()
-                .to_str()?
-                .strip_prefix("cycle-")?
-                .parse::<u64>()
-                .ok()
-        })
-        .max()
-        .unwrap();
+    let before = newest_checkpoint(&dir).unwrap();
     let out = ok(&train_args(
         d,
         &[

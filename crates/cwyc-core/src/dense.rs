@@ -276,11 +276,7 @@ impl MlpStep {
                             *d *= 1.0 - h * h;
                         }
                     }
-                    Activation::Relu => {
-                        for (d, &h) in dl.iter_mut().zip(h) {
-                            *d = if h > 0.0 { *d } else { 0.0 };
-                        }
-                    }
+                    Activation::Relu => relu_mask(dl, h),
                 }
             }
             at -= i * o + o;
@@ -334,6 +330,16 @@ pub(crate) fn fast_tanh(a: f32) -> f32 {
     q = x2 * q + 2.268_434_6e-3;
     q = x2 * q + 4.893_525e-3;
     if a.abs() < 4e-4 { a } else { p / q }
+}
+
+/// The ReLU backward in place, `d ← d·[h > 0]` given the ReLU's output `h` (so `d` becomes
+/// `∂L/∂z` of the pre-activation). Written as a select with an unconditional store, so it
+/// compiles to SIMD compare + and (a conditional store did not vectorise and cost a quarter
+/// of the step).
+pub(crate) fn relu_mask(d: &mut [f32], h: &[f32]) {
+    for (d, &h) in d.iter_mut().zip(h) {
+        *d = if h > 0.0 { *d } else { 0.0 };
+    }
 }
 
 /// `gb[j] = Σ_r d[r·o + j]` (the gradient of a broadcast bias).

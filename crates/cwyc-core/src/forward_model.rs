@@ -421,13 +421,34 @@ impl ForwardModel {
     fn input_into(&self, s: &[f32], a: &[f32], n: usize, x: &mut Vec<f32>) {
         let (od, ad) = (self.obs_dim, self.act_dim);
         x.clear();
+        if !self.config.normalize {
+            for i in 0..n {
+                x.extend_from_slice(&s[i * od..(i + 1) * od]);
+                x.extend_from_slice(&a[i * ad..(i + 1) * ad]);
+            }
+            return;
+        }
+        // Each column's mean and std once per call, not per value (the same f64 arithmetic).
+        let stats = |st: &RunningStats, dims: usize| -> Vec<(f64, f64)> {
+            (0..dims)
+                .map(|d| (st.mean(d), st.std(d, STD_FLOOR)))
+                .collect()
+        };
+        let (so, sa) = (stats(&self.obs_stats, od), stats(&self.act_stats, ad));
+        let norm = |v: f32, (m, sd): (f64, f64)| ((f64::from(v) - m) / sd) as f32;
         for i in 0..n {
-            for d in 0..od {
-                x.push(self.norm(&self.obs_stats, d, s[i * od + d]));
-            }
-            for d in 0..ad {
-                x.push(self.norm(&self.act_stats, d, a[i * ad + d]));
-            }
+            x.extend(
+                s[i * od..(i + 1) * od]
+                    .iter()
+                    .zip(&so)
+                    .map(|(&v, &st)| norm(v, st)),
+            );
+            x.extend(
+                a[i * ad..(i + 1) * ad]
+                    .iter()
+                    .zip(&sa)
+                    .map(|(&v, &st)| norm(v, st)),
+            );
         }
     }
 
@@ -437,14 +458,6 @@ impl ForwardModel {
         let vars = self.mlp.vars();
         let p = Params::of_vars(&vars).map_err(tensor_err)?;
         Ok(MlpStep::new(&self.mlp).forward(&p, x, n).to_vec())
-    }
-
-    fn norm(&self, st: &RunningStats, d: usize, x: f32) -> f32 {
-        if self.config.normalize {
-            ((f64::from(x) - st.mean(d)) / st.std(d, STD_FLOOR)) as f32
-        } else {
-            x
-        }
     }
 
     fn delta_scale(&self, d: usize) -> f32 {

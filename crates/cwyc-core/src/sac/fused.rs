@@ -25,7 +25,7 @@ use std::ops::Range;
 
 use super::networks::HALF_LN_2PI;
 pub(crate) use crate::dense::Params;
-use crate::dense::{Dense, Mat, col_sum, matmul};
+use crate::dense::{Dense, Mat, col_sum, matmul, relu_mask};
 use crate::replay::Batch;
 
 /// `out = x·W + b` for `x: (n, i)`, then `max(0, ·)` if `relu` (the bias and the ReLU in the
@@ -47,16 +47,6 @@ fn dense_param_grad(x: &[f32], dy: &[f32], n: usize, i: usize, o: usize, g: &mut
     let (gw, gb) = g[..i * o + o].split_at_mut(i * o);
     matmul(gw, Mat::rm(x, n, i).t(), Mat::rm(dy, n, o), false);
     col_sum(dy, n, o, gb);
-}
-
-/// The ReLU backward in place, `d ← d·[h > 0]` given the ReLU's output `h` (so `d` becomes
-/// `∂L/∂z` of the pre-activation). Written as a select with an unconditional store, so it
-/// compiles to SIMD compare + and (a conditional store did not vectorise and cost a quarter
-/// of the step).
-fn relu_mask(d: &mut [f32], h: &[f32]) {
-    for (d, &h) in d.iter_mut().zip(h) {
-        *d = if h > 0.0 { *d } else { 0.0 };
-    }
 }
 
 /// Shapes of one network as a chain of dense layers, and where its parameters and gradients
