@@ -23,4 +23,4 @@ pub use agent::{Agent, Episode, RolloutSpec};
 pub use error::{Error, Result};
 pub use experiment::{ConfigLayers, ExperimentConfig, PRESETS};
 pub use policy::{Controller, PolicyKind};
-pub use train::{Report, Resume, Summary, TrainOptions, train};
+pub use train::{CycleStatus, Report, Resume, Summary, TrainOptions, train, train_with};

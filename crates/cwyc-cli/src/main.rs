@@ -3,7 +3,9 @@
 //! Subcommands: `train`, `eval`, `reachability`, `graph`, `surprise`, `config`, `presets` (the training
 //! side, library `cwyc_cli`), `env` (inspect and render the arena) and `bench` (throughput
 //! measurements).
-//! Errors are printed with their whole cause chain and exit with code 2.
+//! Errors are printed with their whole cause chain and exit with code 2. A training run stopped
+//! by SIGINT/SIGTERM after writing its checkpoint exits with code [`EXIT_INTERRUPTED`] (3), so a
+//! batch script can tell "stopped cleanly, resume with `--resume auto`" from a failure.
 
 use std::process::ExitCode;
 
@@ -79,6 +81,9 @@ fn default_sigpipe() {
     }
 }
 
+/// The exit code of a run that a signal stopped after its checkpoint was written.
+const EXIT_INTERRUPTED: u8 = 3;
+
 fn main() -> ExitCode {
     default_sigpipe();
     let cli = Cli::parse();
@@ -98,7 +103,11 @@ fn main() -> ExitCode {
         Ok(()) => ExitCode::SUCCESS,
         Err(err) => {
             eprintln!("error: {}", message(&err));
-            ExitCode::from(2)
+            let interrupted = matches!(
+                err.downcast_ref::<cwyc_cli::Error>(),
+                Some(cwyc_cli::Error::Interrupted { .. })
+            );
+            ExitCode::from(if interrupted { EXIT_INTERRUPTED } else { 2 })
         }
     }
 }

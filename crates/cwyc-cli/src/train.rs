@@ -101,6 +101,27 @@ pub struct Summary {
     pub warnings: Vec<String>,
 }
 
+/// What the training loop tells a progress callback after each cycle ([`train_with`]).
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct CycleStatus {
+    /// Cycles completed (over all sessions of the run).
+    pub cycle: u64,
+    /// Environment steps done.
+    pub env_steps: u64,
+    /// The step budget.
+    pub steps_budget: u64,
+    /// Wall-clock seconds over all sessions.
+    pub wall_time_s: f64,
+    /// Success rate per task (its competence, Sec. 3.1) after this cycle.
+    pub competence: BTreeMap<String, f64>,
+    /// Mean competence over the tasks.
+    pub overall: f64,
+    /// Best overall competence seen.
+    pub best_overall: f64,
+    /// The checkpoint written after this cycle, if one was.
+    pub checkpoint: Option<PathBuf>,
+}
+
 /// The best overall competence an arena allows: locomotion and every movable object 1, an
 /// unreliable object its responsiveness probability, static and random objects 0, averaged
 /// over the tasks (Sec. 3.2: 0.7 in the tool-use arena).
@@ -419,6 +440,21 @@ pub fn train(
     opts: &TrainOptions,
     should_stop: &mut dyn FnMut() -> bool,
 ) -> Result<Summary> {
+    train_with(config, opts, should_stop, &mut |_| {})
+}
+
+/// [`train`], calling `on_cycle` after every completed cycle (after that cycle's checkpoint, if
+/// one is due, has been written), before `should_stop` is polled again. What it is told cannot
+/// change what is learned.
+///
+/// # Errors
+/// As [`train`].
+pub fn train_with(
+    config: Option<&ExperimentConfig>,
+    opts: &TrainOptions,
+    should_stop: &mut dyn FnMut() -> bool,
+    on_cycle: &mut dyn FnMut(&CycleStatus),
+) -> Result<Summary> {
     let dir = &opts.run_dir;
     // Nothing is written before every check has passed, so a rejected command leaves the run
     // directory as it was (a directory that does not exist is created only then). The checks
@@ -555,11 +591,24 @@ pub fn train(
             .write(Topic::Timing, s.time(progress.env_steps), &timing)?;
         s.log.flush()?;
         cycles_this_session += 1;
+        let mut saved = None;
         if progress.cycle % config.run.checkpoint_every == 0 {
-            last_checkpoint = Some(save(&agent, &mut progress, &s.log)?);
+            let path = save(&agent, &mut progress, &s.log)?;
+            saved = Some(path.clone());
+            last_checkpoint = Some(path);
             saved_at = Some(progress.cycle);
         }
         reporter.cycle(&names, &sr, &progress, &timing);
+        on_cycle(&CycleStatus {
+            cycle: progress.cycle,
+            env_steps: progress.env_steps,
+            steps_budget: config.steps,
+            wall_time_s: progress.wall_time_s,
+            competence: map_of(&names, &sr),
+            overall,
+            best_overall: progress.best_overall,
+            checkpoint: saved,
+        });
     };
     reporter.finish();
     if saved_at != Some(progress.cycle) {

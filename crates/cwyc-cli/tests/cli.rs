@@ -260,8 +260,10 @@ fn sigterm_and_sigint_checkpoint_and_stop() {
         assert!(status.success());
         let out = child.wait_with_output().unwrap();
         let err = String::from_utf8_lossy(&out.stderr);
-        assert!(
-            !out.status.success(),
+        // Exit code 3: stopped cleanly with a checkpoint (2 is an error).
+        assert_eq!(
+            out.status.code(),
+            Some(3),
             "{signal}: exit status {:?}",
             out.status
         );

@@ -4,6 +4,7 @@
 //! Python side, `cwyc/training.py` and `cwyc/log.py`, decodes them), which keeps this layer free
 //! of per-type conversion code.
 
+use std::cell::RefCell;
 use std::path::{Path, PathBuf};
 
 use pyo3::exceptions::{PyFileNotFoundError, PyKeyboardInterrupt};
@@ -11,7 +12,7 @@ use pyo3::prelude::*;
 
 use cwyc_cli::error::Error;
 use cwyc_cli::experiment::{ConfigLayers, ExperimentConfig, PRESETS};
-use cwyc_cli::{Report, Resume, TrainOptions, eval, goal_map, reachability};
+use cwyc_cli::{CycleStatus, Report, Resume, TrainOptions, eval, goal_map, reachability};
 use cwyc_core::GoalProposalConfig;
 use cwyc_core::record::{McapLog, RecordError, for_each_raw};
 
@@ -184,10 +185,14 @@ pub(crate) fn presets() -> Vec<(String, String)> {
 ///
 /// The Python signal handlers run after every cycle: an exception they raise (Ctrl-C's
 /// `KeyboardInterrupt`) stops training, which writes a checkpoint first, and is then raised.
+/// `callback`, if given, is called with the JSON of the cycle's `CycleStatus` after every
+/// `report_every`-th cycle and after the last cycle of the budget, with the GIL held only for
+/// that call; an exception it raises stops training the same way and is then raised.
 #[pyfunction]
 #[pyo3(signature = (
     preset = None, env = None, config = None, sets = Vec::new(), run_dir = None,
-    resume = None, threads = None, progress = None, max_cycles = None
+    resume = None, threads = None, progress = None, max_cycles = None, callback = None,
+    report_every = 1
 ))]
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn train(
@@ -201,7 +206,14 @@ pub(crate) fn train(
     threads: Option<&Bound<'_, PyAny>>,
     progress: Option<&Bound<'_, PyAny>>,
     max_cycles: Option<&Bound<'_, PyAny>>,
+    callback: Option<Py<PyAny>>,
+    report_every: u64,
 ) -> PyResult<(String, String)> {
+    if report_every == 0 {
+        return Err(ConfigError::new_err(
+            "report_every must be an integer >= 1, got 0",
+        ));
+    }
     let preset = args::opt_string(preset, "preset")?;
     let env = args::opt_string(env, "env")?;
     let resume = match resume {
@@ -242,19 +254,41 @@ pub(crate) fn train(
         },
         max_cycles,
     };
-    let mut pending: Option<PyErr> = None;
-    let result = py.detach(|| {
-        let mut should_stop = || match Python::attach(|py| py.check_signals()) {
-            Ok(()) => false,
-            Err(e) => {
-                pending = Some(e);
-                true
+    let (result, mut pending) = py.detach(|| {
+        // The first exception of a signal handler or of the callback; it stops training.
+        let pending: RefCell<Option<PyErr>> = RefCell::new(None);
+        let mut should_stop = || {
+            if pending.borrow().is_some() {
+                return true;
+            }
+            match Python::attach(|py| py.check_signals()) {
+                Ok(()) => false,
+                Err(e) => {
+                    *pending.borrow_mut() = Some(e);
+                    true
+                }
+            }
+        };
+        let mut on_cycle = |status: &CycleStatus| {
+            let Some(cb) = &callback else { return };
+            let last = status.env_steps >= status.steps_budget;
+            if (!status.cycle.is_multiple_of(report_every) && !last) || pending.borrow().is_some() {
+                return;
+            }
+            let text = serde_json::to_string(status).expect("invariant: a status serialises");
+            if let Err(e) = Python::attach(|py| cb.call1(py, (text,)).map(drop)) {
+                *pending.borrow_mut() = Some(e);
             }
         };
         // Boxed: the error enum is large (clippy::result_large_err).
-        cwyc_cli::train(Some(&cfg), &opts, &mut should_stop).map_err(Box::new)
+        let result = cwyc_cli::train_with(Some(&cfg), &opts, &mut should_stop, &mut on_cycle)
+            .map_err(Box::new);
+        (result, pending.into_inner())
     });
     match result {
+        // The callback raised on the budget's last cycle: the run is finished and saved, and
+        // the exception is still the caller's.
+        Ok(_) if pending.is_some() => Err(pending.take().expect("invariant: checked")),
         Ok(summary) => {
             let text = serde_json::to_string(&summary)
                 .map_err(|e| CwycError::new_err(format!("summary: {e}")))?;

@@ -1,5 +1,6 @@
 """Shared fixtures: one tiny training run (seconds) that most training tests read."""
 
+import pandas as pd
 import pytest
 
 import cwyc
@@ -35,3 +36,13 @@ def tiny_run(tmp_path_factory):
 @pytest.fixture(scope="session")
 def tiny_log(tiny_run):
     return cwyc.read_log(tiny_run[0] / "log.mcap")
+
+
+def same_learning(a, b):
+    """The reproducible topics of two logs are equal (not /timing, not /meta's config)."""
+    for key in ["competence", "allocation", "planner", "rollouts", "surprise", "losses"]:
+        pd.testing.assert_frame_equal(a[key], b[key], check_exact=True, obj=key)
+    wa, wb = a["weights"], b["weights"]
+    assert len(wa) == len(wb)
+    for x, y in zip(wa["min_abs"], wb["min_abs"]):
+        assert (x == y).all()

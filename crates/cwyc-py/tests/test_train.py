@@ -12,7 +12,7 @@ import pytest
 import cwyc
 from cwyc.training import override_sets, toml_literal
 
-from conftest import SEED, STEPS, TINY, tiny_train
+from conftest import SEED, STEPS, TINY, same_learning, tiny_train
 
 
 def test_tiny_run_finishes_and_writes_its_run_directory(tiny_run):
@@ -100,20 +100,10 @@ def test_resume_auto_of_a_finished_run_trains_nothing_more(tiny_run):
     assert again["final_competence"] == summary["final_competence"]
 
 
-def _same_learning(a, b):
-    """The reproducible topics of two logs are equal (not /timing, not /meta's config)."""
-    for key in ["competence", "allocation", "planner", "rollouts", "surprise", "losses"]:
-        pd.testing.assert_frame_equal(a[key], b[key], check_exact=True, obj=key)
-    wa, wb = a["weights"], b["weights"]
-    assert len(wa) == len(wb)
-    for x, y in zip(wa["min_abs"], wb["min_abs"]):
-        assert (x == y).all()
-
-
 def test_same_seed_twice_gives_identical_logs(tiny_run, tiny_log, tmp_path):
     summary = tiny_train(tmp_path / "again")
     again = cwyc.read_log(tmp_path / "again")
-    _same_learning(tiny_log, again)
+    same_learning(tiny_log, again)
     assert summary["final_competence"] == tiny_run[1]["final_competence"]
 
 
@@ -126,7 +116,7 @@ def test_stop_after_max_cycles_then_resume_auto_continues_the_same_run(
     done = tiny_train(run_dir, resume="auto")
     assert done["finished"] is True
     assert done["cycles"] == tiny_run[1]["cycles"]
-    _same_learning(tiny_log, cwyc.read_log(run_dir))
+    same_learning(tiny_log, cwyc.read_log(run_dir))
 
 
 def test_ctrl_c_writes_a_checkpoint_then_raises_keyboard_interrupt(tiny_log, tmp_path):
@@ -168,7 +158,7 @@ def test_ctrl_c_writes_a_checkpoint_then_raises_keyboard_interrupt(tiny_log, tmp
     # if never interrupted.
     done = cwyc.train(run_dir=run_dir, resume="required", steps=STEPS)
     assert done["finished"] is True
-    _same_learning(tiny_log, cwyc.read_log(run_dir))
+    same_learning(tiny_log, cwyc.read_log(run_dir))
 
 
 def test_training_releases_the_gil(tmp_path):
@@ -190,3 +180,49 @@ def test_training_releases_the_gil(tmp_path):
     during = [x for x in ticks if started < x < started + took]
     # A thread blocked on the GIL would not tick at all while training runs.
     assert len(during) >= 3, (len(during), took)
+
+
+def test_the_callback_sees_every_reported_cycle_and_cannot_change_the_run(tiny_run, tiny_log,
+                                                                           tmp_path):
+    seen = []
+    summary = tiny_train(tmp_path / "cb", callback=seen.append, report_every=3)
+    cycles = summary["cycles"]
+    expected = [c for c in range(1, cycles + 1) if c % 3 == 0 or c == cycles]
+    assert [s["cycle"] for s in seen] == expected
+    last = seen[-1]
+    assert last["env_steps"] == summary["env_steps"] and last["steps_budget"] == STEPS
+    assert last["competence"] == summary["final_competence"]
+    assert last["overall"] == pytest.approx(summary["final_overall"])
+    assert last["best_overall"] == summary["best_overall"]
+    # TINY checkpoints every cycle: each report names the checkpoint just written.
+    for s in seen:
+        assert s["checkpoint"].endswith(f"cycle-{s['cycle']:08d}")
+    assert [s["env_steps"] for s in seen] == sorted(s["env_steps"] for s in seen)
+    same_learning(tiny_log, cwyc.read_log(tmp_path / "cb"))
+
+
+def test_an_exception_in_the_callback_stops_training_with_a_checkpoint(tiny_log, tmp_path):
+    class Stop(Exception):
+        pass
+
+    def callback(status):
+        if status["cycle"] == 2:
+            raise Stop("enough")
+
+    run_dir = tmp_path / "stopped"
+    with pytest.raises(Stop, match="enough"):
+        tiny_train(run_dir, callback=callback)
+    summary = cwyc.read_summary(run_dir)
+    assert summary["cycles"] == 2 and not summary["finished"]
+    # The run continues from there as if never stopped.
+    tiny_train(run_dir, resume="auto")
+    same_learning(tiny_log, cwyc.read_log(run_dir))
+
+
+@pytest.mark.parametrize("kw, name", [({"callback": 3}, "callback"),
+                                      ({"report_every": 0}, "report_every"),
+                                      ({"report_every": 1.5}, "report_every")])
+def test_bad_callback_arguments_are_config_errors(tmp_path, kw, name):
+    with pytest.raises(cwyc.ConfigError, match=name):
+        tiny_train(tmp_path / "r", **kw)
+    assert not (tmp_path / "r").exists()

@@ -1,6 +1,6 @@
 """Type stubs of the native module ``cwyc._cwyc``."""
 
-from typing import Any, Sequence, Union
+from typing import Any, Callable, Sequence, Union
 
 import numpy as np
 import numpy.typing as npt
@@ -83,8 +83,11 @@ def train(
     threads: int | None = None,
     progress: bool = False,
     max_cycles: int | None = None,
+    callback: Callable[[str], object] | None = None,
+    report_every: int = 1,
 ) -> tuple[str, str]:
-    """Trains with the GIL released; returns ``(run_dir, summary JSON)``."""
+    """Trains with the GIL released; returns ``(run_dir, summary JSON)``. ``callback`` gets
+    each reported cycle's status as JSON."""
 
 def resolve_config(
     preset: str | None = None,

@@ -3,9 +3,12 @@
 Command line::
 
     python -m cwyc.figures RUN_DIR [RUN_DIR ...] --out DIR
+    python -m cwyc.figures SWEEP_DIR --out DIR
 
 Runs of one preset (several seeds) are drawn as the mean with a min–max band; runs of
-several presets are overlaid, one colour per preset. Written files (see :func:`make_figures`):
+several presets are overlaid, one colour per preset. A sweep directory (``cwyc.sweep``'s
+``--out``, holding ``sweep.json``) stands for its trials' run directories, grouped by the
+sweep's groups (preset and variant) instead of by preset; trials not started yet are skipped. Written files (see :func:`make_figures`):
 
 ``competence.png``
     Fig. 3a: competence per task and overall over env steps, with the arena's maximal overall
@@ -76,6 +79,8 @@ class Run:
     log: RunLog
     summary: Optional[dict[str, Any]] = None
     reachability: Optional[dict[str, Any]] = None
+    #: The sweep group (preset and variant) of a sweep's trial; ``None`` outside a sweep.
+    group: Optional[str] = None
 
     @property
     def preset(self) -> str:
@@ -110,7 +115,22 @@ def load_runs(run_dirs: Sequence[str]) -> list[Run]:
     like ``runs/fig3/*/``) are skipped with a note on stderr; none at all is an error.
     """
     runs = []
+    groups: dict[str, str] = {}
+    expanded: list[str] = []
     for d in run_dirs:
+        if os.path.isfile(os.path.join(d, "sweep.json")):
+            from .sweep import read_sweep
+
+            for t in read_sweep(d)["trials"]:
+                run_dir = os.path.join(d, "runs", t["name"])
+                groups[run_dir] = t["group"]
+                expanded.append(run_dir)
+        else:
+            expanded.append(d)
+    for d in expanded:
+        if d in groups and not os.path.exists(os.path.join(d, "log.mcap")):
+            print(f"{d}: not started, skipped", file=sys.stderr)
+            continue
         if os.path.isdir(d) and not os.path.exists(os.path.join(d, "log.mcap")):
             print(f"{d}: no log.mcap, skipped", file=sys.stderr)
             continue
@@ -124,18 +144,22 @@ def load_runs(run_dirs: Sequence[str]) -> list[Run]:
         if os.path.exists(p):
             with open(p, encoding="utf-8") as f:
                 reachability = json.load(f)
-        runs.append(Run(dir=d, log=log, summary=summary, reachability=reachability))
+        runs.append(Run(dir=d, log=log, summary=summary, reachability=reachability,
+                        group=groups.get(d)))
     if not runs:
         raise FileNotFoundError(f"no run log (log.mcap) in {', '.join(map(str, run_dirs))}")
     return runs
 
 
 def group_runs(runs: Sequence[Run]) -> list[Group]:
-    """Groups runs by preset (by ``preset@arena`` when the arenas differ), in first-seen order."""
+    """Groups runs by their sweep group, else by preset (by ``preset@arena`` when the arenas
+    differ), in first-seen order."""
     envs = {r.env_preset for r in runs}
     groups: dict[str, Group] = {}
     for r in runs:
-        label = r.preset if len(envs) == 1 else f"{r.preset}@{r.env_preset}"
+        label = r.group or r.preset
+        if len(envs) > 1:
+            label = f"{label}@{r.env_preset}"
         groups.setdefault(label, Group(label)).runs.append(r)
     for g in groups.values():
         g.runs.sort(key=lambda r: r.seed)
@@ -579,7 +603,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         description="Draw the CWYC paper's figures (PNG) from run directories. Runs of one "
         "preset are averaged (band: min-max over seeds); presets are overlaid.",
     )
-    ap.add_argument("run_dirs", nargs="+", metavar="RUN_DIR")
+    ap.add_argument("run_dirs", nargs="+", metavar="RUN_DIR",
+                    help="run directories, or sweep directories (with sweep.json)")
     ap.add_argument("--out", required=True, metavar="DIR", help="output folder")
     ap.add_argument("--top", type=int, default=3,
                     help="goal-proposal networks to draw (most positives first)")

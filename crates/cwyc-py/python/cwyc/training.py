@@ -7,7 +7,7 @@ from __future__ import annotations
 import json
 import math
 import os
-from typing import Any, Mapping, Optional, Union
+from typing import Any, Callable, Mapping, Optional, Union
 
 import numpy as np
 
@@ -171,6 +171,8 @@ def train(
     threads: Optional[int] = None,
     progress: bool = False,
     max_cycles: Optional[int] = None,
+    callback: Optional[Callable[[dict[str, Any]], Any]] = None,
+    report_every: int = 1,
 ) -> dict[str, Any]:
     """Trains the CWYC agent (or a baseline) and returns the run's summary.
 
@@ -196,6 +198,14 @@ def train(
         progress: Show a progress bar (or progress lines) on stderr.
         max_cycles: Stop after this many cycles of this call, with a checkpoint, as if
             interrupted (the summary then says ``finished: False``).
+        callback: Called with the training status after every ``report_every``-th cycle and
+            after the budget's last cycle: a dict with ``cycle, env_steps, steps_budget,
+            wall_time_s, competence`` (task → success rate), ``overall, best_overall`` and
+            ``checkpoint`` (the checkpoint written after this cycle, or ``None``). It runs on
+            the calling thread with the GIL held; training waits for it and cannot be changed
+            by it. An exception it raises stops training (a checkpoint is written first) and is
+            raised from ``train`` (``cwyc.sweep`` reports to Ray Tune this way).
+        report_every: Cycles between ``callback`` calls (an integer ≥ 1).
 
     Returns:
         The summary (as in ``summary.json``) plus ``run_dir``.
@@ -220,7 +230,14 @@ def train(
     threads = _threads(threads)
     progress = _args.boolean(progress, "progress")
     max_cycles = _args.optional_integer(max_cycles, "max_cycles", 0, _SEED_MAX)
+    report_every = _args.integer(report_every, "report_every", 1, _SEED_MAX)
+    if callback is not None and not callable(callback):
+        raise ConfigError(f"callback must be callable, got {_args.describe(callback)}")
     sets = _sets(overrides, seed, steps)
+    on_cycle = None
+    if callback is not None:
+        def on_cycle(text: str) -> None:
+            callback(json.loads(text))
     path, text = _cwyc.train(
         preset=preset,
         env=env,
@@ -231,6 +248,8 @@ def train(
         threads=threads,
         progress=progress,
         max_cycles=max_cycles,
+        callback=on_cycle,
+        report_every=report_every,
     )
     summary = json.loads(text)
     summary["run_dir"] = path

@@ -1,0 +1,249 @@
+"""cwyc.sweep on a local Ray Tune (2 CPUs), cwyc.aggregate and the figures of a sweep."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+import cwyc
+from cwyc import sweep
+from cwyc.aggregate import aggregate, table
+from cwyc.figures import make_figures
+
+from conftest import TINY, same_learning
+
+# Two presets × two seeds of tiny runs (seconds each), one report to Tune per cycle.
+STEPS = 2000
+SPEC = {
+    "name": "tiny",
+    "presets": ["cwyc", "random-goals"],
+    "seeds": 2,
+    "steps": STEPS,
+    "threads": 1,
+    "report_every": 1,
+    "overrides": TINY,
+}
+
+
+def write_spec(path, spec):
+    """``spec`` as TOML (nested keys quoted, values as cwyc's TOML literals)."""
+    lines = []
+    tables = {}
+    for k, v in spec.items():
+        if isinstance(v, dict):
+            tables[k] = v
+        else:
+            lines.append(f"{k} = {cwyc.training.toml_literal(v)}")
+    for name, t in tables.items():
+        lines.append(f"[{name}]")
+        lines += [f'"{k}" = {cwyc.training.toml_literal(v)}' for k, v in t.items()]
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+@pytest.fixture(scope="module")
+def ray_local():
+    ray = pytest.importorskip("ray")
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    yield ray
+    ray.shutdown()
+
+
+def test_a_spec_expands_into_presets_seeds_and_variants():
+    spec = sweep.load_spec({**SPEC, "grid": {"agent.sac.lr": [1e-3, 3e-4]}, "seeds": [4, 9]})
+    assert len(spec.trials) == 2 * 2 * 2
+    assert [t.index for t in spec.trials] == list(range(8))
+    assert len({t.name for t in spec.trials}) == 8
+    t = spec.trials[0]
+    assert (t.preset, t.seed, t.variant) == ("cwyc", 4, {"agent.sac.lr": 1e-3})
+    assert t.name == "cwyc-lr=0.001-seed4" and t.group == "cwyc lr=0.001"
+    assert t.overrides == {**TINY, "agent.sac.lr": 1e-3}
+    # Each group holds the seeds of one preset and variant.
+    groups = {}
+    for t in spec.trials:
+        groups.setdefault(t.group, []).append(t.seed)
+    assert list(groups.values()) == [[4, 9]] * 4
+
+
+REPO = Path(__file__).resolve().parents[3]
+
+
+@pytest.mark.parametrize("name", ["fig3.toml", "held-mass.toml"])
+def test_the_repositorys_example_specs_are_valid(name):
+    spec = sweep.load_spec(REPO / "sweeps" / name)
+    assert len(spec.trials) == {"fig3.toml": 15, "held-mass.toml": 9}[name]
+    if name == "fig3.toml":
+        assert {t.preset for t in spec.trials} == {"cwyc", "sac", "crafted", "no-surprise",
+                                                    "random-goals"}
+        assert all(t.steps == 10_000_000 for t in spec.trials)
+
+
+def test_sampled_search_is_drawn_from_the_specs_seed():
+    s = {**SPEC, "presets": ["cwyc"], "seeds": 1,
+         "sample": {"num_samples": 5, "seed": 3,
+                    "agent.sac.lr": {"loguniform": [1e-4, 1e-2]},
+                    "agent.sac.batch_size": {"choice": [64, 128]}}}
+    a, b = sweep.expand(s), sweep.expand(s)
+    assert a == b and len(a) == 5
+    lrs = [t.variant["agent.sac.lr"] for t in a]
+    assert all(1e-4 <= x <= 1e-2 for x in lrs) and len(set(lrs)) == 5
+    assert {t.variant["agent.sac.batch_size"] for t in a} <= {64, 128}
+    other = sweep.expand({**s, "sample": {**s["sample"], "seed": 4}})
+    assert [t.variant for t in other] != [t.variant for t in a]
+
+
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        ({"presets": ["cwyc", "cwcy"]}, "unknown agent preset 'cwcy'"),
+        ({"seedz": 3}, "unknown field 'seedz'"),
+        ({"overrides": {**TINY, "agent.sac.lrr": 1e-3}}, "lrr"),
+        ({"grid": {"agent.sac.hidden": [[32, 32], "wide"]}}, "agent.sac.hidden"),
+        ({"grid": {"agent.sac.lr": 1e-3}}, "grid.agent.sac.lr must be a non-empty list"),
+        ({"sample": {"num_samples": 2, "agent.sac.lr": {"normal": [0, 1]}}}, "sample.agent.sac.lr"),
+        ({"threads": 0}, "threads"),
+        ({"env": "kitchen"}, "kitchen"),
+    ],
+)
+def test_a_bad_spec_fails_before_any_trial_starts_naming_the_problem(tmp_path, change, message):
+    spec_path = write_spec(tmp_path / "bad.toml", {**SPEC, **change})
+    out = tmp_path / "out"
+    with pytest.raises(cwyc.ConfigError, match=message.replace("[", r"\[").replace(".", r"\.")):
+        sweep.run(spec_path, out)
+    assert not out.exists(), "a rejected sweep wrote files"
+    # The command line says the same, with exit code 2, before Ray is started.
+    p = subprocess.run([sys.executable, "-m", "cwyc.sweep", str(spec_path), "--out", str(out)],
+                       capture_output=True, text=True, timeout=120)
+    assert p.returncode == 2, p.stderr
+    assert message.split("'")[0] in p.stderr and "bad.toml" in p.stderr, p.stderr
+    assert not out.exists()
+
+
+def test_a_sweep_directory_holding_another_sweep_is_refused(tmp_path):
+    out = tmp_path / "out"
+    sweep._prepare_out(sweep.load_spec(SPEC), str(out))
+    before = (out / "sweep.json").read_text()
+    with pytest.raises(cwyc.RunDirError, match="holds another sweep"):
+        sweep.run({**SPEC, "seeds": 3}, out)
+    assert (out / "sweep.json").read_text() == before
+
+
+def test_a_2x2_sweep_finishes_reports_to_tune_and_aggregates(ray_local, tmp_path):
+    out = tmp_path / "sweep"
+    results = sweep.run(SPEC, out, verbose=0)
+    assert len(results) == 4
+    assert all(r.error is None for r in results), [r.error for r in results]
+    tasks = cwyc.Arena().task_names
+    by_name = {}
+    for r in results:
+        name = r.config["trial"]["name"]
+        history = r.metrics_dataframe
+        summary = cwyc.read_summary(out / "runs" / name)
+        assert summary["finished"] and summary["env_steps"] >= STEPS
+        # One report per cycle, the last one the run's final competences.
+        assert list(history["cycle"]) == list(range(1, summary["cycles"] + 1))
+        last = history.iloc[-1]
+        assert last["overall"] == pytest.approx(summary["final_overall"])
+        for task in tasks:
+            assert last[f"competence/{task}"] == pytest.approx(summary["final_competence"][task])
+        # Tune's checkpoint is a marker of the run's own newest checkpoint.
+        with r.checkpoint.as_directory() as d:
+            marker = json.loads(open(os.path.join(d, "run.json")).read())
+        assert marker["cycle"] == summary["cycles"]
+        by_name[name] = summary
+    assert sorted(by_name) == sorted(t.name for t in sweep.expand(SPEC))
+
+    frame = table(out)
+    assert list(frame["trial"]) == [t.name for t in sweep.expand(SPEC)]
+    assert set(frame["status"]) == {"finished"}
+    path = aggregate(out)
+    on_disk = pd.read_csv(path)
+    assert len(on_disk) == 4 and {"final/locomotion", "best/heavy", "final_overall"} <= set(on_disk)
+    for _, row in on_disk.iterrows():
+        assert row["final_overall"] == pytest.approx(by_name[row["trial"]]["final_overall"])
+
+    written = make_figures([str(out)], str(tmp_path / "fig"), value_map=False)
+    assert os.path.getsize(written["competence"]) > 0
+    p = subprocess.run([sys.executable, "-m", "cwyc.aggregate", str(out), "--out",
+                        str(tmp_path / "t.csv")], capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stderr
+    assert pd.read_csv(tmp_path / "t.csv").equals(on_disk)
+
+    # The same command again restores the finished experiment and trains nothing more.
+    again = sweep.run(SPEC, out, verbose=0)
+    assert len(again) == 4 and all(r.error is None for r in again)
+    for name, summary in by_name.items():
+        assert cwyc.read_summary(out / "runs" / name)["cycles"] == summary["cycles"]
+
+
+def _newest_cycle(run_dir):
+    d = run_dir / "checkpoints"
+    cycles = [int(n.split("-")[1]) for n in os.listdir(d) if n.startswith("cycle-")] if d.is_dir() else []
+    return max(cycles, default=0)
+
+
+def test_a_killed_sweep_is_restored_and_its_trial_continues_bit_identically(tmp_path):
+    # One trial long enough to be killed in the middle (checkpoint every cycle).
+    spec = {**SPEC, "presets": ["cwyc"], "seeds": [5], "steps": 12000}
+    spec_path = write_spec(tmp_path / "one.toml", spec)
+    out = tmp_path / "sweep"
+    cmd = [sys.executable, "-m", "cwyc.sweep", str(spec_path), "--out", str(out),
+           "--num-cpus", "2", "--quiet"]
+    trial = sweep.expand(spec)[0]
+    run_dir = out / "runs" / trial.name
+    first = subprocess.Popen(cmd, start_new_session=True, stdout=subprocess.PIPE,
+                             stderr=subprocess.STDOUT, text=True)
+    deadline = time.monotonic() + 300
+    while _newest_cycle(run_dir) < 2:
+        assert first.poll() is None, first.stdout.read()
+        assert time.monotonic() < deadline, "no checkpoint in 300 s"
+        time.sleep(0.2)
+    # SIGKILL the driver, Ray and the trial's worker: nothing gets to clean up.
+    os.killpg(first.pid, signal.SIGKILL)
+    first.wait()
+    killed_at = _newest_cycle(run_dir)
+    if (run_dir / "summary.json").exists():
+        assert not cwyc.read_summary(run_dir)["finished"]
+
+    second = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    assert second.returncode == 0, second.stdout + second.stderr
+    assert "restoring the sweep" in second.stderr
+    summary = cwyc.read_summary(run_dir)
+    assert summary["finished"] and summary["cycles"] > killed_at
+
+    # The restored trial's log equals that of the same run trained without interruption.
+    straight = tmp_path / "straight"
+    cwyc.train(trial.preset, steps=trial.steps, seed=trial.seed, overrides=trial.overrides,
+               run_dir=straight, threads=2)
+    same_learning(cwyc.read_log(run_dir / "log.mcap"), cwyc.read_log(straight / "log.mcap"))
+
+
+def test_one_trial_of_a_slurm_array_runs_without_ray_and_a_signal_exits_3(tmp_path):
+    spec = {**SPEC, "presets": ["cwyc"], "seeds": [2], "steps": 40000}
+    spec_path = write_spec(tmp_path / "one.toml", spec)
+    out = tmp_path / "sweep"
+    listed = subprocess.run([sys.executable, "-m", "cwyc.sweep", str(spec_path), "--out",
+                             str(out), "--list"], capture_output=True, text=True, timeout=120)
+    assert listed.returncode == 0 and listed.stdout.split("\t")[:2] == ["0", "cwyc-seed2"]
+    assert not out.exists(), "--list wrote files"
+    p = subprocess.Popen([sys.executable, "-m", "cwyc.sweep", str(spec_path), "--out", str(out),
+                          "--trial", "0"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                         text=True)
+    run_dir = out / "runs" / "cwyc-seed2"
+    deadline = time.monotonic() + 300
+    while _newest_cycle(run_dir) < 1:
+        assert p.poll() is None, p.communicate()
+        assert time.monotonic() < deadline
+        time.sleep(0.1)
+    p.send_signal(signal.SIGTERM)
+    _, err = p.communicate(timeout=300)
+    assert p.returncode == sweep.EXIT_INTERRUPTED, err
+    summary = cwyc.read_summary(run_dir)
+    assert not summary["finished"]
+    assert _newest_cycle(run_dir) == summary["cycles"], "the stop wrote no checkpoint"
