@@ -689,10 +689,10 @@ kind = "tool"
     }
 }
 
-/// `physics.held_mass_fraction`: with the default 1 the held tool and heavy object load the
-/// agent with their mass and ground friction (it accelerates at a fraction of its free rate);
-/// with 0.01 (close to the original, where held objects cost nothing) it accelerates almost as
-/// when free. The default's episodes are unchanged by the option (the hash test above).
+/// `physics.held_mass_fraction`: with 1 the held tool and heavy object load the agent with
+/// their mass and ground friction (it accelerates at a fraction of its free rate); with the
+/// default 0.01 (close to the original, where held objects cost nothing) it accelerates
+/// almost as when free.
 #[test]
 fn held_mass_fraction_sets_what_carrying_costs() {
     // Mean acceleration along x over 20 steps of full thrust towards the centre from rest: at

@@ -46,9 +46,23 @@
 //!   "initially uniform"). Greedy ties are broken uniformly at random (paper-neutral default)
 //!   or toward the lowest task index, which in the original made every early chain start with
 //!   locomotion ([`TieBreak::LowestIndex`]).
-//! - ε-greedy exploration draws uniformly among the allowed predecessors (the paper's implied
-//!   ε-greedy, default) or proportionally to `B` (original). ε is not given in the paper; the
-//!   original's 0.1 is the default.
+//! - ε-greedy exploration. ε is not given in the paper; the original's 0.1 is the default. The
+//!   ε branch draws (default, ours, [`Exploration::UntriedThenProportional`]) uniformly among the
+//!   allowed predecessors whose edge has fewer than `explore_tries` recorded outcomes, and
+//!   proportionally to `B` once every allowed edge has them; or uniformly always (the paper's
+//!   plain ε-greedy, [`Exploration::Uniform`]); or proportionally to `B` always (original).
+//!   **Why not uniform:** its cost never vanishes. Each link of a chain leaves the learned edge
+//!   with probability ε·(n − 1)/n for n allowed predecessors (8 % for locomotion), and a chain
+//!   through an unlearned edge almost never succeeds, so a task's training success rate is
+//!   capped at ≈ 0.92 per link: 0.92 for locomotion, 0.85 for the tool, 0.79 for the heavy
+//!   object, overall ≤ 0.60 of the arena's 0.70. In a `cwyc` run (seed 1, `held_mass_fraction`
+//!   0.01, 3.5–5·10⁶ steps) the greedy chains succeeded in 0.95 / 0.93 / 0.90 (locomotion /
+//!   tool / heavy) and the others in 0–2 % of their attempts, and overall stayed at 0.57–0.61.
+//!   The proportional branch leaves the learned edge with probability ε·(1 − B), which falls
+//!   as B sharpens. **Why not proportional alone:** an edge whose Q is exactly 0 is never drawn
+//!   once a sibling has Q > 0 (the original missed a true edge in 4 of 5 seeds of the synthetic
+//!   test below, and plain proportional with our other defaults in 1 of 5). Trying every edge
+//!   `explore_tries` times first gives each one its evidence.
 //! - Termination (paper silent): at most `max_chain_len` tasks (original 10), and no task twice
 //!   in a chain (default; the original only forbade a repeated transition,
 //!   [`Repeats::ForbidTransitions`]).
@@ -90,10 +104,14 @@ pub enum TieBreak {
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Exploration {
-    /// Uniformly among the allowed predecessors (paper's ε-greedy, default).
+    /// Uniformly among the allowed predecessors (paper's plain ε-greedy).
     Uniform,
     /// Proportionally to `B` (original).
     Proportional,
+    /// Uniformly among the allowed predecessors whose edge has fewer than
+    /// `explore_tries` recorded outcomes; proportionally to `B` once all have them (ours,
+    /// default; module doc: why).
+    UntriedThenProportional,
 }
 
 /// Which segments of a predecessor `j` credit the edge `j → i` with `i`'s surprise.
@@ -137,8 +155,12 @@ pub struct LearnedPlannerConfig {
     pub window: usize,
     /// ε of the ε-greedy chain construction. Paper: not given; original 0.1.
     pub epsilon: f64,
-    /// The ε branch. Paper (implied): `uniform`; original `proportional`.
+    /// The ε branch. Paper (implied): `uniform`; original `proportional`; ours
+    /// `untried_then_proportional` (module doc: why).
     pub exploration: Exploration,
+    /// With `untried_then_proportional`: the recorded outcomes an edge needs before the ε
+    /// branch draws it only in proportion to `B`. Ours (paper and original: no such phase).
+    pub explore_tries: usize,
     /// Greedy ties. Paper: silent, we use `random`; original `lowest_index`.
     pub tie_break: TieBreak,
     /// What `T_{i,j}` measures. Paper `segment`; original `absolute`.
@@ -171,7 +193,8 @@ impl Default for LearnedPlannerConfig {
             surprise_weight: 0.1,
             window: 100,
             epsilon: 0.1,
-            exploration: Exploration::Uniform,
+            exploration: Exploration::UntriedThenProportional,
+            explore_tries: 10,
             tie_break: TieBreak::Random,
             time: TimeMeasure::Segment,
             max_chain_len: 10,
@@ -271,6 +294,10 @@ impl PlannerConfig {
                 }
                 if !(0.0..=1.0).contains(&c.epsilon) {
                     return bad("epsilon", "must be in [0, 1]");
+                }
+                if c.explore_tries > c.window {
+                    // An edge never records more than `window` outcomes.
+                    return bad("explore_tries", "must be at most window");
                 }
                 if c.max_chain_len == 0 {
                     return bad("max_chain_len", "must be at least 1");
@@ -395,9 +422,20 @@ impl LearnedPlanner {
             let cur = chain[0];
             let cands = candidates(self.n_tasks, &chain, cfg.max_chain_len, cfg.repeats);
             let pred = if rng.bernoulli(cfg.epsilon) {
+                let untried: Vec<Option<usize>> = match cfg.exploration {
+                    Exploration::UntriedThenProportional => cands
+                        .iter()
+                        .copied()
+                        .filter(|&p| self.times[self.cell(cur, p)].len() < cfg.explore_tries)
+                        .collect(),
+                    _ => Vec::new(),
+                };
                 match cfg.exploration {
                     Exploration::Uniform => cands[rng.below(cands.len())],
-                    Exploration::Proportional => {
+                    Exploration::UntriedThenProportional if !untried.is_empty() => {
+                        untried[rng.below(untried.len())]
+                    }
+                    Exploration::Proportional | Exploration::UntriedThenProportional => {
                         let w: Vec<f64> = cands.iter().map(|&p| self.q(cur, p)).collect();
                         cands[rng.categorical(&w)]
                     }
@@ -811,6 +849,31 @@ mod tests {
         r
     }
 
+    /// A chain that solves every task in 100 steps (`ok`) or none.
+    fn simulate_fixed(chain: &[usize], ok: bool) -> Rollout {
+        let steps = if ok { 100 * chain.len() } else { 1600 };
+        let mut r = Rollout {
+            obs_dim: 1,
+            action_dim: 1,
+            observations: vec![0.0; steps + 1],
+            actions: vec![0.0; steps],
+            active: vec![0; steps],
+            chain: chain.to_vec(),
+            final_success: ok,
+            solved_at: (0..chain.len())
+                .map(|m| ok.then_some(100 * (m + 1) - 1))
+                .collect(),
+            max_steps: 1600,
+            surprise: Surprise::none(steps, 3),
+        };
+        for (m, &task) in chain.iter().enumerate() {
+            for s in r.segment(m) {
+                r.active[s] = task;
+            }
+        }
+        r
+    }
+
     fn train(cfg: LearnedPlannerConfig, seed: u64, rollouts: usize) -> TaskPlanner {
         let mut p = TaskPlanner::new(&PlannerConfig::Learned(cfg), &NAMES[..3], 1600).unwrap();
         let mut rng = Rng::seed_from_u64(seed);
@@ -857,7 +920,23 @@ mod tests {
                 "original, uniform ε seed {seed}: B(0|S) {b0:.3}, B(1|0) {b1:.3}, B(2|1) {b2:.3}"
             );
         }
-        for (name, cfg) in [("paper", LearnedPlannerConfig::default())] {
+        for seed in 0..5 {
+            let cfg = LearnedPlannerConfig {
+                exploration: Exploration::Proportional,
+                ..LearnedPlannerConfig::default()
+            };
+            let p = train(cfg, seed, 300);
+            let (b0, b1, b2) = (p.b_row(0)[0], p.b_row(1)[1], p.b_row(2)[2]);
+            eprintln!("proportional seed {seed}: B(0|S) {b0:.3}, B(1|0) {b1:.3}, B(2|1) {b2:.3}");
+        }
+        let uniform = LearnedPlannerConfig {
+            exploration: Exploration::Uniform,
+            ..LearnedPlannerConfig::default()
+        };
+        for (name, cfg) in [
+            ("default", LearnedPlannerConfig::default()),
+            ("uniform", uniform),
+        ] {
             for seed in 0..5 {
                 let p = train(cfg.clone(), seed, 300);
                 let (b0, b1, b2) = (p.b_row(0)[0], p.b_row(1)[1], p.b_row(2)[2]);
@@ -875,6 +954,68 @@ mod tests {
                 assert_eq!(greedy.plan(1, &mut rng), vec![0, 1]);
                 assert_eq!(greedy.plan(0, &mut rng), vec![0]);
             }
+        }
+    }
+
+    /// Once B is learned, the default ε branch rarely leaves the learned chain; the uniform
+    /// one leaves it ε·(n − 1)/n per link forever (module doc: why the default is not uniform).
+    #[test]
+    fn the_default_exploration_costs_little_once_b_is_learned() {
+        let uniform = LearnedPlannerConfig {
+            exploration: Exploration::Uniform,
+            ..LearnedPlannerConfig::default()
+        };
+        for seed in 0..5 {
+            let mut share = Vec::new();
+            for cfg in [LearnedPlannerConfig::default(), uniform.clone()] {
+                // 1000 rollouts: every edge has its `explore_tries` outcomes (the arena's
+                // runs have thousands of rollouts).
+                let p = train(cfg, seed, 1000);
+                let mut rng = Rng::seed_from_u64(1000 + seed);
+                let n = 2000;
+                let greedy = (0..n).filter(|_| p.plan(2, &mut rng) == [0, 1, 2]).count();
+                share.push(greedy as f64 / n as f64);
+            }
+            eprintln!(
+                "seed {seed}: learned chain for task 2: default {:.3}, uniform {:.3}",
+                share[0], share[1]
+            );
+            // Uniform: 1 − 0.1·2/3 for task 2's predecessor times 1 − 0.1·1/2 for task 1's.
+            assert!(
+                (share[1] - 0.933 * 0.95).abs() < 0.03,
+                "seed {seed}: {share:?}"
+            );
+            assert!(share[0] > 0.96, "seed {seed}: {share:?}");
+        }
+    }
+
+    /// The default ε branch draws every allowed edge until it has `explore_tries` outcomes,
+    /// whatever B says.
+    #[test]
+    fn every_edge_is_tried_before_exploration_turns_proportional() {
+        let cfg = LearnedPlannerConfig {
+            epsilon: 1.0,
+            explore_tries: 3,
+            ..LearnedPlannerConfig::default()
+        };
+        let mut p = TaskPlanner::new(&PlannerConfig::Learned(cfg), &NAMES[..3], 1600).unwrap();
+        let mut rng = Rng::seed_from_u64(5);
+        // Task 1 straight from the start always succeeds, fast: B(1|S) → 1.
+        for _ in 0..3 {
+            p.observe(&simulate_fixed(&[1], true)).unwrap();
+        }
+        let mut seen = std::collections::BTreeSet::new();
+        for _ in 0..40 {
+            let chain = p.plan(1, &mut rng);
+            seen.insert(chain.first().copied().filter(|_| chain.len() > 1));
+            p.observe(&simulate_fixed(&chain, false)).unwrap();
+        }
+        // S, 0 and 2 were all drawn as task 1's predecessor although B(1|S) was the only
+        // edge with Q > 0 (proportional alone would draw only S).
+        assert_eq!(seen.len(), 3, "{seen:?}");
+        let learned = p.learned().unwrap();
+        for pred in [None, Some(0), Some(2)] {
+            assert!(learned.times[learned.cell(1, pred)].len() >= 3, "{pred:?}");
         }
     }
 

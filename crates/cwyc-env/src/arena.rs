@@ -19,8 +19,8 @@
 //!   `physics.pull_steps` env steps, so the joint force pulls the object in; from then on the
 //!   object is carried at the agent's centre (as in the original, where a held object was
 //!   placed on the agent). It moves physically with the agent: its mass and ground friction
-//!   load the agent (scaled by `physics.held_mass_fraction`, default 1; the original's held
-//!   objects cost nothing). A held object collides only with the walls: not with the agent it sits
+//!   load the agent, scaled by `physics.held_mass_fraction` (default 0.01, close to the
+//!   original, whose held objects cost nothing; 1 is fully physical). A held object collides only with the walls: not with the agent it sits
 //!   on, not with other held objects, and not with free objects (the original's held objects
 //!   collided with nothing), so carrying the tool does not keep the agent from touching the
 //!   next object. Its possession flag `p^i` is 1 while it is held. Nothing is released before

@@ -80,11 +80,15 @@ pub struct PhysicsConfig {
     /// as in the original, so the subgoal "agent at the tool" is reachable (`docs/arena.md`).
     pub pull_steps: u32,
     /// Fraction of a held object's mass (and so of its ground friction) that the agent carries,
-    /// in `(0, 1]`. 1 (default): physical, carrying the tool and the heavy object the agent
-    /// accelerates at 0.066 m/s² instead of 0.277 m/s² (`docs/arena.md`). The original
-    /// placed a held object on the agent every step, so carrying cost nothing; a small value
-    /// such as 0.01 comes close to that while the joint stays well conditioned (rapier needs a
-    /// positive mass).
+    /// in `(0, 1]`. 0.01 (default): close to the original, which placed a held object on the
+    /// agent every step, so carrying cost nothing; the joint stays well conditioned (rapier
+    /// needs a positive mass). Carrying the tool and the heavy object the agent then
+    /// accelerates at 0.272 m/s² (free: 0.277). 1: physical, 0.066 m/s² carrying both, which
+    /// made the heavy task's last leg the bottleneck of learning: in the `cwyc` runs it came
+    /// 2–3·10⁶ steps later than with 0.01 (`docs/arena.md`, `docs/results.md`). A stored
+    /// config without the field (written before it existed) means 1, the physics it was
+    /// trained with.
+    #[serde(default = "PhysicsConfig::held_mass_fraction_before_field")]
     pub held_mass_fraction: f32,
 }
 
@@ -224,6 +228,14 @@ impl Default for ArenaConfig {
     }
 }
 
+impl PhysicsConfig {
+    /// `held_mass_fraction` of a stored config that predates the field: the physics it was
+    /// trained with (its checkpoints resume unchanged).
+    fn held_mass_fraction_before_field() -> f32 {
+        1.0
+    }
+}
+
 impl Default for PhysicsConfig {
     fn default() -> Self {
         Self {
@@ -236,7 +248,7 @@ impl Default for PhysicsConfig {
             restitution: 0.0,
             touch_distance: 0.05,
             pull_steps: 4,
-            held_mass_fraction: 1.0,
+            held_mass_fraction: 0.01,
         }
     }
 }
