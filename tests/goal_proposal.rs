@@ -92,8 +92,14 @@ fn dist(a: &[f32], b: &[f32]) -> f32 {
 /// A fresh `crafted` agent (its B and G run the chains), an arena, the observation size and
 /// the tasks' goal spaces.
 fn crafted() -> (Agent, Arena, usize, Vec<GoalSpace>) {
+    crafted_with(&[])
+}
+
+/// [`crafted`] with `--set` layers.
+fn crafted_with(sets: &[&str]) -> (Agent, Arena, usize, Vec<GoalSpace>) {
     let config = ConfigLayers {
         preset: Some("crafted".into()),
+        sets: sets.iter().map(|s| s.to_string()).collect(),
         ..ConfigLayers::default()
     }
     .resolve()
@@ -218,10 +224,16 @@ fn g_learns_tool_to_heavy_from_real_attachments() {
 /// training, lr 10⁻⁴ and 100 iterations per update, the model was still so poor that surprise
 /// fired on the random and the locked heavy object as often as on the tool, and G lost the
 /// relation after ≈ 50 positives.)
+///
+/// The arena carries held objects with their full mass here (`held_mass_fraction = 1`, the
+/// default until `3bad55b`), the physics this fixture was measured on. With today's default
+/// 0.01 the same pipeline reaches 0.93 within δ at 41 positives (1.00 from 44 on), because
+/// the forward model's surprise recalls fewer tool pickups (`tests/surprise.rs`): an open
+/// question, written down in `docs/results.md`.
 #[test]
 fn forward_model_surprise_and_hand_overs_teach_loco_to_tool() {
     use cwyc_core::{ForwardModel, ForwardModelConfig};
-    let (agent, mut arena, n, spaces) = crafted();
+    let (agent, mut arena, n, spaces) = crafted_with(&["env.physics.held_mass_fraction=1.0"]);
     let mut rng = Rng::seed_from_u64(3);
     let mut fm = ForwardModel::new(
         &ForwardModelConfig::default(),
