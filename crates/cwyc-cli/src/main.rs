@@ -4,7 +4,7 @@
 //! side, library `cwyc_cli`), `env` (inspect and render the arena) and `bench` (throughput
 //! measurements).
 //! Errors are printed with their whole cause chain and exit with code 2. A training run stopped
-//! by SIGINT/SIGTERM after writing its checkpoint exits with code [`EXIT_INTERRUPTED`] (3), so a
+//! by SIGINT/SIGTERM after writing its checkpoint exits with code 3 (`EXIT_INTERRUPTED`), so a
 //! batch script can tell "stopped cleanly, resume with `--resume auto`" from a failure.
 
 use std::process::ExitCode;
