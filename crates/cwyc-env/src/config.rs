@@ -654,6 +654,33 @@ impl ArenaConfig {
 mod tests {
     use super::*;
 
+    /// New configs carry light (0.01); a stored config written before the field existed
+    /// keeps the full-mass physics it was trained with.
+    #[test]
+    fn held_mass_fraction_defaults_to_light_but_old_configs_keep_full_mass() {
+        assert_eq!(PhysicsConfig::default().held_mass_fraction, 0.01);
+        let mut text = toml::to_string(&PhysicsConfig::default()).unwrap();
+        assert!(text.contains("held_mass_fraction = 0.01"), "{text}");
+        text = text
+            .lines()
+            .filter(|l| !l.starts_with("held_mass_fraction"))
+            .collect::<Vec<_>>()
+            .join("\n");
+        let old: PhysicsConfig = toml::from_str(&text).unwrap();
+        assert_eq!(old.held_mass_fraction, 1.0);
+        assert_eq!(
+            PhysicsConfig {
+                held_mass_fraction: 0.01,
+                ..old
+            },
+            PhysicsConfig::default()
+        );
+        for (name, _) in PRESETS {
+            let cfg = ArenaConfig::preset(name).unwrap();
+            assert_eq!(cfg.physics.held_mass_fraction, 0.01, "{name}");
+        }
+    }
+
     #[test]
     fn presets_are_valid_and_round_trip_through_toml() {
         for (name, _) in PRESETS {
