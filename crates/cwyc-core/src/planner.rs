@@ -829,6 +829,18 @@ mod tests {
             }
         }
         let steps = if ok { t } else { t_max };
+        rollout(chain, solved_at, ok, steps, t_max)
+    }
+
+    /// A rollout of `steps` steps of `chain` with these solve steps, each step marked with
+    /// the task of its segment.
+    fn rollout(
+        chain: &[usize],
+        solved_at: Vec<Option<usize>>,
+        ok: bool,
+        steps: usize,
+        t_max: usize,
+    ) -> Rollout {
         let mut r = Rollout {
             obs_dim: 1,
             action_dim: 1,
@@ -852,26 +864,10 @@ mod tests {
     /// A chain that solves every task in 100 steps (`ok`) or none.
     fn simulate_fixed(chain: &[usize], ok: bool) -> Rollout {
         let steps = if ok { 100 * chain.len() } else { 1600 };
-        let mut r = Rollout {
-            obs_dim: 1,
-            action_dim: 1,
-            observations: vec![0.0; steps + 1],
-            actions: vec![0.0; steps],
-            active: vec![0; steps],
-            chain: chain.to_vec(),
-            final_success: ok,
-            solved_at: (0..chain.len())
-                .map(|m| ok.then_some(100 * (m + 1) - 1))
-                .collect(),
-            max_steps: 1600,
-            surprise: Surprise::none(steps, 3),
-        };
-        for (m, &task) in chain.iter().enumerate() {
-            for s in r.segment(m) {
-                r.active[s] = task;
-            }
-        }
-        r
+        let solved_at = (0..chain.len())
+            .map(|m| ok.then_some(100 * (m + 1) - 1))
+            .collect();
+        rollout(chain, solved_at, ok, steps, 1600)
     }
 
     fn train(cfg: LearnedPlannerConfig, seed: u64, rollouts: usize) -> TaskPlanner {
