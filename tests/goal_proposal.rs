@@ -9,7 +9,7 @@ use cwyc_cli::experiment::ConfigLayers;
 use cwyc_cli::policy::PolicyKind;
 use cwyc_cli::policy::{ActRequest, Controller, Scripted};
 use cwyc_core::goal_proposal::{
-    GoalProposalConfig, LearnedGoalConfig, PairCoordinates, SwitchingState,
+    GoalProposalConfig, LearnedGoalConfig, PairCoordinates, RandomGoalConfig, SwitchingState,
 };
 use cwyc_core::{GoalProposal, GoalSpace, Rng, Rollout};
 use cwyc_env::Arena;
@@ -215,6 +215,65 @@ fn g_learns_tool_to_heavy_from_real_attachments() {
              carrying states for good within 40 real positives ({n:?}, stays {stays})"
         );
     }
+}
+
+/// The logged measurement of G's error against its positives (`Agent::subgoal_gap`, the
+/// `/goal_proposal/weights` fields): zero for the crafted G, which proposes the ideal subgoal;
+/// far for a G that has learned nothing (its subgoal is the agent's own position); within δ
+/// once G has learned loco→tool from real pickups; nothing for random goals.
+#[test]
+fn subgoal_gap_follows_what_g_has_learned() {
+    let (mut agent, mut arena, n, spaces) = crafted();
+    let probes = eval_states(LOCO);
+    let crafted_gap = agent
+        .subgoal_gap(LOCO, TOOL_TASK, &probes)
+        .unwrap()
+        .unwrap();
+    assert_eq!(
+        (crafted_gap.mean_distance, crafted_gap.within_delta),
+        (0.0, 1.0)
+    );
+    assert!(agent.subgoal_gap(LOCO, TOOL_TASK, &[]).unwrap().is_none());
+
+    let mut rng = Rng::seed_from_u64(0);
+    let random = GoalProposalConfig::Random(RandomGoalConfig::default());
+    agent.goals = GoalProposal::new(&random, n, spaces.clone(), &mut rng).unwrap();
+    assert!(
+        agent
+            .subgoal_gap(LOCO, TOOL_TASK, &probes)
+            .unwrap()
+            .is_none()
+    );
+
+    let learned = GoalProposalConfig::Learned(LearnedGoalConfig::default());
+    agent.goals = GoalProposal::new(&learned, n, spaces.clone(), &mut rng).unwrap();
+    let fresh = agent
+        .subgoal_gap(LOCO, TOOL_TASK, &probes)
+        .unwrap()
+        .unwrap();
+    assert!(
+        fresh.mean_distance > 2.0 && fresh.within_delta < 0.2,
+        "an untrained G is far from the tool: {fresh:?}"
+    );
+    let (chainer, _, _, _) = crafted();
+    let mut g = std::mem::replace(
+        &mut agent.goals,
+        GoalProposal::new(&random, n, spaces, &mut rng).unwrap(),
+    );
+    for e in 0..30u64 {
+        let r = real_rollout(&chainer, &mut arena, 7_000 + e);
+        g.observe(&r, &mut rng).unwrap();
+        g.update(rng.next_u64()).unwrap();
+    }
+    agent.goals = g;
+    let trained = agent
+        .subgoal_gap(LOCO, TOOL_TASK, &probes)
+        .unwrap()
+        .unwrap();
+    assert!(
+        trained.within_delta >= 0.9 && trained.mean_distance < 1.0,
+        "G trained on 30 real rollouts proposes the tool: {trained:?}"
+    );
 }
 
 /// The pipeline of Fig. 2 on real rollouts: the forward model, trained on the chain's

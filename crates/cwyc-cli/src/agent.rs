@@ -145,6 +145,15 @@ pub struct AgentState {
     pub rng: RngState,
 }
 
+/// G's subgoals against the ideal ones ([`Agent::subgoal_gap`]).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SubgoalGap {
+    /// Mean distance between the proposed and the ideal subgoal.
+    pub mean_distance: f64,
+    /// Fraction of the probes whose subgoal lies within the current task's δ of the ideal.
+    pub within_delta: f64,
+}
+
 /// The agent: every component of Fig. 2 and one SAC learner per task.
 pub struct Agent {
     config: AgentConfig,
@@ -310,6 +319,50 @@ impl Agent {
             forward_model: self.forward_model.state()?,
             rng: self.rng.state(),
         })
+    }
+
+    /// How far G's noiseless subgoal for `current` (to enable `next`) lies from the ideal
+    /// one, the next task's current coordinates (what the crafted G of Suppl. F proposes),
+    /// over the observations `probes`: the mean distance and the fraction within the current
+    /// task's δ. The poster's plot of G's error against its positives. `None` when the two
+    /// goal spaces differ in size (no ideal subgoal in the current task's space), for the
+    /// random kind, or without probes.
+    ///
+    /// # Errors
+    /// [`Error::Core`] if a proposal fails (a diverged network, a wrong observation width).
+    pub fn subgoal_gap(
+        &self,
+        current: usize,
+        next: usize,
+        probes: &[Vec<f32>],
+    ) -> Result<Option<SubgoalGap>> {
+        let (tc, tn) = (&self.tasks[current], &self.tasks[next]);
+        if probes.is_empty() || tc.goal_space.dim() != tn.goal_space.dim() {
+            return Ok(None);
+        }
+        let (mut sum, mut within) = (0.0f64, 0usize);
+        for obs in probes {
+            let Some(goal) =
+                self.goals
+                    .propose_noiseless_within(&[current, next], 0, obs, &self.bounds)?
+            else {
+                return Ok(None);
+            };
+            let ideal = tn.goal_space.achieved(obs);
+            let d = goal
+                .iter()
+                .zip(&ideal)
+                .map(|(a, b)| (a - b) * (a - b))
+                .sum::<f32>()
+                .sqrt();
+            sum += f64::from(d);
+            within += usize::from(d <= tc.delta);
+        }
+        let n = probes.len() as f64;
+        Ok(Some(SubgoalGap {
+            mean_distance: sum / n,
+            within_delta: within as f64 / n,
+        }))
     }
 
     /// The tasks, in index order.

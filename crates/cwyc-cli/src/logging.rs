@@ -182,6 +182,14 @@ pub struct NetWeights {
     pub positives: usize,
     /// `min(|w¹_kl|, |w²_kl|)` per pair of [`RunMeta::pairs`].
     pub min_abs: Vec<f32>,
+    /// Mean distance between G's noiseless subgoal and the ideal one (the next task's
+    /// coordinates) over 32 fixed start states of the arena (the poster's plot of G's error
+    /// against its positives; [`crate::agent::Agent::subgoal_gap`]). `null` when the goal
+    /// spaces differ in size.
+    pub subgoal_error: Option<f64>,
+    /// Fraction of those start states whose subgoal lies within the current task's δ of the
+    /// ideal one.
+    pub subgoal_within: Option<f64>,
 }
 
 /// Goal-proposal weights (Fig. 4a / S1).

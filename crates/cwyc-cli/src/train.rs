@@ -11,6 +11,7 @@ use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
+use cwyc_core::rng::{derive_seed, tag};
 use cwyc_env::{Arena, ArenaConfig, ObjectKind};
 use serde::{Deserialize, Serialize};
 
@@ -160,6 +161,24 @@ struct Session<'a> {
     names: Vec<String>,
     log: RunLog,
     frame_ns: u64,
+    /// Start states of the arena on which G's subgoals are compared with the ideal ones
+    /// ([`NetWeights::subgoal_error`]).
+    probes: Vec<Vec<f32>>,
+}
+
+/// How many arena start states [`NetWeights::subgoal_error`] averages over.
+const SUBGOAL_PROBES: u64 = 32;
+
+/// [`SUBGOAL_PROBES`] start states of the arena, from seeds of their own (no training stream
+/// is drawn from).
+fn subgoal_probes(config: &ExperimentConfig) -> Result<Vec<Vec<f32>>> {
+    let mut arena = Arena::new(config.env.clone())?;
+    (0..SUBGOAL_PROBES)
+        .map(|i| {
+            let seed = derive_seed(config.seed, &[tag("subgoal-probe"), i]);
+            Ok(arena.reset(seed)?.to_vec())
+        })
+        .collect()
 }
 
 impl Session<'_> {
@@ -278,11 +297,14 @@ impl Session<'_> {
             for c in 0..names.len() {
                 for n in (0..names.len()).filter(|&n| n != c) {
                     if let Some(min_abs) = agent.goals.pair_weights(c, n) {
+                        let gap = agent.subgoal_gap(c, n, &self.probes)?;
                         networks.push(NetWeights {
                             current: names[c].clone(),
                             next: names[n].clone(),
                             positives: agent.goals.positives(c, n),
                             min_abs,
+                            subgoal_error: gap.map(|g| g.mean_distance),
+                            subgoal_within: gap.map(|g| g.within_delta),
                         });
                     }
                 }
@@ -505,6 +527,7 @@ pub fn train_with(
         names: names.clone(),
         log,
         frame_ns,
+        probes: subgoal_probes(&config)?,
     };
     if !resuming {
         let arena = Arena::new(config.env.clone())?;

@@ -844,8 +844,15 @@ impl LearnedGoals {
         Ok(Some(total / cfg.iterations.max(1) as f32))
     }
 
-    /// The full maximiser `s*` of Eq. S10 for the network `(current, next)`.
-    fn argmax(&self, chain: &[usize], pos: usize, obs: &[f32], rng: &mut Rng) -> Result<Vec<f32>> {
+    /// The full maximiser `s*` of Eq. S10 for the network `(current, next)`, with the
+    /// exploration noise of [`GoalInit::ZeroNoise`] drawn from `rng` when one is given.
+    fn argmax(
+        &self,
+        chain: &[usize],
+        pos: usize,
+        obs: &[f32],
+        rng: Option<&mut Rng>,
+    ) -> Result<Vec<f32>> {
         let (c, n) = (chain[pos], chain[pos + 1]);
         let net = self.net(c, n).ok_or_else(|| Error::State {
             component: component(c, n),
@@ -853,7 +860,7 @@ impl LearnedGoals {
         })?;
         let [w1, w2, w3] = &net.host;
         let (mut w1, mut w2, w3) = (w1.clone(), w2.clone(), w3);
-        if let Some((a, b)) = self.noise(rng) {
+        if let Some((a, b)) = rng.and_then(|rng| self.noise(rng)) {
             w1.iter_mut().zip(&a).for_each(|(w, x)| *w += x);
             w2.iter_mut().zip(&b).for_each(|(w, x)| *w += x);
         }
@@ -1141,7 +1148,7 @@ impl GoalProposal {
         let (c, n) = (chain[pos], chain[pos + 1]);
         match self {
             Self::Learned(l) => {
-                let s = l.argmax(chain, pos, obs, rng)?;
+                let s = l.argmax(chain, pos, obs, Some(rng))?;
                 Ok(l.goal_spaces[c].achieved(&s))
             }
             Self::Crafted { goal_spaces, .. } => {
@@ -1193,6 +1200,44 @@ impl GoalProposal {
         Ok(goal)
     }
 
+    /// The subgoal of [`GoalProposal::propose_within`] without exploration noise: Eq. S10's
+    /// maximiser of the network's current weights (learned kind), the next task's coordinates
+    /// (crafted kind); `None` for the random kind, whose goals are noise only. For diagnostics
+    /// (how far G's proposals are from the ideal subgoal as positives accumulate, the
+    /// poster's plot); draws nothing.
+    ///
+    /// # Errors
+    /// As [`GoalProposal::propose_within`].
+    pub fn propose_noiseless_within(
+        &self,
+        chain: &[usize],
+        pos: usize,
+        obs: &[f32],
+        bounds: &GoalBounds,
+    ) -> Result<Option<Vec<f32>>> {
+        let mut unused = Rng::seed_from_u64(0);
+        let mut goal = match self {
+            Self::Learned(l) => {
+                self.check(chain, pos, obs)?;
+                let s = l.argmax(chain, pos, obs, None)?;
+                l.goal_spaces[chain[pos]].achieved(&s)
+            }
+            Self::Crafted { .. } => self.propose(chain, pos, obs, &mut unused)?,
+            Self::Random { .. } => return Ok(None),
+        };
+        bounds.validate()?;
+        let (gs, obs_dim) = self.spaces();
+        if bounds.dim() != obs_dim {
+            return Err(Error::Dimension {
+                what: "goal_proposal: goal bounds (one per observation coordinate)".into(),
+                expected: obs_dim,
+                got: bounds.dim(),
+            });
+        }
+        bounds.clamp(&mut goal, &gs[chain[pos]].indices);
+        Ok(Some(goal))
+    }
+
     /// The whole maximiser `s*` of Eq. S10 (learned kind only; `None` otherwise), for
     /// inspection: which coordinates the network wants where.
     ///
@@ -1207,7 +1252,7 @@ impl GoalProposal {
     ) -> Result<Option<Vec<f32>>> {
         self.check(chain, pos, obs)?;
         match self {
-            Self::Learned(l) => l.argmax(chain, pos, obs, rng).map(Some),
+            Self::Learned(l) => l.argmax(chain, pos, obs, Some(rng)).map(Some),
             _ => Ok(None),
         }
     }

@@ -21,6 +21,9 @@ sweep's groups (preset and variant) instead of by preset; trials not started yet
     Fig. 4a / S1: ``min(|w¹|, |w²|)`` of the goal-proposal networks with the most positives
     (or those named with ``--network CURRENT->NEXT``), as coordinate × coordinate matrices
     (first run of each preset, last logged weights).
+``subgoal_error.png``
+    The original's poster: each of those networks' distance between its (noiseless) subgoal
+    and the ideal one against its stored positives, every run.
 ``value_map.png``
     Fig. 5: ``G_{current→next}`` over the arena for those networks, from the newest checkpoint
     (equi-value lines, the objects' positions, the grid's best point and G's proposed goal).
@@ -39,6 +42,11 @@ import os
 import sys
 from dataclasses import dataclass, field
 from typing import Any, Optional, Sequence
+
+try:
+    import tomllib as _toml
+except ModuleNotFoundError:  # Python < 3.11
+    import tomli as _toml  # type: ignore[no-redef]
 
 import matplotlib
 
@@ -63,6 +71,7 @@ __all__ = [
     "plot_allocation",
     "plot_planner",
     "plot_weights",
+    "plot_subgoal_error",
     "plot_value_map",
     "plot_reachability",
     "main",
@@ -440,6 +449,66 @@ def plot_weights(
     return _save(fig, path)
 
 
+def plot_subgoal_error(
+    groups: Sequence[Group], path: str, top: int = 3, networks: Optional[Sequence[str]] = None
+) -> Optional[str]:
+    """The poster's plot of G learning from few positives: the mean distance between each
+    network's noiseless subgoal and the ideal one (the next task's coordinates, over 32 fixed
+    start states of the arena), against the network's stored positives, for the ``top``
+    networks with most positives (or the named ``networks``), every run of every preset; the
+    current task's δ dashed. Logs written before the measurement existed have no data."""
+    names: list[str] = []
+    for g in groups:
+        for n in _top_networks(g.runs[0], top, networks)["network"]:
+            if n not in names:
+                names.append(n)
+    curves = []
+    for name in names:
+        for g in groups:
+            for r in g.runs:
+                w = r.log["weights"]
+                if w.empty or "subgoal_error" not in w:
+                    continue
+                d = w[(w["network"] == name) & w["subgoal_error"].notna()]
+                if not d.empty:
+                    curves.append((name, g, r, d))
+    if not curves:
+        return None
+    names = [n for n in names if any(c[0] == n for c in curves)]
+    colors = _colors(len(groups))
+    fig, axes = plt.subplots(1, len(names), figsize=(4.6 * len(names), 3.8), squeeze=False)
+    for ax, name in zip(axes[0], names):
+        labelled = set()
+        for n, g, r, d in curves:
+            if n != name:
+                continue
+            gi = groups.index(g)
+            label = g.label if gi not in labelled else None
+            labelled.add(gi)
+            ax.plot(d["positives"], d["subgoal_error"], color=colors[gi], lw=1.2,
+                    alpha=0.85, label=label, drawstyle="steps-post")
+        delta = _delta(groups[0].runs[0])
+        if delta is not None:
+            ax.axhline(delta, color="k", ls="--", lw=0.8, label="δ")
+        ax.set_xscale("symlog", linthresh=1.0)
+        ax.set_xlabel("positives stored")
+        ax.set_ylabel("distance to the ideal subgoal")
+        ax.set_title(f"G {name}", fontsize=10)
+        ax.legend(fontsize=7)
+    fig.suptitle("Goal proposal: subgoal error against positives")
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def _delta(run: Run) -> Optional[float]:
+    """The tasks' precision δ (``env.tasks.delta``) from the run's config, if it says."""
+    try:
+        parsed = _toml.loads(run.log.meta.get("config", "") or "")
+        return float(parsed["env"]["tasks"]["delta"])
+    except (KeyError, TypeError, ValueError, _toml.TOMLDecodeError):
+        return None
+
+
 def _object_positions(state: Sequence[float], coords: Sequence[str]) -> dict[str, tuple]:
     idx = {c: i for i, c in enumerate(coords)}
     out = {}
@@ -583,6 +652,8 @@ def make_figures(
         ("allocation", lambda p: plot_allocation(groups, p)),
         ("planner", lambda p: plot_planner(groups, p)),
         ("weights", lambda p: plot_weights(groups, p, top=top, networks=networks)),
+        ("subgoal_error", lambda p: plot_subgoal_error(groups, p, top=top,
+                                                       networks=networks)),
         ("reachability", lambda p: plot_reachability(groups, p)),
     ]
     if value_map:

@@ -47,7 +47,8 @@ _FIRST = {
     "/rollouts": ["worker", "final_task", "chain", "solved_at", "success", "steps"],
     "/surprise": ["worker", "task", "steps", "active", "count"],
     "/losses": ["forward_model"],
-    "/goal_proposal/weights": ["current", "next", "network", "positives", "min_abs"],
+    "/goal_proposal/weights": ["current", "next", "network", "positives", "min_abs",
+                               "subgoal_error", "subgoal_within"],
     "/timing": ["wall_time_s", "cycle_s"],
 }
 
@@ -137,6 +138,10 @@ def _surprise(t: int, m: dict[str, Any]) -> dict[str, Any]:
     return row
 
 
+def _float_or_nan(v: Any) -> float:
+    return float("nan") if v is None else float(v)
+
+
 def _weights(t: int, m: dict[str, Any]) -> list[dict[str, Any]]:
     return [
         {
@@ -148,6 +153,9 @@ def _weights(t: int, m: dict[str, Any]) -> list[dict[str, Any]]:
             "network": f"{n['current']}->{n['next']}",
             "positives": n["positives"],
             "min_abs": np.asarray(n["min_abs"], dtype=np.float32),
+            # Logs before these fields, and networks without an ideal subgoal: NaN.
+            "subgoal_error": _float_or_nan(n.get("subgoal_error")),
+            "subgoal_within": _float_or_nan(n.get("subgoal_within")),
         }
         for n in m["networks"]
     ]
