@@ -10,7 +10,8 @@ import cwyc
 from cwyc import figures
 
 PNG = b"\x89PNG\r\n\x1a\n"
-ALL = ["competence", "allocation", "planner", "weights", "value_map", "reachability"]
+ALL = ["competence", "allocation", "planner", "weights", "subgoal_error", "value_map",
+       "reachability"]
 
 
 @pytest.fixture(scope="module")
@@ -90,6 +91,19 @@ def test_figures_are_drawn_from_the_logged_numbers(tiny_log):
     assert (top["cycle"] == last).all()
     w = tiny_log["weights"]
     assert top["positives"].iloc[0] == w[w["cycle"] == last]["positives"].max()
+
+
+def test_subgoal_error_plot_needs_the_logged_measurement(tiny_run, tmp_path):
+    run = figures.load_runs([str(tiny_run[0])])[0]
+    groups = figures.group_runs([run])
+    assert figures.plot_subgoal_error(groups, str(tmp_path / "s.png"))
+    assert (tmp_path / "s.png").read_bytes().startswith(PNG)
+    assert figures._delta(run) == 1.0
+    # A log from before the measurement (no such fields): no figure rather than an empty one.
+    old = run.log["weights"].drop(columns=["subgoal_error", "subgoal_within"])
+    run.log["weights"] = old
+    assert figures.plot_subgoal_error(groups, str(tmp_path / "t.png")) is None
+    assert not (tmp_path / "t.png").exists()
 
 
 def test_several_runs_and_presets_group(tiny_run, tmp_path):

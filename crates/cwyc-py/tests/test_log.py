@@ -82,6 +82,9 @@ def test_allocation_planner_rollouts_losses_weights_layout(tiny_run, tiny_log):
     assert all(len(v) == len(pairs) for v in w["min_abs"])
     m = weight_matrix(w["min_abs"].iloc[0], pairs, n)
     assert m.shape == (n, n) and (m == m.T).all() and (np.diag(m) == 0).all()
+    # Every network of the tool-use arena relates two 2-D positions: an ideal subgoal exists.
+    assert w["subgoal_error"].notna().all() and (w["subgoal_error"] >= 0).all()
+    assert ((0 <= w["subgoal_within"]) & (w["subgoal_within"] <= 1)).all()
 
     timing = tiny_log["timing"]
     assert len(timing) == summary["cycles"] and (timing["cycle_s"] > 0).all()
