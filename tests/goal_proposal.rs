@@ -285,10 +285,14 @@ fn subgoal_gap_follows_what_g_has_learned() {
 /// relation after ≈ 50 positives.)
 ///
 /// The arena carries held objects with their full mass here (`held_mass_fraction = 1`, the
-/// default until `3bad55b`), the physics this fixture was measured on. With today's default
-/// 0.01 the same pipeline reaches 0.93 within δ at 41 positives (1.00 from 44 on), because
-/// the forward model's surprise recalls fewer tool pickups (`tests/surprise.rs`): an open
-/// question, written down in `docs/results.md`.
+/// default until `3bad55b`), the physics this fixture was measured on: 0.88 within δ at 29
+/// positives, 1.00 from 32 on. With today's default 0.01 the same pipeline reaches 0.93 at 41
+/// positives (1.00 from 44 on). Not because surprise misses pickups: it flags every own
+/// pickup of the tool under both physics (`tests/surprise.rs`; what light carrying removes
+/// are the tool's flags at the heavy object's attachment, which lie in the tool's segment and
+/// are no loco → tool positives). Why the same number of positives teaches G more slowly
+/// there is open (`docs/results.md`); the training runs measure G's error against its
+/// positives directly (`subgoal_error` of the log).
 #[test]
 fn forward_model_surprise_and_hand_overs_teach_loco_to_tool() {
     use cwyc_core::{ForwardModel, ForwardModelConfig};

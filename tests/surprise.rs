@@ -15,13 +15,13 @@ use cwyc_cli::policy::PolicyKind;
 use cwyc_cli::surprise_check::{Play, check};
 use cwyc_env::Arena;
 
-/// The arena carries held objects with their full mass here (`held_mass_fraction = 1`, the
-/// default until `3bad55b`), the physics these bounds were measured on. With today's default
-/// 0.01 the tool's recall in scripted play is 0.65 (13 of 20 pickups; precision 1.0), the
-/// heavy and 50 % objects' 1.0: an open question, written down in `docs/results.md`.
+/// At the default light carrying (`held_mass_fraction` 0.01). The heavy object's attachment
+/// to the carried tool is a *carried* event of the tool, outside its recall: under light
+/// carrying it does not change the tool's path (with full mass it did, and the recall bound
+/// was measured with those events counted).
 #[test]
 fn surprise_flags_pickups_and_attachments_and_nothing_else() {
-    let config = crate::chains::config("crafted", &["env.physics.held_mass_fraction=1.0"]);
+    let config = crate::chains::config("crafted", &[]);
     let mut agent = Agent::new(&config).unwrap();
     let mut arena = Arena::new(config.env.clone()).unwrap();
     let k = agent.task_names().len();
@@ -73,6 +73,13 @@ fn surprise_flags_pickups_and_attachments_and_nothing_else() {
             t.precision
         );
     }
+    // Every attachment of the heavy object happens to the carried tool: a carried event of
+    // the tool, not one of its own.
+    let tool = &scripted.tasks["tool"];
+    assert_eq!(
+        tool.carried_events, scripted.tasks["heavy"].events,
+        "{tool:?}"
+    );
     // The heavy object while the tool is not held cannot move: at most one flag per 20
     // episodes, in either kind of play.
     for report in [&scripted, &random] {

@@ -8,7 +8,15 @@
 //! a free object, which always attaches it). Per task:
 //! - recall: the fraction of its object's events with a flag in that task within ±`window`
 //!   steps;
-//! - precision: the fraction of its flags within ±`window` steps of one of its events;
+//! - carried events: the attachments of *another* object while this one is held (the heavy
+//!   object's attachment to the carried tool), reported apart and not part of the recall:
+//!   whether they move the held object depends on the physics. With full-mass carrying the
+//!   attached object drags on the tool; with the default light carrying
+//!   (`held_mass_fraction = 0.01`) the tool's path does not change at all (measured on the
+//!   final checkpoint of a `cwyc` run: the tool's error derivative stays below 10⁻⁴ at all 7
+//!   attachments, against 0.08–0.12 at its own pickups), so nothing there can be surprising;
+//! - precision: the fraction of its flags within ±`window` steps of one of its events, carried
+//!   ones included (a flag there answers a real interaction);
 //! - flags while immovable: flags at steps where the object cannot move at all (the heavy
 //!   object while the object it needs is not held; an unresponsive 50 % object), which can only
 //!   be noise.
@@ -64,6 +72,10 @@ pub struct TaskSurprise {
     pub events_flagged: usize,
     /// `events_flagged / events` (`None` without events).
     pub recall: Option<f64>,
+    /// Attachments of another object while this one was held (not in the recall).
+    pub carried_events: usize,
+    /// Carried events with a flag within the window.
+    pub carried_flagged: usize,
     /// Surprise flags in the task's goal space.
     pub flags: usize,
     /// Flags within the window of an event.
@@ -203,6 +215,7 @@ pub fn check(
         let responsive: Vec<bool> = (0..objects.len()).map(|i| arena.is_responsive(i)).collect();
         let mut actions = Vec::with_capacity(t_max * ACTION_DIM);
         let mut events: Vec<Vec<(usize, usize)>> = vec![Vec::new(); k];
+        let mut carried: Vec<Vec<(usize, usize)>> = vec![Vec::new(); k];
         // Per step and object: could it move at all during this transition?
         let mut immovable: Vec<Vec<bool>> = vec![Vec::with_capacity(t_max); k];
         let mut a = [0.0f32; 2];
@@ -223,7 +236,7 @@ pub fn check(
                     events[i + 1].push((t, t + pull));
                     events[0].push((t, t + pull));
                     for j in (0..objects.len()).filter(|&j| j != i && held_before[j]) {
-                        events[j + 1].push((t, t + pull));
+                        carried[j + 1].push((t, t + pull));
                     }
                 }
                 let needs_missing = o
@@ -242,9 +255,14 @@ pub fn check(
         let mask = loaded.agent.forward_model.surprise(&rollout)?;
         for (i, ts) in tasks.iter_mut().enumerate() {
             let flags: Vec<usize> = (0..t_max).filter(|&t| mask.get(t, i)).collect();
-            let (hit, good) = match_flags(&events[i], &flags, window);
+            let (hit, _) = match_flags(&events[i], &flags, window);
+            let (carried_hit, _) = match_flags(&carried[i], &flags, window);
+            let all: Vec<(usize, usize)> = events[i].iter().chain(&carried[i]).copied().collect();
+            let (_, good) = match_flags(&all, &flags, window);
             ts.events += events[i].len();
             ts.events_flagged += hit;
+            ts.carried_events += carried[i].len();
+            ts.carried_flagged += carried_hit;
             ts.flags += flags.len();
             ts.flags_near_event += good;
             if i > 0 {

@@ -317,15 +317,16 @@ pub fn run_surprise(args: SurpriseArgs) -> Result<()> {
         r.rule
     );
     println!(
-        "{:<14} {:>7} {:>7} {:>7} {:>9} {:>11}",
-        "task", "events", "recall", "flags", "precision", "immovable"
+        "{:<14} {:>7} {:>7} {:>9} {:>7} {:>9} {:>11}",
+        "task", "events", "recall", "carried", "flags", "precision", "immovable"
     );
     let f = |x: Option<f64>| x.map_or("-".to_string(), |v| format!("{v:.2}"));
     for (name, t) in &r.tasks {
         println!(
-            "{name:<14} {:>7} {:>7} {:>7} {:>9} {:>11}",
+            "{name:<14} {:>7} {:>7} {:>9} {:>7} {:>9} {:>11}",
             t.events,
             f(t.recall),
+            format!("{}/{}", t.carried_flagged, t.carried_events),
             t.flags,
             f(t.precision),
             t.flags_while_immovable
