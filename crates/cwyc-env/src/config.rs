@@ -39,7 +39,7 @@ pub struct ArenaConfig {
     /// Physics parameters.
     pub physics: PhysicsConfig,
     /// The agent ball.
-    pub agent: AgentConfig,
+    pub agent: BallConfig,
     /// The objects, in observation order.
     pub objects: Vec<ObjectConfig>,
     /// Where objects start.
@@ -95,7 +95,7 @@ pub struct PhysicsConfig {
 /// The controllable ball.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
-pub struct AgentConfig {
+pub struct BallConfig {
     /// Radius (original: 0.5).
     pub radius: f32,
     /// Mass in kg (original: 2.618, MuJoCo density 5 times the sphere's volume).
@@ -253,7 +253,7 @@ impl Default for PhysicsConfig {
     }
 }
 
-impl Default for AgentConfig {
+impl Default for BallConfig {
     fn default() -> Self {
         Self {
             radius: 0.5,
@@ -333,7 +333,7 @@ impl ArenaConfig {
             wall_thickness: 0.5,
             episode_len: 1600,
             physics: PhysicsConfig::default(),
-            agent: AgentConfig::default(),
+            agent: BallConfig::default(),
             objects: vec![
                 ObjectConfig::new("tool", ObjectKind::Tool),
                 heavy,
