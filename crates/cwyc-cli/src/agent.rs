@@ -409,7 +409,7 @@ impl Agent {
     ///
     /// # Errors
     /// [`Error::Config`] for a forced task out of range or a final goal of the wrong size;
-    /// [`Error::Sac`] if a policy produces a non-finite action; [`Error::Arena`].
+    /// [`Error::Core`] if a policy produces a non-finite action; [`Error::Arena`].
     pub fn rollout(
         &self,
         arena: &mut Arena,

@@ -104,7 +104,7 @@ fn write_synced(path: &Path, bytes: &[u8]) -> Result<()> {
 /// but the newest `keep`. Returns the new directory.
 ///
 /// # Errors
-/// [`Error::Io`], [`Error::Sac`], [`Error::Core`] if something cannot be written or read.
+/// [`Error::Io`], [`Error::Core`] if something cannot be written or read.
 pub fn save(
     run_dir: &Path,
     config: &ExperimentConfig,

@@ -51,9 +51,6 @@ pub enum Error {
     /// A learning component failed (non-finite loss, bad state, dimension mismatch).
     #[error(transparent)]
     Core(#[from] cwyc_core::Error),
-    /// A SAC learner failed (the error names the learner).
-    #[error(transparent)]
-    Sac(#[from] cwyc_core::SacError),
     /// The arena rejected a config or an action.
     #[error(transparent)]
     Arena(#[from] cwyc_env::ArenaError),

@@ -66,6 +66,26 @@ pub enum Error {
         #[source]
         source: crate::optim::OptimError,
     },
+    /// Sampling from an empty replay buffer.
+    #[error("cannot sample from an empty replay buffer")]
+    EmptyReplay,
+    /// A checkpoint file is unreadable, truncated, corrupt or from another program/version.
+    #[error("checkpoint {path}: {reason}")]
+    Checkpoint {
+        /// The file.
+        path: String,
+        /// What is wrong with it.
+        reason: String,
+    },
+    /// Reading or writing a checkpoint failed.
+    #[error("checkpoint {path}: {source}")]
+    Io {
+        /// The file.
+        path: String,
+        /// The I/O error.
+        #[source]
+        source: std::io::Error,
+    },
     /// A checkpoint state does not fit the component it is loaded into.
     #[error("{component}: state does not match: {reason}")]
     State {

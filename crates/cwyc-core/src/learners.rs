@@ -14,9 +14,10 @@
 
 use std::path::Path;
 
+use crate::error::{Error, Result};
 use crate::replay::{Batch, ReplayBuffer};
 use crate::rng::Rng;
-use crate::sac::{Sac, SacError, SacLosses, checkpoint};
+use crate::sac::{Sac, SacLosses, checkpoint};
 
 /// The number of threads candle uses inside one matmul (`RAYON_NUM_THREADS`, else the number of
 /// physical cores). It should be 1 when learners run in parallel.
@@ -40,8 +41,8 @@ impl TaskLearner {
     /// Bundles a learner, a buffer and a stream.
     ///
     /// # Errors
-    /// [`SacError::Shape`] if the buffer's widths differ from the learner's.
-    pub fn new(sac: Sac, replay: ReplayBuffer, rng: Rng) -> Result<Self, SacError> {
+    /// [`Error::Dimension`] if the buffer's widths differ from the learner's.
+    pub fn new(sac: Sac, replay: ReplayBuffer, rng: Rng) -> Result<Self> {
         let m = replay.meta();
         let (o, g, a) = sac.dims();
         for (what, expected, got) in [
@@ -50,9 +51,8 @@ impl TaskLearner {
             ("replay act_dim", a, m.act_dim),
         ] {
             if expected != got {
-                return Err(SacError::Shape {
-                    learner: sac.name().into(),
-                    what: what.into(),
+                return Err(Error::Dimension {
+                    what: format!("{}: {what}", crate::sac::learner(sac.name())),
                     expected,
                     got,
                 });
@@ -73,7 +73,7 @@ impl TaskLearner {
     ///
     /// # Errors
     /// The first error of [`Sac::update`]; the steps before it are kept.
-    pub fn train(&mut self, iterations: usize) -> Result<Option<SacLosses>, SacError> {
+    pub fn train(&mut self, iterations: usize) -> Result<Option<SacLosses>> {
         if self.replay.is_empty() || iterations == 0 {
             return Ok(None);
         }
@@ -84,7 +84,7 @@ impl TaskLearner {
 
     /// `iterations` steps, adding each step's losses to `sum` in order (so splitting a run into
     /// chunks gives bit-identical sums). The buffer must not be empty.
-    fn train_into(&mut self, iterations: usize, sum: &mut SacLosses) -> Result<(), SacError> {
+    fn train_into(&mut self, iterations: usize, sum: &mut SacLosses) -> Result<()> {
         let n = self.sac.config().batch_size;
         for _ in 0..iterations {
             self.replay.sample_into(n, &mut self.rng, &mut self.batch)?;
@@ -104,7 +104,7 @@ impl TaskLearner {
     ///
     /// # Errors
     /// As [`checkpoint::save`].
-    pub fn save(&self, path: impl AsRef<Path>) -> Result<(), SacError> {
+    pub fn save(&self, path: impl AsRef<Path>) -> Result<()> {
         checkpoint::save(
             path.as_ref(),
             &self.sac,
@@ -116,13 +116,13 @@ impl TaskLearner {
     /// Loads a file written by [`TaskLearner::save`].
     ///
     /// # Errors
-    /// As [`checkpoint::load`], and [`SacError::Checkpoint`] if the file holds no replay buffer
+    /// As [`checkpoint::load`], and [`Error::Checkpoint`] if the file holds no replay buffer
     /// or stream.
-    pub fn load(path: impl AsRef<Path>) -> Result<Self, SacError> {
+    pub fn load(path: impl AsRef<Path>) -> Result<Self> {
         let path = path.as_ref();
         let l = checkpoint::load(path)?;
         let (Some(replay), Some(rng)) = (l.replay, l.rng) else {
-            return Err(SacError::Checkpoint {
+            return Err(Error::Checkpoint {
                 path: path.display().to_string(),
                 reason: "a learner-only checkpoint has no replay buffer or RNG".into(),
             });
@@ -152,7 +152,7 @@ struct Job {
     remaining: usize,
     busy: bool,
     sum: SacLosses,
-    result: Option<Result<Option<SacLosses>, SacError>>,
+    result: Option<Result<Option<SacLosses>>>,
 }
 
 /// A job that runs beside the SAC learners in [`train_parallel_with`] (in the training loop:
@@ -163,7 +163,7 @@ pub type SideJob<'a> = Box<dyn FnOnce() + Send + 'a>;
 #[derive(Debug)]
 pub struct ParallelOutcome {
     /// Each learner's mean losses, in order (as [`train_parallel`]).
-    pub results: Vec<Result<Option<SacLosses>, SacError>>,
+    pub results: Vec<Result<Option<SacLosses>>>,
     /// Seconds from the start until the last learner's last step (the side jobs may end
     /// earlier or later).
     pub sac_seconds: f64,
@@ -185,7 +185,7 @@ pub fn train_parallel(
     learners: &mut [TaskLearner],
     iterations: usize,
     threads: usize,
-) -> Vec<Result<Option<SacLosses>, SacError>> {
+) -> Vec<Result<Option<SacLosses>>> {
     train_parallel_with(learners, iterations, threads, Vec::new()).results
 }
 

@@ -41,6 +41,6 @@ pub use optim::{Adam, AdamConfig, AdamState};
 pub use planner::{PlannerConfig, TaskPlanner};
 pub use replay::{Batch, ReplayBuffer, Transition};
 pub use rng::{Rng, RngState};
-pub use sac::{Entropy, Sac, SacConfig, SacError, SacLosses};
+pub use sac::{Entropy, Sac, SacConfig, SacLosses};
 pub use selector::{SelectorConfig, TaskSelector};
 pub use task::{GoalSpace, SuccessTracker, TaskSpec};

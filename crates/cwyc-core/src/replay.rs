@@ -18,8 +18,8 @@
 
 use serde::{Deserialize, Serialize};
 
+use crate::error::{Error, Result};
 use crate::rng::Rng;
-use crate::sac::SacError;
 
 /// One transition `(s, g, a, r, s', terminal, truncated)`; the goal is the same for `s` and `s'`.
 #[derive(Clone, Copy, Debug)]
@@ -107,20 +107,15 @@ impl ReplayBuffer {
     /// transitions would otherwise reserve hundreds of MB per learner up front).
     ///
     /// # Errors
-    /// [`SacError::Config`] if `capacity` or `obs_dim` or `act_dim` is zero.
-    pub fn new(
-        capacity: usize,
-        obs_dim: usize,
-        goal_dim: usize,
-        act_dim: usize,
-    ) -> Result<Self, SacError> {
+    /// [`Error::Config`] if `capacity` or `obs_dim` or `act_dim` is zero.
+    pub fn new(capacity: usize, obs_dim: usize, goal_dim: usize, act_dim: usize) -> Result<Self> {
         for (field, v) in [
             ("capacity", capacity),
             ("obs_dim", obs_dim),
             ("act_dim", act_dim),
         ] {
             if v == 0 {
-                return Err(SacError::Config {
+                return Err(Error::Config {
                     field: format!("replay.{field}"),
                     reason: "must be positive".into(),
                 });
@@ -212,9 +207,9 @@ impl ReplayBuffer {
     /// Appends a transition, overwriting the oldest one once full.
     ///
     /// # Errors
-    /// [`SacError::Shape`] for a wrong length, [`SacError::NonFinite`] for NaN/∞ anywhere
+    /// [`Error::Dimension`] for a wrong length, [`Error::NonFinite`] for NaN/∞ anywhere
     /// (nothing is stored then).
-    pub fn push(&mut self, t: &Transition<'_>) -> Result<(), SacError> {
+    pub fn push(&mut self, t: &Transition<'_>) -> Result<()> {
         let m = self.meta;
         for (what, v, n) in [
             ("obs", t.obs, m.obs_dim),
@@ -223,24 +218,21 @@ impl ReplayBuffer {
             ("next_obs", t.next_obs, m.obs_dim),
         ] {
             if v.len() != n {
-                return Err(SacError::Shape {
-                    learner: "replay".into(),
-                    what: format!("transition {what}"),
+                return Err(Error::Dimension {
+                    what: format!("replay: transition {what}"),
                     expected: n,
                     got: v.len(),
                 });
             }
             if v.iter().any(|x| !x.is_finite()) {
-                return Err(SacError::NonFinite {
-                    learner: "replay".into(),
-                    what: format!("transition {what}"),
+                return Err(Error::NonFinite {
+                    what: format!("replay: transition {what}"),
                 });
             }
         }
         if !t.reward.is_finite() {
-            return Err(SacError::NonFinite {
-                learner: "replay".into(),
-                what: "transition reward".into(),
+            return Err(Error::NonFinite {
+                what: "replay: transition reward".into(),
             });
         }
         if m.next >= self.rows() {
@@ -275,8 +267,8 @@ impl ReplayBuffer {
     /// `n` transitions drawn uniformly with replacement.
     ///
     /// # Errors
-    /// [`SacError::EmptyReplay`] if the buffer is empty.
-    pub fn sample(&self, n: usize, rng: &mut Rng) -> Result<Batch, SacError> {
+    /// [`Error::EmptyReplay`] if the buffer is empty.
+    pub fn sample(&self, n: usize, rng: &mut Rng) -> Result<Batch> {
         let mut b = Batch::default();
         self.sample_into(n, rng, &mut b)?;
         Ok(b)
@@ -285,10 +277,10 @@ impl ReplayBuffer {
     /// As [`ReplayBuffer::sample`], reusing `out`'s allocations.
     ///
     /// # Errors
-    /// [`SacError::EmptyReplay`] if the buffer is empty.
-    pub fn sample_into(&self, n: usize, rng: &mut Rng, out: &mut Batch) -> Result<(), SacError> {
+    /// [`Error::EmptyReplay`] if the buffer is empty.
+    pub fn sample_into(&self, n: usize, rng: &mut Rng, out: &mut Batch) -> Result<()> {
         if self.is_empty() {
-            return Err(SacError::EmptyReplay);
+            return Err(Error::EmptyReplay);
         }
         let idx: Vec<usize> = (0..n).map(|_| rng.below(self.meta.len)).collect();
         let rows = self.rows();
@@ -442,16 +434,16 @@ mod tests {
             terminal: false,
             truncated: false,
         };
-        assert!(matches!(buf.push(&bad), Err(SacError::Shape { .. })));
+        assert!(matches!(buf.push(&bad), Err(Error::Dimension { .. })));
         let nan = Transition {
             obs: &[0.0, f32::NAN],
             ..bad
         };
-        assert!(matches!(buf.push(&nan), Err(SacError::NonFinite { .. })));
+        assert!(matches!(buf.push(&nan), Err(Error::NonFinite { .. })));
         assert!(buf.is_empty());
         assert!(matches!(
             buf.sample(1, &mut Rng::seed_from_u64(0)),
-            Err(SacError::EmptyReplay)
+            Err(Error::EmptyReplay)
         ));
         assert!(ReplayBuffer::new(0, 1, 1, 1).is_err());
     }

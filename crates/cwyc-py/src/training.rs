@@ -28,7 +28,7 @@ pub(crate) fn cli_err(err: Error) -> PyErr {
         Error::RunDir { .. } => RunDirError::new_err(msg),
         Error::Record(e) => record_err(e),
         Error::Arena(e) => to_py(e),
-        Error::Core(_) | Error::Sac(_) => TrainingError::new_err(msg),
+        Error::Core(_) => TrainingError::new_err(msg),
         Error::Interrupted { .. } => PyKeyboardInterrupt::new_err(msg),
         Error::Io { .. } => CwycError::new_err(msg),
     }

@@ -15,7 +15,7 @@
 //! The file is written to a temporary sibling, flushed and renamed over the target, so a crash
 //! never leaves a half-written checkpoint under the real name. Reading checks magic, version,
 //! every length and the checksum before interpreting anything; a truncated, corrupt or foreign
-//! file gives [`SacError::Checkpoint`], never a panic.
+//! file gives [`Error::Checkpoint`], never a panic.
 
 use std::io::Write;
 use std::path::Path;
@@ -23,7 +23,8 @@ use std::path::Path;
 use candle_core::Tensor;
 use serde::{Deserialize, Serialize};
 
-use super::{SacConfig, SacError, ScalarAdam};
+use super::{SacConfig, ScalarAdam};
+use crate::error::{Error, Result};
 use crate::nn::{export_vars, import_vars};
 use crate::optim::AdamState;
 use crate::replay::{FIELDS, ReplayBuffer, ReplayMeta};
@@ -73,8 +74,8 @@ fn fnv1a(bytes: &[u8]) -> u64 {
     })
 }
 
-fn ckpt_err(path: &Path, reason: impl Into<String>) -> SacError {
-    SacError::Checkpoint {
+fn ckpt_err(path: &Path, reason: impl Into<String>) -> Error {
+    Error::Checkpoint {
         path: path.display().to_string(),
         reason: reason.into(),
     }
@@ -83,14 +84,14 @@ fn ckpt_err(path: &Path, reason: impl Into<String>) -> SacError {
 /// Writes `sac` (and optionally its replay buffer and RNG) to `path` atomically.
 ///
 /// # Errors
-/// [`SacError::Io`] if the file cannot be written, [`SacError::Candle`] if a tensor cannot be
+/// [`Error::Io`] if the file cannot be written, [`Error::Tensor`] if a tensor cannot be
 /// read.
 pub fn save(
     path: &Path,
     sac: &Sac,
     replay: Option<&ReplayBuffer>,
     rng: Option<&Rng>,
-) -> Result<(), SacError> {
+) -> Result<()> {
     let ce = sac.candle();
     let mut arrays: Vec<(String, Vec<f32>)> = Vec::new();
     let mut add = |prefix: &str, vs: Vec<Vec<f32>>| {
@@ -150,7 +151,7 @@ pub fn save(
     let sum = fnv1a(&bytes);
     bytes.extend_from_slice(&sum.to_le_bytes());
 
-    let io = |source| SacError::Io {
+    let io = |source| Error::Io {
         path: path.display().to_string(),
         source,
     };
@@ -201,10 +202,10 @@ pub struct Loaded {
 /// Reads a checkpoint written by [`save`].
 ///
 /// # Errors
-/// [`SacError::Io`] if the file cannot be read; [`SacError::Checkpoint`] if it is not a cwyc SAC
+/// [`Error::Io`] if the file cannot be read; [`Error::Checkpoint`] if it is not a cwyc SAC
 /// checkpoint, has another version, is truncated or corrupt, or its contents are inconsistent.
-pub fn load(path: &Path) -> Result<Loaded, SacError> {
-    let bytes = std::fs::read(path).map_err(|source| SacError::Io {
+pub fn load(path: &Path) -> Result<Loaded> {
+    let bytes = std::fs::read(path).map_err(|source| Error::Io {
         path: path.display().to_string(),
         source,
     })?;
@@ -356,7 +357,7 @@ impl Sac {
     ///
     /// # Errors
     /// As [`save`].
-    pub fn save(&self, path: impl AsRef<Path>) -> Result<(), SacError> {
+    pub fn save(&self, path: impl AsRef<Path>) -> Result<()> {
         save(path.as_ref(), self, None, None)
     }
 
@@ -364,7 +365,7 @@ impl Sac {
     ///
     /// # Errors
     /// As [`load`].
-    pub fn load(path: impl AsRef<Path>) -> Result<Self, SacError> {
+    pub fn load(path: impl AsRef<Path>) -> Result<Self> {
         Ok(load(path.as_ref())?.sac)
     }
 }

@@ -44,72 +44,11 @@ pub mod ops;
 use candle_core::{Device, Tensor};
 use serde::{Deserialize, Serialize};
 
+use crate::error::{Error, Result};
 use crate::optim::{Adam, AdamConfig, OptimError};
 use crate::replay::Batch;
 use crate::rng::Rng;
 use networks::{Actor, Mode, TargetCritic, TwinCritic};
-
-/// Errors of the SAC learner, its replay buffer and checkpoints. Every numeric error names the
-/// learner it happened in.
-#[derive(Debug, thiserror::Error)]
-#[non_exhaustive]
-pub enum SacError {
-    /// A configuration value is out of range.
-    #[error("invalid SAC config: {field}: {reason}")]
-    Config {
-        /// The offending field.
-        field: String,
-        /// What is wrong with it.
-        reason: String,
-    },
-    /// An input has the wrong length.
-    #[error("learner `{learner}`: {what}: expected {expected} values, got {got}")]
-    Shape {
-        /// The learner's name.
-        learner: String,
-        /// Which input.
-        what: String,
-        /// Expected number of values.
-        expected: usize,
-        /// Given number of values.
-        got: usize,
-    },
-    /// A NaN or ±∞ in an input, loss, gradient or weight. Nothing was updated with it.
-    #[error("learner `{learner}`: non-finite value in {what}")]
-    NonFinite {
-        /// The learner's name.
-        learner: String,
-        /// Where it was found.
-        what: String,
-    },
-    /// Sampling from an empty replay buffer.
-    #[error("cannot sample from an empty replay buffer")]
-    EmptyReplay,
-    /// A tensor operation failed.
-    #[error("learner `{learner}`: tensor error: {source}")]
-    Candle {
-        /// The learner's name.
-        learner: String,
-        /// The candle error.
-        source: candle_core::Error,
-    },
-    /// A checkpoint file is unreadable, truncated, corrupt or from another program/version.
-    #[error("checkpoint {path}: {reason}")]
-    Checkpoint {
-        /// The file.
-        path: String,
-        /// What is wrong with it.
-        reason: String,
-    },
-    /// Reading or writing a checkpoint failed.
-    #[error("checkpoint {path}: {source}")]
-    Io {
-        /// The file.
-        path: String,
-        /// The I/O error.
-        source: std::io::Error,
-    },
-}
 
 /// The entropy temperature α.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -194,9 +133,14 @@ impl Default for SacConfig {
     }
 }
 
-fn bad(field: &str, reason: &str) -> SacError {
-    SacError::Config {
-        field: field.into(),
+/// How errors name a learner: ``learner `tool` ``.
+pub(crate) fn learner(name: &str) -> String {
+    format!("learner `{name}`")
+}
+
+fn bad(field: &str, reason: &str) -> Error {
+    Error::Config {
+        field: format!("sac.{field}"),
         reason: reason.into(),
     }
 }
@@ -205,8 +149,8 @@ impl SacConfig {
     /// Checks every value's range.
     ///
     /// # Errors
-    /// [`SacError::Config`] naming the first bad field.
-    pub fn validate(&self) -> Result<(), SacError> {
+    /// [`Error::Config`] naming the first bad field.
+    pub fn validate(&self) -> Result<()> {
         if !(self.lr.is_finite() && self.lr > 0.0) {
             return Err(bad("lr", "must be positive and finite"));
         }
@@ -347,7 +291,7 @@ impl Sac {
     /// heads, `Q₁`, `Q₂`); the targets start as copies of the critics.
     ///
     /// # Errors
-    /// [`SacError::Config`] for an invalid config or a zero observation/action width.
+    /// [`Error::Config`] for an invalid config or a zero observation/action width.
     pub fn new(
         obs_dim: usize,
         goal_dim: usize,
@@ -355,15 +299,15 @@ impl Sac {
         config: &SacConfig,
         rng: &mut Rng,
         name: impl Into<String>,
-    ) -> Result<Self, SacError> {
+    ) -> Result<Self> {
         config.validate()?;
         if obs_dim == 0 || action_dim == 0 {
             return Err(bad("obs_dim/action_dim", "must be positive"));
         }
         let name = name.into();
         let dev = Device::Cpu;
-        let ce = |source| SacError::Candle {
-            learner: name.clone(),
+        let ce = |source| Error::Tensor {
+            component: learner(&name),
             source,
         };
         let input = obs_dim + goal_dim;
@@ -451,18 +395,17 @@ impl Sac {
         &self.critic
     }
 
-    fn candle(&self) -> impl Fn(candle_core::Error) -> SacError + '_ {
-        move |source| SacError::Candle {
-            learner: self.name.clone(),
+    fn candle(&self) -> impl Fn(candle_core::Error) -> Error + '_ {
+        move |source| Error::Tensor {
+            component: learner(&self.name),
             source,
         }
     }
 
-    fn check_input(&self, what: &str, v: &[f32], n: usize) -> Result<(), SacError> {
+    fn check_input(&self, what: &str, v: &[f32], n: usize) -> Result<()> {
         if v.len() != n {
-            return Err(SacError::Shape {
-                learner: self.name.clone(),
-                what: what.into(),
+            return Err(Error::Dimension {
+                what: format!("{}: {what}", learner(&self.name)),
                 expected: n,
                 got: v.len(),
             });
@@ -473,10 +416,9 @@ impl Sac {
         Ok(())
     }
 
-    fn non_finite(&self, what: impl Into<String>) -> SacError {
-        SacError::NonFinite {
-            learner: self.name.clone(),
-            what: what.into(),
+    fn non_finite(&self, what: impl std::fmt::Display) -> Error {
+        Error::NonFinite {
+            what: format!("{}: {what}", learner(&self.name)),
         }
     }
 
@@ -487,7 +429,7 @@ impl Sac {
     /// training, as the original; no random warm-up actions, `docs/original.md` §12).
     ///
     /// # Errors
-    /// [`SacError::Shape`] for wrong lengths, [`SacError::NonFinite`] for NaN/∞ in the inputs
+    /// [`Error::Dimension`] for wrong lengths, [`Error::NonFinite`] for NaN/∞ in the inputs
     /// or the action.
     pub fn act(
         &self,
@@ -495,7 +437,7 @@ impl Sac {
         goal: &[f32],
         deterministic: bool,
         rng: &mut Rng,
-    ) -> Result<Vec<f32>, SacError> {
+    ) -> Result<Vec<f32>> {
         self.check_input("observation", obs, self.obs_dim)?;
         self.check_input("goal", goal, self.goal_dim)?;
         let mut x = Vec::with_capacity(self.obs_dim + self.goal_dim);
@@ -526,12 +468,11 @@ impl Sac {
         Ok(a)
     }
 
-    fn check_batch(&self, b: &Batch) -> Result<(), SacError> {
+    fn check_batch(&self, b: &Batch) -> Result<()> {
         let n = b.size;
         if n == 0 {
-            return Err(SacError::Shape {
-                learner: self.name.clone(),
-                what: "batch size".into(),
+            return Err(Error::Dimension {
+                what: format!("{}: batch size", learner(&self.name)),
                 expected: self.config.batch_size,
                 got: 0,
             });
@@ -550,18 +491,18 @@ impl Sac {
         Ok(())
     }
 
-    fn opt_error(&self, net: &str, e: OptimError) -> SacError {
+    fn opt_error(&self, net: &str, e: OptimError) -> Error {
         match e {
             OptimError::NonFinite { index, shape } => self.non_finite(format!(
                 "{net} gradient (parameter {index}, shape {shape:?})"
             )),
-            OptimError::Candle(source) => SacError::Candle {
-                learner: self.name.clone(),
+            OptimError::Candle(source) => Error::Tensor {
+                component: learner(&self.name),
                 source,
             },
-            other => SacError::Candle {
-                learner: self.name.clone(),
-                source: candle_core::Error::Msg(other.to_string()),
+            other => Error::Optim {
+                component: learner(&self.name),
+                source: other,
             },
         }
     }
@@ -639,18 +580,18 @@ impl Sac {
     /// The `2·n·action_dim` noise samples are drawn from `rng` (next actions first).
     ///
     /// # Errors
-    /// [`SacError::Shape`] for a malformed batch; [`SacError::NonFinite`] naming the learner if
+    /// [`Error::Dimension`] for a malformed batch; [`Error::NonFinite`] naming the learner if
     /// a batch value, a loss, a gradient or a weight is NaN/∞. The check runs before the
     /// parameters it guards are written: a non-finite loss or gradient leaves the learner as it
     /// was before that network's step.
-    pub fn update(&mut self, batch: &Batch, rng: &mut Rng) -> Result<SacLosses, SacError> {
+    pub fn update(&mut self, batch: &Batch, rng: &mut Rng) -> Result<SacLosses> {
         self.check_batch(batch)?;
         let n = batch.size;
         rng.fill_normal(self.work.noise_mut(n));
         let alpha = self.alpha();
         let consts = self.step_consts();
-        let ce = |source| SacError::Candle {
-            learner: self.name.clone(),
+        let ce = |source| Error::Tensor {
+            component: learner(&self.name),
             source,
         };
 
@@ -747,8 +688,8 @@ impl Sac {
     /// Checks every online and target weight for NaN/∞.
     ///
     /// # Errors
-    /// [`SacError::NonFinite`] naming the learner and the tensor.
-    pub fn check_weights(&self) -> Result<(), SacError> {
+    /// [`Error::NonFinite`] naming the learner and the tensor.
+    pub fn check_weights(&self) -> Result<()> {
         self.check_online_weights()?;
         for (i, t) in self.target.params.iter().enumerate() {
             if ops::first_non_finite(t).map_err(self.candle())?.is_some() {
@@ -758,7 +699,7 @@ impl Sac {
         Ok(())
     }
 
-    fn check_online_weights(&self) -> Result<(), SacError> {
+    fn check_online_weights(&self) -> Result<()> {
         let groups: [(&str, Vec<Tensor>); 2] = [
             (
                 "actor",

@@ -404,7 +404,7 @@ fn corrupt_truncated_and_foreign_checkpoints_are_rejected() {
         std::fs::write(&p, bytes).unwrap();
         let err = TaskLearner::load(&p).unwrap_err();
         assert!(
-            matches!(err, SacError::Checkpoint { .. }) && err.to_string().contains(needle),
+            matches!(err, Error::Checkpoint { .. }) && err.to_string().contains(needle),
             "{needle}: {err}"
         );
     };
@@ -423,7 +423,7 @@ fn corrupt_truncated_and_foreign_checkpoints_are_rejected() {
     trailing.push(0);
     check(&trailing, "trailing");
     let err = TaskLearner::load(dir.path().join("missing.ckpt")).unwrap_err();
-    assert!(matches!(err, SacError::Io { .. }), "{err}");
+    assert!(matches!(err, Error::Io { .. }), "{err}");
 }
 
 #[test]
@@ -434,7 +434,7 @@ fn wrong_shapes_are_errors_naming_the_learner() {
     assert!(
         matches!(
             err,
-            SacError::Shape {
+            Error::Dimension {
                 expected: 2,
                 got: 1,
                 ..
@@ -447,11 +447,11 @@ fn wrong_shapes_are_errors_naming_the_learner() {
     let mut b = tiny_batch(&mut rng, 5);
     b.action.pop();
     let err = sac.update(&b, &mut rng).unwrap_err();
-    assert!(matches!(err, SacError::Shape { .. }) && err.to_string().contains("batch action"));
+    assert!(matches!(err, Error::Dimension { .. }) && err.to_string().contains("batch action"));
     let empty = Batch::default();
     assert!(matches!(
         sac.update(&empty, &mut rng),
-        Err(SacError::Shape { .. })
+        Err(Error::Dimension { .. })
     ));
     assert_eq!(sac.updates(), 0);
     assert!(Sac::new(0, 1, 1, &tiny_config(), &mut rng, "x").is_err());
@@ -461,8 +461,8 @@ fn wrong_shapes_are_errors_naming_the_learner() {
 fn nan_in_inputs_losses_and_weights_is_an_error_naming_the_learner() {
     let mut rng = Rng::seed_from_u64(0);
     let mut sac = Sac::new(2, 1, 1, &tiny_config(), &mut rng, "pusher").unwrap();
-    let is_nf = |e: &SacError, what: &str| {
-        matches!(e, SacError::NonFinite { learner, .. } if learner == "pusher")
+    let is_nf = |e: &Error, what: &str| {
+        matches!(e, Error::NonFinite { what: w } if w.starts_with("learner `pusher`"))
             && e.to_string().contains(what)
     };
     let e = sac
@@ -495,7 +495,7 @@ fn nan_in_inputs_losses_and_weights_is_an_error_naming_the_learner() {
     assert!(is_nf(&e, "action"), "{e}");
     let e = sac.update(&b, &mut rng).unwrap_err();
     assert!(
-        e.to_string().contains("`pusher`") && matches!(e, SacError::NonFinite { .. }),
+        e.to_string().contains("`pusher`") && matches!(e, Error::NonFinite { .. }),
         "{e}"
     );
     assert!(sac.check_weights().is_err());
@@ -583,7 +583,7 @@ fn config_defaults_validation_and_serde() {
         },
     ] {
         assert!(
-            matches!(bad.validate(), Err(SacError::Config { .. })),
+            matches!(bad.validate(), Err(Error::Config { .. })),
             "{bad:?}"
         );
     }
