@@ -4,7 +4,7 @@
 //! its own) and at real hand-overs; the proposals are scored on states the arena produces,
 //! against the ideal subgoal (agent at the tool; tool at the heavy object).
 
-use cwyc_cli::agent::{Agent, RolloutSpec};
+use cwyc_cli::agent::{Agent, RolloutSpec, SubgoalProbes};
 use cwyc_cli::experiment::ConfigLayers;
 use cwyc_cli::policy::PolicyKind;
 use cwyc_cli::policy::{ActRequest, Controller, Scripted};
@@ -274,6 +274,28 @@ fn subgoal_gap_follows_what_g_has_learned() {
         trained.within_delta >= 0.9 && trained.mean_distance < 1.0,
         "G trained on 30 real rollouts proposes the tool: {trained:?}"
     );
+}
+
+/// Where the logged G error is measured: loco → tool on start states (nothing held), tool →
+/// heavy on the crafted chain's hand-over states (the tool just picked up, next to the agent),
+/// a network no crafted chain uses on start states; the same states for the same seed.
+#[test]
+fn subgoal_probes_are_where_each_network_is_used() {
+    let config = crate::chains::config("cwyc", &[]);
+    let probes = SubgoalProbes::new(&config, 8).unwrap();
+    let held = |s: &[f32], object: usize| s[2 * 5 + 2 + object] == 1.0;
+    let starts = probes.for_pair(LOCO, TOOL_TASK);
+    assert_eq!(starts.len(), 8);
+    assert!(starts.iter().all(|s| !held(s, TOOL) && !held(s, HEAVY)));
+    let handed = probes.for_pair(TOOL_TASK, HEAVY_TASK);
+    assert_eq!(handed.len(), 8);
+    for s in handed {
+        assert!(held(s, TOOL) && !held(s, HEAVY), "{s:?}");
+        assert!(dist(&s[0..2], &s[2..4]) < 1.5, "the tool is at the agent: {s:?}");
+    }
+    assert_eq!(probes.for_pair(HEAVY_TASK, TOOL_TASK), starts);
+    let again = SubgoalProbes::new(&config, 8).unwrap();
+    assert_eq!(again.for_pair(TOOL_TASK, HEAVY_TASK), handed);
 }
 
 /// The pipeline of Fig. 2 on real rollouts: the forward model, trained on the chain's

@@ -39,6 +39,8 @@
 //! and beside them the forward model (Suppl. D: 100 steps; our default 1000) and every G
 //! network (Suppl. D: 30 steps; our default 100), see `train_components`.
 
+use std::collections::BTreeMap;
+
 use cwyc_core::forward_model::ForwardModelState;
 use cwyc_core::goal_proposal::GoalProposalState;
 use cwyc_core::rng::{derive_seed, tag};
@@ -152,6 +154,77 @@ pub struct SubgoalGap {
     pub mean_distance: f64,
     /// Fraction of the probes whose subgoal lies within the current task's δ of the ideal.
     pub within_delta: f64,
+}
+
+/// The observations on which [`Agent::subgoal_gap`] measures G, per network `(current,
+/// next)`: states in which `current` starts its segment of a working chain. For a chain's
+/// first task these are the arena's start states; for a later one, the hand-over states of
+/// the crafted chains (Suppl. F's B and G with the scripted controller), e.g. for `tool →
+/// heavy` the tool just picked up, which is where the learned network is used. Networks that
+/// no crafted chain uses get the start states. Every state comes from seeds of its own; no
+/// training stream is drawn from.
+#[derive(Clone, Debug, Default)]
+pub struct SubgoalProbes {
+    start: Vec<Vec<f32>>,
+    handed_over: BTreeMap<(usize, usize), Vec<Vec<f32>>>,
+}
+
+impl SubgoalProbes {
+    /// `count` states per network for the arena and seed of `config`. Where the crafted
+    /// planner does not apply to the arena's tasks, every network gets the start states.
+    ///
+    /// # Errors
+    /// [`Error::Arena`] if the arena cannot be built or stepped.
+    pub fn new(config: &ExperimentConfig, count: usize) -> Result<Self> {
+        let mut arena = Arena::new(config.env.clone())?;
+        let start = (0..count as u64)
+            .map(|i| {
+                let seed = derive_seed(config.seed, &[tag("subgoal-probe"), i]);
+                Ok(arena.reset(seed)?.to_vec())
+            })
+            .collect::<Result<Vec<_>>>()?;
+        let mut handed_over: BTreeMap<(usize, usize), Vec<Vec<f32>>> = BTreeMap::new();
+        let mut crafted = config.clone();
+        crafted.agent.planner = cwyc_core::PlannerConfig::Crafted(Default::default());
+        crafted.agent.goal_proposal = cwyc_core::GoalProposalConfig::Crafted(Default::default());
+        if let Ok(agent) = Agent::new(&crafted) {
+            let mut plan_rng = Rng::seed_from_u64(0);
+            for last in 0..agent.tasks.len() {
+                if agent.planner.plan(last, &mut plan_rng).len() < 3 {
+                    continue;
+                }
+                for i in 0..count as u64 {
+                    let seed =
+                        derive_seed(config.seed, &[tag("subgoal-probe/chain"), last as u64, i]);
+                    let mut rng =
+                        Rng::derive(config.seed, &[tag("subgoal-probe/act"), last as u64, i]);
+                    let spec = RolloutSpec {
+                        final_task: Some(last),
+                        policy: PolicyKind::Scripted,
+                        ..RolloutSpec::default()
+                    };
+                    let r = agent.rollout(&mut arena, seed, &spec, &mut rng)?.rollout;
+                    for m in 1..r.chain.len().saturating_sub(1) {
+                        if let Some(ts) = r.solved_at[m - 1] {
+                            let states =
+                                handed_over.entry((r.chain[m], r.chain[m + 1])).or_default();
+                            if states.len() < count {
+                                states.push(r.obs(ts + 1).to_vec());
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        Ok(Self { start, handed_over })
+    }
+
+    /// The states for network `(current, next)`.
+    pub fn for_pair(&self, current: usize, next: usize) -> &[Vec<f32>] {
+        self.handed_over
+            .get(&(current, next))
+            .map_or(&self.start, |v| v.as_slice())
+    }
 }
 
 /// The agent: every component of Fig. 2 and one SAC learner per task.

@@ -183,12 +183,13 @@ pub struct NetWeights {
     /// `min(|w¹_kl|, |w²_kl|)` per pair of [`RunMeta::pairs`].
     pub min_abs: Vec<f32>,
     /// Mean distance between G's noiseless subgoal and the ideal one (the next task's
-    /// coordinates) over 32 fixed start states of the arena (the poster's plot of G's error
-    /// against its positives; [`crate::agent::Agent::subgoal_gap`]). `null` when the goal
-    /// spaces differ in size.
+    /// coordinates) over 32 fixed states in which the current task starts its segment of a
+    /// working chain ([`crate::agent::SubgoalProbes`]; the poster's plot of G's error against
+    /// its positives; [`crate::agent::Agent::subgoal_gap`]). `null` when the goal spaces
+    /// differ in size.
     pub subgoal_error: Option<f64>,
-    /// Fraction of those start states whose subgoal lies within the current task's δ of the
-    /// ideal one.
+    /// Fraction of those states whose subgoal lies within the current task's δ of the ideal
+    /// one.
     pub subgoal_within: Option<f64>,
 }
 

@@ -11,11 +11,10 @@ use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use cwyc_core::rng::{derive_seed, tag};
 use cwyc_env::{Arena, ArenaConfig, ObjectKind};
 use serde::{Deserialize, Serialize};
 
-use crate::agent::{Agent, Episode, LearnReport, RolloutSpec};
+use crate::agent::{Agent, Episode, LearnReport, RolloutSpec, SubgoalProbes};
 use crate::checkpoint::{self, Progress};
 use crate::error::{Error, Result};
 use crate::experiment::ExperimentConfig;
@@ -161,25 +160,13 @@ struct Session<'a> {
     names: Vec<String>,
     log: RunLog,
     frame_ns: u64,
-    /// Start states of the arena on which G's subgoals are compared with the ideal ones
+    /// The states on which G's subgoals are compared with the ideal ones
     /// ([`NetWeights::subgoal_error`]).
-    probes: Vec<Vec<f32>>,
+    probes: SubgoalProbes,
 }
 
-/// How many arena start states [`NetWeights::subgoal_error`] averages over.
-const SUBGOAL_PROBES: u64 = 32;
-
-/// [`SUBGOAL_PROBES`] start states of the arena, from seeds of their own (no training stream
-/// is drawn from).
-fn subgoal_probes(config: &ExperimentConfig) -> Result<Vec<Vec<f32>>> {
-    let mut arena = Arena::new(config.env.clone())?;
-    (0..SUBGOAL_PROBES)
-        .map(|i| {
-            let seed = derive_seed(config.seed, &[tag("subgoal-probe"), i]);
-            Ok(arena.reset(seed)?.to_vec())
-        })
-        .collect()
-}
+/// How many states per network [`NetWeights::subgoal_error`] averages over.
+const SUBGOAL_PROBES: usize = 32;
 
 impl Session<'_> {
     fn time(&self, env_steps: u64) -> u64 {
@@ -297,7 +284,7 @@ impl Session<'_> {
             for c in 0..names.len() {
                 for n in (0..names.len()).filter(|&n| n != c) {
                     if let Some(min_abs) = agent.goals.pair_weights(c, n) {
-                        let gap = agent.subgoal_gap(c, n, &self.probes)?;
+                        let gap = agent.subgoal_gap(c, n, self.probes.for_pair(c, n))?;
                         networks.push(NetWeights {
                             current: names[c].clone(),
                             next: names[n].clone(),
@@ -527,7 +514,7 @@ pub fn train_with(
         names: names.clone(),
         log,
         frame_ns,
-        probes: subgoal_probes(&config)?,
+        probes: SubgoalProbes::new(&config, SUBGOAL_PROBES)?,
     };
     if !resuming {
         let arena = Arena::new(config.env.clone())?;

@@ -454,7 +454,7 @@ def plot_subgoal_error(
 ) -> Optional[str]:
     """The poster's plot of G learning from few positives: the mean distance between each
     network's noiseless subgoal and the ideal one (the next task's coordinates, over 32 fixed
-    start states of the arena), against the network's stored positives, for the ``top``
+    states in which the current task starts its segment of a working chain), against the network's stored positives, for the ``top``
     networks with most positives (or the named ``networks``), every run of every preset; the
     current task's δ dashed. Logs written before the measurement existed have no data."""
     names: list[str] = []
