@@ -491,6 +491,7 @@ def plot_subgoal_error(
         if delta is not None:
             ax.axhline(delta, color="k", ls="--", lw=0.8, label="δ")
         ax.set_xscale("symlog", linthresh=1.0)
+        ax.set_xlim(left=0)
         ax.set_xlabel("positives stored")
         ax.set_ylabel("distance to the ideal subgoal")
         ax.set_title(f"G {name}", fontsize=10)
