@@ -98,6 +98,7 @@ pub fn surprise_rule(name: &str) -> Result<SurpriseConfig> {
         "robust_derivative" => SurpriseConfig::RobustDerivative {
             sigmas: 5.0,
             min_jump: 0.01,
+            burn_in_updates: 0,
         },
         "running_error" => SurpriseConfig::RunningError {
             sigmas: 5.0,

@@ -72,6 +72,17 @@ pub enum SurpriseConfig {
         /// jumps of ~0.003; a contact moves an object by far more than 0.1 (`ė ≥ 0.01`).
         /// Default 0.01.
         min_jump: f64,
+        /// No surprise before this many [`ForwardModel::update`] calls (training cycles);
+        /// ours, after the original's burn-in (49 rollouts per worker, about 10 cycles), not
+        /// the paper's (0, the default, also for stored configs without the key). Why it may
+        /// matter: in `cwyc` seed 0 (`3bad55b`) the untrained model of cycles 1–3 flagged the
+        /// locked heavy object 5 times, the random object 13 and locomotion 18, nothing after;
+        /// the 3 `tool → heavy` positives those flags made stay in G's positive buffer, and a
+        /// fresh G trained on the run's first 16 `tool → heavy` positives for 50 updates ends
+        /// 2.19 from the heavy object with them and 0.04 without them
+        /// (`docs/results.md`).
+        #[serde(default)]
+        burn_in_updates: u64,
     },
     /// Eqs. S13–S14 with robust statistics (ours): `|ė_i(t) − med| > max(sigmas · 1.4826 ·
     /// MAD, min_jump)` with the median and median absolute deviation of this rollout's `ė_i`,
@@ -82,6 +93,9 @@ pub enum SurpriseConfig {
         sigmas: f64,
         /// As in [`SurpriseConfig::Derivative`]. Default 0.01.
         min_jump: f64,
+        /// As in [`SurpriseConfig::Derivative`]. Default 0.
+        #[serde(default)]
+        burn_in_updates: u64,
     },
     /// The original: absolute error against all-time running statistics per dimension.
     RunningError {
@@ -101,6 +115,7 @@ impl Default for SurpriseConfig {
         Self::Derivative {
             sigmas: 5.0,
             min_jump: 0.01,
+            burn_in_updates: 0,
         }
     }
 }
@@ -551,8 +566,18 @@ impl ForwardModel {
         let mut mask = Surprise::none(t, k);
         match &self.config.surprise {
             SurpriseConfig::Off {} => {}
-            SurpriseConfig::Derivative { sigmas, min_jump }
-            | SurpriseConfig::RobustDerivative { sigmas, min_jump } => {
+            SurpriseConfig::Derivative {
+                burn_in_updates, ..
+            }
+            | SurpriseConfig::RobustDerivative {
+                burn_in_updates, ..
+            } if self.updates < *burn_in_updates => {}
+            SurpriseConfig::Derivative {
+                sigmas, min_jump, ..
+            }
+            | SurpriseConfig::RobustDerivative {
+                sigmas, min_jump, ..
+            } => {
                 let robust = matches!(
                     self.config.surprise,
                     SurpriseConfig::RobustDerivative { .. }
@@ -924,6 +949,25 @@ mod tests {
         assert_eq!(fm.surprise(&bump).unwrap().count(1), 0);
         fm.update(&mut rng).unwrap();
         check_contact_fires_only_there(&fm, &mut rng, "running error (original)");
+    }
+
+    #[test]
+    fn derivative_burn_in_silences_the_first_updates_only() {
+        let (mut fm, mut rng) = trained(SurpriseConfig::Derivative {
+            sigmas: 5.0,
+            min_jump: 0.01,
+            burn_in_updates: 3,
+        });
+        let bump = rollout(400, &mut rng, Some(200));
+        // Two updates so far: the contact is not flagged yet.
+        assert_eq!(fm.surprise(&bump).unwrap().count(1), 0);
+        fm.update(&mut rng).unwrap();
+        assert!(fm.surprise(&bump).unwrap().get(200, 1));
+        check_contact_fires_only_there(&fm, &mut rng, "derivative with burn-in");
+        // A stored config without the key keeps the paper's rule (no burn-in).
+        let c: SurpriseConfig =
+            serde_json::from_str(r#"{"kind":"derivative","sigmas":5,"min_jump":0.01}"#).unwrap();
+        assert_eq!(c, SurpriseConfig::default());
     }
 
     #[test]
