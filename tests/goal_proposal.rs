@@ -291,7 +291,10 @@ fn subgoal_probes_are_where_each_network_is_used() {
     assert_eq!(handed.len(), 8);
     for s in handed {
         assert!(held(s, TOOL) && !held(s, HEAVY), "{s:?}");
-        assert!(dist(&s[0..2], &s[2..4]) < 1.5, "the tool is at the agent: {s:?}");
+        assert!(
+            dist(&s[0..2], &s[2..4]) < 1.5,
+            "the tool is at the agent: {s:?}"
+        );
     }
     assert_eq!(probes.for_pair(HEAVY_TASK, TOOL_TASK), starts);
     let again = SubgoalProbes::new(&config, 8).unwrap();
