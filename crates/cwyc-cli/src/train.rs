@@ -514,7 +514,12 @@ pub fn train_with(
         names: names.clone(),
         log,
         frame_ns,
-        probes: SubgoalProbes::new(&config, SUBGOAL_PROBES)?,
+        // Only learned networks are measured; the fixed kinds need no probes.
+        probes: if agent.goals.pairs().is_empty() {
+            SubgoalProbes::default()
+        } else {
+            SubgoalProbes::new(&config, SUBGOAL_PROBES)?
+        },
     };
     if !resuming {
         let arena = Arena::new(config.env.clone())?;

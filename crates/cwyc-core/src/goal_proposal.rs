@@ -1186,8 +1186,16 @@ impl GoalProposal {
         bounds: &GoalBounds,
         rng: &mut Rng,
     ) -> Result<Vec<f32>> {
+        self.check_bounds(bounds)?;
+        let mut goal = self.propose(chain, pos, obs, rng)?;
+        self.clamp_goal(&mut goal, chain[pos], bounds);
+        Ok(goal)
+    }
+
+    /// Checks that `bounds` are valid and cover the observation.
+    fn check_bounds(&self, bounds: &GoalBounds) -> Result<()> {
         bounds.validate()?;
-        let (gs, obs_dim) = self.spaces();
+        let obs_dim = self.spaces().1;
         if bounds.dim() != obs_dim {
             return Err(Error::Dimension {
                 what: "goal_proposal: goal bounds (one per observation coordinate)".into(),
@@ -1195,9 +1203,12 @@ impl GoalProposal {
                 got: bounds.dim(),
             });
         }
-        let mut goal = self.propose(chain, pos, obs, rng)?;
-        bounds.clamp(&mut goal, &gs[chain[pos]].indices);
-        Ok(goal)
+        Ok(())
+    }
+
+    /// Clamps a goal of `task`'s goal space to `bounds` (checked by [`Self::check_bounds`]).
+    fn clamp_goal(&self, goal: &mut [f32], task: usize, bounds: &GoalBounds) {
+        bounds.clamp(goal, &self.spaces().0[task].indices);
     }
 
     /// The subgoal of [`GoalProposal::propose_within`] without exploration noise: Eq. S10's
@@ -1215,6 +1226,7 @@ impl GoalProposal {
         obs: &[f32],
         bounds: &GoalBounds,
     ) -> Result<Option<Vec<f32>>> {
+        self.check_bounds(bounds)?;
         let mut unused = Rng::seed_from_u64(0);
         let mut goal = match self {
             Self::Learned(l) => {
@@ -1225,16 +1237,7 @@ impl GoalProposal {
             Self::Crafted { .. } => self.propose(chain, pos, obs, &mut unused)?,
             Self::Random { .. } => return Ok(None),
         };
-        bounds.validate()?;
-        let (gs, obs_dim) = self.spaces();
-        if bounds.dim() != obs_dim {
-            return Err(Error::Dimension {
-                what: "goal_proposal: goal bounds (one per observation coordinate)".into(),
-                expected: obs_dim,
-                got: bounds.dim(),
-            });
-        }
-        bounds.clamp(&mut goal, &gs[chain[pos]].indices);
+        self.clamp_goal(&mut goal, chain[pos], bounds);
         Ok(Some(goal))
     }
 
