@@ -726,7 +726,9 @@ impl Agent {
                 surprised: &surprised,
             })?;
             self.planner.observe(r)?;
-            self.goals.observe(r, &mut self.rng)?;
+            if self.goals.ingests_after(self.forward_model.updates()) {
+                self.goals.observe(r, &mut self.rng)?;
+            }
             self.forward_model.observe(r)?;
             let mut off = 0;
             for t in 0..r.len() {

@@ -246,6 +246,19 @@ pub struct LearnedGoalConfig {
     /// held) keeps the paper's label.
     #[serde(default = "SwitchingState::before_field")]
     pub switching_state: SwitchingState,
+    /// G ingests no rollout (neither positives nor negatives) while the forward model has had
+    /// fewer than this many updates (training cycles); the selector and the planner still see
+    /// its surprise. Paper and default 0; the original had no such rule for G but silenced all
+    /// surprise for its first 49 rollouts per worker (about 10 cycles here). Why the option:
+    /// an untrained forward model fires on noise (in `cwyc` seed 0 the first 3 cycles flagged
+    /// the locked heavy object 5 times), and the positives those flags make stay in G's FIFO
+    /// for the whole run; for `tool → heavy` they were 3 of its first 16 positives and kept
+    /// the subgoal 2.19 from the object (0.04 without them, `docs/results.md`). Silencing the
+    /// surprise itself ([`crate::forward_model::SurpriseConfig`]'s `burn_in_updates`) also
+    /// fixed G but took the early surprise bonus from the selector and the planner and
+    /// delayed the heavy object; this waits for G alone.
+    #[serde(default)]
+    pub label_burn_in_updates: u64,
     /// Positive buffer per network (FIFO). Paper: silent; original 1000.
     pub positive_capacity: usize,
     /// Negative buffer per network. Paper: silent; original 10⁵; ours 10⁴ to keep
@@ -290,6 +303,7 @@ impl Default for LearnedGoalConfig {
             pairs: PairCoordinates::GoalSpaces,
             surprise_delay: 5,
             switching_state: SwitchingState::FirstResponse,
+            label_burn_in_updates: 0,
             positive_capacity: 1000,
             negative_capacity: 10_000,
             negative_replacement: Replacement::Random,
@@ -1305,6 +1319,16 @@ impl GoalProposal {
                 .map(|(a, b)| a.abs().min(b.abs()))
                 .collect(),
         )
+    }
+
+    /// Whether [`GoalProposal::observe`] should be given rollouts whose surprise came from a
+    /// forward model with `model_updates` updates
+    /// ([`LearnedGoalConfig::label_burn_in_updates`]; always true for the fixed kinds).
+    pub fn ingests_after(&self, model_updates: u64) -> bool {
+        match self {
+            Self::Learned(l) => model_updates >= l.config.label_burn_in_updates,
+            _ => true,
+        }
     }
 
     /// Number of stored positives of `(current, next)` (0 for the fixed kinds).
