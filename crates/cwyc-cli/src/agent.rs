@@ -945,4 +945,46 @@ mod tests {
         assert_eq!(attempts, 3);
         assert!(report.forward_model.is_some());
     }
+
+    /// `label_burn_in_updates`: G stores nothing from the cycles before the forward model has
+    /// had that many updates, and everything from the first cycle after.
+    #[test]
+    fn g_waits_for_the_forward_model_only_when_told() {
+        let stored = |agent: &Agent| -> usize {
+            let k = agent.tasks().len();
+            (0..k)
+                .flat_map(|c| (0..k).map(move |n| (c, n)))
+                .map(|(c, n)| agent.goals.negatives(c, n) + agent.goals.positives(c, n))
+                .sum()
+        };
+        let per_cycle = |wait: u64| -> Vec<usize> {
+            let mut c = small("cwyc");
+            if let cwyc_core::goal_proposal::GoalProposalConfig::Learned(l) =
+                &mut c.agent.goal_proposal
+            {
+                l.label_burn_in_updates = wait;
+            }
+            let mut agent = Agent::new(&c).unwrap();
+            let mut arenas: Vec<Arena> =
+                (0..3).map(|_| Arena::new(c.env.clone()).unwrap()).collect();
+            (0..3u64)
+                .map(|cycle| {
+                    let jobs = (0..3)
+                        .map(|w| {
+                            let (s, r) = agent.rollout_streams(cycle, w);
+                            (s, r, RolloutSpec::default())
+                        })
+                        .collect();
+                    let mut eps = agent.collect(&mut arenas, jobs, 2).unwrap();
+                    agent.learn(&mut eps, 2).unwrap();
+                    stored(&agent)
+                })
+                .collect()
+        };
+        let now = per_cycle(0);
+        assert!(now[0] > 0, "{now:?}");
+        let later = per_cycle(2);
+        assert_eq!(later[..2], [0, 0], "{later:?}");
+        assert!(later[2] > 0, "{later:?}");
+    }
 }

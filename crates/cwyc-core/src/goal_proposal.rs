@@ -1339,6 +1339,15 @@ impl GoalProposal {
         }
     }
 
+    /// Number of stored undetermined (negative) states of `(current, next)` (0 for the fixed
+    /// kinds).
+    pub fn negatives(&self, current: usize, next: usize) -> usize {
+        match self {
+            Self::Learned(l) => l.net(current, next).map_or(0, |n| n.negatives.len()),
+            _ => 0,
+        }
+    }
+
     /// Ingests one rollout's training data (Eq. S9 and the rules of Suppl. E). `rng` picks
     /// the slot a negative replaces once its buffer is full
     /// ([`LearnedGoalConfig::negative_replacement`]); nothing is drawn before.
