@@ -1,12 +1,12 @@
 //! Checkpoints of a training run: everything needed to continue exactly.
 //!
 //! A checkpoint is a directory `checkpoints/cycle-NNNNNNNN/` holding
-//! - `state.bin`: a header (magic `CWYC-RUN`, format version, payload length, CRC-32) and the
-//!   MessagePack encoding of [`RunState`]: the counters, the agent's component states (history,
+//! - `state.bin`: a `cwyc_core::storage` container (magic `CWYC-RUN`, format version, payload
+//!   length, CRC-32) holding the MessagePack encoding of [`RunState`]: the counters, the agent's component states (history,
 //!   selector, planner, G with its buffers, forward model with its replay) and the learning
 //!   stream;
 //! - `learner-<i>.bin`: each task's SAC learner with its Adam moments, replay buffer and stream
-//!   (`cwyc_core::sac::checkpoint`, its own versioned format);
+//!   (`cwyc_core::sac::checkpoint`, the same container with its own magic and version);
 //! - `graph.dot` and `graph.json`: the task graph B at that point (for people, not for resume).
 //!
 //! Atomicity: the directory is written as `.tmp-cycle-NNNNNNNN`, every file is synced, and the
@@ -17,7 +17,6 @@
 //! arenas need no state: each episode is rebuilt from its seed.
 
 use std::fs;
-use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use cwyc_core::TaskLearner;
@@ -30,7 +29,6 @@ use crate::experiment::ExperimentConfig;
 const MAGIC: &[u8; 8] = b"CWYC-RUN";
 /// Version of `state.bin`; bump on any change of [`RunState`] or the component states.
 pub const FORMAT_VERSION: u32 = 1;
-const HEADER: usize = 8 + 4 + 8 + 4;
 
 /// Counters of a run (part of every checkpoint).
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
@@ -95,9 +93,7 @@ pub fn latest(run_dir: &Path) -> Result<Option<PathBuf>> {
 }
 
 fn write_synced(path: &Path, bytes: &[u8]) -> Result<()> {
-    let mut f = fs::File::create(path).map_err(Error::io(path))?;
-    f.write_all(bytes).map_err(Error::io(path))?;
-    f.sync_all().map_err(Error::io(path))
+    cwyc_core::storage::write_synced(path, bytes).map_err(Error::from_storage)
 }
 
 /// Writes a checkpoint of `agent` and `progress` into `run_dir/checkpoints/`, then deletes all
@@ -149,12 +145,7 @@ fn write_dir(
     };
     let payload = rmp_serde::to_vec_named(&state)
         .map_err(|e| Error::config("checkpoint", format!("cannot encode the state: {e}")))?;
-    let mut bytes = Vec::with_capacity(HEADER + payload.len());
-    bytes.extend_from_slice(MAGIC);
-    bytes.extend_from_slice(&FORMAT_VERSION.to_le_bytes());
-    bytes.extend_from_slice(&(payload.len() as u64).to_le_bytes());
-    bytes.extend_from_slice(&crc32fast::hash(&payload).to_le_bytes());
-    bytes.extend_from_slice(&payload);
+    let bytes = cwyc_core::storage::seal(MAGIC, FORMAT_VERSION, &payload);
     write_synced(&tmp.join("state.bin"), &bytes)?;
     for (i, l) in agent.learners.iter().enumerate() {
         l.save(tmp.join(format!("learner-{i}.bin")))?;
@@ -165,10 +156,7 @@ fn write_dir(
 }
 
 fn sync_dir(dir: &Path) {
-    if let Ok(d) = fs::File::open(dir) {
-        // Make renames durable; failure only weakens crash safety, so it is not an error.
-        let _ = d.sync_all();
-    }
+    cwyc_core::storage::sync_dir(dir);
 }
 
 /// Removes checkpoint directory `dir` so that it is never seen half-deleted: it is first
@@ -213,27 +201,8 @@ pub fn read_state(dir: &Path) -> Result<RunState> {
         reason,
     };
     let bytes = fs::read(&path).map_err(|e| bad(format!("cannot read: {e}")))?;
-    if bytes.len() < HEADER || &bytes[..8] != MAGIC {
-        return Err(bad("not a cwyc run checkpoint (bad magic)".into()));
-    }
-    let version = u32::from_le_bytes(bytes[8..12].try_into().expect("4 bytes"));
-    if version != FORMAT_VERSION {
-        return Err(bad(format!(
-            "format version {version}, this build reads version {FORMAT_VERSION}"
-        )));
-    }
-    let len = u64::from_le_bytes(bytes[12..20].try_into().expect("8 bytes"));
-    let crc = u32::from_le_bytes(bytes[20..24].try_into().expect("4 bytes"));
-    let payload = &bytes[HEADER..];
-    if payload.len() as u64 != len {
-        return Err(bad(format!(
-            "truncated: {} of {len} payload bytes",
-            payload.len()
-        )));
-    }
-    if crc32fast::hash(payload) != crc {
-        return Err(bad("corrupt: checksum mismatch".into()));
-    }
+    let payload = cwyc_core::storage::open(&bytes, MAGIC, FORMAT_VERSION, "cwyc run checkpoint")
+        .map_err(bad)?;
     rmp_serde::from_slice(payload).map_err(|e| bad(format!("cannot decode: {e}")))
 }
 

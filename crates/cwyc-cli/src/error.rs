@@ -76,6 +76,18 @@ impl Error {
         move |source| Self::Io { path, source }
     }
 
+    /// [`Error::Io`] for an I/O failure that a core file helper (`cwyc_core::storage`)
+    /// reported; any other core error as [`Error::Core`].
+    pub fn from_storage(e: cwyc_core::Error) -> Self {
+        match e {
+            cwyc_core::Error::Io { path, source } => Self::Io {
+                path: path.into(),
+                source,
+            },
+            other => Self::Core(other),
+        }
+    }
+
     /// An [`Error::Config`].
     pub fn config(key: impl Into<String>, reason: impl Into<String>) -> Self {
         Self::Config {

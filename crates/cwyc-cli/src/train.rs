@@ -413,27 +413,12 @@ fn prepare(config: Option<&ExperimentConfig>, opts: &TrainOptions) -> Result<Sta
     })
 }
 
-/// Writes `bytes` to `path` atomically: a synced temporary file beside it, renamed into place.
+/// Writes `bytes` to `path` atomically (`cwyc_core::storage::write_atomic`).
 ///
 /// # Errors
-/// [`Error::Io`]; the temporary file is removed.
+/// [`Error::Io`]; the temporary file is removed and `path` is left as it was.
 pub(crate) fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    use std::io::Write;
-    let name = path
-        .file_name()
-        .map_or_else(|| "file".into(), |n| n.to_string_lossy().into_owned());
-    let tmp = path.with_file_name(format!(".{name}.tmp"));
-    let result = (|| {
-        let mut f = std::fs::File::create(&tmp)?;
-        f.write_all(bytes)?;
-        f.sync_all()?;
-        std::fs::rename(&tmp, path)
-    })();
-    if let Err(e) = result {
-        let _ = std::fs::remove_file(&tmp);
-        return Err(Error::io(path)(e));
-    }
-    Ok(())
+    cwyc_core::storage::write_atomic(path, bytes).map_err(Error::from_storage)
 }
 
 /// Trains (or continues) the run of `config` in `opts.run_dir`. `config = None` resumes with

@@ -24,6 +24,7 @@ pub mod replay;
 pub mod rng;
 pub mod sac;
 pub mod selector;
+pub mod storage;
 pub mod task;
 #[cfg(test)]
 mod test_support;

@@ -1,23 +1,21 @@
 //! Versioned binary checkpoints of a SAC learner, optionally with its replay buffer and RNG.
 //!
-//! Layout (all integers little-endian):
+//! The file is a [`crate::storage`] container (magic `CWYCSAC\0`, version [`VERSION`], length,
+//! CRC-32); its payload (all integers little-endian):
 //!
 //! | bytes | content |
 //! |---|---|
-//! | 8 | magic `CWYCSAC\0` |
-//! | 4 | format version (`u32`, currently [`VERSION`]) |
 //! | 8 | `m`: length of the metadata (`u64`) |
 //! | m | metadata, JSON ([`Meta`]: dims, config, counters, `log α`, array names and lengths) |
 //! | 8 | `k`: number of f32 values (`u64`) |
 //! | 4k | the arrays, concatenated in metadata order, little-endian f32 |
-//! | 8 | FNV-1a 64 checksum of everything above |
 //!
-//! The file is written to a temporary sibling, flushed and renamed over the target, so a crash
-//! never leaves a half-written checkpoint under the real name. Reading checks magic, version,
-//! every length and the checksum before interpreting anything; a truncated, corrupt or foreign
+//! Version 1 framed the same payload differently (an FNV-1a checksum at the end); it is
+//! refused with a clear error. The file is written with [`crate::storage::write_atomic`], so a
+//! crash never leaves a half-written checkpoint under the real name. Reading checks the
+//! container and every length before interpreting anything; a truncated, corrupt or foreign
 //! file gives [`Error::Checkpoint`], never a panic.
 
-use std::io::Write;
 use std::path::Path;
 
 use candle_core::Tensor;
@@ -34,7 +32,7 @@ use crate::sac::Sac;
 /// File magic.
 pub const MAGIC: &[u8; 8] = b"CWYCSAC\0";
 /// Current format version.
-pub const VERSION: u32 = 1;
+pub const VERSION: u32 = 2;
 
 /// The JSON metadata block.
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -66,12 +64,6 @@ pub struct Meta {
     pub rng: Option<RngState>,
     /// `(name, number of f32 values)` of every array, in file order.
     pub arrays: Vec<(String, usize)>,
-}
-
-fn fnv1a(bytes: &[u8]) -> u64 {
-    bytes.iter().fold(0xcbf2_9ce4_8422_2325u64, |h, &b| {
-        (h ^ b as u64).wrapping_mul(0x0100_0000_01b3)
-    })
 }
 
 fn ckpt_err(path: &Path, reason: impl Into<String>) -> Error {
@@ -137,37 +129,16 @@ pub fn save(
     };
     let meta = serde_json::to_vec(&meta).map_err(|e| ckpt_err(path, e.to_string()))?;
     let total: usize = arrays.iter().map(|(_, v)| v.len()).sum();
-    let mut bytes = Vec::with_capacity(36 + meta.len() + 4 * total);
-    bytes.extend_from_slice(MAGIC);
-    bytes.extend_from_slice(&VERSION.to_le_bytes());
-    bytes.extend_from_slice(&(meta.len() as u64).to_le_bytes());
-    bytes.extend_from_slice(&meta);
-    bytes.extend_from_slice(&(total as u64).to_le_bytes());
+    let mut payload = Vec::with_capacity(16 + meta.len() + 4 * total);
+    payload.extend_from_slice(&(meta.len() as u64).to_le_bytes());
+    payload.extend_from_slice(&meta);
+    payload.extend_from_slice(&(total as u64).to_le_bytes());
     for (_, v) in &arrays {
         for x in v {
-            bytes.extend_from_slice(&x.to_le_bytes());
+            payload.extend_from_slice(&x.to_le_bytes());
         }
     }
-    let sum = fnv1a(&bytes);
-    bytes.extend_from_slice(&sum.to_le_bytes());
-
-    let io = |source| Error::Io {
-        path: path.display().to_string(),
-        source,
-    };
-    let mut tmp_name = path.as_os_str().to_owned();
-    tmp_name.push(format!(".tmp{}", std::process::id()));
-    let tmp = std::path::PathBuf::from(tmp_name);
-    let write = || -> std::io::Result<()> {
-        let mut f = std::fs::File::create(&tmp)?;
-        f.write_all(&bytes)?;
-        f.sync_all()?;
-        std::fs::rename(&tmp, path)
-    };
-    write().map_err(|e| {
-        let _ = std::fs::remove_file(&tmp);
-        io(e)
-    })
+    crate::storage::write_atomic(path, &crate::storage::seal(MAGIC, VERSION, &payload))
 }
 
 /// A little-endian reader over the file that turns every short read into an error.
@@ -210,37 +181,21 @@ pub fn load(path: &Path) -> Result<Loaded> {
         source,
     })?;
     let err = |r: &str| ckpt_err(path, r);
-    if bytes.len() < MAGIC.len() || &bytes[..MAGIC.len()] != MAGIC {
-        return Err(err("not a cwyc SAC checkpoint (bad magic)"));
-    }
+    let payload =
+        crate::storage::open(&bytes, MAGIC, VERSION, "cwyc SAC checkpoint").map_err(|r| err(&r))?;
     let mut rd = Reader {
-        bytes: &bytes,
-        pos: MAGIC.len(),
+        bytes: payload,
+        pos: 0,
     };
-    let truncated = || err("truncated file");
-    let version = u32::from_le_bytes(
-        rd.take(4)
-            .and_then(|b| b.try_into().ok())
-            .ok_or_else(truncated)?,
-    );
-    if version != VERSION {
-        return Err(err(&format!(
-            "format version {version}, this build reads version {VERSION}"
-        )));
-    }
+    let truncated = || err("inconsistent lengths in the payload");
     let meta_len = usize::try_from(rd.u64().ok_or_else(truncated)?).map_err(|_| truncated())?;
     let meta_bytes = rd.take(meta_len).ok_or_else(truncated)?;
     let total = usize::try_from(rd.u64().ok_or_else(truncated)?).map_err(|_| truncated())?;
     let data = rd
         .take(total.checked_mul(4).ok_or_else(truncated)?)
         .ok_or_else(truncated)?;
-    let body_end = rd.pos;
-    let sum = rd.u64().ok_or_else(truncated)?;
-    if rd.pos != bytes.len() {
-        return Err(err("trailing bytes after the checksum"));
-    }
-    if fnv1a(&bytes[..body_end]) != sum {
-        return Err(err("checksum mismatch (corrupt file)"));
+    if rd.pos != payload.len() {
+        return Err(err("trailing bytes after the arrays"));
     }
     let meta: Meta =
         serde_json::from_slice(meta_bytes).map_err(|e| err(&format!("bad metadata: {e}")))?;

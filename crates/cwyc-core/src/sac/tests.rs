@@ -415,9 +415,13 @@ fn corrupt_truncated_and_foreign_checkpoints_are_rejected() {
     let k = good.len() - 100;
     flipped[k] ^= 0x10;
     check(&flipped, "checksum");
-    let mut v2 = good.clone();
-    v2[8] = 2;
-    check(&v2, "version 2");
+    let mut newer = good.clone();
+    newer[8] = 3;
+    check(&newer, "version 3");
+    // A version-1 file (FNV-framed, before the shared container) is named as older.
+    let mut v1 = good.clone();
+    v1[8] = 1;
+    check(&v1, "older build");
     check(b"PK\x03\x04 definitely a zip file, not ours", "magic");
     let mut trailing = good.clone();
     trailing.push(0);
