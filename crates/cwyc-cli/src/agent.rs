@@ -117,14 +117,17 @@ pub struct LearnReport {
     pub sac: Vec<Option<SacLosses>>,
     /// Mean forward-model loss (`None` while it has no data).
     pub forward_model: Option<f32>,
-    /// `(current, next, mean loss)` of every trained goal-proposal network.
-    pub goal_proposal: Vec<(usize, usize, f32)>,
+    /// The mean loss of every trained goal-proposal network.
+    pub goal_proposal: Vec<cwyc_core::goal_proposal::NetworkLoss>,
     /// Learning progress ρ of every task after the cycle.
     pub progress: Vec<f64>,
-    /// Seconds of the SAC updates (from the start of the phase until the last learner's last
-    /// step), of the forward model's update and of G's update. They overlap: the forward model
-    /// and G train beside the learners.
-    pub seconds: [f64; 3],
+    /// Seconds of the SAC updates, from the start of the phase until the last learner's last
+    /// step. The three phase times overlap: the forward model and G train beside the learners.
+    pub sac_s: f64,
+    /// Seconds of the forward model's update.
+    pub forward_model_s: f64,
+    /// Seconds of G's update.
+    pub goal_proposal_s: f64,
     /// Wall-clock seconds of the whole learning phase (all three together).
     pub learn_s: f64,
 }
@@ -785,7 +788,8 @@ impl Agent {
         }
         report.forward_model = fm.0.expect("invariant: every side job ran")?;
         report.goal_proposal = g.0.expect("invariant: every side job ran")?;
-        report.seconds = [outcome.sac_seconds, fm.1, g.1];
+        (report.sac_s, report.forward_model_s, report.goal_proposal_s) =
+            (outcome.sac_seconds, fm.1, g.1);
         report.progress = self.history.progresses().to_vec();
         Ok(report)
     }

@@ -136,9 +136,9 @@ fn bench_cycle(
             steps += eps.iter().map(|e| e.len() as u64).sum::<u64>();
             for (t, x) in totals.iter_mut().zip([
                 rollout_s,
-                rep.seconds[0],
-                rep.seconds[1],
-                rep.seconds[2],
+                rep.sac_s,
+                rep.forward_model_s,
+                rep.goal_proposal_s,
                 rep.learn_s,
                 whole,
             ]) {

@@ -274,7 +274,7 @@ impl Session<'_> {
             goal_proposal: report
                 .goal_proposal
                 .iter()
-                .map(|&(c, n, l)| (format!("{}->{}", names[c], names[n]), l))
+                .map(|g| (format!("{}->{}", names[g.current], names[g.next]), g.loss))
                 .collect(),
         };
         self.log.write(Topic::Losses, now, &losses)?;
@@ -582,9 +582,9 @@ pub fn train_with(
             cycle_s,
             rollout_s,
             learn_s: report.learn_s,
-            sac_s: report.seconds[0],
-            forward_model_s: report.seconds[1],
-            goal_proposal_s: report.seconds[2],
+            sac_s: report.sac_s,
+            forward_model_s: report.forward_model_s,
+            goal_proposal_s: report.goal_proposal_s,
             steps_per_s: steps as f64 / cycle_s.max(1e-9),
         };
         s.log

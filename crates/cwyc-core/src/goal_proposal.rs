@@ -120,6 +120,17 @@ impl SwitchingState {
     }
 }
 
+/// The mean loss of one trained network `G(current → next)` in a [`GoalProposal::update`].
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct NetworkLoss {
+    /// Index of the current task.
+    pub current: usize,
+    /// Index of the next task.
+    pub next: usize,
+    /// Mean loss over the update's iterations.
+    pub loss: f32,
+}
+
 /// Where the undetermined (negative) states come from.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -1370,8 +1381,8 @@ impl GoalProposal {
         Ok(())
     }
 
-    /// Trains every network that has positives and negatives; returns `(current, next, mean
-    /// loss)` per trained network. Network `(c, n)` draws from its own stream
+    /// Trains every network that has positives and negatives; returns the mean loss of every
+    /// trained network. Network `(c, n)` draws from its own stream
     /// `Rng::derive(base, &[c, n])` (ours; the original trained all on one stream), so the
     /// networks can be trained in parallel later with results independent of the thread
     /// count; pass fresh seed material per call (e.g. `rng.next_u64()`).
@@ -1379,7 +1390,7 @@ impl GoalProposal {
     /// # Errors
     /// [`Error::NonFiniteLoss`] naming the network (`goal_proposal[c->n]`), [`Error::Optim`],
     /// [`Error::Tensor`].
-    pub fn update(&mut self, base: u64) -> Result<Vec<(usize, usize, f32)>> {
+    pub fn update(&mut self, base: u64) -> Result<Vec<NetworkLoss>> {
         let Self::Learned(l) = self else {
             return Ok(Vec::new());
         };
@@ -1389,7 +1400,11 @@ impl GoalProposal {
             for n in (0..k).filter(|&n| n != c) {
                 let mut rng = Rng::derive(base, &[c as u64, n as u64]);
                 if let Some(loss) = l.train_net(c, n, &mut rng)? {
-                    out.push((c, n, loss));
+                    out.push(NetworkLoss {
+                        current: c,
+                        next: n,
+                        loss,
+                    });
                 }
             }
         }
@@ -2249,7 +2264,7 @@ mod tests {
         };
         let mut all = build();
         let trained = all.update(123).unwrap();
-        let nets: Vec<(usize, usize)> = trained.iter().map(|&(c, n, _)| (c, n)).collect();
+        let nets: Vec<(usize, usize)> = trained.iter().map(|l| (l.current, l.next)).collect();
         assert!(nets.contains(&(0, 1)) && nets.contains(&(1, 2)), "{nets:?}");
         let mut alone = build();
         if let GoalProposal::Learned(l) = &mut alone {
