@@ -1,3 +1,4 @@
+use super::reference::hcat;
 use super::*;
 use crate::learners::TaskLearner;
 use crate::nn::export_vars;
