@@ -10,9 +10,7 @@
 //! of a real learning history.
 
 use cwyc_core::history::{History, HistoryConfig, ProgressFrom};
-use cwyc_core::selector::{
-    BanditConfig, LpScale, SelectorConfig, SelectorObservation, TaskSelector,
-};
+use cwyc_core::selector::{self, BanditConfig, LpScale, SelectorConfig, SelectorObservation};
 
 const TASKS: [&str; 5] = ["locomotion", "tool", "heavy", "unreliable", "random"];
 const LOCOMOTION: usize = 0;
@@ -76,7 +74,7 @@ fn replay_with(cfg: &HistoryConfig, bandit: &BanditConfig) -> Replay {
 fn replay_outcomes(outcomes: Vec<Outcome>, cfg: &HistoryConfig, bandit: &BanditConfig) -> Replay {
     let mut history = History::new(cfg, TASKS.len()).unwrap();
     let mut selector =
-        TaskSelector::new(&SelectorConfig::Bandit(bandit.clone()), TASKS.len()).unwrap();
+        selector::build(&SelectorConfig::Bandit(bandit.clone()), TASKS.len()).unwrap();
     let none = [false; 5];
     let mut out = Replay {
         probs: Vec::new(),

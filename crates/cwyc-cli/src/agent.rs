@@ -43,8 +43,9 @@ use std::collections::BTreeMap;
 
 use cwyc_core::forward_model::ForwardModelState;
 use cwyc_core::goal_proposal::GoalProposalState;
+use cwyc_core::planner;
 use cwyc_core::rng::{derive_seed, tag};
-use cwyc_core::selector::SelectorObservation;
+use cwyc_core::selector::{self, SelectorObservation};
 use cwyc_core::{
     ForwardModel, GoalBounds, GoalProposal, History, ReplayBuffer, Rng, RngState, Rollout, Sac,
     SacLosses, SuccessTracker, Surprise, TaskLearner, TaskPlanner, TaskSelector, TaskSpec,
@@ -138,10 +139,10 @@ pub struct LearnReport {
 pub struct AgentState {
     /// Success histories and learning progress.
     pub history: History,
-    /// Task selector Π.
-    pub selector: TaskSelector,
-    /// Task planner B.
-    pub planner: TaskPlanner,
+    /// Task selector Π: its learned values ([`TaskSelector::state`]).
+    pub selector: serde_json::Value,
+    /// Task planner B: its learned statistics ([`TaskPlanner::state`]).
+    pub planner: serde_json::Value,
     /// Goal proposal networks G.
     pub goals: GoalProposalState,
     /// Forward model.
@@ -245,10 +246,14 @@ pub struct Agent {
     pub history: History,
     /// Forward model and surprise.
     pub forward_model: ForwardModel,
-    /// Task selector Π.
-    pub selector: TaskSelector,
-    /// Task planner B.
-    pub planner: TaskPlanner,
+    /// Task selector Π, the one the config's `selector.kind` names ([`selector::build`]);
+    /// replace it with your own implementation of [`TaskSelector`] before training or
+    /// restoring.
+    pub selector: Box<dyn TaskSelector>,
+    /// Task planner B, the one the config's `planner.kind` names ([`planner::build`]);
+    /// replace it with your own implementation of [`TaskPlanner`] before training or
+    /// restoring.
+    pub planner: Box<dyn TaskPlanner>,
     /// Goal proposal networks G.
     pub goals: GoalProposal,
     rng: Rng,
@@ -324,8 +329,8 @@ impl Agent {
                 spaces.clone(),
                 &mut stream(seed, "init/forward_model", 0),
             )?,
-            selector: TaskSelector::new(&a.selector, tasks.len())?,
-            planner: TaskPlanner::new(&a.planner, &names, arena.episode_len())?,
+            selector: selector::build(&a.selector, tasks.len())?,
+            planner: planner::build(&a.planner, &names, arena.episode_len())?,
             goals: GoalProposal::new(
                 &a.goal_proposal,
                 obs_dim,
@@ -365,17 +370,13 @@ impl Agent {
             }
         }
         state.history.validate()?;
-        state.selector.validate()?;
-        if state.history.n_tasks() != k || state.selector.n_tasks() != k {
-            return Err(Error::config("checkpoint", "history/selector task count"));
+        if state.history.n_tasks() != k {
+            return Err(Error::config("checkpoint", "history task count"));
         }
         agent.learners = learners;
         agent.history = state.history;
-        agent.selector = state.selector;
-        agent.planner = TaskPlanner::from_state(state.planner)?;
-        if agent.planner.n_tasks() != k {
-            return Err(Error::config("checkpoint", "planner task count"));
-        }
+        agent.selector.restore(&state.selector)?;
+        agent.planner.restore(&state.planner)?;
         agent.goals = GoalProposal::from_state(state.goals)?;
         agent.forward_model = ForwardModel::from_state(state.forward_model)?;
         agent.rng = Rng::from_state(&state.rng);
@@ -389,8 +390,8 @@ impl Agent {
     pub fn state(&self) -> Result<AgentState> {
         Ok(AgentState {
             history: self.history.clone(),
-            selector: self.selector.clone(),
-            planner: self.planner.clone(),
+            selector: self.selector.state()?,
+            planner: self.planner.state()?,
             goals: self.goals.state()?,
             forward_model: self.forward_model.state()?,
             rng: self.rng.state(),

@@ -28,7 +28,10 @@ use crate::experiment::ExperimentConfig;
 
 const MAGIC: &[u8; 8] = b"CWYC-RUN";
 /// Version of `state.bin`; bump on any change of [`RunState`] or the component states.
-pub const FORMAT_VERSION: u32 = 1;
+/// 2: the selector's and the planner's states are their learned values only
+/// ([`cwyc_core::TaskSelector::state`], [`cwyc_core::TaskPlanner::state`]), no longer their
+/// settings.
+pub const FORMAT_VERSION: u32 = 2;
 
 /// Counters of a run (part of every checkpoint).
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]

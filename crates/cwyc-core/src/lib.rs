@@ -39,9 +39,11 @@ pub use history::{
 };
 pub use learners::{ParallelOutcome, SideJob, TaskLearner, train_parallel, train_parallel_with};
 pub use optim::{Adam, AdamConfig, AdamState};
-pub use planner::{PlannerConfig, TaskPlanner};
+pub use planner::{
+    CraftedPlanner, DirectPlanner, LearnedPlanner, PlannerConfig, RandomPlanner, TaskPlanner,
+};
 pub use replay::{Batch, ReplayBuffer, Transition};
 pub use rng::{Rng, RngState};
 pub use sac::{Entropy, Sac, SacConfig, SacLosses};
-pub use selector::{SelectorConfig, TaskSelector};
+pub use selector::{LearningProgressBandit, SelectorConfig, TaskSelector, UniformSelector};
 pub use task::{GoalSpace, SuccessTracker, TaskSpec};

@@ -1,5 +1,5 @@
-//! Task planner B (components \[4\] and \[5\] of Fig. 2; paper Suppl. A.4): which task to do
-//! before which, as a probabilistic task graph.
+//! The learned task planner B of Suppl. A.4 (components \[4\] and \[5\] of Fig. 2): which task
+//! to do before which, as a probabilistic task graph learned from the rollouts.
 //!
 //! - Eq. S7: `Q^B(i, j) = (T_T − ⟨T_{i,j}⟩) / T_T + β^B ⟨max_t surprise_i(t)⟩`, where `T_{i,j}`
 //!   is the time to solve task `i` when task `j` (or the start `S`) came directly before, `T_T`
@@ -67,15 +67,12 @@
 //!   in a chain (default; the original only forbade a repeated transition,
 //!   [`Repeats::ForbidTransitions`]).
 //!
-//! Alternatives, chosen by `kind`: `learned` (CWYC), `crafted` (the upper baseline, Suppl. F,
-//! Fig. S2), `direct` (every task attempted from `S`: the SAC baseline), `random` (uniform
-//! predecessors until `S`: the planner ablation). An enum, not a trait: three of the four are
-//! a few lines without state, and one serde type keeps the checkpoint simple.
 
 use std::collections::VecDeque;
 
 use serde::{Deserialize, Serialize};
 
+use super::{TaskPlanner, bad_state, candidates, col};
 use crate::episode::Rollout;
 use crate::error::{Error, Result};
 use crate::rng::Rng;
@@ -205,75 +202,8 @@ impl Default for LearnedPlannerConfig {
     }
 }
 
-/// The hand-crafted graph of the upper baseline (Suppl. F, Fig. S2).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct CraftedPlannerConfig {
-    /// `[predecessor, task]` pairs by task name, `"start"` for `S`. Tasks without an edge are
-    /// attempted from the start. Default: Fig. S2 for the tool-use arena (loco←start,
-    /// tool←loco, heavy←tool, 50 %←loco, random←loco).
-    pub edges: Vec<[String; 2]>,
-}
-
-impl Default for CraftedPlannerConfig {
-    fn default() -> Self {
-        let e = |a: &str, b: &str| [a.to_string(), b.to_string()];
-        Self {
-            edges: vec![
-                e(START, "locomotion"),
-                e("locomotion", "tool"),
-                e("tool", "heavy"),
-                e("locomotion", "unreliable"),
-                e("locomotion", "random"),
-            ],
-        }
-    }
-}
-
-/// Settings of the random planner (ablation).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct RandomPlannerConfig {
-    /// Longest chain, final task included.
-    pub max_chain_len: usize,
-}
-
-impl Default for RandomPlannerConfig {
-    fn default() -> Self {
-        Self { max_chain_len: 10 }
-    }
-}
-
-/// The direct planner has no settings; the empty struct rejects stray keys.
-#[derive(Clone, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct DirectPlannerConfig {}
-
-/// The name of the start `S` in crafted edges.
-pub const START: &str = "start";
-
-/// Which planner to use.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(tag = "kind", rename_all = "snake_case")]
-pub enum PlannerConfig {
-    /// The learned planner of Suppl. A.4 (CWYC).
-    Learned(LearnedPlannerConfig),
-    /// A fixed task graph (upper baseline).
-    Crafted(CraftedPlannerConfig),
-    /// Every task directly from the start (SAC baseline).
-    Direct(DirectPlannerConfig),
-    /// Uniformly random predecessors (ablation).
-    Random(RandomPlannerConfig),
-}
-
-impl Default for PlannerConfig {
-    fn default() -> Self {
-        Self::Learned(LearnedPlannerConfig::default())
-    }
-}
-
-impl PlannerConfig {
-    /// Checks the values (task names are checked by [`TaskPlanner::new`]).
+impl LearnedPlannerConfig {
+    /// Checks the values.
     ///
     /// # Errors
     /// [`Error::Config`] naming the field.
@@ -284,36 +214,39 @@ impl PlannerConfig {
                 reason: reason.into(),
             })
         };
-        match self {
-            Self::Learned(c) => {
-                if !(c.surprise_weight.is_finite() && c.surprise_weight >= 0.0) {
-                    return bad("surprise_weight", "must be a non-negative number");
-                }
-                if c.window == 0 {
-                    return bad("window", "must be at least 1");
-                }
-                if !(0.0..=1.0).contains(&c.epsilon) {
-                    return bad("epsilon", "must be in [0, 1]");
-                }
-                if c.explore_tries > c.window {
-                    // An edge never records more than `window` outcomes.
-                    return bad("explore_tries", "must be at most window");
-                }
-                if c.max_chain_len == 0 {
-                    return bad("max_chain_len", "must be at least 1");
-                }
-            }
-            Self::Random(c) if c.max_chain_len == 0 => {
-                return bad("max_chain_len", "must be at least 1");
-            }
-            _ => {}
+        if !(self.surprise_weight.is_finite() && self.surprise_weight >= 0.0) {
+            return bad("surprise_weight", "must be a non-negative number");
+        }
+        if self.window == 0 {
+            return bad("window", "must be at least 1");
+        }
+        if !(0.0..=1.0).contains(&self.epsilon) {
+            return bad("epsilon", "must be in [0, 1]");
+        }
+        if self.explore_tries > self.window {
+            // An edge never records more than `window` outcomes.
+            return bad("explore_tries", "must be at most window");
+        }
+        if self.max_chain_len == 0 {
+            return bad("max_chain_len", "must be at least 1");
         }
         Ok(())
     }
 }
 
-/// Running statistics of the learned planner, `K × (K + 1)` (column 0 is `S`).
+/// The learned statistics of the planner, its checkpoint state: per cell of the
+/// `K × (K + 1)` table (row = task, column 0 = `S`), the last `window` times and surprise
+/// flags.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct LearnedState {
+    times: Vec<VecDeque<f64>>,
+    surprise: Vec<VecDeque<bool>>,
+}
+
+/// The learned planner: running statistics of Eq. S7 over the `K × (K + 1)` table (column 0
+/// is `S`).
+#[derive(Clone, Debug, PartialEq)]
 pub struct LearnedPlanner {
     config: LearnedPlannerConfig,
     n_tasks: usize,
@@ -323,12 +256,36 @@ pub struct LearnedPlanner {
 }
 
 impl LearnedPlanner {
-    fn col(pred: Option<usize>) -> usize {
-        pred.map_or(0, |j| j + 1)
+    /// A planner over `n_tasks` tasks with rollouts of at most `max_steps` steps (`T_T`), no
+    /// data yet (B uniform).
+    ///
+    /// # Errors
+    /// [`Error::Config`] for invalid settings, `n_tasks == 0` or `max_steps == 0`.
+    pub fn new(config: &LearnedPlannerConfig, n_tasks: usize, max_steps: usize) -> Result<Self> {
+        config.validate()?;
+        if n_tasks == 0 || max_steps == 0 {
+            return Err(Error::Config {
+                field: "planner".into(),
+                reason: "needs at least one task and T_T ≥ 1".into(),
+            });
+        }
+        let cells = n_tasks * (n_tasks + 1);
+        Ok(Self {
+            config: config.clone(),
+            n_tasks,
+            max_steps,
+            times: vec![VecDeque::new(); cells],
+            surprise: vec![VecDeque::new(); cells],
+        })
+    }
+
+    /// Its settings.
+    pub fn config(&self) -> &LearnedPlannerConfig {
+        &self.config
     }
 
     fn cell(&self, task: usize, pred: Option<usize>) -> usize {
-        task * (self.n_tasks + 1) + Self::col(pred)
+        task * (self.n_tasks + 1) + col(pred)
     }
 
     fn push<T>(window: usize, q: &mut VecDeque<T>, v: T) {
@@ -367,7 +324,7 @@ impl LearnedPlanner {
         }
     }
 
-    fn observe(&mut self, r: &Rollout) {
+    fn record(&mut self, r: &Rollout) {
         let w = self.config.window;
         // Times of the chain's edges: up to and including the first unsolved task, and `T_T`
         // for the edges after it unless `after_failure = "skip"`.
@@ -415,7 +372,7 @@ impl LearnedPlanner {
         }
     }
 
-    fn plan(&self, final_task: usize, rng: &mut Rng) -> Vec<usize> {
+    fn chain(&self, final_task: usize, rng: &mut Rng) -> Vec<usize> {
         let cfg = &self.config;
         let mut chain = vec![final_task];
         loop {
@@ -466,330 +423,98 @@ impl LearnedPlanner {
     }
 }
 
-/// The allowed predecessors of `chain[0]`: `S` (as `None`) and every task that keeps the chain
-/// within `max_len` and does not repeat what `repeats` forbids.
-fn candidates(
-    n_tasks: usize,
-    chain: &[usize],
-    max_len: usize,
-    repeats: Repeats,
-) -> Vec<Option<usize>> {
-    let mut out = vec![None];
-    if chain.len() >= max_len {
-        return out;
-    }
-    let cur = chain[0];
-    for p in (0..n_tasks).filter(|&p| p != cur) {
-        let allowed = match repeats {
-            Repeats::ForbidTasks => !chain.contains(&p),
-            Repeats::ForbidTransitions => !chain.windows(2).any(|w| w[0] == p && w[1] == cur),
-        };
-        if allowed {
-            out.push(Some(p));
-        }
-    }
-    out
-}
-
-/// The task planner. Its serialised form is its checkpoint state.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(tag = "kind", rename_all = "snake_case")]
-pub enum TaskPlanner {
-    /// Learned (Suppl. A.4).
-    Learned(LearnedPlanner),
-    /// Fixed graph: each task's predecessor (`None` = start).
-    Crafted {
-        /// `pred[i]` is the task done before `i`.
-        pred: Vec<Option<usize>>,
-    },
-    /// Every task from the start.
-    Direct {
-        /// Number of tasks.
-        n_tasks: usize,
-    },
-    /// Uniform predecessors.
-    Random {
-        /// Number of tasks.
-        n_tasks: usize,
-        /// Longest chain.
-        max_chain_len: usize,
-    },
-}
-
-impl TaskPlanner {
-    /// A planner for the tasks named `task_names` (index order), with rollouts of at most
-    /// `max_steps` steps (`T_T`).
-    ///
-    /// # Errors
-    /// [`Error::Config`] for invalid settings, `max_steps == 0`, an unknown task name in a
-    /// crafted edge, a task with two crafted predecessors or a cycle.
-    pub fn new(config: &PlannerConfig, task_names: &[&str], max_steps: usize) -> Result<Self> {
-        config.validate()?;
-        let k = task_names.len();
-        if k == 0 || max_steps == 0 {
-            return Err(Error::Config {
-                field: "planner".into(),
-                reason: "needs at least one task and T_T ≥ 1".into(),
-            });
-        }
-        Ok(match config {
-            PlannerConfig::Learned(c) => Self::Learned(LearnedPlanner {
-                config: c.clone(),
-                n_tasks: k,
-                max_steps,
-                times: vec![VecDeque::new(); k * (k + 1)],
-                surprise: vec![VecDeque::new(); k * (k + 1)],
-            }),
-            PlannerConfig::Crafted(c) => Self::Crafted {
-                pred: crafted_graph(c, task_names)?,
-            },
-            PlannerConfig::Direct(_) => Self::Direct { n_tasks: k },
-            PlannerConfig::Random(c) => Self::Random {
-                n_tasks: k,
-                max_chain_len: c.max_chain_len,
-            },
-        })
+impl TaskPlanner for LearnedPlanner {
+    fn n_tasks(&self) -> usize {
+        self.n_tasks
     }
 
-    /// Checks a deserialised state (call it after loading a checkpoint): settings, at least
-    /// one task, every array length (`times.len() == surprise.len() == K (K + 1)`, windows
-    /// within `window`), finite times in `[0, T_T]`, and for the crafted graph predecessors
-    /// in range, none its own, and no cycle.
-    ///
-    /// # Errors
-    /// [`Error::Config`] for bad settings, [`Error::State`] naming `planner` otherwise.
-    pub fn validate(&self) -> Result<()> {
-        let bad = |reason: String| {
-            Err(Error::State {
-                component: "planner".into(),
-                reason,
-            })
-        };
-        if self.n_tasks() == 0 {
-            return bad("no tasks".into());
-        }
-        match self {
-            Self::Learned(l) => {
-                PlannerConfig::Learned(l.config.clone()).validate()?;
-                let cells = l.n_tasks.saturating_mul(l.n_tasks + 1);
-                if l.max_steps == 0 {
-                    return bad("T_T = 0".into());
-                }
-                if l.times.len() != cells || l.surprise.len() != cells {
-                    return bad(format!(
-                        "{} time and {} surprise windows, expected K (K + 1) = {cells}",
-                        l.times.len(),
-                        l.surprise.len()
-                    ));
-                }
-                let w = l.config.window;
-                if l.times.iter().any(|q| q.len() > w) || l.surprise.iter().any(|q| q.len() > w) {
-                    return bad(format!("a window holds more than {w} entries"));
-                }
-                let t_max = l.max_steps as f64;
-                if l.times
-                    .iter()
-                    .flatten()
-                    .any(|t| !(t.is_finite() && (0.0..=t_max).contains(t)))
-                {
-                    return bad(format!("a recorded time is not in [0, {t_max}]"));
-                }
-            }
-            Self::Crafted { pred } => {
-                let k = pred.len();
-                for (i, p) in pred.iter().enumerate() {
-                    if let Some(p) = *p
-                        && (p >= k || p == i)
-                    {
-                        return bad(format!("task {i} has predecessor {p} (of {k} tasks)"));
-                    }
-                }
-                for start in 0..k {
-                    let (mut cur, mut steps) = (start, 0);
-                    while let Some(p) = pred[cur] {
-                        cur = p;
-                        steps += 1;
-                        if steps > k {
-                            return bad(format!("cycle through task {start}"));
-                        }
-                    }
-                }
-            }
-            Self::Random { max_chain_len, .. } if *max_chain_len == 0 => {
-                return bad("max_chain_len = 0".into());
-            }
-            _ => {}
-        }
-        Ok(())
+    /// Built backwards from the final task by ε-greedy draws from `B(cur, ·)` until `S` is
+    /// drawn (module docs).
+    fn plan(&self, final_task: usize, rng: &mut Rng) -> Vec<usize> {
+        assert!(final_task < self.n_tasks, "task {final_task} out of range");
+        self.chain(final_task, rng)
     }
 
-    /// Rebuilds a planner from a deserialised checkpoint state, checked by
-    /// [`TaskPlanner::validate`].
-    ///
-    /// # Errors
-    /// As [`TaskPlanner::validate`].
-    pub fn from_state(state: Self) -> Result<Self> {
-        state.validate()?;
-        Ok(state)
-    }
-
-    /// Number of tasks.
-    pub fn n_tasks(&self) -> usize {
-        match self {
-            Self::Learned(l) => l.n_tasks,
-            Self::Crafted { pred } => pred.len(),
-            Self::Direct { n_tasks } | Self::Random { n_tasks, .. } => *n_tasks,
-        }
-    }
-
-    /// The task chain κ for `final_task`, first task first, ending with `final_task`.
-    ///
-    /// # Panics
-    /// If `final_task` is out of range.
-    pub fn plan(&self, final_task: usize, rng: &mut Rng) -> Vec<usize> {
-        assert!(
-            final_task < self.n_tasks(),
-            "task {final_task} out of range"
-        );
-        match self {
-            Self::Learned(l) => l.plan(final_task, rng),
-            Self::Crafted { pred } => {
-                // At most `n_tasks` steps, so that even an unvalidated `pred` with a cycle
-                // (see [`TaskPlanner::validate`]) cannot hang.
-                let mut chain = vec![final_task];
-                while let Some(p) = pred.get(chain[0]).copied().flatten() {
-                    if chain.len() >= pred.len() || p >= pred.len() {
-                        break;
-                    }
-                    chain.insert(0, p);
-                }
-                chain
-            }
-            Self::Direct { .. } => vec![final_task],
-            Self::Random {
-                n_tasks,
-                max_chain_len,
-            } => {
-                let mut chain = vec![final_task];
-                loop {
-                    let c = candidates(*n_tasks, &chain, *max_chain_len, Repeats::ForbidTasks);
-                    match c[rng.below(c.len())] {
-                        None => return chain,
-                        Some(p) => chain.insert(0, p),
-                    }
-                }
-            }
-        }
-    }
-
-    /// The predecessor distribution `B(task, ·)` of Eq. S6 over `[S, task 0, …, task K−1]`
-    /// (the entry for `task` itself is 0). For the fixed planners, the distribution their
-    /// greedy rule or uniform draw follows from an empty chain.
-    pub fn b_row(&self, task: usize) -> Vec<f64> {
-        let k = self.n_tasks();
+    /// Eq. S6: `B(task, ·) = normalize(Q^B(task, ·))`, uniform while every `Q` is 0.
+    fn b_row(&self, task: usize) -> Vec<f64> {
+        let k = self.n_tasks;
         let mut row = vec![0.0; k + 1];
-        match self {
-            Self::Learned(l) => {
-                let preds: Vec<Option<usize>> = std::iter::once(None)
-                    .chain((0..k).filter(|&j| j != task).map(Some))
-                    .collect();
-                let qs: Vec<f64> = preds.iter().map(|&p| l.q(task, p)).collect();
-                let total: f64 = qs.iter().sum();
-                for (p, q) in preds.iter().zip(&qs) {
-                    row[LearnedPlanner::col(*p)] = if total > 0.0 {
-                        q / total
-                    } else {
-                        1.0 / preds.len() as f64
-                    };
-                }
-            }
-            Self::Crafted { pred } => row[LearnedPlanner::col(pred[task])] = 1.0,
-            Self::Direct { .. } => row[0] = 1.0,
-            Self::Random { .. } => {
-                for (c, r) in row.iter_mut().enumerate() {
-                    if c != task + 1 {
-                        *r = 1.0 / k as f64;
-                    }
-                }
-            }
+        let preds: Vec<Option<usize>> = std::iter::once(None)
+            .chain((0..k).filter(|&j| j != task).map(Some))
+            .collect();
+        let qs: Vec<f64> = preds.iter().map(|&p| self.q(task, p)).collect();
+        let total: f64 = qs.iter().sum();
+        for (p, q) in preds.iter().zip(&qs) {
+            row[col(*p)] = if total > 0.0 {
+                q / total
+            } else {
+                1.0 / preds.len() as f64
+            };
         }
         row
     }
 
-    /// The learned planner's statistics, if this is one.
-    pub fn learned(&self) -> Option<&LearnedPlanner> {
-        match self {
-            Self::Learned(l) => Some(l),
-            _ => None,
-        }
-    }
-
-    /// Learns from one rollout (running averages of Eq. S7). No-op for the fixed planners.
+    /// Learns the running averages of Eq. S7 from one rollout.
     ///
     /// # Errors
     /// Whatever [`Rollout::validate`] reports, and [`Error::Config`] (naming `planner`) if the
     /// rollout's `T_T` differs from the planner's.
-    pub fn observe(&mut self, rollout: &Rollout) -> Result<()> {
-        rollout.validate(self.n_tasks())?;
-        if let Self::Learned(l) = self {
-            if rollout.max_steps != l.max_steps {
-                return Err(Error::Config {
-                    field: "planner.max_steps".into(),
-                    reason: format!(
-                        "rollout has T_T = {}, the planner {}",
-                        rollout.max_steps, l.max_steps
-                    ),
-                });
-            }
-            l.observe(rollout);
+    fn observe(&mut self, rollout: &Rollout) -> Result<()> {
+        rollout.validate(self.n_tasks)?;
+        if rollout.max_steps != self.max_steps {
+            return Err(Error::Config {
+                field: "planner.max_steps".into(),
+                reason: format!(
+                    "rollout has T_T = {}, the planner {}",
+                    rollout.max_steps, self.max_steps
+                ),
+            });
         }
+        self.record(rollout);
         Ok(())
     }
-}
 
-fn crafted_graph(c: &CraftedPlannerConfig, names: &[&str]) -> Result<Vec<Option<usize>>> {
-    let find = |n: &str| -> Result<Option<usize>> {
-        if n == START {
-            return Ok(None);
+    fn state(&self) -> Result<serde_json::Value> {
+        serde_json::to_value(LearnedState {
+            times: self.times.clone(),
+            surprise: self.surprise.clone(),
+        })
+        .map_err(|e| bad_state(format!("cannot write the statistics: {e}")))
+    }
+
+    /// Accepts `K (K + 1)` time and surprise windows, none longer than `window`, every time
+    /// finite in `[0, T_T]`.
+    fn restore(&mut self, state: &serde_json::Value) -> Result<()> {
+        let s = LearnedState::deserialize(state)
+            .map_err(|e| bad_state(format!("not a learned planner state: {e}")))?;
+        let cells = self.n_tasks * (self.n_tasks + 1);
+        if s.times.len() != cells || s.surprise.len() != cells {
+            return Err(bad_state(format!(
+                "{} time and {} surprise windows, expected K (K + 1) = {cells}",
+                s.times.len(),
+                s.surprise.len()
+            )));
         }
-        names
+        let w = self.config.window;
+        if s.times.iter().any(|q| q.len() > w) || s.surprise.iter().any(|q| q.len() > w) {
+            return Err(bad_state(format!("a window holds more than {w} entries")));
+        }
+        let t_max = self.max_steps as f64;
+        if s.times
             .iter()
-            .position(|x| *x == n)
-            .map(Some)
-            .ok_or_else(|| Error::UnknownName {
-                kind: "task",
-                name: n.to_string(),
-                known: names.join(", "),
-            })
-    };
-    let mut pred: Vec<Option<usize>> = vec![None; names.len()];
-    let mut seen = vec![false; names.len()];
-    for [p, t] in &c.edges {
-        let bad = |reason: String| Error::Config {
-            field: "planner.edges".into(),
-            reason,
-        };
-        let t = find(t)?.ok_or_else(|| bad("the start cannot have a predecessor".into()))?;
-        if seen[t] {
-            return Err(bad(format!("task `{}` has two predecessors", names[t])));
+            .flatten()
+            .any(|t| !(t.is_finite() && (0.0..=t_max).contains(t)))
+        {
+            return Err(bad_state(format!("a recorded time is not in [0, {t_max}]")));
         }
-        seen[t] = true;
-        pred[t] = find(p)?;
+        self.times = s.times;
+        self.surprise = s.surprise;
+        Ok(())
     }
-    for start in 0..names.len() {
-        let (mut cur, mut steps) = (start, 0);
-        while let Some(p) = pred[cur] {
-            cur = p;
-            steps += 1;
-            if steps > names.len() {
-                return Err(Error::Config {
-                    field: "planner.edges".into(),
-                    reason: format!("cycle through `{}`", names[start]),
-                });
-            }
-        }
+
+    fn box_clone(&self) -> Box<dyn TaskPlanner> {
+        Box::new(self.clone())
     }
-    Ok(pred)
 }
 
 #[cfg(test)]
@@ -870,8 +595,8 @@ mod tests {
         rollout(chain, solved_at, ok, steps, 1600)
     }
 
-    fn train(cfg: LearnedPlannerConfig, seed: u64, rollouts: usize) -> TaskPlanner {
-        let mut p = TaskPlanner::new(&PlannerConfig::Learned(cfg), &NAMES[..3], 1600).unwrap();
+    fn train(cfg: LearnedPlannerConfig, seed: u64, rollouts: usize) -> LearnedPlanner {
+        let mut p = LearnedPlanner::new(&cfg, 3, 1600).unwrap();
         let mut rng = Rng::seed_from_u64(seed);
         for _ in 0..rollouts {
             let final_task = rng.below(3);
@@ -939,13 +664,13 @@ mod tests {
                 eprintln!("{name} seed {seed}: B(0|S) {b0:.3}, B(1|0) {b1:.3}, B(2|1) {b2:.3}");
                 assert!(b0 >= 0.8 && b1 >= 0.8 && b2 >= 0.8, "{name} seed {seed}");
                 let mut rng = Rng::seed_from_u64(99);
-                let greedy = TaskPlanner::Learned(LearnedPlanner {
+                let greedy = LearnedPlanner {
                     config: LearnedPlannerConfig {
                         epsilon: 0.0,
                         ..cfg.clone()
                     },
-                    ..p.learned().unwrap().clone()
-                });
+                    ..p.clone()
+                };
                 assert_eq!(greedy.plan(2, &mut rng), vec![0, 1, 2]);
                 assert_eq!(greedy.plan(1, &mut rng), vec![0, 1]);
                 assert_eq!(greedy.plan(0, &mut rng), vec![0]);
@@ -994,7 +719,7 @@ mod tests {
             explore_tries: 3,
             ..LearnedPlannerConfig::default()
         };
-        let mut p = TaskPlanner::new(&PlannerConfig::Learned(cfg), &NAMES[..3], 1600).unwrap();
+        let mut p = LearnedPlanner::new(&cfg, 3, 1600).unwrap();
         let mut rng = Rng::seed_from_u64(5);
         // Task 1 straight from the start always succeeds, fast: B(1|S) → 1.
         for _ in 0..3 {
@@ -1009,7 +734,7 @@ mod tests {
         // S, 0 and 2 were all drawn as task 1's predecessor although B(1|S) was the only
         // edge with Q > 0 (proportional alone would draw only S).
         assert_eq!(seen.len(), 3, "{seen:?}");
-        let learned = p.learned().unwrap();
+        let learned = &p;
         for pred in [None, Some(0), Some(2)] {
             assert!(learned.times[learned.cell(1, pred)].len() >= 3, "{pred:?}");
         }
@@ -1017,7 +742,7 @@ mod tests {
 
     #[test]
     fn the_start_column_gets_the_first_tasks_own_surprise() {
-        let mut p = TaskPlanner::new(&PlannerConfig::default(), &NAMES[..3], 100).unwrap();
+        let mut p = LearnedPlanner::new(&LearnedPlannerConfig::default(), 3, 100).unwrap();
         // Chain [1] fails, but task 1's own coordinates were surprised during its segment.
         let mut r = simulate(&[2], &mut Rng::seed_from_u64(0), 100);
         r.chain = vec![1];
@@ -1025,7 +750,7 @@ mod tests {
         r.active = vec![1; r.len()];
         r.surprise.set(10, 1, true);
         p.observe(&r).unwrap();
-        let l = p.learned().unwrap();
+        let l = &p;
         assert!((l.q(1, None) - 0.1).abs() < 1e-12, "{}", l.q(1, None));
         assert_eq!(l.q(2, None), 0.0);
         // A surprise of another task while 1 was active never goes to the start column (and,
@@ -1034,7 +759,7 @@ mod tests {
         r2.surprise = Surprise::none(r.len(), 3);
         r2.surprise.set(10, 2, true);
         p.observe(&r2).unwrap();
-        let l = p.learned().unwrap();
+        let l = &p;
         assert!((l.q(1, None) - 0.05).abs() < 1e-12, "{}", l.q(1, None));
         assert_eq!(l.q(2, Some(1)), 0.0);
         assert_eq!(l.q(2, None), 0.0);
@@ -1050,17 +775,17 @@ mod tests {
         failed.active = vec![0; failed.len()];
         failed.surprise.set(10, 1, true);
         // The default: the edge 0 → 1 cannot be tested after a failed 0, so no credit.
-        let mut p = TaskPlanner::new(&PlannerConfig::default(), &NAMES[..3], 100).unwrap();
+        let mut p = LearnedPlanner::new(&LearnedPlannerConfig::default(), 3, 100).unwrap();
         p.observe(&failed).unwrap();
-        assert_eq!(p.learned().unwrap().q(1, Some(0)), 0.0);
+        assert_eq!(p.q(1, Some(0)), 0.0);
         // The original credits it anyway: B(1, ·) then prefers 0 without any hand-over.
-        let original = PlannerConfig::Learned(LearnedPlannerConfig {
+        let original = LearnedPlannerConfig {
             surprise_credit: SurpriseCredit::AnySegment,
             ..LearnedPlannerConfig::default()
-        });
-        let mut o = TaskPlanner::new(&original, &NAMES[..3], 100).unwrap();
+        };
+        let mut o = LearnedPlanner::new(&original, 3, 100).unwrap();
         o.observe(&failed).unwrap();
-        assert!((o.learned().unwrap().q(1, Some(0)) - 0.1).abs() < 1e-12);
+        assert!((o.q(1, Some(0)) - 0.1).abs() < 1e-12);
         let row = o.b_row(1);
         assert!((row[1] - 1.0).abs() < 1e-12, "{row:?}");
         // Task 0 handed over at step 20 with task 1 surprised during its segment: credited,
@@ -1071,7 +796,7 @@ mod tests {
             handed.active[t] = 2;
         }
         p.observe(&handed).unwrap();
-        let l = p.learned().unwrap();
+        let l = &p;
         assert!(
             (l.q(1, Some(0)) - 0.05).abs() < 1e-12,
             "{}",
@@ -1083,7 +808,7 @@ mod tests {
         late.surprise = Surprise::none(late.len(), 3);
         late.surprise.set(50, 1, true);
         p.observe(&late).unwrap();
-        assert!((p.learned().unwrap().q(1, Some(0)) - 1.0 / 30.0).abs() < 1e-12);
+        assert!((p.q(1, Some(0)) - 1.0 / 30.0).abs() < 1e-12);
     }
 
     #[test]
@@ -1114,22 +839,22 @@ mod tests {
             r
         };
         let run = |after_failure: AfterFailure| {
-            let cfg = PlannerConfig::Learned(LearnedPlannerConfig {
+            let cfg = LearnedPlannerConfig {
                 after_failure,
                 ..LearnedPlannerConfig::default()
-            });
-            let mut p = TaskPlanner::new(&cfg, &NAMES, 1600).unwrap();
+            };
+            let mut p = LearnedPlanner::new(&cfg, NAMES.len(), 1600).unwrap();
             for k in 0..40 {
                 let solved = (k % 2 == 0).then_some(799);
                 p.observe(&rollout(vec![0], vec![solved])).unwrap();
             }
             p.observe(&rollout(vec![4, 0], vec![Some(100), Some(243)]))
                 .unwrap();
-            let lucky = p.learned().unwrap().q(0, Some(4));
+            let lucky = p.q(0, Some(4));
             for _ in 0..30 {
                 p.observe(&rollout(vec![4, 0], vec![None, None])).unwrap();
             }
-            let l = p.learned().unwrap();
+            let l = &p;
             (lucky, l.q(0, Some(4)), l.q(0, None))
         };
         // Right after the lucky rollout the edge beats the start (0.91 against 0.25).
@@ -1154,51 +879,11 @@ mod tests {
     }
 
     #[test]
-    fn fixed_planners() {
-        let mut rng = Rng::seed_from_u64(1);
-        let crafted =
-            TaskPlanner::new(&PlannerConfig::Crafted(Default::default()), &NAMES, 1600).unwrap();
-        assert_eq!(crafted.plan(2, &mut rng), vec![0, 1, 2]);
-        assert_eq!(crafted.plan(4, &mut rng), vec![0, 4]);
-        assert_eq!(crafted.plan(3, &mut rng), vec![0, 3]);
-        assert_eq!(crafted.plan(0, &mut rng), vec![0]);
-        assert_eq!(crafted.b_row(1)[1], 1.0);
-        let direct: PlannerConfig = serde_json::from_str(r#"{"kind":"direct"}"#).unwrap();
-        let direct = TaskPlanner::new(&direct, &NAMES, 1600).unwrap();
-        assert_eq!(direct.plan(2, &mut rng), vec![2]);
-        let random =
-            TaskPlanner::new(&PlannerConfig::Random(Default::default()), &NAMES, 1600).unwrap();
-        let mut lens = [0usize; 6];
-        for _ in 0..2000 {
-            let c = random.plan(2, &mut rng);
-            assert_eq!(*c.last().unwrap(), 2);
-            let mut u = c.clone();
-            u.sort_unstable();
-            u.dedup();
-            assert_eq!(u.len(), c.len(), "repeated task in {c:?}");
-            lens[c.len()] += 1;
-        }
-        assert!(lens[1] > 0 && lens[2] > 0 && lens[3] > 0, "{lens:?}");
-        let bad = CraftedPlannerConfig {
-            edges: vec![
-                ["tool".into(), "heavy".into()],
-                ["heavy".into(), "tool".into()],
-            ],
-        };
-        let err = TaskPlanner::new(&PlannerConfig::Crafted(bad), &NAMES, 1600).unwrap_err();
-        assert!(err.to_string().contains("cycle"), "{err}");
-        let bad = CraftedPlannerConfig {
-            edges: vec![["hammer".into(), "heavy".into()]],
-        };
-        assert!(TaskPlanner::new(&PlannerConfig::Crafted(bad), &NAMES, 1600).is_err());
-        assert!(serde_json::from_str::<PlannerConfig>(r#"{"kind":"learned","eps":0.1}"#).is_err());
-        assert!(serde_json::from_str::<PlannerConfig>(r#"{"kind":"direct","x":0}"#).is_err());
-    }
-
-    #[test]
     fn state_round_trips_and_continues_identically() {
         let a = train(LearnedPlannerConfig::default(), 5, 60);
-        let b: TaskPlanner = serde_json::from_str(&serde_json::to_string(&a).unwrap()).unwrap();
+        let text = serde_json::to_string(&a.state().unwrap()).unwrap();
+        let mut b = LearnedPlanner::new(&LearnedPlannerConfig::default(), 3, 1600).unwrap();
+        b.restore(&serde_json::from_str(&text).unwrap()).unwrap();
         assert_eq!(a, b);
         let (mut a, mut b) = (a, b);
         let (mut ra, mut rb) = (Rng::seed_from_u64(8), Rng::seed_from_u64(8));
@@ -1213,31 +898,11 @@ mod tests {
         assert_eq!(a, b);
     }
 
-    /// Corrupt states are rejected by `from_state`; the crafted `plan` terminates even on an
-    /// unvalidated cycle (this test would hang otherwise).
+    /// Corrupt states are rejected by `restore`, which then leaves the planner as it was.
     #[test]
-    fn corrupt_state_is_an_error_and_plan_cannot_hang() {
-        let cyc: TaskPlanner =
-            serde_json::from_str(r#"{"kind":"crafted","pred":[1,0,null]}"#).unwrap();
-        let err = TaskPlanner::from_state(cyc.clone())
-            .unwrap_err()
-            .to_string();
-        assert!(err.contains("planner") && err.contains("cycle"), "{err}");
-        let chain = cyc.plan(0, &mut Rng::seed_from_u64(0));
-        assert!(chain.len() <= 3 && chain.last() == Some(&0), "{chain:?}");
-        for bad in [
-            r#"{"kind":"crafted","pred":[5,null]}"#,
-            r#"{"kind":"crafted","pred":[0,null]}"#,
-            r#"{"kind":"crafted","pred":[]}"#,
-            r#"{"kind":"direct","n_tasks":0}"#,
-            r#"{"kind":"random","n_tasks":3,"max_chain_len":0}"#,
-        ] {
-            let p: TaskPlanner = serde_json::from_str(bad).unwrap();
-            assert!(TaskPlanner::from_state(p).is_err(), "{bad}");
-        }
+    fn corrupt_state_is_an_error_and_changes_nothing() {
         let good = train(LearnedPlannerConfig::default(), 5, 20);
-        TaskPlanner::from_state(good.clone()).unwrap();
-        let json = serde_json::to_value(&good).unwrap();
+        let json = good.state().unwrap();
         let mut short = json.clone();
         short["times"].as_array_mut().unwrap().pop();
         let mut short_s = json.clone();
@@ -1246,14 +911,28 @@ mod tests {
         long_window["times"][0] = serde_json::Value::Array(vec![1.0.into(); 101]);
         let mut bad_time = json.clone();
         bad_time["times"][0] = serde_json::json!([1e9]);
-        let mut zero_steps = json;
-        zero_steps["max_steps"] = 0.into();
-        for bad in [short, short_s, long_window, bad_time, zero_steps] {
-            let p: TaskPlanner = serde_json::from_value(bad).unwrap();
+        let mut stray = json.clone();
+        stray["max_steps"] = 0.into();
+        let mut not_a_time = json;
+        not_a_time["times"][0] = serde_json::json!([null]);
+        for bad in [short, short_s, long_window, bad_time, stray, not_a_time] {
+            let mut p = good.clone();
             assert!(
-                matches!(TaskPlanner::from_state(p), Err(Error::State { .. })),
+                matches!(p.restore(&bad), Err(Error::State { .. })),
                 "corrupt state accepted"
             );
+            assert_eq!(p, good);
         }
+        // A state for another task count does not fit.
+        let four = LearnedPlanner::new(&LearnedPlannerConfig::default(), 4, 1600).unwrap();
+        let mut p = good.clone();
+        assert!(p.restore(&four.state().unwrap()).is_err());
+        // A rollout of another `T_T` is refused.
+        let mut short_t = LearnedPlanner::new(&LearnedPlannerConfig::default(), 3, 100).unwrap();
+        let err = short_t
+            .observe(&simulate(&[0], &mut Rng::seed_from_u64(1), 1600))
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("T_T"), "{err}");
     }
 }

@@ -1,5 +1,5 @@
-//! Task selector Π (component \[3\] of Fig. 2; paper Suppl. A.3): a non-stationary multi-armed
-//! bandit that picks the final task of each rollout.
+//! The learning-progress bandit Π of Suppl. A.3 (component \[3\] of Fig. 2): a non-stationary
+//! multi-armed bandit that picks the final task of each rollout.
 //!
 //! - Reward, Eq. S4: `r^Π(i) = |ρ_i| + β^Π max_t surprise_i(t)`.
 //! - Update, Eq. S5: `Q^Π(i) ← Q^Π(i) + α^Π (r^Π(i) − Q^Π(i))`.
@@ -43,14 +43,11 @@
 //!   (the random object) keeps ≈ 0.12 of the rollouts.
 //! - Recency-weighted surprise of the original (`0.1 · 0.99^age`) is not offered.
 //!
-//! Alternatives are an enum (`kind = "bandit" | "uniform"`), not a trait: the uniform selector
-//! has no state, a single `TaskSelector` type keeps checkpoints one serde value, and the
-//! `match` is the only place the choice is made.
 
 use serde::{Deserialize, Serialize};
 
+use super::{SelectorObservation, TaskSelector, bad_state, no_tasks};
 use crate::error::{Error, Result};
-use crate::rng::Rng;
 
 /// How learning progress enters the bandit reward.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -129,227 +126,85 @@ impl BanditConfig {
     }
 }
 
-/// The uniform selector has no settings; the empty struct rejects stray keys.
-#[derive(Clone, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+/// The learned values of the bandit: its checkpoint state.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
-pub struct UniformConfig {}
-
-/// Which selector to use.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(tag = "kind", rename_all = "snake_case")]
-pub enum SelectorConfig {
-    /// The learned bandit of Suppl. A.3 (CWYC).
-    Bandit(BanditConfig),
-    /// Every task with probability `1/K` (the SAC baseline and the selector ablation).
-    Uniform(UniformConfig),
+struct BanditState {
+    q: Vec<f64>,
+    q_surprise: Vec<f64>,
 }
 
-impl Default for SelectorConfig {
-    fn default() -> Self {
-        Self::Bandit(BanditConfig::default())
-    }
-}
-
-impl SelectorConfig {
-    /// Checks the values.
-    ///
-    /// # Errors
-    /// [`Error::Config`] naming the field.
-    pub fn validate(&self) -> Result<()> {
-        match self {
-            Self::Bandit(c) => c.validate(),
-            Self::Uniform(_) => Ok(()),
-        }
-    }
-}
-
-/// What the selector learns from one rollout.
+/// The learning-progress bandit (Eqs. S4–S5 with the floors of the module docs).
 #[derive(Clone, Debug, PartialEq)]
-pub struct SelectorObservation<'a> {
-    /// The final task of the rollout.
-    pub task: usize,
-    /// The tasks attempted as subtasks in the rollout (the chain's segments that were
-    /// entered). Their `Q_lp` learns from their new `ρ` like the final task's; pass `&[]` when
-    /// their attempts do not count for `ρ` ([`crate::history::ProgressFrom::FinalTask`]).
-    pub subtasks: &'a [usize],
-    /// Learning progress `ρ` of every task after this rollout ([`crate::history::History`]).
-    pub progress: &'a [f64],
-    /// `max_t surprise_i(t)` of this rollout for every task.
-    pub surprised: &'a [bool],
+pub struct LearningProgressBandit {
+    config: BanditConfig,
+    /// Action values: `Q_lp` with `decouple_rewards`, otherwise `Q^Π`.
+    q: Vec<f64>,
+    /// Surprise averages `Q_s` (with `decouple_rewards`; zeros otherwise).
+    q_surprise: Vec<f64>,
 }
 
-/// The task selector. Its serialised form is its checkpoint state.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(tag = "kind", rename_all = "snake_case")]
-pub enum TaskSelector {
-    /// The bandit of Suppl. A.3.
-    Bandit {
-        /// Its settings.
-        config: BanditConfig,
-        /// Action values: `Q_lp` with `decouple_rewards`, otherwise `Q^Π`.
-        q: Vec<f64>,
-        /// Surprise averages `Q_s` (with `decouple_rewards`; zeros otherwise).
-        q_surprise: Vec<f64>,
-    },
-    /// Uniform selection.
-    Uniform {
-        /// Number of tasks.
-        n_tasks: usize,
-    },
-}
-
-impl TaskSelector {
-    /// A selector for `n_tasks` tasks; the bandit starts at `Q = 0` (uniform selection).
+impl LearningProgressBandit {
+    /// A bandit over `n_tasks` tasks at `Q = 0` (uniform selection).
     ///
     /// # Errors
     /// [`Error::Config`] for invalid settings or `n_tasks == 0`.
-    pub fn new(config: &SelectorConfig, n_tasks: usize) -> Result<Self> {
+    pub fn new(config: &BanditConfig, n_tasks: usize) -> Result<Self> {
         config.validate()?;
         if n_tasks == 0 {
-            return Err(Error::Config {
-                field: "selector".into(),
-                reason: "needs at least one task".into(),
-            });
+            return Err(no_tasks());
         }
-        Ok(match config {
-            SelectorConfig::Bandit(c) => Self::Bandit {
-                config: c.clone(),
-                q: vec![0.0; n_tasks],
-                q_surprise: vec![0.0; n_tasks],
-            },
-            SelectorConfig::Uniform(_) => Self::Uniform { n_tasks },
+        Ok(Self {
+            config: config.clone(),
+            q: vec![0.0; n_tasks],
+            q_surprise: vec![0.0; n_tasks],
         })
     }
 
-    /// Checks a deserialised state: settings, `n_tasks ≥ 1`, both value vectors of equal
-    /// length, values finite and non-negative.
-    ///
-    /// # Errors
-    /// [`Error::Config`] for bad settings, [`Error::State`] naming `selector` otherwise.
-    pub fn validate(&self) -> Result<()> {
-        let bad = |reason: &str| {
-            Err(Error::State {
-                component: "selector".into(),
-                reason: reason.into(),
-            })
-        };
-        match self {
-            Self::Uniform { n_tasks } if *n_tasks == 0 => bad("no tasks"),
-            Self::Uniform { .. } => Ok(()),
-            Self::Bandit {
-                config,
-                q,
-                q_surprise,
-            } => {
-                config.validate()?;
-                if q.is_empty() || q.len() != q_surprise.len() {
-                    return bad("value vectors empty or of different lengths");
-                }
-                if q.iter()
-                    .chain(q_surprise)
-                    .any(|v| !(v.is_finite() && *v >= 0.0))
-                {
-                    return bad("values must be finite and non-negative");
-                }
-                Ok(())
-            }
-        }
+    /// Its settings.
+    pub fn config(&self) -> &BanditConfig {
+        &self.config
+    }
+}
+
+impl TaskSelector for LearningProgressBandit {
+    fn n_tasks(&self) -> usize {
+        self.q.len()
     }
 
-    /// Number of tasks.
-    pub fn n_tasks(&self) -> usize {
-        match self {
-            Self::Bandit { q, .. } => q.len(),
-            Self::Uniform { n_tasks } => *n_tasks,
-        }
-    }
-
-    /// Selection probabilities `p^Π` (sum to 1).
-    pub fn probabilities(&self) -> Vec<f64> {
+    /// `p = (1 − ε) (Q + f)/Σ(Q + f) + ε/K` (S4–S5 policy with the floors of the module docs).
+    fn probabilities(&self) -> Vec<f64> {
+        let config = &self.config;
         let k = self.n_tasks();
-        match self {
-            Self::Uniform { .. } => vec![1.0 / k as f64; k],
-            Self::Bandit { config, .. } => {
-                let w: Vec<f64> = self
-                    .values()
-                    .iter()
-                    .map(|q| q + config.additive_floor)
-                    .collect();
-                let total: f64 = w.iter().sum();
-                if total <= 0.0 {
-                    return vec![1.0 / k as f64; k];
-                }
-                w.iter()
-                    .map(|w| (1.0 - config.epsilon) * w / total + config.epsilon / k as f64)
-                    .collect()
-            }
+        let w: Vec<f64> = self
+            .values()
+            .iter()
+            .map(|q| q + config.additive_floor)
+            .collect();
+        let total: f64 = w.iter().sum();
+        if total <= 0.0 {
+            return vec![1.0 / k as f64; k];
         }
+        w.iter()
+            .map(|w| (1.0 - config.epsilon) * w / total + config.epsilon / k as f64)
+            .collect()
     }
 
-    /// Action values `Q^Π` (`Q_lp + β^Π Q_s` with `decouple_rewards`; all zero for the
-    /// uniform selector).
-    pub fn values(&self) -> Vec<f64> {
-        match self {
-            Self::Bandit {
-                config,
-                q,
-                q_surprise,
-            } => (0..q.len())
-                .map(|i| q[i] + config.surprise_weight * q_surprise.get(i).copied().unwrap_or(0.0))
-                .collect(),
-            Self::Uniform { n_tasks } => vec![0.0; *n_tasks],
-        }
+    /// `Q^Π = Q_lp + β^Π Q_s` with `decouple_rewards`, otherwise the one average.
+    fn values(&self) -> Vec<f64> {
+        (0..self.q.len())
+            .map(|i| self.q[i] + self.config.surprise_weight * self.q_surprise[i])
+            .collect()
     }
 
-    /// Draws the final task of the next rollout.
-    pub fn select(&self, rng: &mut Rng) -> usize {
-        rng.categorical(&self.probabilities())
-    }
-
-    /// Learns from one rollout (Eqs. S4–S5). No-op for the uniform selector.
-    ///
-    /// # Errors
-    /// [`Error::Dimension`] if the vectors do not have one entry per task or the task is out
-    /// of range; [`Error::NonFinite`] (naming `selector`) for a non-finite progress;
-    /// [`Error::State`] from [`TaskSelector::validate`].
-    pub fn observe(&mut self, obs: &SelectorObservation<'_>) -> Result<()> {
-        self.validate()?;
-        let k = self.n_tasks();
-        for (what, got) in [
-            ("selector: progress", obs.progress.len()),
-            ("selector: surprised", obs.surprised.len()),
-        ] {
-            if got != k {
-                return Err(Error::Dimension {
-                    what: what.into(),
-                    expected: k,
-                    got,
-                });
-            }
-        }
-        if let Some(&bad) = std::iter::once(&obs.task)
-            .chain(obs.subtasks)
-            .find(|&&t| t >= k)
-        {
-            return Err(Error::Dimension {
-                what: "selector: task index bound".into(),
-                expected: k,
-                got: bad,
-            });
-        }
-        if obs.progress.iter().any(|p| !p.is_finite()) {
-            return Err(Error::NonFinite {
-                what: "selector: learning progress".into(),
-            });
-        }
-        let Self::Bandit {
+    /// Eqs. S4–S5 for the attempted arms (and the surprise of every arm), module docs.
+    fn observe(&mut self, obs: &SelectorObservation<'_>) -> Result<()> {
+        obs.check(self.n_tasks())?;
+        let Self {
             config,
             q,
             q_surprise,
-        } = self
-        else {
-            return Ok(());
-        };
+        } = self;
         let lp_total: f64 = obs.progress.iter().map(|p| p.abs()).sum();
         let attempted = |i: usize| i == obs.task || obs.subtasks.contains(&i);
         let lp = |i: usize| -> f64 {
@@ -393,15 +248,52 @@ impl TaskSelector {
         }
         Ok(())
     }
+
+    fn state(&self) -> Result<serde_json::Value> {
+        serde_json::to_value(BanditState {
+            q: self.q.clone(),
+            q_surprise: self.q_surprise.clone(),
+        })
+        .map_err(|e| bad_state(format!("cannot write the values: {e}")))
+    }
+
+    /// Accepts one finite, non-negative `q` and `q_surprise` per task.
+    fn restore(&mut self, state: &serde_json::Value) -> Result<()> {
+        let s = BanditState::deserialize(state)
+            .map_err(|e| bad_state(format!("not a bandit state: {e}")))?;
+        let k = self.n_tasks();
+        if s.q.len() != k || s.q_surprise.len() != k {
+            return Err(bad_state(format!(
+                "{} and {} values for {k} tasks",
+                s.q.len(),
+                s.q_surprise.len()
+            )));
+        }
+        if s.q
+            .iter()
+            .chain(&s.q_surprise)
+            .any(|v| !(v.is_finite() && *v >= 0.0))
+        {
+            return Err(bad_state("values must be finite and non-negative"));
+        }
+        self.q = s.q;
+        self.q_surprise = s.q_surprise;
+        Ok(())
+    }
+
+    fn box_clone(&self) -> Box<dyn TaskSelector> {
+        Box::new(self.clone())
+    }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::rng::Rng;
 
     #[test]
     fn subtask_attempts_update_their_arms() {
-        let mut sel = TaskSelector::new(&SelectorConfig::default(), 3).unwrap();
+        let mut sel = LearningProgressBandit::new(&BanditConfig::default(), 3).unwrap();
         sel.observe(&SelectorObservation {
             task: 2,
             subtasks: &[0],
@@ -422,56 +314,20 @@ mod tests {
         for (p, w) in p.iter().zip(w) {
             assert!((p - (0.95 * w / total + 0.05 / 3.0)).abs() < 1e-12);
         }
-        let err = sel
-            .observe(&SelectorObservation {
-                task: 2,
-                subtasks: &[3],
-                progress: &[0.0; 3],
-                surprised: &[false; 3],
-            })
-            .unwrap_err()
-            .to_string();
-        assert!(err.contains("task index"), "{err}");
-    }
-
-    #[test]
-    fn uniform_selector_is_uniform_and_ignores_outcomes() {
-        let cfg: SelectorConfig = serde_json::from_str(r#"{"kind":"uniform"}"#).unwrap();
-        let mut sel = TaskSelector::new(&cfg, 4).unwrap();
-        sel.observe(&SelectorObservation {
-            task: 1,
-            subtasks: &[],
-            progress: &[0.0, 1.0, 0.0, 0.0],
-            surprised: &[true; 4],
-        })
-        .unwrap();
-        assert_eq!(sel.probabilities(), vec![0.25; 4]);
-        assert!(serde_json::from_str::<SelectorConfig>(r#"{"kind":"uniform","x":1}"#).is_err());
-        assert!(
-            serde_json::from_str::<SelectorConfig>(r#"{"kind":"bandit","alpah":0.1}"#).is_err()
-        );
-        let b: SelectorConfig =
-            serde_json::from_str(r#"{"kind":"bandit","additive_floor":0.2}"#).unwrap();
-        assert_eq!(
-            b,
-            SelectorConfig::Bandit(BanditConfig {
-                additive_floor: 0.2,
-                ..BanditConfig::default()
-            })
-        );
     }
 
     #[test]
     fn original_variant_normalizes_lp_and_updates_all_arms() {
-        let cfg = SelectorConfig::Bandit(BanditConfig {
+        let cfg = BanditConfig {
             lp_scale: LpScale::Normalized,
             update_all_arms: true,
+            decouple_rewards: false,
             additive_floor: 0.1,
             zero_below: 1e-3,
             surprise_weight: 0.1,
             ..BanditConfig::default()
-        });
-        let mut sel = TaskSelector::new(&cfg, 3).unwrap();
+        };
+        let mut sel = LearningProgressBandit::new(&cfg, 3).unwrap();
         sel.observe(&SelectorObservation {
             task: 0,
             subtasks: &[],
@@ -487,7 +343,8 @@ mod tests {
 
     #[test]
     fn state_round_trips_and_bad_input_is_an_error() {
-        let mut a = TaskSelector::new(&SelectorConfig::default(), 3).unwrap();
+        let cfg = BanditConfig::default();
+        let mut a = LearningProgressBandit::new(&cfg, 3).unwrap();
         let mut rng = Rng::seed_from_u64(3);
         for i in 0..30 {
             a.observe(&SelectorObservation {
@@ -498,21 +355,15 @@ mod tests {
             })
             .unwrap();
         }
-        let mut b: TaskSelector =
-            serde_json::from_str(&serde_json::to_string(&a).unwrap()).unwrap();
+        // Through the checkpoint's encoding of the state.
+        let text = serde_json::to_string(&a.state().unwrap()).unwrap();
+        let mut b = LearningProgressBandit::new(&cfg, 3).unwrap();
+        b.restore(&serde_json::from_str(&text).unwrap()).unwrap();
         assert_eq!(a, b);
         let mut rb = Rng::from_state(&rng.state());
         for _ in 0..50 {
             assert_eq!(a.select(&mut rng), b.select(&mut rb));
         }
-        let obs = SelectorObservation {
-            task: 0,
-            subtasks: &[],
-            progress: &[f64::NAN, 0.0, 0.0],
-            surprised: &[false; 3],
-        };
-        let err = a.observe(&obs).unwrap_err().to_string();
-        assert!(err.contains("selector"), "{err}");
         b.observe(&SelectorObservation {
             task: 0,
             subtasks: &[],
@@ -524,28 +375,26 @@ mod tests {
     }
 
     #[test]
-    fn corrupt_state_is_an_error() {
-        let good = TaskSelector::new(&SelectorConfig::default(), 3).unwrap();
-        good.validate().unwrap();
-        let json = serde_json::to_value(&good).unwrap();
+    fn corrupt_state_is_an_error_and_changes_nothing() {
+        let cfg = BanditConfig::default();
+        let good = LearningProgressBandit::new(&cfg, 3).unwrap();
+        let json = good.state().unwrap();
         let mut short = json.clone();
         short["q_surprise"] = serde_json::json!([0.0]);
         let mut negative = json.clone();
         negative["q"][0] = (-1.0).into();
-        let mut alpha = json;
-        alpha["config"]["alpha"] = 2.0.into();
-        for bad in [short, negative, alpha] {
-            let mut sel: TaskSelector = serde_json::from_value(bad).unwrap();
-            assert!(sel.validate().is_err());
-            let obs = SelectorObservation {
-                task: 0,
-                subtasks: &[],
-                progress: &[0.0; 3],
-                surprised: &[false; 3],
-            };
-            assert!(sel.observe(&obs).is_err());
+        let mut stray = json.clone();
+        stray["config"] = serde_json::json!({"alpha": 0.1});
+        let mut not_a_number = json;
+        not_a_number["q"][1] = serde_json::Value::Null;
+        for bad in [short, negative, stray, not_a_number] {
+            let mut sel = good.clone();
+            let err = sel.restore(&bad).unwrap_err().to_string();
+            assert!(err.contains("selector"), "{err}");
+            assert_eq!(sel, good);
         }
-        let u: TaskSelector = serde_json::from_str(r#"{"kind":"uniform","n_tasks":0}"#).unwrap();
-        assert!(u.validate().is_err());
+        let four = LearningProgressBandit::new(&cfg, 4).unwrap();
+        let mut three = good.clone();
+        assert!(three.restore(&four.state().unwrap()).is_err());
     }
 }
