@@ -63,6 +63,15 @@
 //!   once a sibling has Q > 0 (the original missed a true edge in 4 of 5 seeds of the synthetic
 //!   test below, and plain proportional with our other defaults in 1 of 5). Trying every edge
 //!   `explore_tries` times first gives each one its evidence.
+//! - Stale edges (`retest_after`, ours, off by default): an edge's outcomes are never replaced
+//!   unless it is drawn, and after the untried phase the ε branch draws an edge with `Q = 0`
+//!   never. An edge tried only while the task after it could not yet use the hand-over keeps
+//!   those failures for good. Measured in a `cwyc` run (seed 1, G label burn-in 10,
+//!   `docs/results.md`): loco → tool had its 10 failures early, B then moved to a detour
+//!   through the 50 % object (tool ← 50 % object 0.98 from 2.5·10⁶ steps), which works in
+//!   half of the episodes, and loco → tool was not drawn again; the tool stayed at 0.46. With
+//!   `retest_after = n > 0` an edge whose last outcome is `n` or more recorded attempts of its
+//!   task old counts as untried again, so the ε branch retests it.
 //! - Termination (paper silent): at most `max_chain_len` tasks (original 10), and no task twice
 //!   in a chain (default; the original only forbade a repeated transition,
 //!   [`Repeats::ForbidTransitions`]).
@@ -158,6 +167,10 @@ pub struct LearnedPlannerConfig {
     /// With `untried_then_proportional`: the recorded outcomes an edge needs before the ε
     /// branch draws it only in proportion to `B`. Ours (paper and original: no such phase).
     pub explore_tries: usize,
+    /// With `untried_then_proportional`: an edge whose last recorded outcome is at least this
+    /// many recorded attempts of its task old counts as untried again (module doc: stale
+    /// edges). 0 (default): never. Ours (paper and original: no such rule).
+    pub retest_after: u64,
     /// Greedy ties. Paper: silent, we use `random`; original `lowest_index`.
     pub tie_break: TieBreak,
     /// What `T_{i,j}` measures. Paper `segment`; original `absolute`.
@@ -192,6 +205,7 @@ impl Default for LearnedPlannerConfig {
             epsilon: 0.1,
             exploration: Exploration::UntriedThenProportional,
             explore_tries: 10,
+            retest_after: 0,
             tie_break: TieBreak::Random,
             time: TimeMeasure::Segment,
             max_chain_len: 10,
@@ -242,6 +256,10 @@ impl LearnedPlannerConfig {
 struct LearnedState {
     times: Vec<VecDeque<f64>>,
     surprise: Vec<VecDeque<bool>>,
+    /// Per task: recorded attempts (rollouts that recorded a time in its row).
+    attempts: Vec<u64>,
+    /// Per cell: the task's `attempts` when the cell last recorded a time.
+    last_recorded: Vec<u64>,
 }
 
 /// The learned planner: running statistics of Eq. S7 over the `K × (K + 1)` table (column 0
@@ -253,6 +271,8 @@ pub struct LearnedPlanner {
     max_steps: usize,
     times: Vec<VecDeque<f64>>,
     surprise: Vec<VecDeque<bool>>,
+    attempts: Vec<u64>,
+    last_recorded: Vec<u64>,
 }
 
 impl LearnedPlanner {
@@ -276,6 +296,8 @@ impl LearnedPlanner {
             max_steps,
             times: vec![VecDeque::new(); cells],
             surprise: vec![VecDeque::new(); cells],
+            attempts: vec![0; n_tasks],
+            last_recorded: vec![0; cells],
         })
     }
 
@@ -286,6 +308,16 @@ impl LearnedPlanner {
 
     fn cell(&self, task: usize, pred: Option<usize>) -> usize {
         task * (self.n_tasks + 1) + col(pred)
+    }
+
+    /// Whether the ε branch should (re)try the edge `pred → task`: fewer than `explore_tries`
+    /// outcomes, or (with `retest_after > 0`) its last outcome `retest_after` or more recorded
+    /// attempts of `task` old.
+    fn untried(&self, task: usize, pred: Option<usize>) -> bool {
+        let c = self.cell(task, pred);
+        let n = self.config.retest_after;
+        self.times[c].len() < self.config.explore_tries
+            || (n > 0 && self.attempts[task] - self.last_recorded[c] >= n)
     }
 
     fn push<T>(window: usize, q: &mut VecDeque<T>, v: T) {
@@ -339,6 +371,8 @@ impl LearnedPlanner {
             };
             let c = self.cell(task, pred);
             Self::push(w, &mut self.times[c], t);
+            self.attempts[task] += 1;
+            self.last_recorded[c] = self.attempts[task];
             match r.solved_at[m] {
                 Some(s) if !failed => start = s + 1,
                 _ if self.config.after_failure == AfterFailure::Skip => break,
@@ -383,7 +417,7 @@ impl LearnedPlanner {
                     Exploration::UntriedThenProportional => cands
                         .iter()
                         .copied()
-                        .filter(|&p| self.times[self.cell(cur, p)].len() < cfg.explore_tries)
+                        .filter(|&p| self.untried(cur, p))
                         .collect(),
                     _ => Vec::new(),
                 };
@@ -478,6 +512,8 @@ impl TaskPlanner for LearnedPlanner {
         serde_json::to_value(LearnedState {
             times: self.times.clone(),
             surprise: self.surprise.clone(),
+            attempts: self.attempts.clone(),
+            last_recorded: self.last_recorded.clone(),
         })
         .map_err(|e| bad_state(format!("cannot write the statistics: {e}")))
     }
@@ -507,8 +543,22 @@ impl TaskPlanner for LearnedPlanner {
         {
             return Err(bad_state(format!("a recorded time is not in [0, {t_max}]")));
         }
+        let k = self.n_tasks + 1;
+        if s.attempts.len() != self.n_tasks
+            || s.last_recorded.len() != cells
+            || s.last_recorded
+                .iter()
+                .enumerate()
+                .any(|(c, &l)| l > s.attempts[c / k])
+        {
+            return Err(bad_state(
+                "attempt counters: one per task, one per cell, none past its task's",
+            ));
+        }
         self.times = s.times;
         self.surprise = s.surprise;
+        self.attempts = s.attempts;
+        self.last_recorded = s.last_recorded;
         Ok(())
     }
 
@@ -878,6 +928,58 @@ mod tests {
         );
     }
 
+    /// The lock-in of a `cwyc` run (module doc: stale edges), on a synthetic arena: task 1
+    /// ("tool") cannot use a hand-over from task 0 ("locomotion") for the first 400 rollouts,
+    /// so 0 → 1 collects only failures, while the detour 0 → 2 → 1 works in 40 % of the
+    /// chains where 2 (the 50 % object) responds. Then 1 after 0 always works. Without
+    /// retests B(1|0) stays 0; with them it takes over.
+    #[test]
+    fn a_stale_edge_is_retested_only_when_told() {
+        let run = |retest_after: u64| {
+            let cfg = LearnedPlannerConfig {
+                retest_after,
+                ..LearnedPlannerConfig::default()
+            };
+            let mut p = LearnedPlanner::new(&cfg, 3, 1600).unwrap();
+            let mut rng = Rng::seed_from_u64(11);
+            for k in 0..2400 {
+                let ready = k >= 400;
+                let chain = p.plan(1, &mut rng);
+                let mut solved_at = Vec::new();
+                let (mut t, mut ok) = (0usize, true);
+                for (m, &task) in chain.iter().enumerate() {
+                    let pred = (m > 0).then(|| chain[m - 1]);
+                    let works = ok
+                        && match (task, pred) {
+                            (0, None) => true,
+                            (2, Some(0)) => rng.bernoulli(0.5),
+                            (1, Some(2)) => rng.bernoulli(0.4),
+                            (1, Some(0)) => ready,
+                            _ => false,
+                        };
+                    if works {
+                        t += 100 + rng.below(200);
+                        solved_at.push(Some(t - 1));
+                    } else {
+                        ok = false;
+                        solved_at.push(None);
+                    }
+                }
+                let steps = if ok { t } else { 1600 };
+                p.observe(&rollout(&chain, solved_at, ok, steps, 1600))
+                    .unwrap();
+            }
+            p.b_row(1)[1]
+        };
+        let locked = run(0);
+        let retested = run(100);
+        eprintln!(
+            "B(1|0) after 2400 rollouts: no retest {locked:.3}, retest after 100 {retested:.3}"
+        );
+        assert!(locked < 0.05, "{locked}");
+        assert!(retested > 0.7, "{retested}");
+    }
+
     #[test]
     fn state_round_trips_and_continues_identically() {
         let a = train(LearnedPlannerConfig::default(), 5, 60);
@@ -913,9 +1015,22 @@ mod tests {
         bad_time["times"][0] = serde_json::json!([1e9]);
         let mut stray = json.clone();
         stray["max_steps"] = 0.into();
-        let mut not_a_time = json;
+        let mut not_a_time = json.clone();
         not_a_time["times"][0] = serde_json::json!([null]);
-        for bad in [short, short_s, long_window, bad_time, stray, not_a_time] {
+        let mut ahead = json.clone();
+        ahead["last_recorded"][0] = serde_json::json!(1_000_000);
+        let mut no_counters = json;
+        no_counters.as_object_mut().unwrap().remove("attempts");
+        for bad in [
+            short,
+            short_s,
+            long_window,
+            bad_time,
+            stray,
+            not_a_time,
+            ahead,
+            no_counters,
+        ] {
             let mut p = good.clone();
             assert!(
                 matches!(p.restore(&bad), Err(Error::State { .. })),
