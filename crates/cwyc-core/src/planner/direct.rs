@@ -3,9 +3,9 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::{TaskPlanner, empty_state, restore_empty};
+use super::{TaskPlanner, empty_state, no_tasks, restore_empty};
 use crate::episode::Rollout;
-use crate::error::{Error, Result};
+use crate::error::Result;
 use crate::rng::Rng;
 
 /// The direct planner has no settings; the empty struct rejects stray keys.
@@ -23,13 +23,10 @@ impl DirectPlanner {
     /// A direct planner over `n_tasks` tasks.
     ///
     /// # Errors
-    /// [`Error::Config`] for `n_tasks == 0`.
+    /// [`crate::Error::Config`] for `n_tasks == 0`.
     pub fn new(n_tasks: usize) -> Result<Self> {
         if n_tasks == 0 {
-            return Err(Error::Config {
-                field: "planner".into(),
-                reason: "needs at least one task".into(),
-            });
+            return Err(no_tasks());
         }
         Ok(Self { n_tasks })
     }

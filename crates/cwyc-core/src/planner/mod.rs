@@ -153,6 +153,14 @@ pub(crate) fn bad_state(reason: impl Into<String>) -> Error {
     }
 }
 
+/// The error of `n_tasks == 0`.
+pub(crate) fn no_tasks() -> Error {
+    Error::Config {
+        field: "planner".into(),
+        reason: "needs at least one task".into(),
+    }
+}
+
 /// The state of a planner that learns nothing.
 pub(crate) fn empty_state() -> serde_json::Value {
     serde_json::Value::Object(serde_json::Map::new())

@@ -3,7 +3,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::{Repeats, TaskPlanner, candidates, empty_state, restore_empty};
+use super::{Repeats, TaskPlanner, candidates, empty_state, no_tasks, restore_empty};
 use crate::episode::Rollout;
 use crate::error::{Error, Result};
 use crate::rng::Rng;
@@ -53,10 +53,7 @@ impl RandomPlanner {
     pub fn new(config: &RandomPlannerConfig, n_tasks: usize) -> Result<Self> {
         config.validate()?;
         if n_tasks == 0 {
-            return Err(Error::Config {
-                field: "planner".into(),
-                reason: "needs at least one task".into(),
-            });
+            return Err(no_tasks());
         }
         Ok(Self {
             n_tasks,
