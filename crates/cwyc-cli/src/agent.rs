@@ -42,7 +42,6 @@
 use std::collections::BTreeMap;
 
 use cwyc_core::forward_model::ForwardModelState;
-use cwyc_core::goal_proposal::GoalProposalState;
 use cwyc_core::planner;
 use cwyc_core::rng::{derive_seed, tag};
 use cwyc_core::selector::{self, SelectorObservation};
@@ -143,8 +142,10 @@ pub struct AgentState {
     pub selector: serde_json::Value,
     /// Task planner B: its learned statistics ([`TaskPlanner::state`]).
     pub planner: serde_json::Value,
-    /// Goal proposal networks G.
-    pub goals: GoalProposalState,
+    /// Goal proposal G: its learned values ([`cwyc_core::GoalProposer::state`]; for the learned kind
+    /// the networks with their buffers).
+    #[serde(with = "serde_bytes")]
+    pub goals: Vec<u8>,
     /// Forward model.
     pub forward_model: ForwardModelState,
     /// The learning stream (G's negative replacement, forward-model batches, G seeds).
@@ -377,8 +378,8 @@ impl Agent {
         agent.history = state.history;
         agent.selector.restore(&state.selector)?;
         agent.planner.restore(&state.planner)?;
-        agent.goals = GoalProposal::from_state(state.goals)?;
-        agent.forward_model = ForwardModel::from_state(state.forward_model)?;
+        agent.goals.restore(&state.goals)?;
+        agent.forward_model.restore(state.forward_model)?;
         agent.rng = Rng::from_state(&state.rng);
         Ok(agent)
     }

@@ -31,7 +31,10 @@ const MAGIC: &[u8; 8] = b"CWYC-RUN";
 /// 2: the selector's and the planner's states are their learned values only
 /// ([`cwyc_core::TaskSelector::state`], [`cwyc_core::TaskPlanner::state`]), no longer their
 /// settings.
-pub const FORMAT_VERSION: u32 = 2;
+/// 3: the goal proposal's and the forward model's states are their learned values only
+/// ([`cwyc_core::GoalProposer::state`], [`cwyc_core::forward_model::ForwardModelState`]), no
+/// longer their settings, widths and goal spaces.
+pub const FORMAT_VERSION: u32 = 3;
 
 /// Counters of a run (part of every checkpoint).
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]

@@ -172,7 +172,7 @@ pub fn check(
         ));
     }
     if let Some(rule) = rule {
-        if matches!(rule, SurpriseConfig::RunningError { .. })
+        if cwyc_core::forward_model::surprise::build(&rule)?.keeps_error_statistics()
             && !loaded.agent.forward_model.has_error_statistics()
         {
             return Err(Error::config(
@@ -181,7 +181,7 @@ pub fn check(
                  another surprise rule); `running_error` can only be checked on a run trained with it",
             ));
         }
-        loaded.agent.forward_model.set_surprise_config(rule);
+        loaded.agent.forward_model.set_surprise_config(rule)?;
     }
     let loaded = &*loaded;
     let cfg = &loaded.config;

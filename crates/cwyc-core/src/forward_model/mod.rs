@@ -3,19 +3,12 @@
 //! - The model `f(s, a) → Δs` is an MLP trained with the square loss and Adam (Suppl. A.8).
 //! - Prediction error, Eq. S3: `e(t) = ‖(f(s_t, a_t) + s_t) − s_{t+1}‖²`, and per goal space
 //!   `e_i(t) = Σ_{d ∈ m_i} (ŝ_{t+1,d} − s_{t+1,d})²` (raw units).
-//! - Surprise, Eqs. S13–S14 ([`SurpriseConfig::Derivative`], the default): per rollout, fit
-//!   `μ_i, σ_i` of `ė_i(t) = e_i(t) − e_i(t−1)` and flag `surprise_i(t) = 1` if
-//!   `|ė_i(t)| > μ_i + 5 σ_i`. A contact makes `e` jump up and back down, so both `ė` steps
-//!   (`t` and `t + 1`) fire; smooth motion has a smooth error and fires none.
-//!   **Short rollouts can hardly fire:** `μ, σ` come from the same `n = T − 1` derivatives as
-//!   the spike, so a contact's pair `±X` alone gives `σ ≈ X √(2/n)`, and `X > 5σ` needs
-//!   `n > 50` steps (a single spike needs `n > ~27`). A rollout that ends at its first contact
-//!   after 30 steps never reports it. [`SurpriseConfig::RobustDerivative`] (ours) uses the
-//!   median and the MAD instead, which one spike does not move.
-//! - The original's variant ([`SurpriseConfig::RunningError`], `docs/original.md` §8): per
-//!   dimension, `|ŝ_{t+1,d} − s_{t+1,d}| ≥ μ_d + 5 σ_d` with all-time running statistics of the
-//!   absolute error over the training batches, no surprise during a burn-in, task flag = any of
-//!   its dimensions.
+//! - Surprise, Eqs. S13–S14: `surprise.rs`, the trait [`SurpriseRule`] with the paper's rule
+//!   and the original's; the model holds the rule its config names and applies it to a
+//!   rollout ([`ForwardModel::surprise`]).
+//! - Checkpoints ([`ForwardModel::state`]) hold the learned values only (weights, Adam
+//!   moments, normalisers, error statistics, replay); the settings come from the config when
+//!   the model is built again ([`ForwardModel::restore`]).
 //!
 //! Choices (paper vs original):
 //! - Architecture: paper 2 × 64 (default); the original 9 × 100. Activation: paper silent, the
@@ -37,6 +30,13 @@
 //!   0.29 s through candle and take 0.07 s (`docs/benchmarks.md`). The parameters stay candle
 //!   variables, so checkpoints are unchanged.
 
+pub mod surprise;
+
+pub use surprise::{
+    DerivativeSurprise, NoSurprise, RunningErrorSurprise, SurpriseConfig, SurpriseRule,
+    derivative_surprise, robust_derivative_surprise,
+};
+
 use candle_core::Device;
 use serde::{Deserialize, Serialize};
 
@@ -54,69 +54,6 @@ fn tensor_err(source: candle_core::Error) -> Error {
     Error::Tensor {
         component: COMPONENT.into(),
         source,
-    }
-}
-
-/// How surprise is computed.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
-pub enum SurpriseConfig {
-    /// Eqs. S13–S14 (paper): the error's derivative against a per-rollout Gaussian.
-    Derivative {
-        /// Width of the confidence interval in σ. Paper: 5.
-        sigmas: f64,
-        /// Smallest `|ė_i(t)|` (squared goal-space units) that can count as a surprise; ours,
-        /// not the paper's (which is 0). With a well-trained model the per-rollout `ė` of a
-        /// smoothly moving coordinate is heavy-tailed (a difference of squared small errors),
-        /// so `|ė| > μ + 5σ` alone fired 1–2 times per 400 smooth steps in our test at error
-        /// jumps of ~0.003; a contact moves an object by far more than 0.1 (`ė ≥ 0.01`).
-        /// Default 0.01.
-        min_jump: f64,
-        /// No surprise before this many [`ForwardModel::update`] calls (training cycles);
-        /// ours, after the original's burn-in (49 rollouts per worker, about 10 cycles), not
-        /// the paper's (0, the default, also for stored configs without the key). Why it may
-        /// matter: in `cwyc` seed 0 (`3bad55b`) the untrained model of cycles 1–3 flagged the
-        /// locked heavy object 5 times, the random object 13 and locomotion 18, nothing after;
-        /// the 3 `tool → heavy` positives those flags made stay in G's positive buffer, and a
-        /// fresh G trained on the run's first 16 `tool → heavy` positives for 50 updates ends
-        /// 2.19 from the heavy object with them and 0.04 without them
-        /// (`docs/results.md`).
-        #[serde(default)]
-        burn_in_updates: u64,
-    },
-    /// Eqs. S13–S14 with robust statistics (ours): `|ė_i(t) − med| > max(sigmas · 1.4826 ·
-    /// MAD, min_jump)` with the median and median absolute deviation of this rollout's `ė_i`,
-    /// so a spike does not widen its own interval and short rollouts can fire (module docs).
-    /// `min_jump` matters more here: on a resting object most `ė` are 0 and the MAD is 0.
-    RobustDerivative {
-        /// Width in (MAD-estimated) σ. Ours: 5, as the paper's Gaussian rule.
-        sigmas: f64,
-        /// As in [`SurpriseConfig::Derivative`]. Default 0.01.
-        min_jump: f64,
-        /// As in [`SurpriseConfig::Derivative`]. Default 0.
-        #[serde(default)]
-        burn_in_updates: u64,
-    },
-    /// The original: absolute error against all-time running statistics per dimension.
-    RunningError {
-        /// Width in σ. Original: 5 (`surprise_std_scaling`).
-        sigmas: f64,
-        /// No surprise before this many [`ForwardModel::update`] calls (training cycles).
-        /// Original: 49 (50 rollouts per worker, one per cycle).
-        burn_in_updates: u64,
-    },
-    /// No surprise at all (the `woSurprises` ablation). A struct variant so that stray keys
-    /// are rejected (a unit variant would accept them).
-    Off {},
-}
-
-impl Default for SurpriseConfig {
-    fn default() -> Self {
-        Self::Derivative {
-            sigmas: 5.0,
-            min_jump: 0.01,
-            burn_in_updates: 0,
-        }
     }
 }
 
@@ -186,16 +123,7 @@ impl ForwardModelConfig {
         if self.batch_size == 0 || self.capacity == 0 {
             return bad("batch_size", "batch size and capacity must be positive");
         }
-        match &self.surprise {
-            SurpriseConfig::Derivative { sigmas, .. }
-            | SurpriseConfig::RobustDerivative { sigmas, .. }
-            | SurpriseConfig::RunningError { sigmas, .. }
-                if !(sigmas.is_finite() && *sigmas > 0.0) =>
-            {
-                bad("surprise.sigmas", "must be positive")
-            }
-            _ => Ok(()),
-        }
+        self.surprise.validate()
     }
 }
 
@@ -248,15 +176,10 @@ impl RunningStats {
 
 const STD_FLOOR: f64 = 0.01;
 
-/// The checkpoint state of a [`ForwardModel`].
+/// The checkpoint state of a [`ForwardModel`]: its learned values only (the settings, widths
+/// and goal spaces come from the config).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct ForwardModelState {
-    /// The settings it was built with.
-    pub config: ForwardModelConfig,
-    /// Observation and action widths.
-    pub dims: (usize, usize),
-    /// The tasks' goal spaces.
-    pub goal_spaces: Vec<GoalSpace>,
     /// MLP parameters in [`Mlp::vars`] order.
     pub weights: Vec<Vec<f32>>,
     /// Adam moments.
@@ -291,6 +214,8 @@ pub struct ForwardModel {
     updates: u64,
     /// Buffers of the hand-written training step.
     step: MlpStep,
+    /// The surprise rule ([`ForwardModelConfig::surprise`] or one set by the program).
+    rule: Box<dyn SurpriseRule>,
 }
 
 impl ForwardModel {
@@ -349,6 +274,7 @@ impl ForwardModel {
             next: 0,
             updates: 0,
             step,
+            rule: surprise::build(&config.surprise)?,
         })
     }
 
@@ -539,86 +465,61 @@ impl ForwardModel {
         Ok((e, abs))
     }
 
-    /// The surprise rule in force.
+    /// The configured surprise rule ([`ForwardModelConfig::surprise`], or the last one given
+    /// to [`ForwardModel::set_surprise_config`]).
     pub fn surprise_config(&self) -> &SurpriseConfig {
         &self.config.surprise
     }
 
     /// Whether the model has all-time error statistics, which the original's rule
-    /// ([`SurpriseConfig::RunningError`]) needs; they are kept only while training with it.
+    /// ([`SurpriseConfig::RunningError`]) needs; they are kept only while training with a rule
+    /// that asks for them ([`SurpriseRule::keeps_error_statistics`]).
     pub fn has_error_statistics(&self) -> bool {
         self.err_stats.count() > 0.0
     }
 
-    /// Replaces the surprise rule (the model, its statistics and its training are unchanged),
-    /// so that diagnostics can compare the rules on one trained model.
-    pub fn set_surprise_config(&mut self, surprise: SurpriseConfig) {
-        self.config.surprise = surprise;
+    /// All-time statistics of the absolute prediction error per observation dimension over
+    /// the training batches (empty unless the rule keeps them).
+    pub fn error_statistics(&self) -> &RunningStats {
+        &self.err_stats
     }
 
-    /// The surprise mask of a rollout (`T × K`), following [`ForwardModelConfig::surprise`].
+    /// Observation width.
+    pub fn obs_dim(&self) -> usize {
+        self.obs_dim
+    }
+
+    /// The tasks' goal spaces (surprise is reported per task).
+    pub fn goal_spaces(&self) -> &[GoalSpace] {
+        &self.goal_spaces
+    }
+
+    /// Replaces the surprise rule by the one `surprise` names (the model, its statistics and
+    /// its training are unchanged), so that diagnostics can compare the rules on one trained
+    /// model.
     ///
     /// # Errors
-    /// As [`ForwardModel::predict`]; [`Error::NonFinite`] naming `forward_model` if the
-    /// model's prediction is not finite.
+    /// [`Error::Config`] for invalid settings (the rule is then unchanged).
+    pub fn set_surprise_config(&mut self, surprise: SurpriseConfig) -> Result<()> {
+        self.rule = surprise::build(&surprise)?;
+        self.config.surprise = surprise;
+        Ok(())
+    }
+
+    /// Puts a rule of your own in place of the configured one.
+    pub fn set_surprise_rule(&mut self, rule: Box<dyn SurpriseRule>) {
+        self.rule = rule;
+    }
+
+    /// The surprise mask of a rollout (`T × K`) under the model's rule ([`SurpriseRule`]),
+    /// before the model has trained on it.
+    ///
+    /// # Errors
+    /// [`Error::Dimension`] for a rollout of other widths or lengths; the rule's errors
+    /// ([`Error::NonFinite`] naming `forward_model` if the prediction is not finite).
     pub fn surprise(&self, r: &Rollout) -> Result<Surprise> {
-        let (t, k) = (r.len(), self.goal_spaces.len());
-        let mut mask = Surprise::none(t, k);
-        match &self.config.surprise {
-            SurpriseConfig::Off {} => {}
-            SurpriseConfig::Derivative {
-                burn_in_updates, ..
-            }
-            | SurpriseConfig::RobustDerivative {
-                burn_in_updates, ..
-            } if self.updates < *burn_in_updates => {}
-            SurpriseConfig::Derivative {
-                sigmas, min_jump, ..
-            }
-            | SurpriseConfig::RobustDerivative {
-                sigmas, min_jump, ..
-            } => {
-                let robust = matches!(
-                    self.config.surprise,
-                    SurpriseConfig::RobustDerivative { .. }
-                );
-                let (e, _) = self.errors(r)?;
-                check_finite(&e)?;
-                for i in 0..k {
-                    let series: Vec<f64> = (0..t).map(|s| f64::from(e[s * k + i])).collect();
-                    let fired = if robust {
-                        robust_derivative_surprise(&series, *sigmas, *min_jump)
-                    } else {
-                        derivative_surprise(&series, *sigmas, *min_jump)
-                    };
-                    for s in fired {
-                        mask.set(s, i, true);
-                    }
-                }
-            }
-            SurpriseConfig::RunningError {
-                sigmas,
-                burn_in_updates,
-            } => {
-                if self.updates < *burn_in_updates || self.err_stats.count() == 0.0 {
-                    return Ok(mask);
-                }
-                let (_, abs) = self.errors(r)?;
-                check_finite(&abs)?;
-                let n = self.obs_dim;
-                for s in 0..t {
-                    for (i, g) in self.goal_spaces.iter().enumerate() {
-                        let hit = g.indices.iter().any(|&d| {
-                            let thr =
-                                self.err_stats.mean(d) + sigmas * self.err_stats.std(d, STD_FLOOR);
-                            f64::from(abs[s * n + d]) >= thr
-                        });
-                        mask.set(s, i, hit);
-                    }
-                }
-            }
-        }
-        Ok(mask)
+        self.check_dims(r)?;
+        self.rule.surprise(self, r)
     }
 
     /// Trains for [`ForwardModelConfig::iterations`] batches; returns the mean loss, or
@@ -669,7 +570,7 @@ impl ForwardModel {
                     loss: l,
                 });
             }
-            if matches!(self.config.surprise, SurpriseConfig::RunningError { .. }) {
+            if self.rule.keeps_error_statistics() {
                 let p = self.step.output();
                 for b in 0..bs {
                     let err: Vec<f32> = (0..od)
@@ -705,9 +606,6 @@ impl ForwardModel {
     /// [`Error::Tensor`] if the weights cannot be read.
     pub fn state(&self) -> Result<ForwardModelState> {
         Ok(ForwardModelState {
-            config: self.config.clone(),
-            dims: (self.obs_dim, self.act_dim),
-            goal_spaces: self.goal_spaces.clone(),
             weights: nn::export_vars(&self.mlp.vars()).map_err(tensor_err)?,
             adam: self.adam.state(),
             obs_stats: self.obs_stats.clone(),
@@ -719,16 +617,28 @@ impl ForwardModel {
         })
     }
 
-    /// Rebuilds a model from a checkpoint state; it continues exactly where the saved one was.
+    /// Puts a checkpoint state back into a model built from the same settings; it continues
+    /// exactly where the saved one was (with the rule it has now). Nothing changes unless the
+    /// whole state fits.
     ///
     /// # Errors
-    /// [`Error::State`] naming `forward_model` if weights or moments do not fit the settings.
-    pub fn from_state(state: ForwardModelState) -> Result<Self> {
+    /// [`Error::State`] naming `forward_model` if weights, moments, normalisers or the replay
+    /// do not fit the settings.
+    pub fn restore(&mut self, state: ForwardModelState) -> Result<()> {
+        let mut m = self.restored(state)?;
+        std::mem::swap(&mut m.rule, &mut self.rule);
+        *self = m;
+        Ok(())
+    }
+
+    /// A model of this one's settings holding `state`.
+    fn restored(&self, state: ForwardModelState) -> Result<Self> {
+        // Initial weights are drawn and then overwritten by the state.
         let mut m = Self::new(
-            &state.config,
-            state.dims.0,
-            state.dims.1,
-            state.goal_spaces,
+            &self.config,
+            self.obs_dim,
+            self.act_dim,
+            self.goal_spaces.clone(),
             &mut Rng::seed_from_u64(0),
         )?;
         let bad = |reason: String| Error::State {
@@ -800,55 +710,6 @@ fn check_finite(x: &[f32]) -> Result<()> {
             what: format!("{COMPONENT}: prediction error"),
         })
     }
-}
-
-/// Eqs. S13–S14 on one error series `e(0..T)`: the steps `t ≥ 1` with
-/// `|e(t) − e(t−1)| > max(μ + sigmas·σ, min_jump)`, where `μ, σ` are the mean and (population) standard
-/// deviation of the derivative over this series. Returns nothing for fewer than 3 steps or a
-/// constant derivative (`σ = 0`).
-pub fn derivative_surprise(e: &[f64], sigmas: f64, min_jump: f64) -> Vec<usize> {
-    if e.len() < 3 {
-        return Vec::new();
-    }
-    let d: Vec<f64> = e.windows(2).map(|w| w[1] - w[0]).collect();
-    let n = d.len() as f64;
-    let mu = d.iter().sum::<f64>() / n;
-    let sigma = (d.iter().map(|x| (x - mu).powi(2)).sum::<f64>() / n).sqrt();
-    if sigma <= 0.0 {
-        return Vec::new();
-    }
-    d.iter()
-        .enumerate()
-        .filter(|(_, x)| x.abs() > (mu + sigmas * sigma).max(min_jump))
-        .map(|(i, _)| i + 1)
-        .collect()
-}
-
-/// The robust variant of [`derivative_surprise`]: the steps `t ≥ 1` with
-/// `|ė(t) − med(ė)| > max(sigmas · 1.4826 · MAD(ė), min_jump)`. Returns nothing for fewer than
-/// 3 steps.
-pub fn robust_derivative_surprise(e: &[f64], sigmas: f64, min_jump: f64) -> Vec<usize> {
-    if e.len() < 3 {
-        return Vec::new();
-    }
-    let d: Vec<f64> = e.windows(2).map(|w| w[1] - w[0]).collect();
-    let median = |v: &mut Vec<f64>| {
-        v.sort_by(f64::total_cmp);
-        let m = v.len() / 2;
-        if v.len() % 2 == 1 {
-            v[m]
-        } else {
-            0.5 * (v[m - 1] + v[m])
-        }
-    };
-    let med = median(&mut d.clone());
-    let mad = median(&mut d.iter().map(|x| (x - med).abs()).collect());
-    let bound = (sigmas * 1.4826 * mad).max(min_jump);
-    d.iter()
-        .enumerate()
-        .filter(|(_, x)| (*x - med).abs() > bound)
-        .map(|(i, _)| i + 1)
-        .collect()
 }
 
 #[cfg(test)]
@@ -1004,46 +865,6 @@ mod tests {
     }
 
     #[test]
-    fn derivative_rule_on_series() {
-        let mut e: Vec<f64> = (0..100).map(|t| 0.01 * (t as f64 * 0.3).sin()).collect();
-        assert!(derivative_surprise(&e, 5.0, 0.0).is_empty());
-        e[40] += 1.0;
-        assert_eq!(derivative_surprise(&e, 5.0, 0.0), vec![40, 41]);
-        assert!(derivative_surprise(&e, 5.0, 2.0).is_empty());
-        assert!(derivative_surprise(&[1.0, 2.0, 3.0, 4.0], 5.0, 0.0).is_empty());
-    }
-
-    /// The Gaussian rule cannot flag a contact in a 30-step rollout (`σ ≈ X √(2/n)`); the
-    /// median/MAD rule can, and stays quiet on the smooth part.
-    #[test]
-    fn robust_derivative_fires_in_short_rollouts() {
-        for n in [20usize, 30, 45, 100] {
-            let mut e: Vec<f64> = (0..n).map(|t| 0.01 * (t as f64 * 0.3).sin()).collect();
-            let smooth = e.clone();
-            e[n / 2] += 1.0;
-            let gauss = derivative_surprise(&e, 5.0, 0.01);
-            let robust = robust_derivative_surprise(&e, 5.0, 0.01);
-            eprintln!("{n} steps: gaussian {gauss:?}, robust {robust:?}");
-            assert_eq!(robust, vec![n / 2, n / 2 + 1]);
-            assert!(robust_derivative_surprise(&smooth, 5.0, 0.01).is_empty());
-            if n <= 45 {
-                assert!(gauss.is_empty(), "{n}: {gauss:?}");
-            } else {
-                assert_eq!(gauss, vec![n / 2, n / 2 + 1]);
-            }
-        }
-        // A resting object: MAD 0, only `min_jump` guards.
-        let mut rest = vec![0.5; 30];
-        assert!(robust_derivative_surprise(&rest, 5.0, 0.01).is_empty());
-        rest[10] = 0.505;
-        assert!(robust_derivative_surprise(&rest, 5.0, 0.01).is_empty());
-        let cfg: SurpriseConfig =
-            serde_json::from_str(r#"{"kind":"robust_derivative","sigmas":5,"min_jump":0.01}"#)
-                .unwrap();
-        assert!(matches!(cfg, SurpriseConfig::RobustDerivative { .. }));
-    }
-
-    #[test]
     fn state_round_trips_and_continues_identically() {
         let cfg = ForwardModelConfig {
             iterations: 5,
@@ -1054,7 +875,10 @@ mod tests {
         a.observe(&rollout(50, &mut rng, None)).unwrap();
         a.update(&mut rng).unwrap();
         let json = serde_json::to_string(&a.state().unwrap()).unwrap();
-        let mut b = ForwardModel::from_state(serde_json::from_str(&json).unwrap()).unwrap();
+        // Built from the same settings (other initial weights), then restored.
+        let mut b =
+            ForwardModel::new(&cfg, 16, 2, goal_spaces(), &mut Rng::seed_from_u64(9)).unwrap();
+        b.restore(serde_json::from_str(&json).unwrap()).unwrap();
         assert_eq!(a.state().unwrap(), b.state().unwrap());
         let r = rollout(50, &mut rng, Some(20));
         let mut rb = Rng::from_state(&rng.state());
@@ -1131,10 +955,15 @@ mod tests {
         s.buffer[0] = f32::NAN;
         corrupt.push(("buffer value", s));
         for (what, s) in corrupt {
-            let err = ForwardModel::from_state(s).err();
+            let err = fm.restore(s).err();
             assert!(matches!(err, Some(Error::State { .. })), "{what}: {err:?}");
+            assert_eq!(
+                fm.state().unwrap(),
+                good,
+                "{what}: a refused state changed the model"
+            );
         }
-        ForwardModel::from_state(good).unwrap();
+        fm.restore(good).unwrap();
 
         let r = rollout(20, &mut rng, None);
         let mut short_obs = r.clone();
