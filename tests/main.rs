@@ -1,5 +1,7 @@
 //! Integration tests of the cwyc workspace, compiled into one test binary.
 
+/// The crate dependency rules of ARCHITECTURE.md.
+mod architecture;
 /// The arena's physics invariants, solvability, determinism and error paths.
 mod arena;
 /// The task hierarchy in the real arena: chains hand over, no trivial successes.
