@@ -31,7 +31,7 @@ mod test_support;
 
 pub use episode::{Rollout, Surprise};
 pub use error::{Error, Result};
-pub use forward_model::{ForwardModel, ForwardModelConfig, SurpriseConfig};
+pub use forward_model::{ForwardModel, ForwardModelConfig, SurpriseConfig, SurpriseRule};
 pub use goal_proposal::{GoalBounds, GoalProposal, GoalProposalConfig, GoalProposer};
 pub use history::{
     Denominator, FiniteDifferenceConfig, History, HistoryConfig, ProgressConfig, ProgressFrom,

@@ -401,7 +401,8 @@ impl Adam {
     /// Restores a state saved by [`Adam::state`].
     ///
     /// # Errors
-    /// [`OptimError::StateMismatch`] if the number or sizes of the moments do not match.
+    /// [`OptimError::StateMismatch`] if the number or sizes of the moments do not match, or a
+    /// moment is not finite (a second moment negative); nothing is changed then.
     pub fn load_state(&mut self, state: AdamState) -> Result<(), OptimError> {
         if state.m.len() != self.vars.len() || state.v.len() != self.vars.len() {
             return Err(OptimError::StateMismatch(format!(
@@ -416,6 +417,13 @@ impl Adam {
                 return Err(OptimError::StateMismatch(format!(
                     "parameter {i} has {} elements",
                     var.elem_count()
+                )));
+            }
+            let finite = state.m[i].iter().all(|x| x.is_finite())
+                && state.v[i].iter().all(|x| x.is_finite() && *x >= 0.0);
+            if !finite {
+                return Err(OptimError::StateMismatch(format!(
+                    "parameter {i}: a non-finite moment (or a negative second moment)"
                 )));
             }
         }
@@ -516,5 +524,16 @@ mod tests {
             })
             .is_err()
         );
+        // Non-finite or negative moments are refused, and the optimiser keeps its own.
+        let before = ob.state();
+        for (m, v) in [(f32::NAN, 0.1), (0.1, f32::INFINITY), (0.1, -1.0)] {
+            let bad = AdamState {
+                t: 9,
+                m: vec![vec![m; 3]],
+                v: vec![vec![v; 3]],
+            };
+            assert!(ob.load_state(bad).is_err(), "m {m}, v {v}");
+            assert_eq!(ob.state(), before);
+        }
     }
 }

@@ -28,7 +28,7 @@
 //!   (`dense::MlpStep`, tested against candle's autograd) with `tanh` as a rational
 //!   approximation (max error 4.3·10⁻⁷, `dense::fast_tanh`): the 1000 steps of an update took
 //!   0.29 s through candle and take 0.07 s (`docs/benchmarks.md`). The parameters stay candle
-//!   variables, so checkpoints are unchanged.
+//!   variables (the checkpoint holds them as plain vectors).
 
 pub mod surprise;
 
@@ -466,7 +466,8 @@ impl ForwardModel {
     }
 
     /// The configured surprise rule ([`ForwardModelConfig::surprise`], or the last one given
-    /// to [`ForwardModel::set_surprise_config`]).
+    /// to [`ForwardModel::set_surprise_config`]); after [`ForwardModel::set_surprise_rule`]
+    /// it no longer describes the rule in force.
     pub fn surprise_config(&self) -> &SurpriseConfig {
         &self.config.surprise
     }

@@ -78,7 +78,7 @@ pub enum SurpriseConfig {
         /// Original: 49 (50 rollouts per worker, one per cycle).
         burn_in_updates: u64,
     },
-    /// No surprise at all (the `woSurprises` ablation). A struct variant so that stray keys
+    /// No surprise at all (the `no-surprise` ablation, the original's `woSurprises`). A struct variant so that stray keys
     /// are rejected (a unit variant would accept them).
     Off {},
 }

@@ -49,6 +49,7 @@ impl GoalProposer for CraftedGoals {
     /// [`Error::Dimension`] when the next task's goal space has another width than the
     /// current one's (no such goal exists).
     fn propose(&self, chain: &[usize], pos: usize, obs: &[f32], _: &mut Rng) -> Result<Vec<f32>> {
+        super::check_request(self.obs_dim, self.goal_spaces.len(), chain, pos, obs)?;
         let (gc, gn) = (
             &self.goal_spaces[chain[pos]],
             &self.goal_spaces[chain[pos + 1]],

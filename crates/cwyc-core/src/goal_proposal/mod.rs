@@ -272,6 +272,56 @@ fn restore_nothing(kind: &str, state: &[u8]) -> Result<()> {
     }
 }
 
+/// The checks every proposing method needs: `obs` has `obs_dim` values, `pos` has a next
+/// task in `chain`, every task index is below `n_tasks`. [`GoalProposal`] runs them for any
+/// implementation; the built-in ones run them too, so that calling them directly cannot
+/// panic.
+///
+/// # Errors
+/// [`Error::Dimension`] for a wrong observation, [`Error::Config`] for a bad position or task.
+pub fn check_request(
+    obs_dim: usize,
+    n_tasks: usize,
+    chain: &[usize],
+    pos: usize,
+    obs: &[f32],
+) -> Result<()> {
+    if obs.len() != obs_dim {
+        return Err(Error::Dimension {
+            what: "goal_proposal: observation".into(),
+            expected: obs_dim,
+            got: obs.len(),
+        });
+    }
+    if pos + 1 >= chain.len() || chain.iter().any(|&t| t >= n_tasks) {
+        return Err(Error::Config {
+            field: "goal_proposal.chain".into(),
+            reason: format!(
+                "position {pos} of chain {chain:?} has no next task (the final task's goal \
+                 comes from the environment) or names a task beyond the {n_tasks} tasks"
+            ),
+        });
+    }
+    Ok(())
+}
+
+/// The checks of a rollout to learn from: valid for `n_tasks` tasks
+/// ([`Rollout::validate`]) and of observation width `obs_dim`.
+///
+/// # Errors
+/// What [`Rollout::validate`] reports, and [`Error::Dimension`] for another width.
+pub fn check_rollout(obs_dim: usize, n_tasks: usize, r: &Rollout) -> Result<()> {
+    r.validate(n_tasks)?;
+    if r.obs_dim != obs_dim {
+        return Err(Error::Dimension {
+            what: "goal_proposal: rollout observation width".into(),
+            expected: obs_dim,
+            got: r.obs_dim,
+        });
+    }
+    Ok(())
+}
+
 /// Every goal space must lie inside the observation.
 fn check_spaces(obs_dim: usize, goal_spaces: &[GoalSpace]) -> Result<()> {
     if goal_spaces
@@ -331,25 +381,13 @@ impl GoalProposal {
     }
 
     fn check(&self, chain: &[usize], pos: usize, obs: &[f32]) -> Result<()> {
-        let obs_dim = self.inner.obs_dim();
-        if obs.len() != obs_dim {
-            return Err(Error::Dimension {
-                what: "goal_proposal: observation".into(),
-                expected: obs_dim,
-                got: obs.len(),
-            });
-        }
-        let k = self.inner.goal_spaces().len();
-        if pos + 1 >= chain.len() || chain.iter().any(|&t| t >= k) {
-            return Err(Error::Config {
-                field: "goal_proposal.chain".into(),
-                reason: format!(
-                    "position {pos} of chain {chain:?} has no next task (the final task's goal \
-                     comes from the environment) or names a task beyond the {k} tasks"
-                ),
-            });
-        }
-        Ok(())
+        check_request(
+            self.inner.obs_dim(),
+            self.inner.goal_spaces().len(),
+            chain,
+            pos,
+            obs,
+        )
     }
 
     /// Checks that `bounds` are valid and cover the observation.
@@ -499,15 +537,7 @@ impl GoalProposal {
     /// # Errors
     /// What [`Rollout::validate`] reports, and [`Error::Dimension`] for another width.
     pub fn observe(&mut self, r: &Rollout, rng: &mut Rng) -> Result<()> {
-        r.validate(self.inner.goal_spaces().len())?;
-        let obs_dim = self.inner.obs_dim();
-        if r.obs_dim != obs_dim {
-            return Err(Error::Dimension {
-                what: "goal_proposal: rollout observation width".into(),
-                expected: obs_dim,
-                got: r.obs_dim,
-            });
-        }
+        check_rollout(self.inner.obs_dim(), self.inner.goal_spaces().len(), r)?;
         self.inner.observe(r, rng)
     }
 

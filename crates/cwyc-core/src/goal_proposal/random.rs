@@ -83,7 +83,8 @@ impl GoalProposer for RandomGoals {
         &self.goal_spaces
     }
 
-    fn propose(&self, chain: &[usize], pos: usize, _: &[f32], rng: &mut Rng) -> Result<Vec<f32>> {
+    fn propose(&self, chain: &[usize], pos: usize, obs: &[f32], rng: &mut Rng) -> Result<Vec<f32>> {
+        super::check_request(self.obs_dim, self.goal_spaces.len(), chain, pos, obs)?;
         Ok((0..self.goal_spaces[chain[pos]].dim())
             .map(|_| rng.uniform_range(self.config.low, self.config.high))
             .collect())

@@ -26,7 +26,8 @@
 //!   solve with the SVD pseudo-inverse (minimum norm; γ drops out). The goal is `s*` at the
 //!   current task's coordinates.
 //!
-//! Subgoals are **not clipped** by [`super::GoalProposal::propose`] (paper: Eq. S10 is unconstrained;
+//! Subgoals are **not clipped** here (paper: Eq. S10 is unconstrained, and trained offsets
+//! `w³` can put `s*` outside the arena); [`super::GoalProposal::propose_within`] clamps them.
 //!
 //! Choices (paper vs original, `docs/original.md` §11), see the field docs of
 //! [`LearnedGoalConfig`]; the defaults marked "measured" were chosen by the tests in
@@ -93,8 +94,8 @@ pub enum PairCoordinates {
 }
 
 impl PairCoordinates {
-    /// The value of a stored config that predates the field: the behaviour it was trained
-    /// with (checkpoints keep loading and continue as they were).
+    /// The value of a config written before the field existed (e.g. an old run's
+    /// `config.toml`): the behaviour it was trained with.
     fn before_field() -> Self {
         Self::All
     }
@@ -469,7 +470,7 @@ struct Net {
     negatives: RowBuffer,
     needs_reset: bool,
     /// Host copies of `w¹, w², w³`, refreshed whenever the parameters change (creation,
-    /// `update`, `from_state`), so that `propose` does not copy tensors every call.
+    /// `update`, `restore_learned`), so that `propose` does not copy tensors every call.
     host: [Vec<f32>; 3],
 }
 
@@ -1057,6 +1058,12 @@ impl RelationalGoals {
     }
 }
 
+impl RelationalGoals {
+    fn check(&self, chain: &[usize], pos: usize, obs: &[f32]) -> Result<()> {
+        super::check_request(self.obs_dim, self.goal_spaces.len(), chain, pos, obs)
+    }
+}
+
 impl GoalProposer for RelationalGoals {
     fn obs_dim(&self) -> usize {
         self.obs_dim
@@ -1067,6 +1074,7 @@ impl GoalProposer for RelationalGoals {
     }
 
     fn propose(&self, chain: &[usize], pos: usize, obs: &[f32], rng: &mut Rng) -> Result<Vec<f32>> {
+        self.check(chain, pos, obs)?;
         let s = self.argmax(chain, pos, obs, Some(rng))?;
         Ok(self.goal_spaces[chain[pos]].achieved(&s))
     }
@@ -1077,6 +1085,7 @@ impl GoalProposer for RelationalGoals {
         pos: usize,
         obs: &[f32],
     ) -> Result<Option<Vec<f32>>> {
+        self.check(chain, pos, obs)?;
         let s = self.argmax(chain, pos, obs, None)?;
         Ok(Some(self.goal_spaces[chain[pos]].achieved(&s)))
     }
@@ -1088,10 +1097,12 @@ impl GoalProposer for RelationalGoals {
         obs: &[f32],
         rng: &mut Rng,
     ) -> Result<Option<Vec<f32>>> {
+        self.check(chain, pos, obs)?;
         self.argmax(chain, pos, obs, Some(rng)).map(Some)
     }
 
     fn value(&self, current: usize, next: usize, obs: &[f32]) -> Result<Option<f32>> {
+        self.check(&[current, next], 0, obs)?;
         let Some(net) = self.net(current, next) else {
             return Ok(None);
         };
@@ -1132,6 +1143,7 @@ impl GoalProposer for RelationalGoals {
     }
 
     fn observe(&mut self, r: &Rollout, rng: &mut Rng) -> Result<()> {
+        super::check_rollout(self.obs_dim, self.goal_spaces.len(), r)?;
         self.ingest(r, rng);
         Ok(())
     }

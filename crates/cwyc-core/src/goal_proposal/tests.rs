@@ -147,3 +147,24 @@ fn fixed_kinds_accept_only_the_empty_state() {
         GoalProposal::new(&GoalProposalConfig::default(), 16, goal_spaces(), &mut rng).unwrap();
     assert!(g.restore(&[]).is_err());
 }
+
+/// The built-in kinds check their input themselves too: called directly (not through
+/// `GoalProposal`), bad input is an error, not a panic.
+#[test]
+fn built_in_kinds_called_directly_refuse_bad_input() {
+    let mut rng = Rng::seed_from_u64(0);
+    for cfg in [
+        GoalProposalConfig::default(),
+        GoalProposalConfig::Crafted(CraftedGoalConfig {}),
+        GoalProposalConfig::Random(RandomGoalConfig::default()),
+    ] {
+        let g = build(&cfg, 16, goal_spaces(), &mut rng).unwrap();
+        let obs = vec![0.5f32; 16];
+        assert!(g.propose(&[0, 1], 0, &obs, &mut rng).is_ok(), "{cfg:?}");
+        for (chain, width) in [(vec![0], 16), (vec![0, 7], 16), (vec![0, 1], 15)] {
+            let o = vec![0.5f32; width];
+            let err = g.propose(&chain, 0, &o, &mut rng);
+            assert!(err.is_err(), "{cfg:?}: {chain:?}, width {width}");
+        }
+    }
+}
