@@ -3,11 +3,13 @@
 //! chain hands over, so whatever a learning run fails at is learning, not mechanics. And no
 //! task counts as solved in the first steps of its segment or because its goal already held.
 
-use cwyc_cli::agent::{Agent, RolloutSpec};
+use cwyc_cli::agent::build;
 use cwyc_cli::eval::{EvalOptions, EvalReport, evaluate_agent};
 use cwyc_cli::experiment::{ConfigLayers, ExperimentConfig};
 use cwyc_cli::policy::PolicyKind;
+use cwyc_core::{ActRequest, Controller, RolloutSpec};
 use cwyc_env::Arena;
+use cwyc_env::scripted::Scripted;
 
 pub(crate) fn config(preset: &str, sets: &[&str]) -> ExperimentConfig {
     ConfigLayers {
@@ -20,7 +22,7 @@ pub(crate) fn config(preset: &str, sets: &[&str]) -> ExperimentConfig {
 }
 
 fn scripted_eval(config: &ExperimentConfig, episodes: usize) -> EvalReport {
-    let agent = Agent::new(config).unwrap();
+    let agent = build(config).unwrap();
     let opts = EvalOptions {
         episodes,
         deterministic: true,
@@ -131,7 +133,7 @@ fn no_task_is_solved_in_the_first_steps_of_its_segment() {
     for (pairs, must_start_inside) in [("goal_spaces", false), ("all", true)] {
         let set = format!("agent.goal_proposal.pairs=\"{pairs}\"");
         let config = config("cwyc", &["env.episode_len=300", &set]);
-        let agent = Agent::new(&config).unwrap();
+        let agent = build(&config).unwrap();
         let hold = config.env.tasks.hold_steps as usize;
         assert!(hold >= 5, "the default hold is the original's 5 steps");
         let mut arena = Arena::new(config.env.clone()).unwrap();
@@ -183,17 +185,18 @@ fn a_goal_satisfied_from_the_start_is_not_a_success() {
     // The scripted controller told to go where the agent already is stays there: under plain
     // S2 that is a success at t = 0, under ours never.
     let config = config("sac", &["env.episode_len=200"]);
-    let agent = Agent::new(&config).unwrap();
+    let agent = build(&config).unwrap();
     let mut arena = Arena::new(config.env.clone()).unwrap();
     let (seed, mut rng) = agent.rollout_streams(0, 0);
     let start = arena.reset(seed).unwrap()[..2].to_vec();
     let spec = RolloutSpec {
         final_task: Some(0),
         final_goal: Some(start),
-        policy: PolicyKind::Scripted,
         ..RolloutSpec::default()
     };
-    let ep = agent.rollout(&mut arena, seed, &spec, &mut rng).unwrap();
+    let ep = agent
+        .rollout_with(&Scripted, &mut arena, seed, &spec, &mut rng)
+        .unwrap();
     assert!(!ep.rollout.final_success);
     assert_eq!(ep.len(), 200);
 }
@@ -203,14 +206,14 @@ fn a_goal_satisfied_from_the_start_is_not_a_success() {
 /// held (otherwise it stays idle). Plugged into the rollout through the `Controller` seam.
 struct OwnTaskOnly;
 
-impl cwyc_cli::Controller for OwnTaskOnly {
+impl Controller<Arena> for OwnTaskOnly {
     fn act(
         &self,
-        r: &cwyc_cli::policy::ActRequest<'_>,
+        r: &ActRequest<'_, Arena>,
         rng: &mut cwyc_core::Rng,
-    ) -> cwyc_cli::Result<Vec<f32>> {
-        if r.task == 0 || r.arena.is_held(r.task - 1) {
-            cwyc_cli::policy::Scripted.act(r, rng)
+    ) -> cwyc_core::Result<Vec<f32>> {
+        if r.task == 0 || r.env.is_held(r.task - 1) {
+            Scripted.act(r, rng)
         } else {
             Ok(vec![0.0, 0.0])
         }
@@ -223,7 +226,7 @@ fn learned_b_recovers_the_task_graph_from_real_rollouts() {
     // them their object, B (S6–S7) learns start → locomotion → tool → heavy and locomotion →
     // 50 % object from real rollouts' outcomes and durations (crafted G gives the subgoals).
     let config = config("crafted", &["agent.planner.kind=\"learned\""]);
-    let mut agent = Agent::new(&config).unwrap();
+    let mut agent = build(&config).unwrap();
     let mut arena = Arena::new(config.env.clone()).unwrap();
     let names = agent.task_names();
     let idx = |n: &str| names.iter().position(|x| x == n).unwrap();

@@ -4,15 +4,15 @@
 //! its own) and at real hand-overs; the proposals are scored on states the arena produces,
 //! against the ideal subgoal (agent at the tool; tool at the heavy object).
 
-use cwyc_cli::agent::{Agent, RolloutSpec, SubgoalProbes};
+use cwyc_cli::agent::{Agent, SubgoalProbes};
 use cwyc_cli::experiment::ConfigLayers;
-use cwyc_cli::policy::PolicyKind;
-use cwyc_cli::policy::{ActRequest, Controller, Scripted};
 use cwyc_core::goal_proposal::{
     GoalProposalConfig, LearnedGoalConfig, PairCoordinates, RandomGoalConfig, SwitchingState,
 };
+use cwyc_core::{ActRequest, Controller, RolloutSpec};
 use cwyc_core::{GoalProposal, GoalSpace, Rng, Rollout};
 use cwyc_env::Arena;
+use cwyc_env::scripted::Scripted;
 use cwyc_env::scripted::scripted_action;
 
 const LOCO: usize = 0;
@@ -52,11 +52,13 @@ fn play(arena: &mut Arena, seed: u64, task: usize, steps: usize) -> Played {
 fn real_rollout(agent: &Agent, arena: &mut Arena, seed: u64) -> Rollout {
     let spec = RolloutSpec {
         final_task: Some(HEAVY_TASK),
-        policy: PolicyKind::Scripted,
         ..RolloutSpec::default()
     };
     let mut rng = Rng::seed_from_u64(seed);
-    let mut r = agent.rollout(arena, seed, &spec, &mut rng).unwrap().rollout;
+    let mut r = agent
+        .rollout_with(&Scripted, arena, seed, &spec, &mut rng)
+        .unwrap()
+        .rollout;
     possession_surprise(&mut r);
     r
 }
@@ -104,7 +106,7 @@ fn crafted_with(sets: &[&str]) -> (Agent, Arena, usize, Vec<GoalSpace>) {
     }
     .resolve()
     .unwrap();
-    let agent = Agent::new(&config).unwrap();
+    let agent = cwyc_cli::agent::build(&config).unwrap();
     let arena = Arena::new(config.env.clone()).unwrap();
     let n = arena.obs_dim();
     let spaces = arena.tasks().iter().map(|t| t.goal_space.clone()).collect();
@@ -386,9 +388,9 @@ struct NearbyToolLearner {
     reach: f32,
 }
 
-impl Controller for NearbyToolLearner {
-    fn act(&self, r: &ActRequest<'_>, rng: &mut Rng) -> cwyc_cli::error::Result<Vec<f32>> {
-        if r.task == TOOL_TASK && !r.arena.is_held(TOOL) {
+impl Controller<Arena> for NearbyToolLearner {
+    fn act(&self, r: &ActRequest<'_, Arena>, rng: &mut Rng) -> cwyc_core::Result<Vec<f32>> {
+        if r.task == TOOL_TASK && !r.env.is_held(TOOL) {
             let d = dist(&r.obs[0..2], &r.obs[2..4]);
             if d > self.reach {
                 return Ok(vec![0.0, 0.0]);

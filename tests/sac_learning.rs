@@ -11,10 +11,11 @@
 //! per 5 rollouts of 1600). Success (reaching δ) ends the episode as a terminal transition; the
 //! time limit is a truncation and bootstraps.
 
-use cwyc_cli::agent::{Agent, RolloutSpec};
-use cwyc_cli::policy::{ActRequest, Controller, Learned, Scripted};
+use cwyc_cli::agent::Agent;
 use cwyc_core::replay::Transition;
+use cwyc_core::{ActRequest, Controller, Learned, RolloutSpec};
 use cwyc_core::{Entropy, ReplayBuffer, Rng, Sac, SacConfig, TaskLearner};
+use cwyc_env::scripted::Scripted;
 use cwyc_env::{Arena, ArenaConfig};
 
 const EPISODE: usize = 200;
@@ -139,12 +140,12 @@ fn sac_training_is_deterministic_for_a_seed() {
 /// cycle at which it did (or `None` after `budget` cycles).
 fn cycles_to_learn(
     task: &str,
-    controller: &dyn Fn(&Agent) -> Box<dyn Controller + '_>,
+    controller: &dyn Fn(&Agent) -> Box<dyn Controller<Arena> + '_>,
     target: f64,
     budget: u64,
 ) -> Option<u64> {
     let config = crate::chains::config("crafted", &[]);
-    let mut agent = Agent::new(&config).unwrap();
+    let mut agent = cwyc_cli::agent::build(&config).unwrap();
     let mut arena = Arena::new(config.env.clone()).unwrap();
     let final_task = agent.task_names().iter().position(|n| n == task).unwrap();
     let spec = RolloutSpec {
@@ -186,8 +187,8 @@ fn cycles_to_learn(
 /// learner then starts from the states a working chain delivers (the agent at the tool).
 struct ScriptedLocomotion<'a>(Learned<'a>);
 
-impl Controller for ScriptedLocomotion<'_> {
-    fn act(&self, r: &ActRequest<'_>, rng: &mut Rng) -> cwyc_cli::Result<Vec<f32>> {
+impl Controller<Arena> for ScriptedLocomotion<'_> {
+    fn act(&self, r: &ActRequest<'_, Arena>, rng: &mut Rng) -> cwyc_core::Result<Vec<f32>> {
         if r.task == 0 {
             Scripted.act(r, rng)
         } else {

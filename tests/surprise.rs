@@ -8,12 +8,12 @@
 //! unresponsive 50 % object, the data a working chain produces. 30 cycles, 150 rollouts (the
 //! `crafted` run reaches that many rollouts at ≈ 1.3·10⁵ env steps).
 
-use cwyc_cli::agent::{Agent, RolloutSpec};
 use cwyc_cli::checkpoint::Progress;
 use cwyc_cli::eval::Loaded;
-use cwyc_cli::policy::PolicyKind;
 use cwyc_cli::surprise_check::{Play, check};
+use cwyc_core::RolloutSpec;
 use cwyc_env::Arena;
+use cwyc_env::scripted::Scripted;
 
 /// At the default light carrying (`held_mass_fraction` 0.01). The heavy object's attachment
 /// to the carried tool is a *carried* event of the tool, outside its recall: under light
@@ -22,7 +22,7 @@ use cwyc_env::Arena;
 #[test]
 fn surprise_flags_pickups_and_attachments_and_nothing_else() {
     let config = crate::chains::config("crafted", &[]);
-    let mut agent = Agent::new(&config).unwrap();
+    let mut agent = cwyc_cli::agent::build(&config).unwrap();
     let mut arena = Arena::new(config.env.clone()).unwrap();
     let k = agent.task_names().len();
     let mut rng = cwyc_core::Rng::seed_from_u64(11);
@@ -31,13 +31,12 @@ fn surprise_flags_pickups_and_attachments_and_nothing_else() {
         for w in 0..5 {
             let spec = RolloutSpec {
                 final_task: Some((5 * cycle as usize + w) % k),
-                policy: PolicyKind::Scripted,
                 ..RolloutSpec::default()
             };
             let (seed, mut r) = agent.rollout_streams(cycle, w);
             rollouts.push(
                 agent
-                    .rollout(&mut arena, seed, &spec, &mut r)
+                    .rollout_with(&Scripted, &mut arena, seed, &spec, &mut r)
                     .unwrap()
                     .rollout,
             );

@@ -87,8 +87,8 @@ fn fill_buffers(agent: &mut cwyc_cli::Agent, config: &cwyc_cli::ExperimentConfig
             terminal: vec![false; t_max],
             truncated: (0..t_max).map(|t| t + 1 == t_max).collect(),
             env_seed: 0,
-            scenes: Vec::new(),
-            responsive: Vec::new(),
+            frames: Vec::new(),
+            solvable: Vec::new(),
         };
         agent.ingest(std::slice::from_mut(&mut ep))?;
         rollouts += 1;
@@ -113,8 +113,7 @@ fn bench_cycle(
     threads: usize,
     json: bool,
 ) -> Result<()> {
-    use cwyc_cli::{Agent, RolloutSpec};
-    let mut agent = Agent::new(config)?;
+    let mut agent = cwyc_cli::agent::build(config)?;
     let mut arenas: Vec<Arena> = (0..config.agent.rollouts)
         .map(|_| Arena::new(config.env.clone()))
         .collect::<Result<_, _>>()?;
@@ -122,15 +121,11 @@ fn bench_cycle(
     let mut steps = 0u64;
     for c in 0..warmup + cycles {
         let t0 = Instant::now();
-        let jobs = (0..config.agent.rollouts)
-            .map(|w| {
-                let (seed, rng) = agent.rollout_streams(c, w);
-                (seed, rng, RolloutSpec::default())
-            })
-            .collect();
-        let mut eps = agent.collect(&mut arenas, jobs, threads)?;
-        let rollout_s = t0.elapsed().as_secs_f64();
-        let rep = agent.learn(&mut eps, threads)?;
+        let cwyc_core::Cycle {
+            episodes: eps,
+            rollout_s,
+            learn: rep,
+        } = agent.cycle(&mut arenas, c, None, threads)?;
         let whole = t0.elapsed().as_secs_f64();
         if c >= warmup {
             steps += eps.iter().map(|e| e.len() as u64).sum::<u64>();
@@ -283,7 +278,7 @@ pub fn run(cmd: BenchCommand) -> Result<()> {
         }
         BenchCommand::Full { config, threads } => {
             let config = config.resolve()?;
-            let mut agent = cwyc_cli::Agent::new(&config)?;
+            let mut agent = cwyc_cli::agent::build(&config)?;
             let t0 = Instant::now();
             let rollouts = fill_buffers(&mut agent, &config)?;
             println!(
@@ -295,14 +290,7 @@ pub fn run(cmd: BenchCommand) -> Result<()> {
                 .map(|_| Arena::new(config.env.clone()))
                 .collect::<Result<_, _>>()?;
             let t0 = Instant::now();
-            let jobs = (0..config.agent.rollouts)
-                .map(|w| {
-                    let (seed, rng) = agent.rollout_streams(0, w);
-                    (seed, rng, cwyc_cli::RolloutSpec::default())
-                })
-                .collect();
-            let mut eps = agent.collect(&mut arenas, jobs, threads)?;
-            agent.learn(&mut eps, threads)?;
+            agent.cycle(&mut arenas, 0, None, threads)?;
             println!(
                 "one cycle with full buffers: {:.2} s",
                 t0.elapsed().as_secs_f64()

@@ -22,9 +22,9 @@ use std::path::{Path, PathBuf};
 use cwyc_core::TaskLearner;
 use serde::{Deserialize, Serialize};
 
-use crate::agent::{Agent, AgentState};
 use crate::error::{Error, Result};
 use crate::experiment::ExperimentConfig;
+use cwyc_core::{Agent, AgentState};
 
 const MAGIC: &[u8; 8] = b"CWYC-RUN";
 /// Version of `state.bin`; bump on any change of [`RunState`] or the component states.
@@ -235,7 +235,7 @@ pub fn load(dir: &Path, config: &ExperimentConfig) -> Result<(Agent, Progress)> 
             reason: e.to_string(),
         })?);
     }
-    let agent = Agent::from_state(config, state.agent, learners)?;
+    let agent = crate::agent::restore(config, state.agent, learners)?;
     if state.progress.best.len() != k {
         return Err(Error::Checkpoint {
             path: dir.to_path_buf(),

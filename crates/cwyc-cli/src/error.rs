@@ -50,7 +50,7 @@ pub enum Error {
     },
     /// A learning component failed (non-finite loss, bad state, dimension mismatch).
     #[error(transparent)]
-    Core(#[from] cwyc_core::Error),
+    Core(cwyc_core::Error),
     /// The arena rejected a config or an action.
     #[error(transparent)]
     Arena(#[from] cwyc_env::ArenaError),
@@ -68,6 +68,22 @@ pub enum Error {
 
 /// `Result` with [`Error`].
 pub type Result<T, E = Error> = std::result::Result<T, E>;
+
+/// A core error; the arena's own errors, which reach us through the agent as
+/// [`cwyc_core::Error::Environment`], become [`Error::Arena`] again.
+impl From<cwyc_core::Error> for Error {
+    fn from(e: cwyc_core::Error) -> Self {
+        match e {
+            cwyc_core::Error::Environment(source) => {
+                match source.downcast::<cwyc_env::ArenaError>() {
+                    Ok(arena) => Self::Arena(*arena),
+                    Err(other) => Self::Core(cwyc_core::Error::Environment(other)),
+                }
+            }
+            other => Self::Core(other),
+        }
+    }
+}
 
 impl Error {
     /// An [`Error::Io`] for `path`.

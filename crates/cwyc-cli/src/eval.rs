@@ -19,12 +19,13 @@ use cwyc_core::{Rng, TaskSpec};
 use cwyc_env::Arena;
 use serde::Serialize;
 
-use crate::agent::{Agent, Episode, RolloutSpec};
+use crate::agent::{Agent, Episode};
 use crate::checkpoint;
 use crate::error::{Error, Result};
 use crate::experiment::ExperimentConfig;
 use crate::policy::PolicyKind;
 use crate::train::read_run_config;
+use cwyc_core::{RolloutJob, RolloutSpec};
 
 /// A run's newest checkpoint, loaded.
 pub struct Loaded {
@@ -191,14 +192,18 @@ pub fn evaluate_agent(
                 let spec = RolloutSpec {
                     final_task: Some(i),
                     deterministic: opts.deterministic,
-                    policy: opts.policy,
                     ..RolloutSpec::default()
                 };
                 let act = [tag("eval/act"), i as u64, e as u64];
-                (derive_seed(seed, &tags), Rng::derive(seed, &act), spec)
+                RolloutJob {
+                    env_seed: derive_seed(seed, &tags),
+                    rng: Rng::derive(seed, &act),
+                    spec,
+                }
             })
             .collect();
-        let eps = agent.collect(&mut arenas, jobs, opts.threads)?;
+        let controller = opts.policy.controller(agent);
+        let eps = agent.collect_with(controller.as_ref(), &mut arenas, jobs, opts.threads)?;
         let t = task_eval(&eps, i, agent.tasks());
         total += t.success;
         tasks.insert(name.clone(), t);
@@ -253,7 +258,7 @@ fn task_eval(eps: &[Episode], i: usize, tasks: &[TaskSpec]) -> TaskEval {
         .filter(|e| e.rollout.final_success)
         .map(|e| e.len())
         .collect();
-    let responsive = |e: &Episode| i == 0 || e.responsive.get(i - 1).copied().unwrap_or(true);
+    let responsive = |e: &Episode| e.solvable.get(i).copied().unwrap_or(true);
     let resp = eps.iter().filter(|e| responsive(e)).count();
     let resp_solved = eps
         .iter()

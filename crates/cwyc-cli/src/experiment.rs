@@ -19,9 +19,6 @@
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
-use cwyc_core::{
-    ForwardModelConfig, GoalProposalConfig, HistoryConfig, PlannerConfig, SacConfig, SelectorConfig,
-};
 use cwyc_env::ArenaConfig;
 
 use crate::error::{Error, Result};
@@ -62,49 +59,8 @@ impl Default for ExperimentConfig {
     }
 }
 
-/// The agent of Fig. 2 and Algorithm 1.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct AgentConfig {
-    /// Rollouts per cycle (Suppl. D: 5; the original: one per worker, 5 workers).
-    pub rollouts: usize,
-    /// Re-propose the active subtask's goal from the current state every this many steps
-    /// (the original's `resample_goal_every` 5; 0 = only when the subtask starts, as the paper's
-    /// Algorithm 1 reads). Learned relations such as "go to where the tool is" need the refresh
-    /// when the target moves.
-    pub resample_goal_every: usize,
-    /// Margin kept between a proposed subgoal and the walls (subgoals are clamped to
-    /// `±(half_size − margin)`; Eq. S10 is unconstrained, `docs/original.md` §15 item 12).
-    pub goal_margin: f32,
-    /// One goal-conditioned SAC learner per task (Suppl. A.7, D).
-    pub sac: SacConfig,
-    /// Success histories and learning progress (Suppl. A.2, G).
-    pub history: HistoryConfig,
-    /// Forward model and surprise (Suppl. A.2, S3, S13–S14).
-    pub forward_model: ForwardModelConfig,
-    /// Task selector Π (Suppl. A.3).
-    pub selector: SelectorConfig,
-    /// Task planner B (Suppl. A.4).
-    pub planner: PlannerConfig,
-    /// Goal proposal networks G (Suppl. A.5–A.6, E).
-    pub goal_proposal: GoalProposalConfig,
-}
-
-impl Default for AgentConfig {
-    fn default() -> Self {
-        Self {
-            rollouts: 5,
-            resample_goal_every: 5,
-            goal_margin: 0.6,
-            sac: SacConfig::default(),
-            history: HistoryConfig::default(),
-            forward_model: ForwardModelConfig::default(),
-            selector: SelectorConfig::default(),
-            planner: PlannerConfig::default(),
-            goal_proposal: GoalProposalConfig::default(),
-        }
-    }
-}
+/// The agent of Fig. 2 and Algorithm 1 (defined in `cwyc-core`, which builds the agent).
+pub use cwyc_core::AgentConfig;
 
 /// How a run is recorded.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
@@ -511,6 +467,7 @@ fn from_value(value: toml::Value) -> Result<ExperimentConfig> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use cwyc_core::{GoalProposalConfig, PlannerConfig, SelectorConfig};
 
     fn layers(preset: &str, sets: &[&str]) -> ConfigLayers {
         ConfigLayers {

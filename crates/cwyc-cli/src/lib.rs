@@ -19,8 +19,10 @@ pub mod run_lock;
 pub mod surprise_check;
 pub mod train;
 
-pub use agent::{Agent, Episode, RolloutSpec};
+pub use agent::{Agent, Episode};
+pub use cwyc_core::Controller;
+pub use cwyc_core::{RolloutJob, RolloutSpec};
 pub use error::{Error, Result};
 pub use experiment::{ConfigLayers, ExperimentConfig, PRESETS};
-pub use policy::{Controller, PolicyKind};
+pub use policy::PolicyKind;
 pub use train::{CycleStatus, Report, Resume, Summary, TrainOptions, train, train_with};

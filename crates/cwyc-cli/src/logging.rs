@@ -230,11 +230,7 @@ pub struct Timing {
     pub steps_per_s: f64,
 }
 
-/// Nanoseconds of simulated time per env step: `dt` rounded to whole microseconds first, so
-/// that `dt = 0.05` (not exact in `f32`) gives 50 000 000 ns, not 50 000 001.
-pub fn step_ns(dt: f32) -> u64 {
-    (f64::from(dt) * 1e6).round() as u64 * 1000
-}
+pub use cwyc_core::env::step_ns;
 
 /// The open log with its channels.
 pub struct RunLog {
@@ -435,15 +431,5 @@ impl Topic {
     /// The topic called `name`.
     pub fn from_name(name: &str) -> Option<Self> {
         TOPICS.iter().find(|(_, n)| *n == name).map(|(t, _)| *t)
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    #[test]
-    fn log_time_per_step_is_dt_in_whole_microseconds() {
-        assert_eq!(super::step_ns(0.05), 50_000_000);
-        assert_eq!(super::step_ns(0.01), 10_000_000);
-        assert_eq!(super::step_ns(1.0 / 3.0), 333_333_000);
     }
 }

@@ -13,9 +13,9 @@ use cwyc_core::rng::{derive_seed, tag};
 use cwyc_env::Arena;
 use serde::Serialize;
 
-use crate::agent::RolloutSpec;
 use crate::error::{Error, Result};
 use crate::eval::Loaded;
+use cwyc_core::{RolloutJob, RolloutSpec};
 
 /// The reachability map.
 #[derive(Clone, Debug, Serialize)]
@@ -101,7 +101,11 @@ pub fn reachability(
                     seed,
                     &[tag("reachability/act"), r as u64, c as u64, s as u64],
                 );
-                (env_seed, rng, spec)
+                RolloutJob {
+                    env_seed,
+                    rng,
+                    spec,
+                }
             })
             .collect();
         let eps = loaded.agent.collect(&mut arenas, jobs, threads)?;

@@ -14,7 +14,7 @@ use std::time::Instant;
 use cwyc_env::{Arena, ArenaConfig, ObjectKind};
 use serde::{Deserialize, Serialize};
 
-use crate::agent::{Agent, Episode, LearnReport, RolloutSpec, SubgoalProbes};
+use crate::agent::{Agent, Episode, LearnReport, SubgoalProbes};
 use crate::checkpoint::{self, Progress};
 use crate::error::{Error, Result};
 use crate::experiment::ExperimentConfig;
@@ -213,7 +213,7 @@ impl Session<'_> {
                     self.log.write(Topic::Surprise, now, &ev)?;
                 }
             }
-            for (t, scene) in &ep.scenes {
+            for (t, scene) in &ep.frames {
                 self.log.write(Topic::Arena, *t, scene)?;
             }
         }
@@ -472,7 +472,7 @@ pub fn train_with(
             (agent, progress, log)
         }
         None => {
-            let agent = Agent::new(&config)?;
+            let agent = crate::agent::build(&config)?;
             let k = agent.tasks().len();
             let log = RunLog::create(&log_path, config.run.flush_every)?;
             let progress = Progress {
@@ -550,19 +550,12 @@ pub fn train_with(
         let c = progress.cycle;
         let scene = config.run.scene_every > 0 && c % config.run.scene_every == 0;
         let t0 = s.time(progress.env_steps) + 1;
-        let jobs = (0..config.agent.rollouts)
-            .map(|w| {
-                let (seed, rng) = agent.rollout_streams(c, w);
-                let spec = RolloutSpec {
-                    scenes: (scene && w == 0).then_some((config.run.scene_stride, t0)),
-                    ..RolloutSpec::default()
-                };
-                (seed, rng, spec)
-            })
-            .collect();
-        let mut episodes = agent.collect(&mut arenas, jobs, threads)?;
-        let rollout_s = cycle_start.elapsed().as_secs_f64();
-        let report = agent.learn(&mut episodes, threads)?;
+        let frames = scene.then_some((config.run.scene_stride, t0));
+        let cwyc_core::Cycle {
+            episodes,
+            rollout_s,
+            learn: report,
+        } = agent.cycle(&mut arenas, c, frames, threads)?;
         let steps: u64 = episodes.iter().map(|e| e.len() as u64).sum();
         progress.cycle += 1;
         progress.env_steps += steps;

@@ -216,7 +216,7 @@ pub fn run_eval(args: EvalArgs) -> Result<()> {
                 );
             }
             let config = args.config.resolve()?;
-            let agent = cwyc_cli::Agent::new(&config)?;
+            let agent = cwyc_cli::agent::build(&config)?;
             eval::evaluate_agent(&agent, &config, &opts)?
         }
     };

@@ -86,6 +86,10 @@ pub enum Error {
         #[source]
         source: std::io::Error,
     },
+    /// The environment refused an action or a reset, or failed (its own error, e.g. the
+    /// arena's).
+    #[error(transparent)]
+    Environment(Box<dyn std::error::Error + Send + Sync>),
     /// A checkpoint state does not fit the component it is loaded into.
     #[error("{component}: state does not match: {reason}")]
     State {

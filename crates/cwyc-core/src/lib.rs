@@ -1,20 +1,25 @@
 //! The CWYC agent ("Control What You Can", Blaes et al.): the learning side of the project.
 //!
 //! This crate holds everything that is not physics: goal-space tasks and their success and
-//! reward (paper Suppl. A.1), the seeded random streams every component draws from, and (in
-//! later modules) the intrinsic motivation, task selector, task planner, goal proposal networks
-//! and the goal-conditioned SAC learners of Fig. 2.
+//! reward (paper Suppl. A.1), the seeded random streams every component draws from, the
+//! intrinsic motivation, task selector, task planner, goal proposal networks and the
+//! goal-conditioned SAC learners of Fig. 2, and the agent that holds them with its training
+//! cycle (Algorithm 1: [`agent`], [`rollout`], [`learn`]).
 //!
-//! It deliberately knows nothing about rapier, the command line, Python or file paths: the
-//! arena (crate `cwyc-env`) produces observations with named coordinates, and tasks here turn
-//! them into goals, rewards and success.
+//! It deliberately knows nothing about rapier, the command line or Python: the agent runs on
+//! any [`Environment`] ([`env`]), a world that produces observations with named coordinates
+//! (the arena of crate `cwyc-env` is one), and tasks here turn them into goals, rewards and
+//! success.
 
+pub mod agent;
 mod dense;
+pub mod env;
 pub mod episode;
 pub mod error;
 pub mod forward_model;
 pub mod goal_proposal;
 pub mod history;
+pub mod learn;
 pub mod learners;
 pub mod nn;
 pub mod optim;
@@ -22,6 +27,7 @@ pub mod planner;
 pub mod record;
 pub mod replay;
 pub mod rng;
+pub mod rollout;
 pub mod sac;
 pub mod selector;
 pub mod storage;
@@ -29,6 +35,8 @@ pub mod task;
 #[cfg(test)]
 mod test_support;
 
+pub use agent::{Agent, AgentConfig, AgentState, Cycle, SubgoalGap};
+pub use env::{EnvSpec, Environment};
 pub use episode::{Rollout, Surprise};
 pub use error::{Error, Result};
 pub use forward_model::{ForwardModel, ForwardModelConfig, SurpriseConfig, SurpriseRule};
@@ -37,6 +45,7 @@ pub use history::{
     Denominator, FiniteDifferenceConfig, History, HistoryConfig, ProgressConfig, ProgressFrom,
     WindowedDifferenceConfig,
 };
+pub use learn::LearnReport;
 pub use learners::{ParallelOutcome, SideJob, TaskLearner, train_parallel, train_parallel_with};
 pub use optim::{Adam, AdamConfig, AdamState};
 pub use planner::{
@@ -44,6 +53,7 @@ pub use planner::{
 };
 pub use replay::{Batch, ReplayBuffer, Transition};
 pub use rng::{Rng, RngState};
+pub use rollout::{ActRequest, Controller, Episode, Learned, RolloutJob, RolloutSpec};
 pub use sac::{Entropy, Sac, SacConfig, SacLosses};
 pub use selector::{LearningProgressBandit, SelectorConfig, TaskSelector, UniformSelector};
 pub use task::{GoalSpace, SuccessTracker, TaskSpec};

@@ -42,6 +42,7 @@
 
 use rapier2d::prelude::*;
 
+use cwyc_core::env::{EnvSpec, Environment};
 use cwyc_core::rng::{Rng, tag};
 use cwyc_core::task::{GoalSpace, TaskSpec};
 
@@ -162,8 +163,7 @@ struct Object {
 /// The tool-use arena. See the [module docs](self) for the physics.
 pub struct Arena {
     config: ArenaConfig,
-    names: Vec<String>,
-    tasks: Vec<TaskSpec>,
+    spec: EnvSpec,
     world: World,
     agent: RigidBodyHandle,
     objects: Vec<Object>,
@@ -206,6 +206,33 @@ pub fn task_specs(config: &ArenaConfig) -> Vec<TaskSpec> {
         .collect()
 }
 
+/// The arena's facts for the agent ([`cwyc_core::Environment::spec`]): the coordinates of
+/// [`coordinate_names`], positions within `±half_size` and everything else unbounded, the
+/// tasks of [`task_specs`], the force action of [`ACTION_DIM`] components, `T_T =
+/// episode_len` and `physics.dt` seconds per step.
+pub fn env_spec(config: &ArenaConfig) -> EnvSpec {
+    let coordinates = coordinate_names(config);
+    let e = config.half_size;
+    let bounds = coordinates
+        .iter()
+        .map(|n| {
+            if n.ends_with(".x") || n.ends_with(".y") {
+                [-e, e]
+            } else {
+                [f32::NEG_INFINITY, f32::INFINITY]
+            }
+        })
+        .collect();
+    EnvSpec {
+        coordinates,
+        bounds,
+        tasks: task_specs(config),
+        action_dim: ACTION_DIM,
+        episode_len: config.episode_len,
+        step_seconds: config.physics.dt,
+    }
+}
+
 fn clip_unit(x: f32) -> f32 {
     x.clamp(-1.0, 1.0)
 }
@@ -226,13 +253,11 @@ impl Arena {
     /// arrangement can be sampled.
     pub fn new(config: ArenaConfig) -> Result<Self> {
         config.validate()?;
-        let names = coordinate_names(&config);
-        let tasks = task_specs(&config);
+        let spec = env_spec(&config);
         let mut arena = Self {
-            obs: vec![0.0; names.len()],
-            goals: vec![0.0; 2 * tasks.len()],
-            names,
-            tasks,
+            obs: vec![0.0; spec.obs_dim()],
+            goals: vec![0.0; 2 * spec.tasks.len()],
+            spec,
             world: World::new(config.physics.dt, config.physics.substeps),
             agent: RigidBodyHandle::invalid(),
             objects: Vec::new(),
@@ -260,17 +285,17 @@ impl Arena {
 
     /// The name of every observation coordinate, in order.
     pub fn coordinate_names(&self) -> &[String] {
-        &self.names
+        &self.spec.coordinates
     }
 
     /// Observation dimension.
     pub fn obs_dim(&self) -> usize {
-        self.names.len()
+        self.spec.obs_dim()
     }
 
     /// The tasks defined on this arena (locomotion first, then one per object).
     pub fn tasks(&self) -> &[TaskSpec] {
-        &self.tasks
+        &self.spec.tasks
     }
 
     /// Index of the task called `name`.
@@ -278,12 +303,14 @@ impl Arena {
     /// # Errors
     /// [`ArenaError::UnknownTask`] listing the tasks that exist.
     pub fn task_index(&self, name: &str) -> Result<usize> {
-        self.tasks
+        self.spec
+            .tasks
             .iter()
             .position(|t| t.name == name)
             .ok_or_else(|| ArenaError::UnknownTask {
                 name: name.to_string(),
                 known: self
+                    .spec
                     .tasks
                     .iter()
                     .map(|t| t.name.as_str())
@@ -493,9 +520,9 @@ impl Arena {
 
         // Goals: one per task, away from every object and from earlier goals
         // (`docs/original.md` §4).
-        let mut goals = Vec::with_capacity(2 * self.tasks.len());
-        let mut taken: Vec<Vector> = Vec::with_capacity(self.tasks.len());
-        for task in &self.tasks {
+        let mut goals = Vec::with_capacity(2 * self.spec.tasks.len());
+        let mut taken: Vec<Vector> = Vec::with_capacity(self.spec.tasks.len());
+        for task in &self.spec.tasks {
             let g = sample_ring(
                 &mut rng,
                 cfg.goals.min_radius,
@@ -747,4 +774,36 @@ fn sample_ring(
         }
     }
     None
+}
+
+/// The arena as an environment of the CWYC agent: [`Arena::reset`] and [`Arena::step`] with
+/// their errors as [`cwyc_core::Error::Environment`], the goals drawn at reset, the 50 %
+/// object's responsiveness as ground truth, and Foxglove scenes as frames.
+impl Environment for Arena {
+    type Frame = crate::scene::SceneUpdate;
+
+    fn spec(&self) -> &EnvSpec {
+        &self.spec
+    }
+
+    fn reset(&mut self, seed: u64) -> cwyc_core::Result<&[f32]> {
+        Arena::reset(self, seed).map_err(cwyc_core::Error::environment)
+    }
+
+    fn step(&mut self, action: &[f32]) -> cwyc_core::Result<&[f32]> {
+        Arena::step(self, action).map_err(cwyc_core::Error::environment)
+    }
+
+    fn goal(&self, task: usize) -> &[f32] {
+        Arena::goal(self, task)
+    }
+
+    /// Locomotion always; an object's task unless the object is an unresponsive 50 % object.
+    fn task_solvable(&self, task: usize) -> bool {
+        task == 0 || self.objects.get(task - 1).is_none_or(|o| o.responsive)
+    }
+
+    fn frame(&self, log_time_ns: u64) -> Self::Frame {
+        crate::scene::scene_update(self, log_time_ns)
+    }
 }

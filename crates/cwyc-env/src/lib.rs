@@ -26,6 +26,6 @@ pub mod render;
 pub mod scene;
 pub mod scripted;
 
-pub use arena::{ACTION_DIM, Arena};
+pub use arena::{ACTION_DIM, Arena, env_spec};
 pub use config::{ArenaConfig, ObjectConfig, ObjectKind, PRESETS};
 pub use error::{ArenaError, Result};

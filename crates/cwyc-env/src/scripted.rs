@@ -12,10 +12,35 @@
 //! Motion is a PD controller on the agent position with gains scaled by the carried mass,
 //! and a one-waypoint detour around the first solid obstacle on the straight path.
 
+use cwyc_core::rollout::{ActRequest, Controller};
+use cwyc_core::{Error, Rng};
 use rapier2d::math::Vector;
 
 use crate::arena::Arena;
 use crate::config::ObjectKind;
+
+/// The scripted controller as a low-level [`Controller`] of the agent's rollouts
+/// ([`cwyc_core::Agent::rollout_with`]): for the active task it drives to the chain's (sub)goal
+/// with [`scripted_action_to`], reading ground truth from the arena. It draws no randomness.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct Scripted;
+
+impl Controller<Arena> for Scripted {
+    fn act(&self, r: &ActRequest<'_, Arena>, _rng: &mut Rng) -> cwyc_core::Result<Vec<f32>> {
+        if r.task >= r.env.tasks().len() || r.goal.len() != 2 {
+            return Err(Error::Config {
+                field: "policy".into(),
+                reason: format!(
+                    "the scripted controller needs a task of the arena with a 2-d position \
+                     goal, got task {} with a {}-d goal",
+                    r.task,
+                    r.goal.len()
+                ),
+            });
+        }
+        Ok(scripted_action_to(r.env, r.task, [r.goal[0], r.goal[1]]).to_vec())
+    }
+}
 
 /// Natural frequency of the PD controller, in rad/s.
 const OMEGA: f32 = 0.7;

@@ -1,0 +1,145 @@
+//! Learning from a cycle's rollouts (paper Algorithm 1, lines 17–24).
+//!
+//! For each rollout in worker order: surprise from the forward model *before* it trains on the
+//! rollout (Eq. S13–S14), the history's success and learning progress (S12), the selector (S4–S5),
+//! the planner (S6–S7), G's positives and negatives (S9, Suppl. E), the forward model's replay,
+//! the learners' replays. Then, together on the threads: SAC on every learner (200 steps each),
+//! and beside them the forward model (Suppl. D: 100 steps; our default 1000) and every G
+//! network (Suppl. D: 30 steps; our default 100), see `train_components`.
+
+use std::time::Instant;
+
+use crate::agent::Agent;
+use crate::error::Result;
+use crate::goal_proposal::NetworkLoss;
+use crate::learners::train_parallel_with;
+use crate::replay::Transition;
+use crate::rollout::Episode;
+use crate::sac::SacLosses;
+use crate::selector::SelectorObservation;
+
+/// What one call of [`Agent::learn`] did.
+#[derive(Clone, Debug, Default)]
+pub struct LearnReport {
+    /// Mean SAC losses per task (`None`: the task's buffer is still empty).
+    pub sac: Vec<Option<SacLosses>>,
+    /// Mean forward-model loss (`None` while it has no data).
+    pub forward_model: Option<f32>,
+    /// The mean loss of every trained goal-proposal network.
+    pub goal_proposal: Vec<NetworkLoss>,
+    /// Learning progress ρ of every task after the cycle.
+    pub progress: Vec<f64>,
+    /// Seconds of the SAC updates, from the start of the phase until the last learner's last
+    /// step. The three phase times overlap: the forward model and G train beside the learners.
+    pub sac_s: f64,
+    /// Seconds of the forward model's update.
+    pub forward_model_s: f64,
+    /// Seconds of G's update.
+    pub goal_proposal_s: f64,
+    /// Wall-clock seconds of the whole learning phase (all three together).
+    pub learn_s: f64,
+}
+
+impl Agent {
+    /// Every component learns from the cycle's episodes (see the module docs). Fills each
+    /// episode's surprise mask.
+    ///
+    /// # Errors
+    /// The first component error; a non-finite loss names its component or learner.
+    pub fn learn<F>(&mut self, episodes: &mut [Episode<F>], threads: usize) -> Result<LearnReport> {
+        self.ingest(episodes)?;
+        self.train_components(threads)
+    }
+
+    /// The first half of [`Agent::learn`]: every component ingests the episodes (surprise,
+    /// history, selector, planner, G's data, the replay buffers); nothing trains.
+    ///
+    /// # Errors
+    /// The first component error.
+    pub fn ingest<F>(&mut self, episodes: &mut [Episode<F>]) -> Result<()> {
+        for ep in episodes.iter_mut() {
+            ep.rollout.surprise = self.forward_model.surprise(&ep.rollout)?;
+        }
+        for ep in episodes.iter() {
+            let r = &ep.rollout;
+            // Subtask attempts first (they happened first), then the final task's (S12).
+            let mut subtasks = Vec::new();
+            if self.history.counts_subtasks() {
+                for (task, success) in r.subtask_attempts() {
+                    self.history.record_subtask(task, success);
+                    subtasks.push(task);
+                }
+            }
+            self.history.record(r.final_task(), r.final_success);
+            let surprised = r.surprise.any_per_task();
+            self.selector.observe(&SelectorObservation {
+                task: r.final_task(),
+                subtasks: &subtasks,
+                progress: self.history.progresses(),
+                surprised: &surprised,
+            })?;
+            self.planner.observe(r)?;
+            if self.goals.ingests_after(self.forward_model.updates()) {
+                self.goals.observe(r, &mut self.rng)?;
+            }
+            self.forward_model.observe(r)?;
+            let mut off = 0;
+            for t in 0..r.len() {
+                let c = r.active[t];
+                let g = self.tasks[c].goal_space.dim();
+                self.learners[c].replay.push(&Transition {
+                    obs: r.obs(t),
+                    goal: &ep.goals[off..off + g],
+                    action: r.action(t),
+                    reward: ep.rewards[t],
+                    next_obs: r.obs(t + 1),
+                    terminal: ep.terminal[t],
+                    truncated: ep.truncated[t],
+                })?;
+                off += g;
+            }
+        }
+        Ok(())
+    }
+
+    /// The SAC learners, the forward model and G train on `threads` threads together: the
+    /// forward model's and G's updates run as side jobs beside the learners' chunks
+    /// ([`train_parallel_with`]). None of them reads what another writes in this phase, and
+    /// each draws from its own stream, so the result does not depend on `threads`. G's seed
+    /// material is drawn from the agent's stream before the forward model draws its batches
+    /// from it (it was drawn after while the two ran one after the other, so a run of an older
+    /// binary differs from here on in the bits, not in its distribution).
+    fn train_components(&mut self, threads: usize) -> Result<LearnReport> {
+        let mut report = LearnReport::default();
+        let clock = Instant::now();
+        let iterations = self.config.sac.train_iterations;
+        let base = self.rng.next_u64();
+        let (forward_model, goals, rng) = (&mut self.forward_model, &mut self.goals, &mut self.rng);
+        let (mut fm, mut g) = ((None, 0.0), (None, 0.0));
+        let outcome = train_parallel_with(
+            &mut self.learners,
+            iterations,
+            threads,
+            vec![
+                Box::new(|| {
+                    let t = Instant::now();
+                    g = (Some(goals.update(base)), t.elapsed().as_secs_f64());
+                }),
+                Box::new(|| {
+                    let t = Instant::now();
+                    fm = (Some(forward_model.update(rng)), t.elapsed().as_secs_f64());
+                }),
+            ],
+        );
+        report.learn_s = clock.elapsed().as_secs_f64();
+        for r in outcome.results {
+            report.sac.push(r?);
+        }
+        report.forward_model = fm.0.expect("invariant: every side job ran")?;
+        report.goal_proposal = g.0.expect("invariant: every side job ran")?;
+        (report.sac_s, report.forward_model_s, report.goal_proposal_s) =
+            (outcome.sac_seconds, fm.1, g.1);
+        report.progress = self.history.progresses().to_vec();
+        Ok(report)
+    }
+}

@@ -1,0 +1,333 @@
+//! CWYC on an environment of your own: a point-mass world with one pushable box, written
+//! against the public [`Environment`] trait only, trains through the same cycle
+//! ([`Agent::cycle`]) the `cwyc` program runs on the arena.
+
+use cwyc_core::env::{EnvSpec, Environment};
+use cwyc_core::rng::tag;
+use cwyc_core::{
+    ActRequest, Agent, AgentConfig, Controller, Error, GoalSpace, Rng, RolloutJob, RolloutSpec,
+    TaskSpec,
+};
+
+/// Half the side of the square world.
+const EDGE: f32 = 1.0;
+/// Distance moved per step at full action.
+const SPEED: f32 = 0.15;
+/// The agent pushes the box when it comes this close to it.
+const CONTACT: f32 = 0.15;
+
+/// A point agent in `[−1, 1]²` and a box it pushes along when it touches it. Observation
+/// `(agent.x, agent.y, box.x, box.y)`; tasks `reach` (the agent's position) and `push` (the
+/// box's). Rewards and success are the agent's business (core's tasks), as in the arena.
+struct PointMass {
+    spec: EnvSpec,
+    obs: Vec<f32>,
+    goals: Vec<f32>,
+    /// Fails every step after this many (to test error paths); `usize::MAX` = never.
+    fail_after: usize,
+    steps: usize,
+}
+
+#[derive(Debug, thiserror::Error)]
+#[error("the point mass refuses to move: {0}")]
+struct PointMassError(String);
+
+impl PointMass {
+    fn new() -> Self {
+        let coordinates: Vec<String> = ["agent.x", "agent.y", "box.x", "box.y"]
+            .iter()
+            .map(|s| s.to_string())
+            .collect();
+        let task = |name: &str, x: &str, y: &str| TaskSpec {
+            name: name.into(),
+            goal_space: GoalSpace::resolve(&[x, y], &coordinates).unwrap(),
+            delta: 0.15,
+            hold_steps: 2,
+        };
+        let tasks = vec![
+            task("reach", "agent.x", "agent.y"),
+            task("push", "box.x", "box.y"),
+        ];
+        Self {
+            spec: EnvSpec {
+                bounds: vec![[-EDGE, EDGE]; 4],
+                coordinates,
+                tasks,
+                action_dim: 2,
+                episode_len: 25,
+                step_seconds: 0.1,
+            },
+            obs: vec![0.0; 4],
+            goals: vec![0.0; 4],
+            fail_after: usize::MAX,
+            steps: 0,
+        }
+    }
+}
+
+impl Environment for PointMass {
+    type Frame = [f32; 4];
+
+    fn spec(&self) -> &EnvSpec {
+        &self.spec
+    }
+
+    fn reset(&mut self, seed: u64) -> cwyc_core::Result<&[f32]> {
+        let mut rng = Rng::derive(seed, &[tag("point-mass/reset")]);
+        for v in self.obs.iter_mut().chain(self.goals.iter_mut()) {
+            *v = rng.uniform_range(-0.8, 0.8);
+        }
+        self.steps = 0;
+        Ok(&self.obs)
+    }
+
+    fn step(&mut self, action: &[f32]) -> cwyc_core::Result<&[f32]> {
+        if action.len() != 2 || action.iter().any(|a| !a.is_finite()) {
+            return Err(Error::environment(PointMassError(format!(
+                "action {action:?}"
+            ))));
+        }
+        if self.steps >= self.fail_after {
+            return Err(Error::environment(PointMassError("worn out".into())));
+        }
+        self.steps += 1;
+        let (dx, dy) = (
+            SPEED * action[0].clamp(-1.0, 1.0),
+            SPEED * action[1].clamp(-1.0, 1.0),
+        );
+        let clamp = |v: f32| v.clamp(-EDGE, EDGE);
+        let (ax, ay) = (clamp(self.obs[0] + dx), clamp(self.obs[1] + dy));
+        let touching = ((ax - self.obs[2]).powi(2) + (ay - self.obs[3]).powi(2)).sqrt() <= CONTACT;
+        if touching {
+            self.obs[2] = clamp(self.obs[2] + (ax - self.obs[0]));
+            self.obs[3] = clamp(self.obs[3] + (ay - self.obs[1]));
+        }
+        self.obs[0] = ax;
+        self.obs[1] = ay;
+        Ok(&self.obs)
+    }
+
+    fn goal(&self, task: usize) -> &[f32] {
+        &self.goals[2 * task..2 * task + 2]
+    }
+
+    fn frame(&self, _log_time_ns: u64) -> [f32; 4] {
+        [self.obs[0], self.obs[1], self.obs[2], self.obs[3]]
+    }
+}
+
+/// The full CWYC agent (learned Π, B, G, surprise), small enough for a test.
+fn config() -> AgentConfig {
+    let mut c = AgentConfig {
+        rollouts: 4,
+        ..AgentConfig::default()
+    };
+    c.goal_margin = 0.05;
+    c.sac.hidden = vec![64, 64];
+    c.sac.train_iterations = 40;
+    c.sac.batch_size = 128;
+    c.forward_model.iterations = 20;
+    c.forward_model.hidden = vec![32];
+    if let cwyc_core::GoalProposalConfig::Learned(g) = &mut c.goal_proposal {
+        g.iterations = 10;
+    }
+    c
+}
+
+fn envs(n: usize) -> Vec<PointMass> {
+    (0..n).map(|_| PointMass::new()).collect()
+}
+
+#[test]
+fn the_loop_learns_to_reach_in_the_point_mass_world() {
+    let env = PointMass::new();
+    let mut agent = Agent::new(&config(), env.spec(), 3).unwrap();
+    let mut envs = envs(4);
+    let mut reached = None;
+    let mut steps = 0;
+    for c in 0..150u64 {
+        let cycle = agent.cycle(&mut envs, c, None, 2).unwrap();
+        steps += cycle.steps();
+        assert_eq!(cycle.episodes.len(), 4);
+        assert_eq!(cycle.learn.sac.len(), 2);
+        let reach = agent.history.competences()[0];
+        if c % 10 == 0 {
+            eprintln!(
+                "cycle {c}: {steps} steps, competence {:?}",
+                agent.history.competences()
+            );
+        }
+        if agent.history.attempts(0) >= 20 && reach >= 0.8 {
+            reached = Some(c);
+            break;
+        }
+    }
+    let c = reached.unwrap_or_else(|| {
+        panic!(
+            "reach not learned in 150 cycles: competence {:?}",
+            agent.history.competences()
+        )
+    });
+    eprintln!("reach ≥ 0.8 at cycle {c} ({steps} env steps)");
+}
+
+#[test]
+fn cycles_do_not_depend_on_the_thread_count() {
+    let run = |threads: usize| {
+        let mut agent = Agent::new(&config(), PointMass::new().spec(), 11).unwrap();
+        let mut envs = envs(4);
+        let mut rollouts = Vec::new();
+        for c in 0..3 {
+            let cycle = agent.cycle(&mut envs, c, None, threads).unwrap();
+            rollouts.extend(cycle.episodes.into_iter().map(|e| e.rollout));
+        }
+        let state = serde_json::to_string(&agent.state().unwrap()).unwrap();
+        let weights: Vec<Vec<f32>> = agent
+            .learners
+            .iter()
+            .map(|l| {
+                l.sac
+                    .act(
+                        &[0.1, 0.2, 0.3, 0.4],
+                        &[0.5, 0.6],
+                        true,
+                        &mut Rng::seed_from_u64(0),
+                    )
+                    .unwrap()
+            })
+            .collect();
+        (rollouts, state, weights)
+    };
+    let one = run(1);
+    let two = run(2);
+    assert!(one.0 == two.0, "rollouts differ between 1 and 2 threads");
+    assert!(
+        one.1 == two.1,
+        "agent states differ between 1 and 2 threads"
+    );
+    assert_eq!(one.2, two.2);
+    // Different workers get different episodes.
+    assert_ne!(one.0[0].observations, one.0[1].observations);
+}
+
+#[test]
+fn rollouts_record_frames_and_follow_the_environment() {
+    let mut env = PointMass::new();
+    let agent = Agent::new(&config(), env.spec(), 5).unwrap();
+    let spec = RolloutSpec {
+        final_task: Some(0),
+        frames: Some((3, 1_000)),
+        ..RolloutSpec::default()
+    };
+    let (seed, mut rng) = agent.rollout_streams(0, 0);
+    let ep = agent.rollout(&mut env, seed, &spec, &mut rng).unwrap();
+    let t = ep.len();
+    assert!(t > 0 && t <= 25);
+    // A frame at steps 0, 3, 6, …, stamped 1000 ns + t · 0.1 s.
+    let at: Vec<u64> = ep.frames.iter().map(|f| f.0).collect();
+    let want: Vec<u64> = (0..=t)
+        .step_by(3)
+        .map(|s| 1_000 + s as u64 * 100_000_000)
+        .collect();
+    assert_eq!(at, want);
+    assert_eq!(ep.frames[0].1.to_vec(), ep.rollout.obs(0));
+    assert_eq!(ep.solvable, [true, true]);
+    assert_eq!(ep.env_seed, seed);
+    // The final goal is the environment's, and rewards are −‖s' − g‖ of the reach task.
+    env.reset(seed).unwrap();
+    let goal = env.goal(0).to_vec();
+    assert_eq!(&ep.goals[..2], goal.as_slice());
+    let r0 = -((ep.rollout.obs(1)[0] - goal[0]).powi(2) + (ep.rollout.obs(1)[1] - goal[1]).powi(2))
+        .sqrt();
+    assert!((ep.rewards[0] - r0).abs() < 1e-6);
+}
+
+/// A controller that asks for a 3-d action in a 2-d world.
+struct Wrong;
+
+impl Controller<PointMass> for Wrong {
+    fn act(&self, _: &ActRequest<'_, PointMass>, _: &mut Rng) -> cwyc_core::Result<Vec<f32>> {
+        Ok(vec![0.0; 3])
+    }
+}
+
+#[test]
+fn the_environments_errors_and_misuse_reach_the_caller() {
+    let mut env = PointMass::new();
+    let agent = Agent::new(&config(), env.spec(), 5).unwrap();
+    let mut rng = Rng::seed_from_u64(1);
+    let e = agent
+        .rollout_with(&Wrong, &mut env, 1, &RolloutSpec::default(), &mut rng)
+        .unwrap_err();
+    assert!(matches!(e, Error::Environment(_)), "{e:?}");
+    assert!(e.to_string().contains("refuses to move"), "{e}");
+    // A failure in the middle of a cycle stops it with that error.
+    let mut envs = envs(4);
+    envs[2].fail_after = 3;
+    let mut learning = Agent::new(&config(), env.spec(), 5).unwrap();
+    let e = learning.cycle(&mut envs, 0, None, 2).unwrap_err();
+    assert!(e.to_string().contains("worn out"), "{e}");
+    // Fewer environments than rollouts.
+    let e = agent
+        .collect(
+            &mut [PointMass::new()],
+            vec![
+                RolloutJob {
+                    env_seed: 0,
+                    rng: Rng::seed_from_u64(0),
+                    spec: RolloutSpec::default()
+                };
+                2
+            ],
+            1,
+        )
+        .unwrap_err();
+    assert!(
+        e.to_string().contains("1 environments for 2 rollouts"),
+        "{e}"
+    );
+    // An environment of another layout than the agent was built for.
+    let mut other = PointMass::new();
+    other.spec.tasks.pop();
+    let e = agent
+        .rollout(&mut other, 0, &RolloutSpec::default(), &mut rng)
+        .unwrap_err();
+    assert!(e.to_string().contains("built for"), "{e}");
+}
+
+#[test]
+fn an_inconsistent_environment_is_refused_when_the_agent_is_built() {
+    let check = |edit: &dyn Fn(&mut EnvSpec), want: &str| {
+        let mut spec = PointMass::new().spec;
+        edit(&mut spec);
+        let e = Agent::new(&config(), &spec, 0).err().expect("refused");
+        assert!(e.to_string().contains(want), "{e} (wanted `{want}`)");
+    };
+    check(
+        &|s| s.bounds.pop().map(drop).unwrap_or(()),
+        "3 ranges for 4 coordinates",
+    );
+    check(
+        &|s| s.bounds[1] = [1.0, -1.0],
+        "`agent.y`: [1, -1] is no range",
+    );
+    check(
+        &|s| s.tasks[1].name = "reach".into(),
+        "two tasks are called `reach`",
+    );
+    check(&|s| s.action_dim = 0, "env.action_dim");
+    check(&|s| s.episode_len = 0, "env.episode_len");
+    check(&|s| s.step_seconds = f32::NAN, "env.step_seconds");
+    check(&|s| s.tasks.clear(), "at least one task");
+    check(
+        &|s| s.tasks[0].goal_space.indices = vec![9, 1],
+        "outside an observation of 4",
+    );
+    // A margin wider than the world.
+    let mut c = config();
+    c.goal_margin = 1.5;
+    let e = Agent::new(&c, PointMass::new().spec(), 0)
+        .err()
+        .expect("refused");
+    assert!(e.to_string().contains("agent.goal_margin"), "{e}");
+}
