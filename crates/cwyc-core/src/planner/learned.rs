@@ -71,7 +71,12 @@
 //!   through the 50 % object (tool ← 50 % object 0.98 from 2.5·10⁶ steps), which works in
 //!   half of the episodes, and loco → tool was not drawn again; the tool stayed at 0.46. With
 //!   `retest_after = n > 0` an edge whose last outcome is `n` or more recorded attempts of its
-//!   task old counts as untried again, so the ε branch retests it.
+//!   task old counts as untried again, so the ε branch retests it. A retest that fails
+//!   multiplies the age at which the edge counts as stale again by `retest_growth` (default
+//!   2; 1 = every `n` attempts, as first built); a success resets it. Measured with growth 1
+//!   (four `cwyc` runs, `docs/results.md`): every task's edges from every other task were
+//!   retested for good, 5–9 % of all late attempts went to such chains, and they succeeded in
+//!   0–4 % of them, which cost about 0.05 of every task's success rate.
 //! - Termination (paper silent): at most `max_chain_len` tasks (original 10), and no task twice
 //!   in a chain (default; the original only forbade a repeated transition,
 //!   [`Repeats::ForbidTransitions`]).
@@ -171,6 +176,11 @@ pub struct LearnedPlannerConfig {
     /// many recorded attempts of its task old counts as untried again (module doc: stale
     /// edges). 0 (default): never. Ours (paper and original: no such rule).
     pub retest_after: u64,
+    /// With `retest_after > 0`: after each retest of a stale edge that fails, the age at which
+    /// it counts as stale again is multiplied by this (≥ 1; ours). A success resets it to
+    /// `retest_after`.
+    #[serde(default = "LearnedPlannerConfig::growth_before_field")]
+    pub retest_growth: f64,
     /// Greedy ties. Paper: silent, we use `random`; original `lowest_index`.
     pub tie_break: TieBreak,
     /// What `T_{i,j}` measures. Paper `segment`; original `absolute`.
@@ -187,6 +197,14 @@ pub struct LearnedPlannerConfig {
     /// was not solved", default `time_limit`; original `skip`.
     #[serde(default = "AfterFailure::before_field")]
     pub after_failure: AfterFailure,
+}
+
+impl LearnedPlannerConfig {
+    /// `retest_growth` of a stored config that predates the field: retests at a fixed age,
+    /// as those runs were trained.
+    fn growth_before_field() -> f64 {
+        1.0
+    }
 }
 
 impl AfterFailure {
@@ -206,6 +224,7 @@ impl Default for LearnedPlannerConfig {
             exploration: Exploration::UntriedThenProportional,
             explore_tries: 10,
             retest_after: 0,
+            retest_growth: 2.0,
             tie_break: TieBreak::Random,
             time: TimeMeasure::Segment,
             max_chain_len: 10,
@@ -244,6 +263,9 @@ impl LearnedPlannerConfig {
         if self.max_chain_len == 0 {
             return bad("max_chain_len", "must be at least 1");
         }
+        if !(self.retest_growth.is_finite() && self.retest_growth >= 1.0) {
+            return bad("retest_growth", "must be a number ≥ 1");
+        }
         Ok(())
     }
 }
@@ -260,6 +282,10 @@ struct LearnedState {
     attempts: Vec<u64>,
     /// Per cell: the task's `attempts` when the cell last recorded a time.
     last_recorded: Vec<u64>,
+    /// Per cell: failed retests since the edge last succeeded (empty in states that predate
+    /// the field: none).
+    #[serde(default)]
+    retests: Vec<u32>,
 }
 
 /// The learned planner: running statistics of Eq. S7 over the `K × (K + 1)` table (column 0
@@ -273,6 +299,7 @@ pub struct LearnedPlanner {
     surprise: Vec<VecDeque<bool>>,
     attempts: Vec<u64>,
     last_recorded: Vec<u64>,
+    retests: Vec<u32>,
 }
 
 impl LearnedPlanner {
@@ -298,6 +325,7 @@ impl LearnedPlanner {
             surprise: vec![VecDeque::new(); cells],
             attempts: vec![0; n_tasks],
             last_recorded: vec![0; cells],
+            retests: vec![0; cells],
         })
     }
 
@@ -315,9 +343,22 @@ impl LearnedPlanner {
     /// attempts of `task` old.
     fn untried(&self, task: usize, pred: Option<usize>) -> bool {
         let c = self.cell(task, pred);
+        self.times[c].len() < self.config.explore_tries || self.stale(task, c)
+    }
+
+    /// Whether cell `c` of `task` is stale: with `retest_after = n > 0`, its last outcome at
+    /// least `n · retest_growth^(failed retests)` recorded attempts of `task` old.
+    fn stale(&self, task: usize, c: usize) -> bool {
         let n = self.config.retest_after;
-        self.times[c].len() < self.config.explore_tries
-            || (n > 0 && self.attempts[task] - self.last_recorded[c] >= n)
+        if n == 0 {
+            return false;
+        }
+        let age = self.attempts[task] - self.last_recorded[c];
+        let growth = self.config.retest_growth;
+        if growth == 1.0 {
+            return age >= n;
+        }
+        age as f64 >= n as f64 * growth.powi(self.retests[c].min(64) as i32)
     }
 
     fn push<T>(window: usize, q: &mut VecDeque<T>, v: T) {
@@ -370,9 +411,15 @@ impl LearnedPlanner {
                 _ => self.max_steps as f64,
             };
             let c = self.cell(task, pred);
+            let stale = self.stale(task, c);
             Self::push(w, &mut self.times[c], t);
             self.attempts[task] += 1;
             self.last_recorded[c] = self.attempts[task];
+            if !failed && r.solved_at[m].is_some() {
+                self.retests[c] = 0;
+            } else if stale {
+                self.retests[c] = self.retests[c].saturating_add(1);
+            }
             match r.solved_at[m] {
                 Some(s) if !failed => start = s + 1,
                 _ if self.config.after_failure == AfterFailure::Skip => break,
@@ -514,6 +561,7 @@ impl TaskPlanner for LearnedPlanner {
             surprise: self.surprise.clone(),
             attempts: self.attempts.clone(),
             last_recorded: self.last_recorded.clone(),
+            retests: self.retests.clone(),
         })
         .map_err(|e| bad_state(format!("cannot write the statistics: {e}")))
     }
@@ -555,10 +603,21 @@ impl TaskPlanner for LearnedPlanner {
                 "attempt counters: one per task, one per cell, none past its task's",
             ));
         }
+        if !(s.retests.is_empty() || s.retests.len() == cells) {
+            return Err(bad_state(format!(
+                "{} retest counters, expected none or K (K + 1) = {cells}",
+                s.retests.len()
+            )));
+        }
         self.times = s.times;
         self.surprise = s.surprise;
         self.attempts = s.attempts;
         self.last_recorded = s.last_recorded;
+        self.retests = if s.retests.is_empty() {
+            vec![0; cells]
+        } else {
+            s.retests
+        };
         Ok(())
     }
 
@@ -935,9 +994,10 @@ mod tests {
     /// retests B(1|0) stays 0; with them it takes over.
     #[test]
     fn a_stale_edge_is_retested_only_when_told() {
-        let run = |retest_after: u64| {
+        let run = |retest_after: u64, retest_growth: f64| {
             let cfg = LearnedPlannerConfig {
                 retest_after,
+                retest_growth,
                 ..LearnedPlannerConfig::default()
             };
             let mut p = LearnedPlanner::new(&cfg, 3, 1600).unwrap();
@@ -971,13 +1031,66 @@ mod tests {
             }
             p.b_row(1)[1]
         };
-        let locked = run(0);
-        let retested = run(100);
+        let locked = run(0, 2.0);
+        let retested = run(100, 1.0);
+        let backed_off = run(100, 2.0);
         eprintln!(
-            "B(1|0) after 2400 rollouts: no retest {locked:.3}, retest after 100 {retested:.3}"
+            "B(1|0) after 2400 rollouts: no retest {locked:.3}, retest after 100 {retested:.3}, \
+             growing by 2 {backed_off:.3}"
         );
         assert!(locked < 0.05, "{locked}");
         assert!(retested > 0.7, "{retested}");
+        assert!(backed_off > 0.7, "{backed_off}");
+    }
+
+    /// Edges that never work (every predecessor of task 0 but the start) are retested every
+    /// `retest_after` attempts with growth 1, ever more rarely with growth 2; the working edge
+    /// `S → 0` keeps the chains.
+    #[test]
+    fn failed_retests_back_off() {
+        let run = |retest_growth: f64| {
+            let cfg = LearnedPlannerConfig {
+                retest_after: 100,
+                retest_growth,
+                ..LearnedPlannerConfig::default()
+            };
+            let mut p = LearnedPlanner::new(&cfg, 3, 1600).unwrap();
+            let mut rng = Rng::seed_from_u64(5);
+            let mut detours = 0;
+            for _ in 0..3000 {
+                let chain = p.plan(0, &mut rng);
+                let direct = chain == [0];
+                detours += usize::from(!direct);
+                let solved_at = if direct {
+                    vec![Some(99)]
+                } else {
+                    vec![None; chain.len()]
+                };
+                let steps = if direct { 100 } else { 1600 };
+                p.observe(&rollout(&chain, solved_at, direct, steps, 1600))
+                    .unwrap();
+            }
+            detours
+        };
+        let fixed = run(1.0);
+        let growing = run(2.0);
+        eprintln!("chains through a dead edge in 3000: growth 1 {fixed}, growth 2 {growing}");
+        assert!(growing * 2 < fixed, "growth 1 {fixed}, growth 2 {growing}");
+        // A state written before the counters existed loads, as no failed retests; a state
+        // with counters of the wrong size does not.
+        let cfg = LearnedPlannerConfig {
+            retest_after: 100,
+            ..LearnedPlannerConfig::default()
+        };
+        let p = LearnedPlanner::new(&cfg, 3, 1600).unwrap();
+        let mut state = p.state().unwrap();
+        state.as_object_mut().unwrap().remove("retests");
+        let mut q = LearnedPlanner::new(&cfg, 3, 1600).unwrap();
+        q.restore(&state).unwrap();
+        assert_eq!(q, p);
+        state["retests"] = serde_json::json!([1]);
+        assert!(q.restore(&state).is_err());
+        assert_eq!(q, p);
     }
 
     #[test]
