@@ -8,6 +8,7 @@
 #![allow(unsafe_code)]
 
 mod args;
+mod gym;
 mod training;
 
 use std::sync::Mutex;
@@ -432,6 +433,7 @@ fn _cwyc(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("TrainingError", py.get_type::<TrainingError>())?;
     m.add("LogError", py.get_type::<LogError>())?;
     m.add_function(wrap_pyfunction!(training::train, m)?)?;
+    m.add_function(wrap_pyfunction!(gym::train_env, m)?)?;
     m.add_function(wrap_pyfunction!(training::resolve_config, m)?)?;
     m.add_function(wrap_pyfunction!(training::presets, m)?)?;
     m.add_function(wrap_pyfunction!(training::read_log_messages, m)?)?;

@@ -58,7 +58,7 @@ fn parse_resume(resume: &Bound<'_, PyAny>) -> PyResult<Resume> {
 /// The config layers of a call. When resuming a run directory that has a `config.toml` and no
 /// preset, arena or config file is given, the run's own config is the base layer (its preset,
 /// arena and file), so `overrides` (e.g. a larger `steps`) apply on top of what the run used.
-fn layers(
+pub(crate) fn layers(
     preset: Option<String>,
     env: Option<String>,
     config: Option<(String, String)>,

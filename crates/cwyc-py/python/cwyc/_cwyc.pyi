@@ -73,6 +73,20 @@ class TrainingError(CwycError):
 class LogError(CwycError):
     """A run log (log.mcap) could not be read or written."""
 
+def train_env(
+    make_adapter: Callable[[], object],
+    coordinates: Sequence[str],
+    bounds: Sequence[tuple[float, float]],
+    tasks: Sequence[tuple[str, Sequence[str], float, int]],
+    action_dim: int,
+    episode_len: int,
+    seed: int,
+    steps: int,
+    preset: str | None = None,
+    sets: Sequence[str] = ...,
+    threads: int = 1,
+    callback: Callable[[str], object] | None = None,
+) -> str: ...
 def train(
     preset: str | None = None,
     env: str | None = None,

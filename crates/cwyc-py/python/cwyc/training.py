@@ -4,6 +4,7 @@ and the analyses of a run's newest checkpoint (:func:`evaluate`, :func:`reachabi
 
 from __future__ import annotations
 
+import copy
 import json
 import math
 import os
@@ -164,7 +165,7 @@ def train(
     steps: Optional[int] = None,
     seed: Optional[int] = None,
     run_dir: Optional[PathLike] = None,
-    env: Optional[str] = None,
+    env: Any = None,
     overrides: Optional[Mapping[str, Any]] = None,
     config: Optional[PathLike] = None,
     resume: str = "never",
@@ -173,6 +174,11 @@ def train(
     max_cycles: Optional[int] = None,
     callback: Optional[Callable[[dict[str, Any]], Any]] = None,
     report_every: int = 1,
+    goal_spaces: Optional[Mapping[str, Any]] = None,
+    delta: Any = None,
+    hold_steps: int = 1,
+    coordinate_names: Optional[Any] = None,
+    episode_len: Optional[int] = None,
 ) -> dict[str, Any]:
     """Trains the CWYC agent (or a baseline) and returns the run's summary.
 
@@ -206,6 +212,26 @@ def train(
             by it. An exception it raises stops training (a checkpoint is written first) and is
             raised from ``train`` (``cwyc.sweep`` reports to Ray Tune this way).
         report_every: Cycles between ``callback`` calls (an integer ≥ 1).
+        goal_spaces, delta, hold_steps, coordinate_names, episode_len: only with your own
+            environment, below.
+
+    **Your own environment.** ``env`` may instead be a Gymnasium environment (or a function
+    returning a new one) with 1-d ``Box`` observation and action spaces; the agent then
+    trains on it through the same cycle. ``goal_spaces`` names the tasks and their goal
+    coordinates (``{"reach": [0, 1], "push": ["box.x", "box.y"]}``, indices or names from
+    ``coordinate_names``, default ``x0, x1, …``), ``delta`` their precision δ (a number or task
+    → number), ``hold_steps`` the steps within δ success needs (default 1, the paper's Eq. S2),
+    ``episode_len`` the rollout length ``T_T`` (default the env's ``max_episode_steps``), and
+    ``steps`` is required. Goals
+    of the final task come from the reset's ``info["goals"]`` (task → goal) or are drawn
+    uniformly in the observation space's box; rewards are ignored, and an episode that ends
+    before ``episode_len`` is an error. One environment per rollout of a cycle: the function
+    is called for each, an instance is copied (``copy.deepcopy``). Only ``agent.*`` overrides
+    apply; there is no run directory, log or checkpoint (``run_dir``, ``resume``, ``config``,
+    ``progress``, ``max_cycles`` and ``report_every`` are refused). Returns ``cycles,
+    env_steps, competence, overall``, the per-cycle ``curve`` and the planner's learned
+    statistics (``planner``); ``callback`` gets each cycle's ``cycle, env_steps, competence,
+    overall``. See ``docs/environments.md``.
 
     Returns:
         The summary (as in ``summary.json``) plus ``run_dir``.
@@ -224,6 +250,42 @@ def train(
         KeyboardInterrupt: on Ctrl-C (SIGINT), after the current cycle has finished and a
             checkpoint has been written; ``train(..., resume="auto")`` continues the run.
     """
+    if env is not None and not isinstance(env, str):
+        arena_only = {
+            "run_dir": run_dir is not None,
+            "resume": resume != "never",
+            "config": config is not None,
+            "progress": progress is not False,
+            "max_cycles": max_cycles is not None,
+            "report_every": report_every != 1,
+        }
+        refused = [k for k, given in arena_only.items() if given]
+        if refused:
+            raise ConfigError(f"{', '.join(refused)}: not available with your own environment (no run directory)")
+        return _train_env(
+            env,
+            goal_spaces=goal_spaces,
+            delta=delta,
+            hold_steps=hold_steps,
+            coordinate_names=coordinate_names,
+            episode_len=episode_len,
+            preset=preset,
+            steps=steps,
+            seed=seed,
+            overrides=overrides,
+            threads=threads,
+            callback=callback,
+        )
+    own_env_only = {
+        "goal_spaces": goal_spaces is not None,
+        "delta": delta is not None,
+        "hold_steps": hold_steps != 1,
+        "coordinate_names": coordinate_names is not None,
+        "episode_len": episode_len is not None,
+    }
+    refused = [k for k, given in own_env_only.items() if given]
+    if refused:
+        raise ConfigError(f"{', '.join(refused)}: only with your own environment (env=<a Gymnasium env>)")
     preset, env = _names(preset, env)
     run_dir_s = _args.optional_path(run_dir, "run_dir")
     resume = _args.string(resume, "resume", ("never", "auto", "required"))
@@ -254,6 +316,187 @@ def train(
     summary = json.loads(text)
     summary["run_dir"] = path
     return summary
+
+
+
+class _GymAdapter:
+    """A Gymnasium environment as the CWYC agent sees it (``train(env=<gymnasium.Env>)``).
+
+    ``reset(seed)`` returns the flat observation and one goal per task: the ``goals`` entry of
+    the reset's ``info`` (task name → goal) if the environment gives one, else drawn uniformly
+    in the goal coordinates' ranges of the observation space from ``seed``. ``step(action)``
+    maps the agent's action from ``[-1, 1]`` onto the action space's box and returns the flat
+    observation; the reward is ignored (CWYC has no external reward), and an episode that ends
+    before ``episode_len`` steps is an error (CWYC runs every rollout for up to
+    ``episode_len`` steps and ends it itself).
+    """
+
+    def __init__(self, env: Any, tasks: list[tuple[str, list[int]]], episode_len: int) -> None:
+        self.env = env
+        self.tasks = tasks
+        self.episode_len = episode_len
+        space = env.observation_space
+        self.obs_low = np.asarray(space.low, dtype=np.float64).ravel()
+        self.obs_high = np.asarray(space.high, dtype=np.float64).ravel()
+        act = env.action_space
+        self.act_low = np.asarray(act.low, dtype=np.float64).ravel()
+        self.act_high = np.asarray(act.high, dtype=np.float64).ravel()
+        self.act_shape = act.shape
+        self.act_dtype = act.dtype
+        self.t = 0
+
+    def reset(self, seed: int) -> tuple[list[float], list[float]]:
+        obs, info = self.env.reset(seed=int(seed))
+        given = info.get("goals") if isinstance(info, Mapping) else None
+        goals: list[float] = []
+        rng = np.random.default_rng(int(seed))
+        for name, idx in self.tasks:
+            if given is not None:
+                if name not in given:
+                    raise ConfigError(f"env: reset's info['goals'] has no goal for task {name!r}")
+                g = np.asarray(given[name], dtype=np.float64).ravel()
+                if g.shape != (len(idx),) or not np.all(np.isfinite(g)):
+                    raise ConfigError(
+                        f"env: reset's info['goals'][{name!r}] must be {len(idx)} finite numbers, got {given[name]!r}"
+                    )
+            else:
+                lo, hi = self.obs_low[idx], self.obs_high[idx]
+                if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
+                    raise ConfigError(
+                        f"env: task {name!r}: the observation space is unbounded in its goal coordinates, "
+                        "so goals cannot be drawn; give them in reset's info['goals']"
+                    )
+                g = rng.uniform(lo, hi)
+            goals.extend(float(x) for x in g)
+        self.t = 0
+        return self._flat(obs), goals
+
+    def step(self, action: list[float]) -> list[float]:
+        a = np.asarray(action, dtype=np.float64)
+        a = self.act_low + (np.clip(a, -1.0, 1.0) + 1.0) * 0.5 * (self.act_high - self.act_low)
+        obs, _reward, terminated, truncated, _info = self.env.step(
+            a.reshape(self.act_shape).astype(self.act_dtype)
+        )
+        self.t += 1
+        if terminated or (truncated and self.t < self.episode_len):
+            raise ConfigError(
+                f"env: the environment ended its episode after {self.t} steps "
+                f"({'terminated' if terminated else 'truncated'}); CWYC runs rollouts of up to "
+                f"episode_len = {self.episode_len} steps and needs environments that keep going "
+                "(give a smaller episode_len, or remove the ending)"
+            )
+        return self._flat(obs)
+
+    @staticmethod
+    def _flat(obs: Any) -> list[float]:
+        return [float(x) for x in np.asarray(obs, dtype=np.float64).ravel()]
+
+
+def _box(space: Any, what: str) -> tuple[np.ndarray, np.ndarray]:
+    low, high = getattr(space, "low", None), getattr(space, "high", None)
+    shape = getattr(space, "shape", None)
+    if low is None or high is None or shape is None or len(shape) != 1:
+        raise ConfigError(f"env: the {what} space must be a 1-d gymnasium.spaces.Box, got {space!r}")
+    return np.asarray(low, dtype=np.float64), np.asarray(high, dtype=np.float64)
+
+
+def _train_env(
+    env: Any,
+    *,
+    goal_spaces: Any,
+    delta: Any,
+    hold_steps: Any,
+    coordinate_names: Any,
+    episode_len: Any,
+    preset: Any,
+    steps: Any,
+    seed: Any,
+    overrides: Any,
+    threads: Any,
+    callback: Any,
+) -> dict[str, Any]:
+    """``train(env=<a Gymnasium environment>)``: see :func:`train`."""
+    if callable(env) and (isinstance(env, type) or not hasattr(env, "step")):
+        make = env
+        first = make()
+    else:
+        first = env
+        make = None
+    if not (hasattr(first, "reset") and hasattr(first, "step")):
+        raise ConfigError(f"env: a Gymnasium environment (or a function making one) expected, got {_args.describe(first)}")
+    obs_low, obs_high = _box(first.observation_space, "observation")
+    act_low, act_high = _box(first.action_space, "action")
+    if not (np.all(np.isfinite(act_low)) and np.all(np.isfinite(act_high))):
+        raise ConfigError("env: the action space must be bounded (CWYC's policies act in [-1, 1])")
+    n = obs_low.shape[0]
+    if coordinate_names is None:
+        names = [f"x{i}" for i in range(n)]
+    else:
+        names = [_args.string(c, "coordinate_names[]") for c in coordinate_names]
+        if len(names) != n or len(set(names)) != n:
+            raise ConfigError(f"coordinate_names: {n} distinct names expected, got {names!r}")
+    if goal_spaces is None:
+        raise ConfigError("goal_spaces: required with your own environment (task name -> coordinates)")
+    tasks: list[tuple[str, list[int]]] = []
+    for task, coords in _args.mapping(goal_spaces, "goal_spaces").items():
+        task = _args.string(task, "goal_spaces key")
+        if isinstance(coords, (str, bytes)) or not hasattr(coords, "__iter__"):
+            raise ConfigError(f"goal_spaces[{task!r}]: a list of coordinates expected, got {_args.describe(coords)}")
+        idx = []
+        for c in coords:
+            if isinstance(c, str):
+                if c not in names:
+                    raise ConfigError(f"goal_spaces[{task!r}]: unknown coordinate {c!r} (known: {', '.join(names)})")
+                idx.append(names.index(c))
+            else:
+                idx.append(_args.integer(c, f"goal_spaces[{task!r}][]", 0, n - 1))
+        tasks.append((task, idx))
+    if delta is None:
+        raise ConfigError("delta: required with your own environment (a number, or task name -> number)")
+    deltas = {}
+    for task, _ in tasks:
+        d = delta.get(task) if isinstance(delta, Mapping) else delta
+        if isinstance(d, bool) or not isinstance(d, (int, float)) or not math.isfinite(d) or d <= 0:
+            raise ConfigError(f"delta[{task!r}]: a positive number expected, got {_args.describe(d)}")
+        deltas[task] = float(d)
+    hold = _args.integer(hold_steps, "hold_steps", 1, 10_000)
+    if episode_len is None:
+        episode_len = getattr(getattr(first, "spec", None), "max_episode_steps", None)
+        if episode_len is None:
+            raise ConfigError("episode_len: required (the environment has no max_episode_steps)")
+    episode_len = _args.integer(episode_len, "episode_len", 1, 10**7)
+    if steps is None:
+        raise ConfigError("steps: required with your own environment (a budget in env steps)")
+    steps = _args.integer(steps, "steps", 1, _SEED_MAX)
+    seed = _args.integer(seed if seed is not None else 0, "seed", 0, _SEED_MAX)
+    threads = _threads(threads) or 1
+    if callback is not None and not callable(callback):
+        raise ConfigError(f"callback must be callable, got {_args.describe(callback)}")
+    made = [first]
+
+    def make_adapter() -> _GymAdapter:
+        e = made.pop() if made else (make() if make is not None else copy.deepcopy(first))
+        return _GymAdapter(e, tasks, episode_len)
+
+    on_cycle = None
+    if callback is not None:
+        def on_cycle(text: str) -> None:
+            callback(json.loads(text))
+    text = _cwyc.train_env(
+        make_adapter,
+        names,
+        [(float(lo), float(hi)) for lo, hi in zip(obs_low, obs_high)],
+        [(t, [names[i] for i in idx], deltas[t], hold) for t, idx in tasks],
+        int(act_low.shape[0]),
+        episode_len,
+        seed,
+        steps,
+        preset=_args.optional_string(preset, "preset"),
+        sets=override_sets(overrides),
+        threads=threads,
+        callback=on_cycle,
+    )
+    return json.loads(text)
 
 
 def resolve_config(
