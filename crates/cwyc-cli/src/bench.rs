@@ -117,7 +117,17 @@ fn bench_cycle(
     let mut arenas: Vec<Arena> = (0..config.agent.rollouts)
         .map(|_| Arena::new(config.env.clone()))
         .collect::<Result<_, _>>()?;
-    let mut totals = [0.0f64; 6]; // rollouts, sac, fm, g, learn, whole
+    /// Seconds summed over the measured cycles.
+    #[derive(Default)]
+    struct Totals {
+        rollout: f64,
+        sac: f64,
+        forward_model: f64,
+        goal_proposal: f64,
+        learn: f64,
+        cycle: f64,
+    }
+    let mut totals = Totals::default();
     let mut steps = 0u64;
     for c in 0..warmup + cycles {
         let t0 = Instant::now();
@@ -129,20 +139,16 @@ fn bench_cycle(
         let whole = t0.elapsed().as_secs_f64();
         if c >= warmup {
             steps += eps.iter().map(|e| e.len() as u64).sum::<u64>();
-            for (t, x) in totals.iter_mut().zip([
-                rollout_s,
-                rep.sac_s,
-                rep.forward_model_s,
-                rep.goal_proposal_s,
-                rep.learn_s,
-                whole,
-            ]) {
-                *t += x;
-            }
+            totals.rollout += rollout_s;
+            totals.sac += rep.sac_s;
+            totals.forward_model += rep.forward_model_s;
+            totals.goal_proposal += rep.goal_proposal_s;
+            totals.learn += rep.learn_s;
+            totals.cycle += whole;
         }
     }
     let n = cycles as f64;
-    let rate = steps as f64 / totals[5];
+    let rate = steps as f64 / totals.cycle;
     let hours_1e7 = 1e7 / rate / 3600.0;
     let rss = peak_rss().unwrap_or(0) as f64 / (1u64 << 20) as f64;
     // Run time against rollout length: a cycle costs its learning phase (fixed: 200 SAC steps
@@ -150,8 +156,8 @@ fn bench_cycle(
     // its rollouts (proportional to their env steps), so 10⁷ env steps at an average rollout
     // length ℓ take 10⁷ / (N ℓ) cycles of `learn + N ℓ · rollout_per_step` seconds.
     let rollouts = config.agent.rollouts as f64;
-    let learn = totals[4] / n;
-    let per_step = totals[0] / steps.max(1) as f64;
+    let learn = totals.learn / n;
+    let per_step = totals.rollout / steps.max(1) as f64;
     let predict = |len: f64| 1e7 / (rollouts * len) * (learn + rollouts * len * per_step) / 3600.0;
     let lengths = [1600.0, 800.0, 400.0, 200.0];
     if json {
@@ -159,9 +165,10 @@ fn bench_cycle(
             "{}",
             serde_json::json!({
                 "preset": config.preset, "threads": threads, "cycles": cycles,
-                "env_steps_per_s": rate, "cycle_s": totals[5] / n,
-                "rollout_s": totals[0] / n, "learn_s": learn, "sac_s": totals[1] / n,
-                "forward_model_s": totals[2] / n, "goal_proposal_s": totals[3] / n,
+                "env_steps_per_s": rate, "cycle_s": totals.cycle / n,
+                "rollout_s": totals.rollout / n, "learn_s": learn, "sac_s": totals.sac / n,
+                "forward_model_s": totals.forward_model / n,
+                "goal_proposal_s": totals.goal_proposal / n,
                 "steps_per_cycle": steps as f64 / n, "hours_per_1e7_steps": hours_1e7,
                 "rollout_s_per_env_step": per_step,
                 "hours_per_1e7_steps_at_rollout_length": lengths
@@ -177,12 +184,12 @@ fn bench_cycle(
              rollouts {:.3} s, learning {learn:.3} s (together: SAC {:.3} s, forward model \
              {:.3} s, G {:.3} s); 10^7 steps at this rate: {:.2} h; peak RSS {rss:.0} MiB",
             config.preset,
-            totals[5] / n,
+            totals.cycle / n,
             steps as f64 / n,
-            totals[0] / n,
-            totals[1] / n,
-            totals[2] / n,
-            totals[3] / n,
+            totals.rollout / n,
+            totals.sac / n,
+            totals.forward_model / n,
+            totals.goal_proposal / n,
             hours_1e7
         );
         let table: Vec<String> = lengths

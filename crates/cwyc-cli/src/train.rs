@@ -213,8 +213,8 @@ impl Session<'_> {
                     self.log.write(Topic::Surprise, now, &ev)?;
                 }
             }
-            for (t, scene) in &ep.frames {
-                self.log.write(Topic::Arena, *t, scene)?;
+            for f in &ep.frames {
+                self.log.write(Topic::Arena, f.time_ns, &f.frame)?;
             }
         }
         let comp = Competence {
@@ -550,7 +550,10 @@ pub fn train_with(
         let c = progress.cycle;
         let scene = config.run.scene_every > 0 && c % config.run.scene_every == 0;
         let t0 = s.time(progress.env_steps) + 1;
-        let frames = scene.then_some((config.run.scene_stride, t0));
+        let frames = scene.then_some(cwyc_core::FrameSchedule {
+            every: config.run.scene_stride,
+            start_ns: t0,
+        });
         let cwyc_core::Cycle {
             episodes,
             rollout_s,

@@ -37,7 +37,7 @@ use crate::learners::TaskLearner;
 use crate::planner::{self, PlannerConfig, TaskPlanner};
 use crate::replay::ReplayBuffer;
 use crate::rng::{Rng, RngState, derive_seed, tag};
-use crate::rollout::{Episode, RolloutJob, RolloutSpec};
+use crate::rollout::{Episode, FrameSchedule, RolloutJob, RolloutSpec};
 use crate::sac::{Sac, SacConfig};
 use crate::selector::{self, SelectorConfig, TaskSelector};
 use crate::task::TaskSpec;
@@ -344,8 +344,8 @@ impl Agent {
 
     /// One training cycle (Algorithm 1, lines 3–24): `rollouts` rollouts from the streams of
     /// `cycle` on `envs` (one environment per rollout, at least `rollouts` of them), acting
-    /// with the learners, then [`Agent::learn`]. Rollout 0 records frames if `frames` is
-    /// `Some((stride, t0))` (see [`RolloutSpec::frames`]).
+    /// with the learners, then [`Agent::learn`]. Rollout 0 records frames on the schedule
+    /// `frames` (see [`RolloutSpec::frames`]).
     ///
     /// # Errors
     /// As [`Agent::collect`] and [`Agent::learn`].
@@ -353,7 +353,7 @@ impl Agent {
         &mut self,
         envs: &mut [E],
         cycle: u64,
-        frames: Option<(usize, u64)>,
+        frames: Option<FrameSchedule>,
         threads: usize,
     ) -> Result<Cycle<E::Frame>> {
         let start = Instant::now();

@@ -53,7 +53,9 @@ pub use planner::{
 };
 pub use replay::{Batch, ReplayBuffer, Transition};
 pub use rng::{Rng, RngState};
-pub use rollout::{ActRequest, Controller, Episode, Learned, RolloutJob, RolloutSpec};
+pub use rollout::{
+    ActRequest, Controller, Episode, Frame, FrameSchedule, Learned, RolloutJob, RolloutSpec,
+};
 pub use sac::{Entropy, Sac, SacConfig, SacLosses};
 pub use selector::{LearningProgressBandit, SelectorConfig, TaskSelector, UniformSelector};
 pub use task::{GoalSpace, SuccessTracker, TaskSpec};

@@ -42,10 +42,27 @@ pub struct RolloutSpec {
     pub final_goal: Option<Vec<f32>>,
     /// Act with the policies' modes `tanh(μ)` instead of sampling (evaluation).
     pub deterministic: bool,
-    /// `Some((stride, t0))`: record a frame ([`Environment::frame`]) every `stride` steps,
-    /// the first stamped `t0` ns and each later one [`EnvSpec::step_ns`](crate::env::EnvSpec::step_ns)
-    /// per step after it.
-    pub frames: Option<(usize, u64)>,
+    /// Record frames ([`Environment::frame`]) on this schedule (`None`: none).
+    pub frames: Option<FrameSchedule>,
+}
+
+/// When a rollout records frames: at steps `0, every, 2·every, …`, step `t` stamped
+/// `start_ns + t ·` [`EnvSpec::step_ns`](crate::env::EnvSpec::step_ns).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct FrameSchedule {
+    /// A frame every this many steps (0 is read as 1).
+    pub every: usize,
+    /// The log time of step 0, in nanoseconds.
+    pub start_ns: u64,
+}
+
+/// One recorded frame of a rollout.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Frame<F> {
+    /// Its log time in nanoseconds.
+    pub time_ns: u64,
+    /// The environment's picture ([`Environment::frame`]).
+    pub frame: F,
 }
 
 /// One rollout to run: the episode seed the environment is reset with, the rollout's random
@@ -77,8 +94,8 @@ pub struct Episode<F = ()> {
     pub truncated: Vec<bool>,
     /// The episode seed the environment was reset with.
     pub env_seed: u64,
-    /// Recorded frames (if requested) with their log times in nanoseconds.
-    pub frames: Vec<(u64, F)>,
+    /// Recorded frames (if requested), in step order.
+    pub frames: Vec<Frame<F>>,
     /// Per task, whether it could be solved in this episode at all
     /// ([`Environment::task_solvable`]; ground truth for diagnostics, never shown to the agent).
     pub solvable: Vec<bool>,
@@ -243,12 +260,15 @@ impl Agent {
         let mut solved_at = vec![None; chain.len()];
         let mut frames = Vec::new();
         let frame_ns = env.spec().step_ns();
-        let record = |env: &E, t: usize, frames: &mut Vec<(u64, E::Frame)>| {
-            if let Some((stride, t0)) = spec.frames
-                && t.is_multiple_of(stride.max(1))
+        let record = |env: &E, t: usize, frames: &mut Vec<Frame<E::Frame>>| {
+            if let Some(s) = spec.frames
+                && t.is_multiple_of(s.every.max(1))
             {
-                let at = t0 + t as u64 * frame_ns;
-                frames.push((at, env.frame(at)));
+                let time_ns = s.start_ns + t as u64 * frame_ns;
+                frames.push(Frame {
+                    time_ns,
+                    frame: env.frame(time_ns),
+                });
             }
         };
         record(env, 0, &mut frames);

@@ -5,8 +5,8 @@
 use cwyc_core::env::{EnvSpec, Environment};
 use cwyc_core::rng::tag;
 use cwyc_core::{
-    ActRequest, Agent, AgentConfig, Controller, Error, GoalSpace, Rng, RolloutJob, RolloutSpec,
-    TaskSpec,
+    ActRequest, Agent, AgentConfig, Controller, Error, FrameSchedule, GoalSpace, Rng, RolloutJob,
+    RolloutSpec, TaskSpec,
 };
 
 /// Half the side of the square world.
@@ -216,7 +216,10 @@ fn rollouts_record_frames_and_follow_the_environment() {
     let agent = Agent::new(&config(), env.spec(), 5).unwrap();
     let spec = RolloutSpec {
         final_task: Some(0),
-        frames: Some((3, 1_000)),
+        frames: Some(FrameSchedule {
+            every: 3,
+            start_ns: 1_000,
+        }),
         ..RolloutSpec::default()
     };
     let (seed, mut rng) = agent.rollout_streams(0, 0);
@@ -224,13 +227,13 @@ fn rollouts_record_frames_and_follow_the_environment() {
     let t = ep.len();
     assert!(t > 0 && t <= 25);
     // A frame at steps 0, 3, 6, …, stamped 1000 ns + t · 0.1 s.
-    let at: Vec<u64> = ep.frames.iter().map(|f| f.0).collect();
+    let at: Vec<u64> = ep.frames.iter().map(|f| f.time_ns).collect();
     let want: Vec<u64> = (0..=t)
         .step_by(3)
         .map(|s| 1_000 + s as u64 * 100_000_000)
         .collect();
     assert_eq!(at, want);
-    assert_eq!(ep.frames[0].1.to_vec(), ep.rollout.obs(0));
+    assert_eq!(ep.frames[0].frame.to_vec(), ep.rollout.obs(0));
     assert_eq!(ep.solvable, [true, true]);
     assert_eq!(ep.env_seed, seed);
     // The final goal is the environment's, and rewards are −‖s' − g‖ of the reach task.
