@@ -15,21 +15,27 @@ use cwyc_env::{Arena, env_spec};
 
 pub use cwyc_core::{Agent, LearnReport, SubgoalGap};
 
-use crate::error::Result;
+use crate::error::{Error, Result};
 use crate::experiment::ExperimentConfig;
 
 /// A rollout on the arena, with its recorded Foxglove scenes.
 pub type Episode = cwyc_core::Episode<SceneUpdate>;
 
+/// The arena's facts for the agent, after building the arena once: an invalid arena, or one
+/// in which no start arrangement can be sampled, fails here, before anything is written.
+fn checked_spec(config: &ExperimentConfig) -> Result<cwyc_core::EnvSpec> {
+    Arena::new(config.env.clone())?;
+    Ok(env_spec(&config.env))
+}
+
 /// A fresh agent for the arena and agent of `config`, seeded with `config.seed`.
 ///
 /// # Errors
-/// [`Error::Arena`](crate::Error::Arena) for an invalid arena, the components' config errors.
+/// [`Error::Arena`] for an invalid arena, the components' config errors.
 pub fn build(config: &ExperimentConfig) -> Result<Agent> {
-    config.env.validate()?;
     Ok(Agent::new(
         &config.agent,
-        &env_spec(&config.env),
+        &checked_spec(config)?,
         config.seed,
     )?)
 }
@@ -37,20 +43,20 @@ pub fn build(config: &ExperimentConfig) -> Result<Agent> {
 /// The agent of `config` with the state of a checkpoint ([`Agent::from_state`]).
 ///
 /// # Errors
-/// As [`build`]; [`Error::Core`](crate::Error::Core) if a state is invalid or does not fit.
+/// As [`build`]; [`Error::Config`] (key `checkpoint`) if the state does not fit the config
+/// (task count, learner names), [`Error::Core`] if a component's state is invalid.
 pub fn restore(
     config: &ExperimentConfig,
     state: AgentState,
     learners: Vec<TaskLearner>,
 ) -> Result<Agent> {
-    config.env.validate()?;
-    Ok(Agent::from_state(
-        &config.agent,
-        &env_spec(&config.env),
-        config.seed,
-        state,
-        learners,
-    )?)
+    let spec = checked_spec(config)?;
+    Agent::from_state(&config.agent, &spec, config.seed, state, learners).map_err(|e| match e {
+        cwyc_core::Error::State { component, reason } if component == "agent" => {
+            Error::config("checkpoint", reason)
+        }
+        e => e.into(),
+    })
 }
 
 /// The observations on which [`Agent::subgoal_gap`] measures G, per network `(current,

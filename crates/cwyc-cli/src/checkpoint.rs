@@ -34,7 +34,8 @@ const MAGIC: &[u8; 8] = b"CWYC-RUN";
 /// 3: the goal proposal's and the forward model's states are their learned values only
 /// ([`cwyc_core::GoalProposer::state`], [`cwyc_core::forward_model::ForwardModelState`]), no
 /// longer their settings, widths and goal spaces.
-pub const FORMAT_VERSION: u32 = 3;
+/// 4: the learned planner's state holds its failed retests per edge (`retest_growth`).
+pub const FORMAT_VERSION: u32 = 4;
 
 /// Counters of a run (part of every checkpoint).
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]

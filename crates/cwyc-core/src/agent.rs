@@ -53,9 +53,10 @@ pub struct AgentConfig {
     /// Algorithm 1 reads). Learned relations such as "go to where the tool is" need the refresh
     /// when the target moves.
     pub resample_goal_every: usize,
-    /// Margin kept between a proposed subgoal and the edges of the coordinate ranges
-    /// ([`EnvSpec::bounds`]; subgoals are clamped to `[lo + margin, hi − margin]`; Eq. S10 is
-    /// unconstrained, `docs/original.md` §15 item 12).
+    /// Margin kept between a proposed subgoal and the edges of the ranges of the goal
+    /// coordinates ([`EnvSpec::bounds`]; subgoals are clamped to `[lo + margin, hi − margin]`;
+    /// Eq. S10 is unconstrained, `docs/original.md` §15 item 12). A bounded goal coordinate
+    /// must be wider than `2 · margin`.
     pub goal_margin: f32,
     /// One goal-conditioned SAC learner per task (Suppl. A.7, D).
     pub sac: SacConfig,
@@ -167,23 +168,32 @@ fn stream(seed: u64, label: &str, index: u64) -> Rng {
     Rng::derive(seed, &[tag(label), index])
 }
 
-/// Subgoal bounds: every bounded coordinate within `[lo + margin, hi − margin]`, unbounded
-/// ones free.
+/// Subgoal bounds: every bounded coordinate of a goal space within `[lo + margin,
+/// hi − margin]`; unbounded ones and those no goal lives in free.
 fn goal_bounds(env: &EnvSpec, margin: f32) -> Result<GoalBounds> {
-    let (lo, hi): (Vec<f32>, Vec<f32>) = env
-        .bounds
-        .iter()
-        .map(|&[lo, hi]| {
-            (
-                if lo.is_finite() { lo + margin } else { lo },
-                if hi.is_finite() { hi - margin } else { hi },
-            )
-        })
-        .unzip();
-    GoalBounds::new(lo, hi).map_err(|e| Error::Config {
-        field: "agent.goal_margin".into(),
-        reason: format!("{} leaves no room for goals: {e}", margin),
-    })
+    let in_goal = |d: usize| env.tasks.iter().any(|t| t.goal_space.indices.contains(&d));
+    let free = [f32::NEG_INFINITY, f32::INFINITY];
+    let mut lo = Vec::with_capacity(env.bounds.len());
+    let mut hi = Vec::with_capacity(env.bounds.len());
+    for (d, &[l, h]) in env.bounds.iter().enumerate() {
+        let [l, h] = if in_goal(d) { [l, h] } else { free };
+        let (l, h) = (
+            if l.is_finite() { l + margin } else { l },
+            if h.is_finite() { h - margin } else { h },
+        );
+        if l > h {
+            return Err(Error::Config {
+                field: "agent.goal_margin".into(),
+                reason: format!(
+                    "{margin} leaves no room for goals in coordinate `{}` ([{}, {}])",
+                    env.coordinates[d], env.bounds[d][0], env.bounds[d][1]
+                ),
+            });
+        }
+        lo.push(l);
+        hi.push(h);
+    }
+    GoalBounds::new(lo, hi)
 }
 
 impl Agent {

@@ -7,7 +7,7 @@
 //! cycle (Algorithm 1: [`agent`], [`rollout`], [`learn`]).
 //!
 //! It deliberately knows nothing about rapier, the command line or Python: the agent runs on
-//! any [`Environment`] ([`env`]), a world that produces observations with named coordinates
+//! any [`Environment`] ([`env`](mod@env)), a world that produces observations with named coordinates
 //! (the arena of crate `cwyc-env` is one), and tasks here turn them into goals, rewards and
 //! success.
 

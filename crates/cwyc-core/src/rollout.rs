@@ -171,10 +171,24 @@ impl Agent {
     ) -> Result<Vec<f32>> {
         if pos + 1 == chain.len() {
             let tau = chain[pos];
-            return Ok(match &spec.final_goal {
-                Some(g) => g.clone(),
-                None => env.goal(tau).to_vec(),
-            });
+            return match &spec.final_goal {
+                Some(g) => Ok(g.clone()),
+                None => {
+                    let g = env.goal(tau);
+                    let dim = self.tasks[tau].goal_space.dim();
+                    if g.len() != dim {
+                        return Err(Error::Dimension {
+                            what: format!(
+                                "the environment's goal of task `{}`",
+                                self.tasks[tau].name
+                            ),
+                            expected: dim,
+                            got: g.len(),
+                        });
+                    }
+                    Ok(g.to_vec())
+                }
+            };
         }
         self.goals
             .propose_within(chain, pos, obs, &self.bounds, rng)
@@ -249,11 +263,19 @@ impl Agent {
         }
         let chain = self.planner.plan(tau, rng);
         let mut observations = Vec::with_capacity((t_max + 1) * n);
-        observations.extend_from_slice(env.reset(env_seed)?);
+        let first = env.reset(env_seed)?;
+        if first.len() != n {
+            return Err(Error::Dimension {
+                what: "observation from the environment's reset".into(),
+                expected: n,
+                got: first.len(),
+            });
+        }
+        observations.extend_from_slice(first);
         let solvable = (0..k).map(|i| env.task_solvable(i)).collect();
         let mut actions = Vec::with_capacity(t_max * self.action_dim);
         let mut active = Vec::with_capacity(t_max);
-        let mut goals = Vec::with_capacity(t_max * 2);
+        let mut goals = Vec::with_capacity(t_max * self.tasks[tau].goal_space.dim());
         let mut rewards = Vec::with_capacity(t_max);
         let mut terminal = Vec::with_capacity(t_max);
         let mut truncated = Vec::with_capacity(t_max);

@@ -26,6 +26,9 @@ struct PointMass {
     /// Fails every step after this many (to test error paths); `usize::MAX` = never.
     fail_after: usize,
     steps: usize,
+    /// A broken world: `reset` returns one value too few, or `goal` one value too few.
+    short_reset: bool,
+    short_goal: bool,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -61,6 +64,8 @@ impl PointMass {
             goals: vec![0.0; 4],
             fail_after: usize::MAX,
             steps: 0,
+            short_reset: false,
+            short_goal: false,
         }
     }
 }
@@ -78,7 +83,7 @@ impl Environment for PointMass {
             *v = rng.uniform_range(-0.8, 0.8);
         }
         self.steps = 0;
-        Ok(&self.obs)
+        Ok(&self.obs[..4 - usize::from(self.short_reset)])
     }
 
     fn step(&mut self, action: &[f32]) -> cwyc_core::Result<&[f32]> {
@@ -108,7 +113,7 @@ impl Environment for PointMass {
     }
 
     fn goal(&self, task: usize) -> &[f32] {
-        &self.goals[2 * task..2 * task + 2]
+        &self.goals[2 * task..2 * task + 2 - usize::from(self.short_goal)]
     }
 
     fn frame(&self, _log_time_ns: u64) -> [f32; 4] {
@@ -296,6 +301,19 @@ fn the_environments_errors_and_misuse_reach_the_caller() {
         .rollout(&mut other, 0, &RolloutSpec::default(), &mut rng)
         .unwrap_err();
     assert!(e.to_string().contains("built for"), "{e}");
+    // A world that breaks its own layout: an error, not a panic.
+    let mut short = PointMass::new();
+    short.short_reset = true;
+    let e = agent
+        .rollout(&mut short, 0, &RolloutSpec::default(), &mut rng)
+        .unwrap_err();
+    assert!(e.to_string().contains("environment's reset"), "{e}");
+    let mut short = PointMass::new();
+    short.short_goal = true;
+    let e = agent
+        .rollout(&mut short, 0, &RolloutSpec::default(), &mut rng)
+        .unwrap_err();
+    assert!(e.to_string().contains("environment's goal of task"), "{e}");
 }
 
 #[test]
@@ -326,11 +344,23 @@ fn an_inconsistent_environment_is_refused_when_the_agent_is_built() {
         &|s| s.tasks[0].goal_space.indices = vec![9, 1],
         "outside an observation of 4",
     );
-    // A margin wider than the world.
+    // A margin wider than the world: refused for a goal coordinate, named.
     let mut c = config();
     c.goal_margin = 1.5;
     let e = Agent::new(&c, PointMass::new().spec(), 0)
         .err()
         .expect("refused");
     assert!(e.to_string().contains("agent.goal_margin"), "{e}");
+    assert!(e.to_string().contains("`agent.x`"), "{e}");
+    // A narrow coordinate no goal lives in (a flag in [0, 1]) is fine with the default margin,
+    // and left free; goal coordinates are shrunk by the margin.
+    let mut spec = PointMass::new().spec;
+    spec.coordinates.push("flag".into());
+    spec.bounds.push([0.0, 1.0]);
+    let mut c = config();
+    c.goal_margin = 0.6;
+    let agent = Agent::new(&c, &spec, 0).unwrap();
+    let b = agent.goal_bounds();
+    assert_eq!(b.range(4), Some([f32::NEG_INFINITY, f32::INFINITY]));
+    assert_eq!(b.range(0), Some([-1.0 + 0.6, 1.0 - 0.6]));
 }

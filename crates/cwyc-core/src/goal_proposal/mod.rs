@@ -626,6 +626,11 @@ impl GoalBounds {
         self.lower.len()
     }
 
+    /// The box `[lower, upper]` of observation coordinate `d` (`None` past the end).
+    pub fn range(&self, d: usize) -> Option<[f32; 2]> {
+        Some([*self.lower.get(d)?, *self.upper.get(d)?])
+    }
+
     /// Clamps `goal`, whose entry `j` is observation coordinate `indices[j]`.
     pub(crate) fn clamp(&self, goal: &mut [f32], indices: &[usize]) {
         for (g, &d) in goal.iter_mut().zip(indices) {

@@ -73,7 +73,7 @@
 //!   `retest_after = n > 0` an edge whose last outcome is `n` or more recorded attempts of its
 //!   task old counts as untried again, so the ε branch retests it. A retest that fails
 //!   multiplies the age at which the edge counts as stale again by `retest_growth` (default
-//!   2; 1 = every `n` attempts, as first built); a success resets it. Measured with growth 1
+//!   2; 1 = every `n` attempts, as first built, binary `434246c`); a success resets it. Measured with growth 1
 //!   (four `cwyc` runs, `docs/results.md`): every task's edges from every other task were
 //!   retested for good, 5–9 % of all late attempts went to such chains, and they succeeded in
 //!   0–4 % of them, which cost about 0.05 of every task's success rate.
@@ -179,7 +179,6 @@ pub struct LearnedPlannerConfig {
     /// With `retest_after > 0`: after each retest of a stale edge that fails, the age at which
     /// it counts as stale again is multiplied by this (≥ 1; ours). A success resets it to
     /// `retest_after`.
-    #[serde(default = "LearnedPlannerConfig::growth_before_field")]
     pub retest_growth: f64,
     /// Greedy ties. Paper: silent, we use `random`; original `lowest_index`.
     pub tie_break: TieBreak,
@@ -197,14 +196,6 @@ pub struct LearnedPlannerConfig {
     /// was not solved", default `time_limit`; original `skip`.
     #[serde(default = "AfterFailure::before_field")]
     pub after_failure: AfterFailure,
-}
-
-impl LearnedPlannerConfig {
-    /// `retest_growth` of a stored config that predates the field: retests at a fixed age,
-    /// as those runs were trained.
-    fn growth_before_field() -> f64 {
-        1.0
-    }
 }
 
 impl AfterFailure {
@@ -282,9 +273,7 @@ struct LearnedState {
     attempts: Vec<u64>,
     /// Per cell: the task's `attempts` when the cell last recorded a time.
     last_recorded: Vec<u64>,
-    /// Per cell: failed retests since the edge last succeeded (empty in states that predate
-    /// the field: none).
-    #[serde(default)]
+    /// Per cell: failed retests since the edge last succeeded.
     retests: Vec<u32>,
 }
 
@@ -603,9 +592,9 @@ impl TaskPlanner for LearnedPlanner {
                 "attempt counters: one per task, one per cell, none past its task's",
             ));
         }
-        if !(s.retests.is_empty() || s.retests.len() == cells) {
+        if s.retests.len() != cells {
             return Err(bad_state(format!(
-                "{} retest counters, expected none or K (K + 1) = {cells}",
+                "{} retest counters, expected K (K + 1) = {cells}",
                 s.retests.len()
             )));
         }
@@ -613,11 +602,7 @@ impl TaskPlanner for LearnedPlanner {
         self.surprise = s.surprise;
         self.attempts = s.attempts;
         self.last_recorded = s.last_recorded;
-        self.retests = if s.retests.is_empty() {
-            vec![0; cells]
-        } else {
-            s.retests
-        };
+        self.retests = s.retests;
         Ok(())
     }
 
@@ -1076,19 +1061,20 @@ mod tests {
         let growing = run(2.0);
         eprintln!("chains through a dead edge in 3000: growth 1 {fixed}, growth 2 {growing}");
         assert!(growing * 2 < fixed, "growth 1 {fixed}, growth 2 {growing}");
-        // A state written before the counters existed loads, as no failed retests; a state
-        // with counters of the wrong size does not.
+        // A state without the counters, or with counters of the wrong size, is refused and
+        // changes nothing.
         let cfg = LearnedPlannerConfig {
             retest_after: 100,
             ..LearnedPlannerConfig::default()
         };
         let p = LearnedPlanner::new(&cfg, 3, 1600).unwrap();
         let mut state = p.state().unwrap();
-        state.as_object_mut().unwrap().remove("retests");
         let mut q = LearnedPlanner::new(&cfg, 3, 1600).unwrap();
         q.restore(&state).unwrap();
         assert_eq!(q, p);
         state["retests"] = serde_json::json!([1]);
+        assert!(q.restore(&state).is_err());
+        state.as_object_mut().unwrap().remove("retests");
         assert!(q.restore(&state).is_err());
         assert_eq!(q, p);
     }
