@@ -263,14 +263,20 @@ impl Agent {
         }
         let chain = self.planner.plan(tau, rng);
         let mut observations = Vec::with_capacity((t_max + 1) * n);
+        // What the environment returns must have the width the agent was built for.
+        let width = |what: &str, obs: &[f32]| {
+            if obs.len() == n {
+                Ok(())
+            } else {
+                Err(Error::Dimension {
+                    what: format!("observation from the environment's {what}"),
+                    expected: n,
+                    got: obs.len(),
+                })
+            }
+        };
         let first = env.reset(env_seed)?;
-        if first.len() != n {
-            return Err(Error::Dimension {
-                what: "observation from the environment's reset".into(),
-                expected: n,
-                got: first.len(),
-            });
-        }
+        width("reset", first)?;
         observations.extend_from_slice(first);
         let solvable = (0..k).map(|i| env.task_solvable(i)).collect();
         let mut actions = Vec::with_capacity(t_max * self.action_dim);
@@ -312,13 +318,7 @@ impl Agent {
                 rng,
             )?;
             let next = env.step(&a)?;
-            if next.len() != n {
-                return Err(Error::Dimension {
-                    what: "observation from the environment's step".into(),
-                    expected: n,
-                    got: next.len(),
-                });
-            }
+            width("step", next)?;
             observations.extend_from_slice(next);
             let next = &observations[(t + 1) * n..(t + 2) * n];
             let task = &self.tasks[c];
