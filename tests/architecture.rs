@@ -1,12 +1,12 @@
 //! The crate dependency rules of `ARCHITECTURE.md`, checked on the workspace's manifests
-//! (`cargo metadata`, the dependency lists cargo itself builds from) and on core's sources.
+//! (`cargo metadata`, the dependency lists cargo itself builds from) and on the sources.
 
 use std::collections::BTreeMap;
 use std::path::Path;
 use std::process::Command;
 
-/// Normal (not dev or build) dependencies of every workspace package, by package name.
-fn normal_dependencies() -> BTreeMap<String, Vec<String>> {
+/// `cargo metadata` of the workspace (its own packages only).
+fn metadata() -> serde_json::Value {
     let manifest = Path::new(env!("CARGO_MANIFEST_DIR")).join("Cargo.toml");
     let out = Command::new(env!("CARGO"))
         .args([
@@ -25,7 +25,12 @@ fn normal_dependencies() -> BTreeMap<String, Vec<String>> {
         "cargo metadata: {}",
         String::from_utf8_lossy(&out.stderr)
     );
-    let meta: serde_json::Value = serde_json::from_slice(&out.stdout).expect("metadata is JSON");
+    serde_json::from_slice(&out.stdout).expect("metadata is JSON")
+}
+
+/// Normal (not dev or build) dependencies of every workspace package, by package name.
+fn normal_dependencies() -> BTreeMap<String, Vec<String>> {
+    let meta = metadata();
     let mut deps = BTreeMap::new();
     for pkg in meta["packages"].as_array().expect("packages") {
         let names = pkg["dependencies"]
@@ -46,7 +51,7 @@ fn crate_dependency_rules_hold() {
     for krate in ["cwyc-core", "cwyc-env", "cwyc-cli", "cwyc-py"] {
         assert!(deps.contains_key(krate), "{krate} is not in the workspace");
     }
-    let forbidden: [(&str, &[&str]); 3] = [
+    let forbidden: [(&str, &[&str]); 4] = [
         // The agent: no physics, no front end, no other crate of ours.
         (
             "cwyc-core",
@@ -81,6 +86,8 @@ fn crate_dependency_rules_hold() {
         ),
         // The program knows nothing of Python.
         ("cwyc-cli", &["cwyc-py", "pyo3", "numpy"]),
+        // The wheel links the libraries, not the program, and draws no terminal progress.
+        ("cwyc-py", &["cwyc-cli", "clap", "indicatif", "ctrlc"]),
     ];
     let mut broken = Vec::new();
     for (krate, bad) in forbidden {
@@ -91,6 +98,25 @@ fn crate_dependency_rules_hold() {
         }
     }
     assert!(broken.is_empty(), "dependency rules broken: {broken:?}");
+}
+
+#[test]
+fn the_program_is_a_binary_only() {
+    let meta = metadata();
+    let cli = meta["packages"]
+        .as_array()
+        .expect("packages")
+        .iter()
+        .find(|p| p["name"] == "cwyc-cli")
+        .expect("cwyc-cli is in the workspace");
+    let kinds: Vec<String> = cli["targets"]
+        .as_array()
+        .expect("targets")
+        .iter()
+        .filter(|t| t["kind"] != serde_json::json!(["test"]))
+        .map(|t| format!("{} {}", t["kind"], t["name"].as_str().unwrap_or_default()))
+        .collect();
+    assert_eq!(kinds, [r#"["bin"] cwyc"#], "cwyc-cli has a library again");
 }
 
 /// Every `.rs` file under `dir`.
@@ -118,9 +144,34 @@ fn core_names_no_physics_engine_and_no_front_end() {
     let mut hits = Vec::new();
     for f in &files {
         let text = std::fs::read_to_string(f).expect("readable source");
-        for needle in ["rapier2d::", "cwyc_env::", "cwyc_cli::", "clap::", "pyo3::"] {
+        for needle in [
+            "rapier2d::",
+            "cwyc_env::",
+            "clap::",
+            "indicatif::",
+            "pyo3::",
+        ] {
             if text.contains(needle) {
                 hits.push(format!("{} uses {needle}", f.display()));
+            }
+        }
+    }
+    assert!(hits.is_empty(), "{hits:?}");
+}
+
+#[test]
+fn the_arena_does_not_use_the_experiments() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("crates/cwyc-env/src");
+    let mut hits = Vec::new();
+    for entry in std::fs::read_dir(&root).expect("readable source folder") {
+        let path = entry.expect("entry").path();
+        if path.is_dir() || path.file_name().is_some_and(|n| n == "lib.rs") {
+            continue;
+        }
+        let text = std::fs::read_to_string(&path).expect("readable source");
+        for needle in ["crate::experiment", "experiment::"] {
+            if text.contains(needle) {
+                hits.push(format!("{} uses {needle}", path.display()));
             }
         }
     }

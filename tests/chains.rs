@@ -3,12 +3,12 @@
 //! chain hands over, so whatever a learning run fails at is learning, not mechanics. And no
 //! task counts as solved in the first steps of its segment or because its goal already held.
 
-use cwyc_cli::agent::build;
-use cwyc_cli::eval::{EvalOptions, EvalReport, evaluate_agent};
-use cwyc_cli::experiment::{ConfigLayers, ExperimentConfig};
-use cwyc_cli::policy::PolicyKind;
 use cwyc_core::{ActRequest, Controller, RolloutSpec};
 use cwyc_env::Arena;
+use cwyc_env::experiment::agent::build;
+use cwyc_env::experiment::config::{ConfigLayers, ExperimentConfig};
+use cwyc_env::experiment::eval::{EvalOptions, EvalReport, evaluate_agent};
+use cwyc_env::experiment::policy::PolicyKind;
 use cwyc_env::scripted::Scripted;
 
 pub(crate) fn config(preset: &str, sets: &[&str]) -> ExperimentConfig {

@@ -4,14 +4,14 @@
 //! its own) and at real hand-overs; the proposals are scored on states the arena produces,
 //! against the ideal subgoal (agent at the tool; tool at the heavy object).
 
-use cwyc_cli::agent::{Agent, SubgoalProbes};
-use cwyc_cli::experiment::ConfigLayers;
 use cwyc_core::goal_proposal::{
     GoalProposalConfig, LearnedGoalConfig, PairCoordinates, RandomGoalConfig, SwitchingState,
 };
 use cwyc_core::{ActRequest, Controller, RolloutSpec};
 use cwyc_core::{GoalProposal, GoalSpace, Rng, Rollout};
 use cwyc_env::Arena;
+use cwyc_env::experiment::agent::{Agent, SubgoalProbes};
+use cwyc_env::experiment::config::ConfigLayers;
 use cwyc_env::scripted::Scripted;
 use cwyc_env::scripted::scripted_action;
 
@@ -106,7 +106,7 @@ fn crafted_with(sets: &[&str]) -> (Agent, Arena, usize, Vec<GoalSpace>) {
     }
     .resolve()
     .unwrap();
-    let agent = cwyc_cli::agent::build(&config).unwrap();
+    let agent = cwyc_env::experiment::agent::build(&config).unwrap();
     let arena = Arena::new(config.env.clone()).unwrap();
     let n = arena.obs_dim();
     let spaces = arena.tasks().iter().map(|t| t.goal_space.clone()).collect();

@@ -6,11 +6,11 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::sync::mpsc;
 
-use cwyc_cli::experiment::{ConfigLayers, ExperimentConfig};
-use cwyc_cli::logging::REPRODUCIBLE_TOPICS;
-use cwyc_cli::{Error, Report, Resume, TrainOptions, train};
 use cwyc_core::record::read_messages;
 use cwyc_core::rng::Rng;
+use cwyc_env::experiment::config::{ConfigLayers, ExperimentConfig};
+use cwyc_env::experiment::logging::REPRODUCIBLE_TOPICS;
+use cwyc_env::experiment::{Error, Resume, TrainOptions, train};
 
 fn tiny(steps: u64, extra: &[&str]) -> ExperimentConfig {
     ConfigLayers {
@@ -42,7 +42,6 @@ fn opts(dir: &Path, resume: Resume) -> TrainOptions {
         run_dir: dir.to_path_buf(),
         resume,
         threads: 1,
-        report: Report::Quiet,
         max_cycles: None,
     }
 }
@@ -138,7 +137,12 @@ fn rejected_commands_leave_the_run_directory_byte_identical() {
             "{what}: the rejected command changed the directory"
         );
     };
-    expect_rejected("fresh start", Some(&c), Resume::Never, "--resume auto");
+    expect_rejected(
+        "fresh start",
+        Some(&c),
+        Resume::Never,
+        "already holds a run",
+    );
     let mut other = c.clone();
     other.seed = 9;
     expect_rejected("other seed", Some(&other), Resume::Auto, "another config");
@@ -149,7 +153,7 @@ fn rejected_commands_leave_the_run_directory_byte_identical() {
     // A larger budget with every checkpoint unusable: `steps` in config.toml stays.
     let mut longer = c.clone();
     longer.steps = 6000;
-    let ckpts = cwyc_cli::checkpoint::list(dir.path()).unwrap();
+    let ckpts = cwyc_env::experiment::checkpoint::list(dir.path()).unwrap();
     assert!(ckpts.len() >= 2, "{ckpts:?}");
     let states: Vec<(PathBuf, Vec<u8>)> = ckpts
         .iter()
@@ -211,7 +215,7 @@ fn an_unusable_newest_checkpoint_falls_back_to_the_previous_one_and_continues_ex
     let mut part = opts(dir.path(), Resume::Never);
     part.max_cycles = Some(5);
     train(Some(&c), &part, &mut || false).unwrap();
-    let ckpts = cwyc_cli::checkpoint::list(dir.path()).unwrap();
+    let ckpts = cwyc_env::experiment::checkpoint::list(dir.path()).unwrap();
     let names: Vec<u64> = ckpts.iter().map(|(n, _)| *n).collect();
     assert_eq!(names, vec![2, 4, 5]);
     // The newest is corrupt, and a foreign checkpoint (another seed's) sits beside it.

@@ -3,10 +3,10 @@
 
 use std::path::Path;
 
-use cwyc_cli::experiment::{ConfigLayers, ExperimentConfig};
-use cwyc_cli::logging::REPRODUCIBLE_TOPICS;
-use cwyc_cli::{Error, Report, Resume, TrainOptions, train};
 use cwyc_core::record::read_messages;
+use cwyc_env::experiment::config::{ConfigLayers, ExperimentConfig};
+use cwyc_env::experiment::logging::REPRODUCIBLE_TOPICS;
+use cwyc_env::experiment::{Error, Event, Resume, TrainOptions, train, train_with};
 
 /// A config small enough for a test: 100-step episodes, tiny networks, few updates.
 fn tiny(preset: &str, env: &str, steps: u64) -> ExperimentConfig {
@@ -40,7 +40,6 @@ fn opts(dir: &Path, threads: usize) -> TrainOptions {
         run_dir: dir.to_path_buf(),
         resume: Resume::Never,
         threads,
-        report: Report::Quiet,
         max_cycles: None,
     }
 }
@@ -64,7 +63,7 @@ fn topics(s: &[(String, u64, serde_json::Value)]) -> Vec<&str> {
 
 #[test]
 fn every_preset_trains_on_both_arenas() {
-    for preset in cwyc_cli::PRESETS {
+    for preset in cwyc_env::experiment::PRESETS {
         for (env, _) in cwyc_env::PRESETS {
             let dir = tempfile::tempdir().unwrap();
             let c = tiny(preset.name, env, 600);
@@ -162,10 +161,49 @@ fn an_interrupted_and_resumed_run_equals_an_uninterrupted_one() {
     })
     .unwrap_err();
     assert!(matches!(e, Error::Interrupted { cycle: 5 }), "{e}");
-    // Resume with the run directory's own config.
+    // Resume with the run directory's own config; the driver tells where it starts and every
+    // cycle after it (it prints nothing itself).
     let mut rest = opts(resumed.path(), 2);
     rest.resume = Resume::Required;
-    let s2 = train(None, &rest, &mut || false).unwrap();
+    let mut events = Vec::new();
+    let s2 = train_with(None, &rest, &mut || false, &mut |e| {
+        events.push(match e {
+            Event::Start {
+                cycle,
+                env_steps,
+                resumed_from,
+                warnings,
+                ..
+            } => {
+                assert!(warnings.is_empty(), "{warnings:?}");
+                assert!(env_steps > 0);
+                let from = resumed_from.expect("a resumed session names its checkpoint");
+                format!(
+                    "start {cycle} {}",
+                    from.file_name().unwrap().to_str().unwrap()
+                )
+            }
+            Event::Cycle(st) => {
+                assert_eq!(
+                    (st.timing.cycle, st.timing.env_steps),
+                    (st.cycle, st.env_steps)
+                );
+                assert!(st.timing.cycle_s > 0.0 && st.timing.steps_per_s > 0.0);
+                assert_eq!(
+                    st.checkpoint.is_some(),
+                    st.cycle % 2 == 0,
+                    "cycle {}",
+                    st.cycle
+                );
+                format!("cycle {}", st.cycle)
+            }
+        })
+    })
+    .unwrap();
+    assert_eq!(
+        events,
+        ["start 5 cycle-00000005", "cycle 6", "cycle 7", "cycle 8"]
+    );
     assert!(s2.finished);
     assert_eq!(s1.cycles, s2.cycles);
     assert_eq!(s1.env_steps, s2.env_steps);
@@ -195,7 +233,8 @@ fn run_directory_and_checkpoint_errors_are_clear() {
     let s = train(Some(&c), &opts(dir.path(), 1), &mut || false).unwrap();
     // A second fresh start in the same directory is refused.
     let e = train(Some(&c), &opts(dir.path(), 1), &mut || false).unwrap_err();
-    assert!(e.to_string().contains("--resume auto"), "{e}");
+    assert!(matches!(e, Error::RunExists { .. }), "{e}");
+    assert!(e.to_string().contains("already holds a run"), "{e}");
     // Another config cannot resume this run.
     let mut other = c.clone();
     other.seed = 5;
@@ -270,14 +309,14 @@ fn the_training_loop_learns_locomotion() {
     let s = train(Some(&c), &opts(dir.path(), 2), &mut || false).unwrap();
     let comp = s.final_competence["locomotion"];
     assert!(comp >= 0.8, "competence {comp} after {} steps", s.env_steps);
-    let loaded = cwyc_cli::eval::load_latest(dir.path()).unwrap();
-    let opts = cwyc_cli::eval::EvalOptions {
+    let loaded = cwyc_env::experiment::eval::load_latest(dir.path()).unwrap();
+    let opts = cwyc_env::experiment::eval::EvalOptions {
         episodes: 20,
         deterministic: true,
         threads: 2,
-        policy: cwyc_cli::PolicyKind::Learned,
+        policy: cwyc_env::experiment::PolicyKind::Learned,
     };
-    let e = cwyc_cli::eval::evaluate(&loaded, &opts).unwrap();
+    let e = cwyc_env::experiment::eval::evaluate(&loaded, &opts).unwrap();
     let sr = e.tasks["locomotion"].success;
     assert!(sr >= 0.8, "eval success {sr}");
 }

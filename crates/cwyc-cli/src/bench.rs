@@ -60,7 +60,10 @@ pub enum BenchCommand {
 
 /// Synthetic full-length rollouts (random walks of every coordinate) until every learner's
 /// replay buffer and the forward model's buffer are full.
-fn fill_buffers(agent: &mut cwyc_cli::Agent, config: &cwyc_cli::ExperimentConfig) -> Result<usize> {
+fn fill_buffers(
+    agent: &mut cwyc_env::experiment::Agent,
+    config: &cwyc_env::experiment::ExperimentConfig,
+) -> Result<usize> {
     let arena = Arena::new(config.env.clone())?;
     let (n, k, t_max) = (arena.obs_dim(), agent.tasks().len(), arena.episode_len());
     let cap = config
@@ -80,7 +83,7 @@ fn fill_buffers(agent: &mut cwyc_cli::Agent, config: &cwyc_cli::ExperimentConfig
             .map(|_| rng.uniform_range(-1.0, 1.0))
             .collect();
         let task = rollouts % k;
-        let mut ep = cwyc_cli::Episode {
+        let mut ep = cwyc_env::experiment::Episode {
             rollout: cwyc_core::Rollout::unsolved_single_task(n, 2, obs, actions, task, k, t_max),
             goals: vec![0.5; t_max * 2],
             rewards: vec![-1.0; t_max],
@@ -107,13 +110,13 @@ fn peak_rss() -> Option<u64> {
 
 /// Measures training cycles of `config` with `threads` threads.
 fn bench_cycle(
-    config: &cwyc_cli::ExperimentConfig,
+    config: &cwyc_env::experiment::ExperimentConfig,
     cycles: u64,
     warmup: u64,
     threads: usize,
     json: bool,
 ) -> Result<()> {
-    let mut agent = cwyc_cli::agent::build(config)?;
+    let mut agent = cwyc_env::experiment::agent::build(config)?;
     let mut arenas: Vec<Arena> = (0..config.agent.rollouts)
         .map(|_| Arena::new(config.env.clone()))
         .collect::<Result<_, _>>()?;
@@ -285,7 +288,7 @@ pub fn run(cmd: BenchCommand) -> Result<()> {
         }
         BenchCommand::Full { config, threads } => {
             let config = config.resolve()?;
-            let mut agent = cwyc_cli::agent::build(&config)?;
+            let mut agent = cwyc_env::experiment::agent::build(&config)?;
             let t0 = Instant::now();
             let rollouts = fill_buffers(&mut agent, &config)?;
             println!(
@@ -303,12 +306,12 @@ pub fn run(cmd: BenchCommand) -> Result<()> {
                 t0.elapsed().as_secs_f64()
             );
             let dir = std::env::temp_dir().join(format!("cwyc-bench-full-{}", std::process::id()));
-            let progress = cwyc_cli::checkpoint::Progress {
+            let progress = cwyc_env::experiment::checkpoint::Progress {
                 best: vec![0.0; agent.tasks().len()],
                 ..Default::default()
             };
             let t0 = Instant::now();
-            let ckpt = cwyc_cli::checkpoint::save(&dir, &config, &agent, &progress, 1)?;
+            let ckpt = cwyc_env::experiment::checkpoint::save(&dir, &config, &agent, &progress, 1)?;
             let save_s = t0.elapsed().as_secs_f64();
             let size: u64 = std::fs::read_dir(&ckpt)?
                 .filter_map(|e| e.ok()?.metadata().ok())
@@ -316,7 +319,7 @@ pub fn run(cmd: BenchCommand) -> Result<()> {
                 .sum();
             drop(agent);
             let t0 = Instant::now();
-            let (agent, _) = cwyc_cli::checkpoint::load(&ckpt, &config)?;
+            let (agent, _) = cwyc_env::experiment::checkpoint::load(&ckpt, &config)?;
             let load_s = t0.elapsed().as_secs_f64();
             println!(
                 "checkpoint: {:.0} MiB written in {save_s:.1} s, read in {load_s:.1} s; peak RSS {:.0} MiB",

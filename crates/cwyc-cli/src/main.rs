@@ -1,8 +1,9 @@
 //! `cwyc`: the command-line program of the CWYC reimplementation.
 //!
-//! Subcommands: `train`, `eval`, `reachability`, `graph`, `surprise`, `config`, `presets` (the training
-//! side, library `cwyc_cli`), `env` (inspect and render the arena) and `bench` (throughput
-//! measurements).
+//! Subcommands: `train`, `eval`, `reachability`, `graph`, `surprise`, `config`, `presets` (the
+//! experiments of `cwyc_env::experiment`), `env` (inspect and render the arena) and `bench`
+//! (throughput measurements). The program parses arguments, shows progress, handles signals
+//! and prints; everything it runs is in the libraries.
 //! Errors are printed with their whole cause chain and exit with code 2. A training run stopped
 //! by SIGINT/SIGTERM after writing its checkpoint exits with code 3 (`EXIT_INTERRUPTED`), so a
 //! batch script can tell "stopped cleanly, resume with `--resume auto`" from a failure.
@@ -13,6 +14,7 @@ use clap::Parser;
 
 mod bench;
 mod env_cmd;
+mod progress;
 mod train_cmd;
 
 // mimalloc: candle's training step allocates many short-lived 256 KiB tensors; with glibc malloc
@@ -104,8 +106,8 @@ fn main() -> ExitCode {
         Err(err) => {
             eprintln!("error: {}", message(&err));
             let interrupted = matches!(
-                err.downcast_ref::<cwyc_cli::Error>(),
-                Some(cwyc_cli::Error::Interrupted { .. })
+                err.downcast_ref::<cwyc_env::experiment::Error>(),
+                Some(cwyc_env::experiment::Error::Interrupted { .. })
             );
             ExitCode::from(if interrupted { EXIT_INTERRUPTED } else { 2 })
         }

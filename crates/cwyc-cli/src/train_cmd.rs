@@ -5,9 +5,11 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 
 use anyhow::{Context, Result, bail};
-use cwyc_cli::experiment::{ConfigLayers, PRESETS};
-use cwyc_cli::{
-    PolicyKind, Report, Resume, TrainOptions, eval, graph, reachability, surprise_check, train,
+use cwyc_env::experiment::config::{ConfigLayers, PRESETS};
+
+use crate::progress::Reporter;
+use cwyc_env::experiment::{
+    Error, PolicyKind, Resume, TrainOptions, eval, graph, reachability, surprise_check, train_with,
 };
 
 /// The config layers of a command line.
@@ -44,7 +46,7 @@ impl ConfigArgs {
     }
 
     /// The merged, validated config.
-    pub fn resolve(&self) -> Result<cwyc_cli::ExperimentConfig> {
+    pub fn resolve(&self) -> Result<cwyc_env::experiment::ExperimentConfig> {
         let file = match &self.config {
             Some(p) => Some((
                 p.display().to_string(),
@@ -144,20 +146,36 @@ pub fn run_train(args: TrainArgs) -> Result<()> {
         run_dir: run_dir.clone(),
         resume,
         threads: threads(args.threads)?,
-        report: if args.no_bar {
-            Report::Lines
-        } else {
-            Report::Auto
-        },
         max_cycles: args.max_cycles,
     };
     eprintln!("run directory: {}", run_dir.display());
-    let summary = train(config.as_ref(), &opts, &mut || stop.load(Ordering::SeqCst))?;
+    let mut reporter = Reporter::new(args.no_bar);
+    let result = train_with(
+        config.as_ref(),
+        &opts,
+        &mut || stop.load(Ordering::SeqCst),
+        &mut |e| reporter.event(e),
+    );
+    reporter.finish();
+    let summary = result.map_err(with_flags)?;
     println!(
         "{}",
         serde_json::to_string_pretty(&summary).context("summary")?
     );
     Ok(())
+}
+
+/// The driver's error with the command-line flags that answer it: a fresh start in a directory
+/// that holds a run, and an interrupted run, are continued with `--resume auto`.
+fn with_flags(e: Error) -> anyhow::Error {
+    match &e {
+        Error::RunExists { .. } => anyhow::Error::new(e)
+            .context("pass --resume auto to continue that run, or choose another --run-dir"),
+        Error::Interrupted { .. } => {
+            anyhow::Error::new(e).context("stopped; continue with --resume auto")
+        }
+        _ => e.into(),
+    }
 }
 
 /// `cwyc eval`.
@@ -216,7 +234,7 @@ pub fn run_eval(args: EvalArgs) -> Result<()> {
                 );
             }
             let config = args.config.resolve()?;
-            let agent = cwyc_cli::agent::build(&config)?;
+            let agent = cwyc_env::experiment::agent::build(&config)?;
             eval::evaluate_agent(&agent, &config, &opts)?
         }
     };

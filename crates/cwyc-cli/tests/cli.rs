@@ -105,8 +105,14 @@ fn a_killed_run_resumes_and_the_analysis_commands_work() {
     let (msgs, complete) = cwyc_core::record::read_messages(&dir.join("log.mcap")).unwrap();
     assert!(!complete);
     assert!(msgs.iter().any(|m| m.topic == "/competence"));
-    // `--resume auto` with the same command line continues from the newest checkpoint.
+    // A fresh start in the same directory is refused, naming the flag that continues it.
     let before = newest_checkpoint(&dir).unwrap();
+    fails(
+        &train_args(d, &["--steps", "1000000"]),
+        &["already holds a run", "--resume auto", "--run-dir"],
+    );
+    assert_eq!(newest_checkpoint(&dir), Some(before));
+    // `--resume auto` with the same command line continues from the newest checkpoint.
     let out = ok(&train_args(
         d,
         &[
@@ -268,6 +274,10 @@ fn sigterm_and_sigint_checkpoint_and_stop() {
             out.status
         );
         assert!(err.contains("interrupted after cycle"), "{signal}: {err}");
+        // The program names the flag that continues the run; the library does not.
+        assert!(err.contains("--resume auto"), "{signal}: {err}");
+        // `--no-bar`: progress as plain lines from the driver's events.
+        assert!(err.contains("cycle 1 | "), "{signal}: {err}");
         let summary: serde_json::Value =
             serde_json::from_slice(&std::fs::read(dir.join("summary.json")).unwrap()).unwrap();
         assert_eq!(summary["finished"], false);

@@ -10,6 +10,10 @@
 //! [`Arena::tasks`]) turn observations into rewards and success. The env draws one random goal
 //! per task at reset ([`Arena::goal`]), as the paper's environment does.
 //!
+//! [`experiment`] runs the CWYC agent (`cwyc_core::Agent`) on the arena: experiment configs and
+//! presets, the training driver (run directory, checkpoints, resume, MCAP logs) and the
+//! analyses of a run. The physics modules do not use it.
+//!
 //! ```
 //! use cwyc_env::{Arena, ArenaConfig};
 //! let mut arena = Arena::new(ArenaConfig::preset("tool-use")?)?;
@@ -22,6 +26,7 @@
 pub mod arena;
 pub mod config;
 pub mod error;
+pub mod experiment;
 pub mod render;
 pub mod scene;
 pub mod scripted;

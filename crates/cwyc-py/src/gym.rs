@@ -132,7 +132,7 @@ pub(crate) fn train_env(
     }
     let config = layers(preset, None, None, sets, None)?
         .resolve()
-        .map_err(crate::training::cli_err)?;
+        .map_err(crate::training::experiment_err)?;
     let mut specs = Vec::with_capacity(tasks.len());
     for (name, goal, delta, hold_steps) in &tasks {
         let names: Vec<&str> = goal.iter().map(String::as_str).collect();

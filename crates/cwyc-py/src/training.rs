@@ -1,4 +1,5 @@
-//! Training, run logs and the analyses of a run directory: thin bindings over `cwyc_cli`.
+//! Training, run logs and the analyses of a run directory: thin bindings over
+//! `cwyc_env::experiment`.
 //!
 //! Everything heavy runs with the GIL released. Results cross into Python as JSON text (the
 //! Python side, `cwyc/training.py` and `cwyc/log.py`, decodes them), which keeps this layer free
@@ -6,26 +7,29 @@
 
 use std::cell::RefCell;
 use std::path::{Path, PathBuf};
+use std::time::Instant;
 
-use pyo3::exceptions::{PyFileNotFoundError, PyKeyboardInterrupt};
+use pyo3::exceptions::{PyFileNotFoundError, PyKeyboardInterrupt, PyRuntimeWarning};
 use pyo3::prelude::*;
 
-use cwyc_cli::error::Error;
-use cwyc_cli::experiment::{ConfigLayers, ExperimentConfig, PRESETS};
-use cwyc_cli::{CycleStatus, Report, Resume, TrainOptions, eval, goal_map, reachability};
 use cwyc_core::GoalProposalConfig;
 use cwyc_core::record::{McapLog, RecordError, for_each_raw};
+use cwyc_env::experiment::config::{ConfigLayers, ExperimentConfig, PRESETS};
+use cwyc_env::experiment::error::Error;
+use cwyc_env::experiment::{
+    CycleStatus, Event, Resume, TrainOptions, eval, goal_map, reachability,
+};
 
 use crate::args::{self, Bounds};
 use crate::{CheckpointError, ConfigError, CwycError, LogError, RunDirError, TrainingError, to_py};
 
 /// Maps a training-side error onto the Python exception hierarchy.
-pub(crate) fn cli_err(err: Error) -> PyErr {
+pub(crate) fn experiment_err(err: Error) -> PyErr {
     let msg = err.to_string();
     match err {
         Error::Config { .. } | Error::UnknownPreset { .. } => ConfigError::new_err(msg),
         Error::Checkpoint { .. } => CheckpointError::new_err(msg),
-        Error::RunDir { .. } => RunDirError::new_err(msg),
+        Error::RunDir { .. } | Error::RunExists { .. } => RunDirError::new_err(msg),
         Error::Record(e) => record_err(e),
         Error::Arena(e) => to_py(e),
         Error::Core(_) => TrainingError::new_err(msg),
@@ -72,7 +76,8 @@ pub(crate) fn layers(
     {
         let path = dir.join("config.toml");
         if path.is_file() {
-            let stored = cwyc_cli::train::read_run_config(dir).map_err(cli_err)?;
+            let stored =
+                cwyc_env::experiment::train::read_run_config(dir).map_err(experiment_err)?;
             let text = std::fs::read_to_string(&path)
                 .map_err(|e| CwycError::new_err(format!("{}: {e}", path.display())))?;
             return Ok(ConfigLayers {
@@ -167,9 +172,9 @@ pub(crate) fn resolve_config(
     let env = args::opt_string(env, "env")?;
     let cfg = layers(preset, env, config, sets, None)?
         .resolve()
-        .map_err(cli_err)?;
+        .map_err(experiment_err)?;
     check_config_sizes(&cfg)?;
-    cfg.to_toml_string().map_err(cli_err)
+    cfg.to_toml_string().map_err(experiment_err)
 }
 
 /// The agent presets with a one-line description each.
@@ -181,7 +186,33 @@ pub(crate) fn presets() -> Vec<(String, String)> {
         .collect()
 }
 
+/// A line of progress for stderr (`progress=True`): cycle, env steps of the budget, speed and
+/// the competence of every task.
+fn progress_line(s: &CycleStatus) -> String {
+    let comp: Vec<String> = s
+        .competence
+        .iter()
+        .map(|(n, x)| format!("{n} {x:.2}"))
+        .collect();
+    format!(
+        "cycle {} | {}/{} env steps | {:.0} steps/s | {}",
+        s.cycle,
+        s.env_steps,
+        s.steps_budget,
+        s.timing.steps_per_s,
+        comp.join(" ")
+    )
+}
+
+/// `text` as a C string for Python's warning machinery (an interior NUL becomes a space).
+fn c_string(text: &str) -> std::ffi::CString {
+    std::ffi::CString::new(text.replace('\0', " ")).expect("invariant: no interior NUL")
+}
+
 /// Trains (or resumes) a run with the GIL released; returns `(run_dir, summary JSON)`.
+///
+/// What the session warns about (a newest checkpoint that could not be used) is raised as a
+/// `RuntimeWarning`; `progress=True` prints a line on stderr every 10 s.
 ///
 /// The Python signal handlers run after every cycle: an exception they raise (Ctrl-C's
 /// `KeyboardInterrupt`) stops training, which writes a checkpoint first, and is then raised.
@@ -235,7 +266,7 @@ pub(crate) fn train(
     };
     let cfg: ExperimentConfig = layers(preset, env, config, sets, resume_dir)?
         .resolve()
-        .map_err(cli_err)?;
+        .map_err(experiment_err)?;
     check_config_sizes(&cfg)?;
     let run_dir = run_dir.unwrap_or_else(|| {
         PathBuf::from(format!(
@@ -247,11 +278,6 @@ pub(crate) fn train(
         run_dir: run_dir.clone(),
         resume,
         threads,
-        report: if progress {
-            Report::Auto
-        } else {
-            Report::Quiet
-        },
         max_cycles,
     };
     let (result, mut pending) = py.detach(|| {
@@ -269,7 +295,34 @@ pub(crate) fn train(
                 }
             }
         };
-        let mut on_cycle = |status: &CycleStatus| {
+        let mut last_line: Option<Instant> = None;
+        let mut on_event = |event: Event<'_>| {
+            let status = match event {
+                Event::Start {
+                    warnings,
+                    resumed_from,
+                    env_steps,
+                    ..
+                } => {
+                    for w in warnings {
+                        let warned = Python::attach(|py| {
+                            PyErr::warn(py, &py.get_type::<PyRuntimeWarning>(), &c_string(w), 1)
+                        });
+                        if let Err(e) = warned {
+                            pending.borrow_mut().get_or_insert(e);
+                        }
+                    }
+                    if let (true, Some(ckpt)) = (progress, resumed_from) {
+                        eprintln!("resuming from {} ({env_steps} env steps)", ckpt.display());
+                    }
+                    return;
+                }
+                Event::Cycle(status) => status,
+            };
+            if progress && last_line.is_none_or(|t| t.elapsed().as_secs_f64() >= 10.0) {
+                last_line = Some(Instant::now());
+                eprintln!("{}", progress_line(status));
+            }
             let Some(cb) = &callback else { return };
             let last = status.env_steps >= status.steps_budget;
             if (!status.cycle.is_multiple_of(report_every) && !last) || pending.borrow().is_some() {
@@ -281,8 +334,9 @@ pub(crate) fn train(
             }
         };
         // Boxed: the error enum is large (clippy::result_large_err).
-        let result = cwyc_cli::train_with(Some(&cfg), &opts, &mut should_stop, &mut on_cycle)
-            .map_err(Box::new);
+        let result =
+            cwyc_env::experiment::train_with(Some(&cfg), &opts, &mut should_stop, &mut on_event)
+                .map_err(Box::new);
         (result, pending.into_inner())
     });
     match result {
@@ -299,10 +353,10 @@ pub(crate) fn train(
             // Stopping failed (e.g. the checkpoint could not be written): the signal's
             // exception still wins, with the failure as its cause.
             (e, Some(p)) => {
-                p.set_cause(py, Some(cli_err(e)));
+                p.set_cause(py, Some(experiment_err(e)));
                 Err(p)
             }
-            (e, None) => Err(cli_err(e)),
+            (e, None) => Err(experiment_err(e)),
         },
     }
 }
@@ -394,7 +448,7 @@ pub(crate) fn _write_raw_log(
 
 /// `cwyc eval`: per-task success and chain hand-overs from the run's newest checkpoint, with
 /// the learned or the scripted low-level control, as the JSON of
-/// `cwyc_cli::eval::EvalReport`.
+/// `cwyc_env::experiment::eval::EvalReport`.
 #[pyfunction]
 #[pyo3(signature = (run_dir, episodes = None, stochastic = None, threads = None, policy = None))]
 pub(crate) fn evaluate(
@@ -411,21 +465,21 @@ pub(crate) fn evaluate(
         None => false,
     };
     let policy = args::opt_string(policy, "policy")?;
-    let policy: cwyc_cli::PolicyKind = policy
+    let policy: cwyc_env::experiment::PolicyKind = policy
         .as_deref()
         .unwrap_or("learned")
         .parse()
-        .map_err(cli_err)?;
+        .map_err(experiment_err)?;
     let threads = thread_count(threads)?;
     py.detach(|| {
-        let loaded = eval::load_latest(&run_dir).map_err(cli_err)?;
+        let loaded = eval::load_latest(&run_dir).map_err(experiment_err)?;
         let opts = eval::EvalOptions {
             episodes,
             deterministic: !stochastic,
             threads,
             policy,
         };
-        let report = eval::evaluate(&loaded, &opts).map_err(cli_err)?;
+        let report = eval::evaluate(&loaded, &opts).map_err(experiment_err)?;
         Ok(serde_json::to_string(&report).expect("invariant: the report serialises"))
     })
 }
@@ -447,15 +501,15 @@ pub(crate) fn reachability_map(
     let starts = args::opt_usize_in(starts, "starts", args::STARTS)?.unwrap_or(20);
     let threads = thread_count(threads)?;
     py.detach(|| {
-        let loaded = eval::load_latest(&run_dir).map_err(cli_err)?;
-        let map =
-            reachability::reachability(&loaded, &task, grid, starts, threads).map_err(cli_err)?;
+        let loaded = eval::load_latest(&run_dir).map_err(experiment_err)?;
+        let map = reachability::reachability(&loaded, &task, grid, starts, threads)
+            .map_err(experiment_err)?;
         Ok(serde_json::to_string(&map).expect("invariant: the map serialises"))
     })
 }
 
 /// `G_{current→next}(s)` over the arena (paper Fig. 5) from the run's newest checkpoint, as
-/// the JSON of `cwyc_cli::goal_map::GoalValueMap` plus `varied` (the names of the two
+/// the JSON of `cwyc_env::experiment::goal_map::GoalValueMap` plus `varied` (the names of the two
 /// coordinates moved over the grid: the current task's goal space).
 #[pyfunction]
 #[pyo3(signature = (run_dir, current, next, grid = None, start = None))]
@@ -476,9 +530,9 @@ pub(crate) fn goal_value_map(
     };
     let current = current.as_str();
     py.detach(|| {
-        let loaded = eval::load_latest(&run_dir).map_err(cli_err)?;
-        let map =
-            goal_map::goal_value_map(&loaded, current, &next, grid, start).map_err(cli_err)?;
+        let loaded = eval::load_latest(&run_dir).map_err(experiment_err)?;
+        let map = goal_map::goal_value_map(&loaded, current, &next, grid, start)
+            .map_err(experiment_err)?;
         let varied: Vec<String> = loaded
             .agent
             .tasks()

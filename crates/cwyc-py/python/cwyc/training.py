@@ -201,13 +201,17 @@ def train(
             error). On resume only ``steps`` and ``run.*`` may differ from the stored config.
         threads: Threads for rollouts and SAC updates (default: all cores). Results do not
             depend on it.
-        progress: Show a progress bar (or progress lines) on stderr.
+        progress: Print a progress line (cycle, env steps, speed, competence) on stderr every
+            10 s. What the session warns about (a newest checkpoint that could not be used,
+            skipped for an older one) is raised as a ``RuntimeWarning`` in any case.
         max_cycles: Stop after this many cycles of this call, with a checkpoint, as if
             interrupted (the summary then says ``finished: False``).
         callback: Called with the training status after every ``report_every``-th cycle and
             after the budget's last cycle: a dict with ``cycle, env_steps, steps_budget,
             wall_time_s, competence`` (task → success rate), ``overall, best_overall`` and
-            ``checkpoint`` (the checkpoint written after this cycle, or ``None``). It runs on
+            ``checkpoint`` (the checkpoint written after this cycle, or ``None``) and
+            ``timing`` (the cycle's seconds: ``cycle_s, rollout_s, learn_s, sac_s,
+            forward_model_s, goal_proposal_s``, and ``steps_per_s``). It runs on
             the calling thread with the GIL held; training waits for it and cannot be changed
             by it. An exception it raises stops training (a checkpoint is written first) and is
             raised from ``train`` (``cwyc.sweep`` reports to Ray Tune this way).

@@ -7,16 +7,16 @@
 
 use std::collections::BTreeMap;
 
+use crate::scene::SceneUpdate;
+use crate::scripted::Scripted;
+use crate::{Arena, env_spec};
 use cwyc_core::rng::{derive_seed, tag};
 use cwyc_core::{AgentState, Rng, RolloutSpec, TaskLearner};
-use cwyc_env::scene::SceneUpdate;
-use cwyc_env::scripted::Scripted;
-use cwyc_env::{Arena, env_spec};
 
 pub use cwyc_core::{Agent, LearnReport, SubgoalGap};
 
-use crate::error::{Error, Result};
-use crate::experiment::ExperimentConfig;
+use crate::experiment::config::ExperimentConfig;
+use crate::experiment::error::{Error, Result};
 
 /// A rollout on the arena, with its recorded Foxglove scenes.
 pub type Episode = cwyc_core::Episode<SceneUpdate>;
@@ -134,7 +134,7 @@ impl SubgoalProbes {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::experiment::ConfigLayers;
+    use crate::experiment::config::ConfigLayers;
     use cwyc_core::RolloutJob;
 
     fn small(preset: &str) -> ExperimentConfig {

@@ -2,13 +2,13 @@
 //! with the current task's goal-space coordinates of a start state `s` moved over a grid, and
 //! the goal `G` proposes from `s` (Eq. S10).
 
+use crate::Arena;
 use cwyc_core::Rng;
 use cwyc_core::rng::{derive_seed, tag};
-use cwyc_env::Arena;
 use serde::Serialize;
 
-use crate::error::{Error, Result};
-use crate::eval::Loaded;
+use crate::experiment::error::{Error, Result};
+use crate::experiment::eval::Loaded;
 
 /// `G`'s value map for one network and one start state.
 #[derive(Clone, Debug, Serialize)]
@@ -119,8 +119,8 @@ pub fn goal_value_map(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::experiment::ConfigLayers;
-    use crate::{Report, Resume, TrainOptions, train};
+    use crate::experiment::config::ConfigLayers;
+    use crate::experiment::{Resume, TrainOptions, train};
 
     #[test]
     fn value_map_of_a_trained_network_and_its_errors() {
@@ -144,11 +144,10 @@ mod tests {
             run_dir: dir.path().into(),
             resume: Resume::Never,
             threads: 1,
-            report: Report::Quiet,
             max_cycles: None,
         };
         train(Some(&c), &opts, &mut || false).unwrap();
-        let loaded = crate::eval::load_latest(dir.path()).unwrap();
+        let loaded = crate::experiment::eval::load_latest(dir.path()).unwrap();
         let m = goal_value_map(&loaded, "locomotion", "tool", 4, 0).unwrap();
         assert_eq!(m.value.len(), 4);
         assert!(

@@ -14,17 +14,17 @@
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
+use crate::Arena;
 use cwyc_core::rng::{derive_seed, tag};
 use cwyc_core::{Rng, TaskSpec};
-use cwyc_env::Arena;
 use serde::Serialize;
 
-use crate::agent::{Agent, Episode};
-use crate::checkpoint;
-use crate::error::{Error, Result};
-use crate::experiment::ExperimentConfig;
-use crate::policy::PolicyKind;
-use crate::train::read_run_config;
+use crate::experiment::agent::{Agent, Episode};
+use crate::experiment::checkpoint;
+use crate::experiment::config::ExperimentConfig;
+use crate::experiment::error::{Error, Result};
+use crate::experiment::policy::PolicyKind;
+use crate::experiment::train::read_run_config;
 use cwyc_core::{RolloutJob, RolloutSpec};
 
 /// A run's newest checkpoint, loaded.

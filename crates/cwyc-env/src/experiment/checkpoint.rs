@@ -22,8 +22,8 @@ use std::path::{Path, PathBuf};
 use cwyc_core::TaskLearner;
 use serde::{Deserialize, Serialize};
 
-use crate::error::{Error, Result};
-use crate::experiment::ExperimentConfig;
+use crate::experiment::config::ExperimentConfig;
+use crate::experiment::error::{Error, Result};
 use cwyc_core::{Agent, AgentState};
 
 const MAGIC: &[u8; 8] = b"CWYC-RUN";
@@ -157,7 +157,7 @@ fn write_dir(
     for (i, l) in agent.learners.iter().enumerate() {
         l.save(tmp.join(format!("learner-{i}.bin")))?;
     }
-    let graph = crate::graph::Graph::of(agent);
+    let graph = crate::experiment::graph::Graph::of(agent);
     write_synced(&tmp.join("graph.dot"), graph.to_dot().as_bytes())?;
     write_synced(&tmp.join("graph.json"), graph.to_json().as_bytes())
 }
@@ -227,7 +227,7 @@ pub fn load(dir: &Path, config: &ExperimentConfig) -> Result<(Agent, Progress)> 
             reason: "written by a run with another config".into(),
         });
     }
-    let k = cwyc_env::arena::task_specs(&config.env).len();
+    let k = crate::arena::task_specs(&config.env).len();
     let mut learners = Vec::with_capacity(k);
     for i in 0..k {
         let path = dir.join(format!("learner-{i}.bin"));
@@ -236,7 +236,7 @@ pub fn load(dir: &Path, config: &ExperimentConfig) -> Result<(Agent, Progress)> 
             reason: e.to_string(),
         })?);
     }
-    let agent = crate::agent::restore(config, state.agent, learners)?;
+    let agent = crate::experiment::agent::restore(config, state.agent, learners)?;
     if state.progress.best.len() != k {
         return Err(Error::Checkpoint {
             path: dir.to_path_buf(),

@@ -1,28 +1,30 @@
 //! The training driver: run directory, cycles, logging, checkpoints, resume, progress.
 //!
 //! A run directory holds `config.toml` (the fully resolved config), `log.mcap`
-//! ([`crate::logging`]), `checkpoints/` ([`crate::checkpoint`]) and, when the run stops,
+//! ([`crate::experiment::logging`]), `checkpoints/` ([`crate::experiment::checkpoint`]) and, when the run stops,
 //! `summary.json` ([`Summary`]). Resuming loads the newest checkpoint and rewrites the log to
 //! the messages written up to it, so an interrupted and resumed run produces the same log
 //! stream (every topic but `/timing`) as an uninterrupted one.
+//!
+//! The driver prints nothing: where a session starts, what it warns about and each completed
+//! cycle reach the caller as [`Event`]s ([`train_with`]).
 
 use std::collections::BTreeMap;
-use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use cwyc_env::{Arena, ArenaConfig, ObjectKind};
+use crate::{Arena, ArenaConfig, ObjectKind};
 use serde::{Deserialize, Serialize};
 
-use crate::agent::{Agent, Episode, LearnReport, SubgoalProbes};
-use crate::checkpoint::{self, Progress};
-use crate::error::{Error, Result};
-use crate::experiment::ExperimentConfig;
-use crate::logging::{
+use crate::experiment::agent::{Agent, Episode, LearnReport, SubgoalProbes};
+use crate::experiment::checkpoint::{self, Progress};
+use crate::experiment::config::ExperimentConfig;
+use crate::experiment::error::{Error, Result};
+use crate::experiment::logging::{
     Allocation, Competence, GoalWeights, Losses, NetWeights, PlannerMatrix, RolloutRecord, RunLog,
     RunMeta, SacLossRecord, SurpriseEvent, Timing, Topic,
 };
-use crate::run_lock::RunLock;
+use crate::experiment::run_lock::RunLock;
 
 /// Whether to continue a run.
 #[derive(Clone, Debug, PartialEq, Eq)]
@@ -35,17 +37,6 @@ pub enum Resume {
     Required,
 }
 
-/// How progress is reported.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Report {
-    /// A progress bar on a terminal, plain lines otherwise.
-    Auto,
-    /// Plain lines on stderr every few seconds.
-    Lines,
-    /// Nothing.
-    Quiet,
-}
-
 /// Options of [`train`] that do not change what is learned.
 #[derive(Clone, Debug)]
 pub struct TrainOptions {
@@ -55,8 +46,6 @@ pub struct TrainOptions {
     pub resume: Resume,
     /// Threads for rollouts and SAC updates (results do not depend on it).
     pub threads: usize,
-    /// Progress reporting.
-    pub report: Report,
     /// Stop (with a checkpoint) after this many cycles of this session, as if interrupted.
     pub max_cycles: Option<u64>,
 }
@@ -101,7 +90,29 @@ pub struct Summary {
     pub warnings: Vec<String>,
 }
 
-/// What the training loop tells a progress callback after each cycle ([`train_with`]).
+/// What the training loop tells its caller ([`train_with`]). What it is told cannot change
+/// what is learned.
+#[derive(Clone, Copy, Debug)]
+pub enum Event<'a> {
+    /// Every check has passed and the session is about to run its first cycle.
+    Start {
+        /// Cycles completed before this session (0 for a new run).
+        cycle: u64,
+        /// Environment steps done before this session.
+        env_steps: u64,
+        /// The step budget.
+        steps_budget: u64,
+        /// The checkpoint resumed from (`None`: a new run).
+        resumed_from: Option<&'a Path>,
+        /// What the session warns about (a newest checkpoint that could not be used and was
+        /// skipped); also in `summary.json`.
+        warnings: &'a [String],
+    },
+    /// A cycle completed (after its checkpoint, if one was due, has been written).
+    Cycle(&'a CycleStatus),
+}
+
+/// A completed cycle, as [`Event::Cycle`] reports it.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct CycleStatus {
     /// Cycles completed (over all sessions of the run).
@@ -120,6 +131,8 @@ pub struct CycleStatus {
     pub best_overall: f64,
     /// The checkpoint written after this cycle, if one was.
     pub checkpoint: Option<PathBuf>,
+    /// Where the cycle's time went (the `/timing` topic's record).
+    pub timing: Timing,
 }
 
 /// The best overall competence an arena allows: locomotion and every movable object 1, an
@@ -323,14 +336,7 @@ fn prepare(config: Option<&ExperimentConfig>, opts: &TrainOptions) -> Result<Sta
     let dir = &opts.run_dir;
     let checkpoints = checkpoint::list(dir)?;
     let resuming = match (&opts.resume, checkpoints.is_empty()) {
-        (Resume::Never, false) => {
-            return Err(Error::RunDir {
-                path: dir.clone(),
-                reason: "already holds a run (checkpoints/); pass --resume auto to continue it \
-                         or choose another --run-dir"
-                    .into(),
-            });
-        }
+        (Resume::Never, false) => return Err(Error::RunExists { path: dir.clone() }),
         (Resume::Required, true) => {
             return Err(Error::RunDir {
                 path: dir.clone(),
@@ -437,9 +443,9 @@ pub fn train(
     train_with(config, opts, should_stop, &mut |_| {})
 }
 
-/// [`train`], calling `on_cycle` after every completed cycle (after that cycle's checkpoint, if
-/// one is due, has been written), before `should_stop` is polled again. What it is told cannot
-/// change what is learned.
+/// [`train`], telling `on_event` where the session starts ([`Event::Start`], once every check
+/// has passed) and about every completed cycle ([`Event::Cycle`], before `should_stop` is
+/// polled again).
 ///
 /// # Errors
 /// As [`train`].
@@ -447,7 +453,7 @@ pub fn train_with(
     config: Option<&ExperimentConfig>,
     opts: &TrainOptions,
     should_stop: &mut dyn FnMut() -> bool,
-    on_cycle: &mut dyn FnMut(&CycleStatus),
+    on_event: &mut dyn FnMut(Event<'_>),
 ) -> Result<Summary> {
     let dir = &opts.run_dir;
     // Nothing is written before every check has passed, so a rejected command leaves the run
@@ -472,7 +478,7 @@ pub fn train_with(
             (agent, progress, log)
         }
         None => {
-            let agent = crate::agent::build(&config)?;
+            let agent = crate::experiment::agent::build(&config)?;
             let k = agent.tasks().len();
             let log = RunLog::create(&log_path, config.run.flush_every)?;
             let progress = Progress {
@@ -487,13 +493,8 @@ pub fn train_with(
         &dir.join("config.toml"),
         config.to_toml_string()?.as_bytes(),
     )?;
-    if opts.report != Report::Quiet {
-        for w in &warnings {
-            eprintln!("warning: {w}");
-        }
-    }
     let names = agent.task_names();
-    let frame_ns = crate::logging::step_ns(config.env.physics.dt);
+    let frame_ns = crate::experiment::logging::step_ns(config.env.physics.dt);
     let mut s = Session {
         config: &config,
         names: names.clone(),
@@ -528,7 +529,13 @@ pub fn train_with(
         .map(|_| Arena::new(config.env.clone()))
         .collect::<std::result::Result<_, _>>()?;
     let threads = opts.threads.max(1);
-    let mut reporter = Reporter::new(opts.report, &config, &progress);
+    on_event(Event::Start {
+        cycle: progress.cycle,
+        env_steps: progress.env_steps,
+        steps_budget: config.steps,
+        resumed_from: latest.as_deref().filter(|_| resuming),
+        warnings: &warnings,
+    });
     let session_start = Instant::now();
     let wall_before = progress.wall_time_s;
     let mut cycles_this_session = 0u64;
@@ -594,8 +601,7 @@ pub fn train_with(
             last_checkpoint = Some(path);
             saved_at = Some(progress.cycle);
         }
-        reporter.cycle(&names, &sr, &progress, &timing);
-        on_cycle(&CycleStatus {
+        on_event(Event::Cycle(&CycleStatus {
             cycle: progress.cycle,
             env_steps: progress.env_steps,
             steps_budget: config.steps,
@@ -604,9 +610,9 @@ pub fn train_with(
             overall,
             best_overall: progress.best_overall,
             checkpoint: saved,
-        });
+            timing,
+        }));
     };
-    reporter.finish();
     if saved_at != Some(progress.cycle) {
         last_checkpoint = Some(save(&agent, &mut progress, &s.log)?);
     }
@@ -639,72 +645,4 @@ pub fn train_with(
         });
     }
     Ok(summary)
-}
-
-/// Progress output: an `indicatif` bar on a terminal, plain lines otherwise.
-struct Reporter {
-    bar: Option<indicatif::ProgressBar>,
-    lines: bool,
-    last_line: Instant,
-}
-
-impl Reporter {
-    fn new(mode: Report, config: &ExperimentConfig, p: &Progress) -> Self {
-        let tty = std::io::stderr().is_terminal();
-        let (bar, lines) = match mode {
-            Report::Quiet => (None, false),
-            Report::Lines => (None, true),
-            Report::Auto if tty => {
-                let bar = indicatif::ProgressBar::new(config.steps);
-                bar.set_style(
-                    indicatif::ProgressStyle::with_template(
-                        "{bar:30} {human_pos}/{human_len} steps  {per_sec}  ETA {eta}  {msg}",
-                    )
-                    .expect("invariant: valid template"),
-                );
-                bar.set_position(p.env_steps.min(config.steps));
-                (Some(bar), false)
-            }
-            Report::Auto => (None, true),
-        };
-        Self {
-            bar,
-            lines,
-            last_line: Instant::now(),
-        }
-    }
-
-    fn cycle(&mut self, names: &[String], sr: &[f64], p: &Progress, t: &Timing) {
-        let comp: Vec<String> = names
-            .iter()
-            .zip(sr)
-            .map(|(n, x)| format!("{} {x:.2}", &n[..n.len().min(5)]))
-            .collect();
-        if let Some(bar) = &self.bar {
-            bar.set_position(p.env_steps);
-            bar.set_message(comp.join(" "));
-        } else if self.lines && (p.cycle <= 3 || self.last_line.elapsed().as_secs_f64() >= 10.0) {
-            self.last_line = Instant::now();
-            eprintln!(
-                "cycle {} | {} env steps | {:.0} steps/s | cycle {:.2} s (rollouts {:.2}, learn {:.2}: \
-                 sac {:.2}, fm {:.2}, G {:.2}) | {}",
-                p.cycle,
-                p.env_steps,
-                t.steps_per_s,
-                t.cycle_s,
-                t.rollout_s,
-                t.learn_s,
-                t.sac_s,
-                t.forward_model_s,
-                t.goal_proposal_s,
-                comp.join(" ")
-            );
-        }
-    }
-
-    fn finish(&self) {
-        if let Some(bar) = &self.bar {
-            bar.finish_and_clear();
-        }
-    }
 }

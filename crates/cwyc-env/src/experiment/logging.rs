@@ -23,12 +23,12 @@
 use std::collections::BTreeMap;
 use std::path::Path;
 
+use crate::scene::SceneUpdate;
 use cwyc_core::record::{Channel, McapLog, for_each_raw};
-use cwyc_env::scene::SceneUpdate;
 use schemars::JsonSchema;
 use serde::Serialize;
 
-use crate::error::Result;
+use crate::experiment::error::Result;
 
 /// Describes the run: written once at the start of the log.
 #[derive(Clone, Debug, Serialize, JsonSchema)]
@@ -184,8 +184,8 @@ pub struct NetWeights {
     pub min_abs: Vec<f32>,
     /// Mean distance between G's noiseless subgoal and the ideal one (the next task's
     /// coordinates) over 32 fixed states in which the current task starts its segment of a
-    /// working chain ([`crate::agent::SubgoalProbes`]; the poster's plot of G's error against
-    /// its positives; [`crate::agent::Agent::subgoal_gap`]). `null` when the goal spaces
+    /// working chain ([`crate::experiment::agent::SubgoalProbes`]; the poster's plot of G's error against
+    /// its positives; [`crate::experiment::agent::Agent::subgoal_gap`]). `null` when the goal spaces
     /// differ in size.
     pub subgoal_error: Option<f64>,
     /// Fraction of those states whose subgoal lies within the current task's δ of the ideal
@@ -205,7 +205,7 @@ pub struct GoalWeights {
 }
 
 /// Wall-clock time of the cycle (the only topic that differs between identical runs).
-#[derive(Clone, Debug, Serialize, JsonSchema)]
+#[derive(Clone, Debug, PartialEq, Serialize, JsonSchema)]
 pub struct Timing {
     /// Cycle number.
     pub cycle: u64,
@@ -265,7 +265,7 @@ impl RunLog {
     /// Creates (truncates) the log at `path` and registers the channels.
     ///
     /// # Errors
-    /// [`crate::Error::Record`] if the file cannot be written.
+    /// [`crate::experiment::Error::Record`] if the file cannot be written.
     pub fn create(path: &Path, flush_every: usize) -> Result<Self> {
         let mut log = McapLog::create(path, flush_every)?;
         Ok(Self {
@@ -289,8 +289,8 @@ impl RunLog {
     /// one clean stream whatever the interrupted session wrote after that checkpoint.
     ///
     /// # Errors
-    /// [`crate::Error::RunDir`] if the old log holds fewer than `keep` readable messages;
-    /// [`crate::Error::Record`] / [`crate::Error::Io`] if the new log cannot be written.
+    /// [`crate::experiment::Error::RunDir`] if the old log holds fewer than `keep` readable messages;
+    /// [`crate::experiment::Error::Record`] / [`crate::experiment::Error::Io`] if the new log cannot be written.
     pub fn resume(path: &Path, flush_every: usize, keep: u64) -> Result<Self> {
         let tmp = path.with_extension("mcap.resume");
         let result = Self::copy_prefix(path, &tmp, flush_every, keep);
@@ -325,7 +325,7 @@ impl RunLog {
             read?;
         }
         if log.written < keep {
-            return Err(crate::error::Error::RunDir {
+            return Err(crate::experiment::error::Error::RunDir {
                 path: path.to_path_buf(),
                 reason: format!(
                     "the log holds {} readable messages, the checkpoint expects at least {keep}",
@@ -334,7 +334,7 @@ impl RunLog {
             });
         }
         log.flush()?;
-        std::fs::rename(tmp, path).map_err(crate::error::Error::io(path))?;
+        std::fs::rename(tmp, path).map_err(crate::experiment::error::Error::io(path))?;
         Ok(log)
     }
 
@@ -356,7 +356,7 @@ impl RunLog {
     /// Writes `msg` on `topic`'s channel at `log_time_ns`.
     ///
     /// # Errors
-    /// [`crate::Error::Record`].
+    /// [`crate::experiment::Error::Record`].
     pub fn write<T: Serialize>(&mut self, topic: Topic, log_time_ns: u64, msg: &T) -> Result<()> {
         let ch = self.channel(topic);
         self.log.write(ch, log_time_ns, msg)?;
@@ -372,7 +372,7 @@ impl RunLog {
     /// Flushes buffered messages to disk.
     ///
     /// # Errors
-    /// [`crate::Error::Record`].
+    /// [`crate::experiment::Error::Record`].
     pub fn flush(&mut self) -> Result<()> {
         self.log.flush()?;
         Ok(())
@@ -381,7 +381,7 @@ impl RunLog {
     /// Writes the MCAP summary and closes the file.
     ///
     /// # Errors
-    /// [`crate::Error::Record`].
+    /// [`crate::experiment::Error::Record`].
     pub fn finish(self) -> Result<()> {
         self.log.finish()?;
         Ok(())

@@ -19,9 +19,9 @@
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
-use cwyc_env::ArenaConfig;
+use crate::ArenaConfig;
 
-use crate::error::{Error, Result};
+use crate::experiment::error::{Error, Result};
 
 /// A training run: what to train, on which arena, for how long, and how to record it.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -118,7 +118,7 @@ macro_rules! preset {
     ($name:literal) => {
         Preset {
             name: $name,
-            toml: include_str!(concat!("../presets/", $name, ".toml")),
+            toml: include_str!(concat!("../../presets/", $name, ".toml")),
         }
     };
 }
@@ -222,7 +222,7 @@ impl ConfigLayers {
         let p = preset(preset_name)?;
         let env = ArenaConfig::preset(env_name).map_err(|_| Error::UnknownPreset {
             name: env_name.into(),
-            known: cwyc_env::PRESETS
+            known: crate::PRESETS
                 .iter()
                 .map(|p| p.0)
                 .collect::<Vec<_>>()
@@ -281,13 +281,13 @@ impl ExperimentConfig {
     /// [`Error::Config`] naming the section.
     pub fn validate(&self) -> Result<()> {
         preset(&self.preset).map_err(|e| Error::config("preset", e.to_string()))?;
-        if !cwyc_env::PRESETS.iter().any(|(n, _)| *n == self.env_preset) {
+        if !crate::PRESETS.iter().any(|(n, _)| *n == self.env_preset) {
             return Err(Error::config(
                 "env_preset",
                 format!(
                     "unknown arena preset `{}` (known: {})",
                     self.env_preset,
-                    cwyc_env::PRESETS
+                    crate::PRESETS
                         .iter()
                         .map(|p| p.0)
                         .collect::<Vec<_>>()
@@ -555,7 +555,7 @@ mod tests {
     fn every_preset_resolves_on_every_arena() {
         for p in PRESETS {
             assert!(!p.description().is_empty(), "{} has no description", p.name);
-            for (env, _) in cwyc_env::PRESETS {
+            for (env, _) in crate::PRESETS {
                 let c = ConfigLayers {
                     env_preset: Some(env.to_string()),
                     ..layers(p.name, &[])

@@ -27,15 +27,15 @@
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 
+use crate::config::ObjectKind;
+use crate::scripted::scripted_action;
+use crate::{ACTION_DIM, Arena};
 use cwyc_core::rng::{derive_seed, tag};
 use cwyc_core::{Rng, Rollout, SurpriseConfig};
-use cwyc_env::config::ObjectKind;
-use cwyc_env::scripted::scripted_action;
-use cwyc_env::{ACTION_DIM, Arena};
 use serde::Serialize;
 
-use crate::error::{Error, Result};
-use crate::eval::Loaded;
+use crate::experiment::error::{Error, Result};
+use crate::experiment::eval::Loaded;
 
 /// How the diagnostic episodes are played.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
@@ -162,12 +162,12 @@ pub fn check(
     window: usize,
     rule: Option<SurpriseConfig>,
 ) -> Result<SurpriseReport> {
-    if !(1..=crate::eval::MAX_EPISODES).contains(&episodes) {
+    if !(1..=crate::experiment::eval::MAX_EPISODES).contains(&episodes) {
         return Err(Error::config(
             "episodes",
             format!(
                 "must be in 1..={}, got {episodes}",
-                crate::eval::MAX_EPISODES
+                crate::experiment::eval::MAX_EPISODES
             ),
         ));
     }

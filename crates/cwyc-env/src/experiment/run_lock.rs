@@ -1,6 +1,6 @@
 //! One writer per run directory: an advisory lock on `run_dir/.lock`.
 //!
-//! [`crate::train()`] holds it for the whole session, so a second `cwyc train --resume auto` on
+//! [`crate::experiment::train()`] holds it for the whole session, so a second `cwyc train --resume auto` on
 //! the same directory (a requeued Slurm job, a second terminal, a second `cwyc.train`) fails at
 //! once, naming the holder, instead of interleaving two runs' checkpoints and logs. The lock
 //! is the operating system's, taken on the directory itself (`flock` on Unix): it is released
@@ -13,7 +13,7 @@
 use std::fs::File;
 use std::path::{Path, PathBuf};
 
-use crate::error::{Error, Result};
+use crate::experiment::error::{Error, Result};
 
 /// Name of the lock file in a run directory.
 pub const LOCK_FILE: &str = ".lock";
@@ -77,7 +77,7 @@ impl RunLock {
             std::process::id(),
             host()
         );
-        crate::train::write_atomic(&self.path, text.as_bytes())
+        crate::experiment::train::write_atomic(&self.path, text.as_bytes())
     }
 }
 

@@ -8,13 +8,13 @@
 
 use std::path::Path;
 
+use crate::Arena;
 use cwyc_core::Rng;
 use cwyc_core::rng::{derive_seed, tag};
-use cwyc_env::Arena;
 use serde::Serialize;
 
-use crate::error::{Error, Result};
-use crate::eval::Loaded;
+use crate::experiment::error::{Error, Result};
+use crate::experiment::eval::Loaded;
 use cwyc_core::{RolloutJob, RolloutSpec};
 
 /// The reachability map.
@@ -57,19 +57,19 @@ pub fn reachability(
     let names = loaded.agent.task_names();
     let Some(ti) = names.iter().position(|n| n == task) else {
         return Err(Error::config(
-            "--task",
+            "task",
             format!("unknown task `{task}` (tasks: {})", names.join(", ")),
         ));
     };
     if !(1..=MAX_GRID).contains(&grid) {
         return Err(Error::config(
-            "--grid",
+            "grid",
             format!("must be in 1..={MAX_GRID}, got {grid}"),
         ));
     }
     if !(1..=MAX_STARTS).contains(&starts) {
         return Err(Error::config(
-            "--starts",
+            "starts",
             format!("must be in 1..={MAX_STARTS}, got {starts}"),
         ));
     }

@@ -1,13 +1,13 @@
 //! Which low-level controller a rollout acts with (paper Fig. 2, component \[7\]): the tasks'
 //! SAC learners or the arena's scripted controller. The seam itself is
-//! [`cwyc_core::Controller`]; the scripted controller is [`cwyc_env::scripted::Scripted`].
+//! [`cwyc_core::Controller`]; the scripted controller is [`crate::scripted::Scripted`].
 
+use crate::Arena;
+use crate::scripted::Scripted;
 use cwyc_core::{Agent, Controller, Learned};
-use cwyc_env::Arena;
-use cwyc_env::scripted::Scripted;
 use serde::{Deserialize, Serialize};
 
-use crate::error::{Error, Result};
+use crate::experiment::error::{Error, Result};
 
 /// Which controller a rollout acts with.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]

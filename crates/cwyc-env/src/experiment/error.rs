@@ -1,4 +1,4 @@
-//! Errors of the training driver (`cwyc_cli`): one enum, each variant naming what went wrong and
+//! Errors of the experiment driver (`cwyc_env::experiment`): one enum, each variant naming what went wrong and
 //! where (config key, file, component).
 
 use std::path::PathBuf;
@@ -48,18 +48,25 @@ pub enum Error {
         /// What is wrong.
         reason: String,
     },
+    /// A new run was asked for in a directory that already holds one.
+    #[error("run directory {} already holds a run (checkpoints/); resume it or choose another \
+             directory", path.display())]
+    RunExists {
+        /// The run directory.
+        path: PathBuf,
+    },
     /// A learning component failed (non-finite loss, bad state, dimension mismatch).
     #[error(transparent)]
     Core(cwyc_core::Error),
     /// The arena rejected a config or an action.
     #[error(transparent)]
-    Arena(#[from] cwyc_env::ArenaError),
+    Arena(#[from] crate::ArenaError),
     /// The MCAP log could not be written or read.
     #[error(transparent)]
     Record(#[from] cwyc_core::record::RecordError),
     /// Training stopped on request (SIGINT/SIGTERM or Ctrl-C in Python) after writing a
     /// checkpoint.
-    #[error("interrupted after cycle {cycle}; checkpoint written, resume with --resume auto")]
+    #[error("interrupted after cycle {cycle}; checkpoint written, resume the run to continue")]
     Interrupted {
         /// The last completed cycle.
         cycle: u64,
@@ -74,12 +81,10 @@ pub type Result<T, E = Error> = std::result::Result<T, E>;
 impl From<cwyc_core::Error> for Error {
     fn from(e: cwyc_core::Error) -> Self {
         match e {
-            cwyc_core::Error::Environment(source) => {
-                match source.downcast::<cwyc_env::ArenaError>() {
-                    Ok(arena) => Self::Arena(*arena),
-                    Err(other) => Self::Core(cwyc_core::Error::Environment(other)),
-                }
-            }
+            cwyc_core::Error::Environment(source) => match source.downcast::<crate::ArenaError>() {
+                Ok(arena) => Self::Arena(*arena),
+                Err(other) => Self::Core(cwyc_core::Error::Environment(other)),
+            },
             other => Self::Core(other),
         }
     }
