@@ -390,9 +390,8 @@ impl GoalProposal {
         )
     }
 
-    /// Checks that `bounds` are valid and cover the observation.
+    /// Checks that `bounds` (valid by construction) cover the observation.
     fn check_bounds(&self, bounds: &GoalBounds) -> Result<()> {
-        bounds.validate()?;
         let obs_dim = self.inner.obs_dim();
         if bounds.dim() != obs_dim {
             return Err(Error::Dimension {
@@ -434,8 +433,8 @@ impl GoalProposal {
     /// paper and the original leave subgoals unclipped). Applies to every kind.
     ///
     /// # Errors
-    /// As [`GoalProposal::propose`]; [`Error::Config`] from [`GoalBounds::validate`] and
-    /// [`Error::Dimension`] if `bounds` does not cover the observation.
+    /// As [`GoalProposal::propose`]; [`Error::Dimension`] if `bounds` does not cover the
+    /// observation.
     pub fn propose_within(
         &self,
         chain: &[usize],
@@ -572,12 +571,30 @@ impl GoalProposal {
 }
 
 /// Per observation coordinate box `[lower_d, upper_d]` that subgoals are clamped to by
-/// [`GoalProposal::propose_within`] (ours; Eq. S10 is unconstrained).
+/// [`GoalProposal::propose_within`] (ours; Eq. S10 is unconstrained). Valid by construction:
+/// [`GoalBounds::new`] and deserialisation both check the values, so proposing checks only
+/// that the bounds cover the observation.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(deny_unknown_fields, try_from = "RawBounds")]
 pub struct GoalBounds {
     lower: Vec<f32>,
     upper: Vec<f32>,
+}
+
+/// [`GoalBounds`] as stored, before its check.
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawBounds {
+    lower: Vec<f32>,
+    upper: Vec<f32>,
+}
+
+impl TryFrom<RawBounds> for GoalBounds {
+    type Error = Error;
+
+    fn try_from(raw: RawBounds) -> Result<Self> {
+        Self::new(raw.lower, raw.upper)
+    }
 }
 
 impl GoalBounds {
@@ -591,11 +608,8 @@ impl GoalBounds {
         Ok(me)
     }
 
-    /// Checks the values (also for a deserialised one).
-    ///
-    /// # Errors
-    /// As [`GoalBounds::new`].
-    pub fn validate(&self) -> Result<()> {
+    /// The check of [`GoalBounds::new`] (and of deserialisation).
+    fn validate(&self) -> Result<()> {
         let bad = |reason: String| {
             Err(Error::Config {
                 field: "goal_bounds".into(),

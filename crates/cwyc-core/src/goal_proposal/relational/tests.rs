@@ -666,6 +666,16 @@ fn goal_bounds_clamp_subgoals() {
     assert!(GoalBounds::new(vec![0.0; 2], vec![1.0; 3]).is_err());
     let short = GoalBounds::new(vec![0.0; 15], vec![1.0; 15]).unwrap();
     assert!(g.propose_within(&[0, 1], 0, &s, &short, &mut rng).is_err());
+    // Stored bounds are checked as they are read, so proposing need not check them again.
+    let ok: GoalBounds = serde_json::from_str(r#"{"lower": [0.0], "upper": [1.0]}"#).unwrap();
+    assert_eq!(ok, GoalBounds::new(vec![0.0], vec![1.0]).unwrap());
+    for bad in [
+        r#"{"lower": [1.0], "upper": [0.0]}"#,
+        r#"{"lower": [0.0, 0.0], "upper": [1.0]}"#,
+    ] {
+        let e = serde_json::from_str::<GoalBounds>(bad).unwrap_err();
+        assert!(e.to_string().contains("goal_bounds"), "{bad}: {e}");
+    }
 }
 
 /// Once the negative buffer is full, random replacement keeps negatives of old rollouts
