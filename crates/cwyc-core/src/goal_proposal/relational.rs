@@ -248,15 +248,17 @@ pub struct LearnedGoalConfig {
     pub switching_state: SwitchingState,
     /// G ingests no rollout (neither positives nor negatives) while the forward model has had
     /// fewer than this many updates (training cycles); the selector and the planner still see
-    /// its surprise. Paper and default 0; the original had no such rule for G but silenced all
-    /// surprise for its first 49 rollouts per worker (about 10 cycles here). Why the option:
+    /// its surprise. Default 10 (ours); paper 0; the original had no such rule for G but
+    /// silenced all surprise for its first 49 rollouts per worker (about 10 cycles here). Why:
     /// an untrained forward model fires on noise (in `cwyc` seed 0 the first 3 cycles flagged
     /// the locked heavy object 5 times), and the positives those flags make stay in G's FIFO
     /// for the whole run; for `tool → heavy` they were 3 of its first 16 positives and kept
     /// the subgoal 2.19 from the object (0.04 without them, `docs/results.md`). Silencing the
     /// surprise itself ([`crate::forward_model::SurpriseConfig`]'s `burn_in_updates`) also
     /// fixed G but took the early surprise bonus from the selector and the planner and
-    /// delayed the heavy object; this waits for G alone.
+    /// delayed the heavy object; this waits for G alone. With 10 (and the planner's defaults)
+    /// tool → heavy was within δ from 4–6 positives in three seeds (`docs/results.md`). A
+    /// stored config without the field keeps the 0 it was trained with.
     #[serde(default)]
     pub label_burn_in_updates: u64,
     /// Positive buffer per network (FIFO). Paper: silent; original 1000.
@@ -303,7 +305,7 @@ impl Default for LearnedGoalConfig {
             pairs: PairCoordinates::GoalSpaces,
             surprise_delay: 5,
             switching_state: SwitchingState::FirstResponse,
-            label_burn_in_updates: 0,
+            label_burn_in_updates: 10,
             positive_capacity: 1000,
             negative_capacity: 10_000,
             negative_replacement: Replacement::Random,

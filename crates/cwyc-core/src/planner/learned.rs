@@ -9,8 +9,14 @@
 //!   until `S` is drawn.
 //!
 //! Choices (paper vs original, `docs/original.md` §10):
-//! - `T_{i,j}`: paper, the time task `i` was active (default, [`TimeMeasure::Segment`]); the
-//!   original stored the absolute finish step since the rollout start ([`TimeMeasure::Absolute`]).
+//! - `T_{i,j}`: paper, the time task `i` was active ([`TimeMeasure::Segment`]); the original
+//!   stored the absolute finish step since the rollout start ([`TimeMeasure::Absolute`]),
+//!   which is our default. **Why the original's:** with segment times a detour is as good as
+//!   the direct edge whenever its last segment is as short. Measured in a `cwyc` run (seed 0,
+//!   with the stale-edge retest below, `docs/results.md`): the 50 % object settled on
+//!   `locomotion → tool → heavy → 50 % object` (B(50 % | heavy) 0.76 at 3·10⁶ steps), which
+//!   spends most of the episode before its last segment starts; absolute times charge a chain
+//!   for every step before it, and the direct edge won (B(50 % | locomotion) 0.92 at 5·10⁶).
 //! - The start `S` is an explicit column (paper). It learns from every chain's first task; the
 //!   original only learned it from single-task chains.
 //! - `⟨max_t surprise_i(t)⟩` for the edge `j → i` averages, over rollouts in which `j` was
@@ -63,7 +69,7 @@
 //!   once a sibling has Q > 0 (the original missed a true edge in 4 of 5 seeds of the synthetic
 //!   test below, and plain proportional with our other defaults in 1 of 5). Trying every edge
 //!   `explore_tries` times first gives each one its evidence.
-//! - Stale edges (`retest_after`, ours, off by default): an edge's outcomes are never replaced
+//! - Stale edges (`retest_after`, ours, default 100): an edge's outcomes are never replaced
 //!   unless it is drawn, and after the untried phase the ε branch draws an edge with `Q = 0`
 //!   never. An edge tried only while the task after it could not yet use the hand-over keeps
 //!   those failures for good. Measured in a `cwyc` run (seed 1, G label burn-in 10,
@@ -76,7 +82,10 @@
 //!   2; 1 = every `n` attempts, as first built, binary `434246c`); a success resets it. Measured with growth 1
 //!   (four `cwyc` runs, `docs/results.md`): every task's edges from every other task were
 //!   retested for good, 5–9 % of all late attempts went to such chains, and they succeeded in
-//!   0–4 % of them, which cost about 0.05 of every task's success rate.
+//!   0–4 % of them, which cost about 0.05 of every task's success rate. With growth 2,
+//!   absolute times and G's label burn-in (the defaults) three `cwyc` seeds reached overall
+//!   ≥ 0.65 by 3.2–3.4·10⁶ steps and spent 0.4–4.6 % of their late attempts off the greedy
+//!   chains. `retest_after = 0` switches the rule off (paper and original).
 //! - Termination (paper silent): at most `max_chain_len` tasks (original 10), and no task twice
 //!   in a chain (default; the original only forbade a repeated transition,
 //!   [`Repeats::ForbidTransitions`]).
@@ -174,7 +183,7 @@ pub struct LearnedPlannerConfig {
     pub explore_tries: usize,
     /// With `untried_then_proportional`: an edge whose last recorded outcome is at least this
     /// many recorded attempts of its task old counts as untried again (module doc: stale
-    /// edges). 0 (default): never. Ours (paper and original: no such rule).
+    /// edges). Default 100 (ours); 0: never (paper and original: no such rule).
     pub retest_after: u64,
     /// With `retest_after > 0`: after each retest of a stale edge that fails, the age at which
     /// it counts as stale again is multiplied by this (≥ 1; ours). A success resets it to
@@ -182,7 +191,8 @@ pub struct LearnedPlannerConfig {
     pub retest_growth: f64,
     /// Greedy ties. Paper: silent, we use `random`; original `lowest_index`.
     pub tie_break: TieBreak,
-    /// What `T_{i,j}` measures. Paper `segment`; original `absolute`.
+    /// What `T_{i,j}` measures. Paper `segment`; original and default `absolute` (module doc:
+    /// why).
     pub time: TimeMeasure,
     /// Longest chain, final task included. Paper: silent; original 10.
     pub max_chain_len: usize,
@@ -214,10 +224,10 @@ impl Default for LearnedPlannerConfig {
             epsilon: 0.1,
             exploration: Exploration::UntriedThenProportional,
             explore_tries: 10,
-            retest_after: 0,
+            retest_after: 100,
             retest_growth: 2.0,
             tie_break: TieBreak::Random,
-            time: TimeMeasure::Segment,
+            time: TimeMeasure::Absolute,
             max_chain_len: 10,
             repeats: Repeats::ForbidTasks,
             surprise_credit: SurpriseCredit::HandedOver,
