@@ -352,6 +352,25 @@ impl Agent {
         )
     }
 
+    /// The jobs of training cycle `cycle`: one per worker `0..rollouts`, each with the
+    /// worker's episode seed and stream ([`Agent::rollout_streams`]), the final task drawn from
+    /// Π; worker 0 records frames on the schedule `frames`.
+    pub fn training_jobs(&self, cycle: u64, frames: Option<FrameSchedule>) -> Vec<RolloutJob> {
+        (0..self.config.rollouts)
+            .map(|w| {
+                let (env_seed, rng) = self.rollout_streams(cycle, w);
+                RolloutJob {
+                    env_seed,
+                    rng,
+                    spec: RolloutSpec {
+                        frames: frames.filter(|_| w == 0),
+                        ..RolloutSpec::default()
+                    },
+                }
+            })
+            .collect()
+    }
+
     /// One training cycle (Algorithm 1, lines 3–24): `rollouts` rollouts from the streams of
     /// `cycle` on `envs` (one environment per rollout, at least `rollouts` of them), acting
     /// with the learners, then [`Agent::learn`]. Rollout 0 records frames on the schedule
@@ -367,19 +386,7 @@ impl Agent {
         threads: usize,
     ) -> Result<Cycle<E::Frame>> {
         let start = Instant::now();
-        let jobs = (0..self.config.rollouts)
-            .map(|w| {
-                let (env_seed, rng) = self.rollout_streams(cycle, w);
-                RolloutJob {
-                    env_seed,
-                    rng,
-                    spec: RolloutSpec {
-                        frames: frames.filter(|_| w == 0),
-                        ..RolloutSpec::default()
-                    },
-                }
-            })
-            .collect();
+        let jobs = self.training_jobs(cycle, frames);
         let mut episodes = self.collect(envs, jobs, threads)?;
         let rollout_s = start.elapsed().as_secs_f64();
         let learn = self.learn(&mut episodes, threads)?;

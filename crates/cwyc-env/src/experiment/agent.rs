@@ -135,7 +135,6 @@ impl SubgoalProbes {
 mod tests {
     use super::*;
     use crate::experiment::config::ConfigLayers;
-    use cwyc_core::RolloutJob;
 
     fn small(preset: &str) -> ExperimentConfig {
         let mut c = ConfigLayers {
@@ -198,18 +197,7 @@ mod tests {
     fn collect_is_independent_of_threads() {
         let c = small("cwyc");
         let agent = build(&c).unwrap();
-        let jobs = || {
-            (0..3)
-                .map(|w| {
-                    let (s, r) = agent.rollout_streams(4, w);
-                    RolloutJob {
-                        env_seed: s,
-                        rng: r,
-                        spec: RolloutSpec::default(),
-                    }
-                })
-                .collect::<Vec<_>>()
-        };
+        let jobs = || agent.training_jobs(4, None);
         let mut arenas: Vec<Arena> = (0..3).map(|_| Arena::new(c.env.clone()).unwrap()).collect();
         let one = agent.collect(&mut arenas, jobs(), 1).unwrap();
         let two = agent.collect(&mut arenas, jobs(), 2).unwrap();
@@ -264,16 +252,7 @@ mod tests {
         let c = small("crafted");
         let mut agent = build(&c).unwrap();
         let mut arenas: Vec<Arena> = (0..3).map(|_| Arena::new(c.env.clone()).unwrap()).collect();
-        let jobs = (0..3)
-            .map(|w| {
-                let (s, r) = agent.rollout_streams(0, w);
-                RolloutJob {
-                    env_seed: s,
-                    rng: r,
-                    spec: RolloutSpec::default(),
-                }
-            })
-            .collect();
+        let jobs = agent.training_jobs(0, None);
         let mut eps = agent.collect(&mut arenas, jobs, 2).unwrap();
         let mut per_task = vec![0; agent.tasks().len()];
         for e in &eps {
@@ -319,16 +298,7 @@ mod tests {
                 (0..3).map(|_| Arena::new(c.env.clone()).unwrap()).collect();
             (0..3u64)
                 .map(|cycle| {
-                    let jobs = (0..3)
-                        .map(|w| {
-                            let (s, r) = agent.rollout_streams(cycle, w);
-                            RolloutJob {
-                                env_seed: s,
-                                rng: r,
-                                spec: RolloutSpec::default(),
-                            }
-                        })
-                        .collect();
+                    let jobs = agent.training_jobs(cycle, None);
                     let mut eps = agent.collect(&mut arenas, jobs, 2).unwrap();
                     agent.learn(&mut eps, 2).unwrap();
                     stored(&agent)
