@@ -85,10 +85,7 @@ pub struct PhysicsConfig {
     /// needs a positive mass). Carrying the tool and the heavy object the agent then
     /// accelerates at 0.272 m/s² (free: 0.277). 1: physical, 0.066 m/s² carrying both, which
     /// made the heavy task's last leg the bottleneck of learning: in the `cwyc` runs it came
-    /// 2–3·10⁶ steps later than with 0.01 (`docs/arena.md`, `docs/results.md`). A stored
-    /// config without the field (written before it existed) means 1, the physics it was
-    /// trained with.
-    #[serde(default = "PhysicsConfig::held_mass_fraction_before_field")]
+    /// 2–3·10⁶ steps later than with 0.01 (`docs/arena.md`, `docs/results.md`).
     pub held_mass_fraction: f32,
 }
 
@@ -225,14 +222,6 @@ pub struct TaskRuleConfig {
 impl Default for ArenaConfig {
     fn default() -> Self {
         Self::tool_use()
-    }
-}
-
-impl PhysicsConfig {
-    /// `held_mass_fraction` of a stored config that predates the field: the physics it was
-    /// trained with (its checkpoints resume unchanged).
-    fn held_mass_fraction_before_field() -> f32 {
-        1.0
     }
 }
 
@@ -654,27 +643,15 @@ impl ArenaConfig {
 mod tests {
     use super::*;
 
-    /// New configs carry light (0.01); a stored config written before the field existed
-    /// keeps the full-mass physics it was trained with.
+    /// Light carrying (0.01) is the default everywhere, also for a physics table that leaves
+    /// the field out.
     #[test]
-    fn held_mass_fraction_defaults_to_light_but_old_configs_keep_full_mass() {
+    fn held_mass_fraction_defaults_to_light() {
         assert_eq!(PhysicsConfig::default().held_mass_fraction, 0.01);
-        let mut text = toml::to_string(&PhysicsConfig::default()).unwrap();
+        let text = toml::to_string(&PhysicsConfig::default()).unwrap();
         assert!(text.contains("held_mass_fraction = 0.01"), "{text}");
-        text = text
-            .lines()
-            .filter(|l| !l.starts_with("held_mass_fraction"))
-            .collect::<Vec<_>>()
-            .join("\n");
-        let old: PhysicsConfig = toml::from_str(&text).unwrap();
-        assert_eq!(old.held_mass_fraction, 1.0);
-        assert_eq!(
-            PhysicsConfig {
-                held_mass_fraction: 0.01,
-                ..old
-            },
-            PhysicsConfig::default()
-        );
+        let partial: PhysicsConfig = toml::from_str("pull_steps = 4").unwrap();
+        assert_eq!(partial.held_mass_fraction, 0.01);
         for (name, _) in PRESETS {
             let cfg = ArenaConfig::preset(name).unwrap();
             assert_eq!(cfg.physics.held_mass_fraction, 0.01, "{name}");

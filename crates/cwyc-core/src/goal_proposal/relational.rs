@@ -93,14 +93,6 @@ pub enum PairCoordinates {
     GoalSpaces,
 }
 
-impl PairCoordinates {
-    /// The value of a config written before the field existed (e.g. an old run's
-    /// `config.toml`): the behaviour it was trained with.
-    fn before_field() -> Self {
-        Self::All
-    }
-}
-
 /// Which state a successful switch `current → next` labels positive (`Γ` of Eq. S9).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -111,13 +103,6 @@ pub enum SwitchingState {
     /// segment: then the state [`LearnedGoalConfig::surprise_delay`] steps after the first such
     /// surprise, where the next learner got hold of its object (ours, default).
     FirstResponse,
-}
-
-impl SwitchingState {
-    /// The value of a stored config that predates the field (as [`PairCoordinates`]).
-    fn before_field() -> Self {
-        Self::HandOver
-    }
 }
 
 /// Where the undetermined (negative) states come from.
@@ -215,7 +200,6 @@ pub struct LearnedGoalConfig {
     /// `goal_spaces` handed the heavy object over held (gap 0 in 32 of 33 chains). With the
     /// paper's 30 [`Self::iterations`] it learns more slowly on the crafted-chain tests (loco
     /// → tool after 46–54 positives instead of ≤ 40), hence the original's 100 with it.
-    #[serde(default = "PairCoordinates::before_field")]
     pub pairs: PairCoordinates,
     /// A surprise of the next task at transition `t` labels the state `s_{t+d}` (clamped to the
     /// rollout's last state). Paper and original 0: the state the surprising transition started
@@ -233,7 +217,6 @@ pub struct LearnedGoalConfig {
     /// loco → tool subgoal 1.1–1.6 from the tool (hand-overs 1.8–2.3 from it) and the
     /// tool → heavy subgoal 5.8 from the heavy object; with this delay and
     /// [`SwitchingState::FirstResponse`] 0.13 and 0.08–0.13, hand-overs with the tool held.
-    #[serde(default)]
     pub surprise_delay: usize,
     /// Which state a successful switch labels. Paper and original `hand_over`; ours
     /// `first_response`. Why: a hand-over short of the object that the next learner then
@@ -244,7 +227,6 @@ pub struct LearnedGoalConfig {
     /// object first responded in its segment is where the switch would have let it start in
     /// control; a hand-over after which the object never had to be acquired (it was already
     /// held) keeps the paper's label.
-    #[serde(default = "SwitchingState::before_field")]
     pub switching_state: SwitchingState,
     /// G ingests no rollout (neither positives nor negatives) while the forward model has had
     /// fewer than this many updates (training cycles); the selector and the planner still see
@@ -257,9 +239,7 @@ pub struct LearnedGoalConfig {
     /// surprise itself ([`crate::forward_model::SurpriseConfig`]'s `burn_in_updates`) also
     /// fixed G but took the early surprise bonus from the selector and the planner and
     /// delayed the heavy object; this waits for G alone. With 10 (and the planner's defaults)
-    /// tool → heavy was within δ from 4–6 positives in three seeds (`docs/results.md`). A
-    /// stored config without the field keeps the 0 it was trained with.
-    #[serde(default)]
+    /// tool → heavy was within δ from 4–6 positives in three seeds (`docs/results.md`).
     pub label_burn_in_updates: u64,
     /// Positive buffer per network (FIFO). Paper: silent; original 1000.
     pub positive_capacity: usize,

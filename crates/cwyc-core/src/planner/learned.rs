@@ -204,16 +204,7 @@ pub struct LearnedPlannerConfig {
     pub surprise_credit: SurpriseCredit,
     /// What the edges after the first unsolved task of a chain record. Paper: `T_T` "if `i`
     /// was not solved", default `time_limit`; original `skip`.
-    #[serde(default = "AfterFailure::before_field")]
     pub after_failure: AfterFailure,
-}
-
-impl AfterFailure {
-    /// The value of a stored config that predates the field: the behaviour it was trained
-    /// with (checkpoints keep loading and continue as they were).
-    fn before_field() -> Self {
-        Self::Skip
-    }
 }
 
 impl Default for LearnedPlannerConfig {
@@ -973,13 +964,9 @@ mod tests {
         // The original records nothing after the failed predecessor: the edge keeps its luck.
         let (_, after, start) = run(AfterFailure::Skip);
         assert!(after > 0.9 && after > start, "{after} {start}");
-        // A stored config from before the setting existed keeps the original's behaviour.
-        let old: LearnedPlannerConfig = serde_json::from_str(r#"{"window": 100}"#).unwrap();
-        assert_eq!(old.after_failure, AfterFailure::Skip);
-        assert_eq!(
-            LearnedPlannerConfig::default().after_failure,
-            AfterFailure::TimeLimit
-        );
+        // A config that leaves the setting out gets the default, like every other field.
+        let partial: LearnedPlannerConfig = serde_json::from_str(r#"{"window": 100}"#).unwrap();
+        assert_eq!(partial.after_failure, AfterFailure::TimeLimit);
     }
 
     /// The lock-in of a `cwyc` run (module doc: stale edges), on a synthetic arena: task 1

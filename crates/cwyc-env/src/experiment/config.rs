@@ -1,20 +1,23 @@
 //! The experiment config (arena + agent + run settings), the presets, and config layering.
 //!
-//! A config is built in layers, each a TOML table merged over the one before:
+//! A config is built in layers ([`ConfigLayers`]), each a TOML table merged over the one
+//! before:
 //! 1. the defaults (the full CWYC agent of Suppl. D on the chosen arena preset),
 //! 2. the agent preset (`presets/<name>.toml`, pure config data; a preset's
 //!    `[on_env.<arena>]` table is merged too when that arena preset is used),
-//! 3. a user file (`--config FILE.toml`),
-//! 4. `--set key.path=value` overrides, in order.
+//! 3. a user file (the CLI's `--config FILE.toml`),
+//! 4. `key.path=value` overrides, in order (the CLI's `--set`).
 //!
 //! Tables merge key by key; arrays and scalars replace. A table whose `kind` (or `mode`) differs
 //! from the one it is merged over *replaces* it (switching `agent.planner.kind` from `learned` to
-//! `crafted` drops the learned planner's settings instead of reporting them as unknown keys).
-//! The result is deserialised with unknown keys rejected, and errors name the dotted key path.
+//! `crafted` drops the learned planner's settings instead of reporting them as unknown keys),
+//! and what it leaves out takes the new kind's defaults. Errors name the dotted key path, or the
+//! layer (`override key=value`, the file name) when the layer itself is malformed.
 //!
-//! `preset` and `env_preset` are not labels: whichever layer names them (the flags, a file's
-//! top-level keys, `--set preset=…`) chooses layers 1–2, layers that name different ones are an
-//! error, and unknown names are rejected, so a run's recorded identity is what it ran.
+//! `preset` and `env_preset` are not labels: whichever layer names them (the preset arguments, a
+//! file's top-level keys, an override `preset=…`) chooses layers 1–2, layers that name different
+//! ones are an error, and unknown names are rejected, so a run's recorded identity is what it
+//! ran.
 
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
@@ -27,9 +30,9 @@ use crate::experiment::error::{Error, Result};
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct ExperimentConfig {
-    /// The agent preset this config started from (`cwyc presets`). Wherever it is given
-    /// (`--preset`, a config file's `preset`, `--set preset=…`) it selects that preset's
-    /// layer, so the recorded name is what ran; layers that disagree are an error.
+    /// The agent preset this config started from (`cwyc presets`). Wherever it is given (the
+    /// preset argument, a config file's `preset`, an override `preset=…`) it selects that
+    /// preset's layer, so the recorded name is what ran; layers that disagree are an error.
     pub preset: String,
     /// The arena preset the `env` table started from; selected like `preset`.
     pub env_preset: String,
@@ -96,7 +99,7 @@ impl Default for RunConfig {
 
 /// One built-in agent preset: a name, what it is, and its config layer.
 pub struct Preset {
-    /// Name for `--preset`.
+    /// Its name, as the preset argument gives it.
     pub name: &'static str,
     /// The TOML layer (its first line is a `#` comment describing it).
     pub toml: &'static str,
@@ -190,7 +193,7 @@ impl ConfigLayers {
             let from_layers = file
                 .iter()
                 .map(|(name, t)| (t.get(key), format!("{key} in {name}")))
-                .chain(sets.iter().map(|(s, v)| (v.get(key), format!("--set {s}"))));
+                .chain(sets.iter().map(|(s, v)| (v.get(key), format!("override {s}"))));
             for (value, source) in from_layers {
                 let Some(value) = value else { continue };
                 let Some(name) = value.as_str() else {
@@ -217,8 +220,8 @@ impl ConfigLayers {
                 |(v, _)| v,
             ))
         };
-        let preset_name = &chosen("preset", &self.preset, "--preset")?;
-        let env_name = &chosen("env_preset", &self.env_preset, "--env")?;
+        let preset_name = &chosen("preset", &self.preset, "the preset argument")?;
+        let env_name = &chosen("env_preset", &self.env_preset, "the arena preset argument")?;
         let p = preset(preset_name)?;
         let env = ArenaConfig::preset(env_name).map_err(|_| Error::UnknownPreset {
             name: env_name.into(),
@@ -401,14 +404,14 @@ fn parse_table(text: &str, source: &str) -> Result<toml::Table> {
 fn parse_set(set: &str) -> Result<toml::Value> {
     let Some((key, raw)) = set.split_once('=') else {
         return Err(Error::config(
-            format!("--set {set}"),
+            format!("override {set}"),
             "expected key.path=value",
         ));
     };
     let key = key.trim();
     if key.is_empty() || key.split('.').any(|p| p.trim().is_empty()) {
         return Err(Error::config(
-            format!("--set {set}"),
+            format!("override {set}"),
             "empty key or key part",
         ));
     }
@@ -513,7 +516,7 @@ mod tests {
         for (layers, needle) in [
             (
                 layers("cwyc", &["preset=sac"]),
-                "contradicts `cwyc` from --preset",
+                "contradicts `cwyc` from the preset argument",
             ),
             (
                 ConfigLayers {
@@ -600,6 +603,18 @@ mod tests {
         assert_eq!(c.agent.sac.lr, 0.001);
         assert_eq!(c.seed, 7);
         assert!(matches!(c.agent.planner, PlannerConfig::Direct(_)));
+        // Switching back to the learned kinds from a preset that replaced them gives every
+        // setting of the learned kind its default, not some older value.
+        let c = layers(
+            "crafted",
+            &[
+                "agent.planner.kind=learned",
+                "agent.goal_proposal.kind=learned",
+            ],
+        )
+        .resolve()
+        .unwrap();
+        assert_eq!(c.agent, AgentConfig::default());
         // A bare word is a string.
         let c = layers("cwyc", &["agent.selector.kind=uniform"])
             .resolve()

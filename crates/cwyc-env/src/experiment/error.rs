@@ -9,7 +9,7 @@ pub enum Error {
     /// A config key is unknown, has the wrong type, or an invalid value.
     #[error("config: {key}: {reason}")]
     Config {
-        /// Dotted path of the key (`agent.sac.lr`), or the source (`--set`, a file).
+        /// Dotted path of the key (`agent.sac.lr`), or the layer (`override key=value`, a file).
         key: String,
         /// What is wrong.
         reason: String,

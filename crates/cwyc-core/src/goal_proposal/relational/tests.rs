@@ -358,20 +358,15 @@ fn pairs_relate_the_goal_spaces_and_old_configs_keep_their_behaviour() {
     };
     let g = RelationalGoals::new(&all, 16, goal_spaces(), &mut rng).unwrap();
     assert_eq!(g.pairs().len(), 120);
-    // A stored config without the fields (runs before they existed) loads with the
-    // behaviour it was trained with, not the new defaults.
-    let old: LearnedGoalConfig = serde_json::from_str(r#"{"lr": 0.001}"#).unwrap();
-    assert_eq!(old.pairs, PairCoordinates::All);
-    assert_eq!(old.surprise_delay, 0);
-    assert_eq!(old.switching_state, SwitchingState::HandOver);
-    let new = LearnedGoalConfig::default();
+    // A config that leaves fields out gets the defaults for them (what switching a layer to
+    // `kind = "learned"` produces), not the paper's values.
+    let partial: LearnedGoalConfig = serde_json::from_str(r#"{"lr": 0.002}"#).unwrap();
     assert_eq!(
-        (new.pairs, new.surprise_delay, new.switching_state),
-        (
-            PairCoordinates::GoalSpaces,
-            5,
-            SwitchingState::FirstResponse
-        )
+        partial,
+        LearnedGoalConfig {
+            lr: 0.002,
+            ..LearnedGoalConfig::default()
+        }
     );
 }
 
