@@ -934,8 +934,10 @@ mod tests {
             r
         };
         let run = |after_failure: AfterFailure| {
+            // The run's measure (segment times), so the numbers are the situation's.
             let cfg = LearnedPlannerConfig {
                 after_failure,
+                time: TimeMeasure::Segment,
                 ..LearnedPlannerConfig::default()
             };
             let mut p = LearnedPlanner::new(&cfg, NAMES.len(), 1600).unwrap();
