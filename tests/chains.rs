@@ -144,26 +144,25 @@ fn no_task_is_solved_in_the_first_steps_of_its_segment() {
                 .rollout(&mut arena, seed, &RolloutSpec::default(), &mut rng)
                 .unwrap();
             let r = &ep.rollout;
-            for m in 0..r.chain.len() {
+            for m in 0..r.chain().len() {
                 let seg = r.segment(m);
                 if seg.is_empty() {
                     break;
                 }
                 segments += 1;
-                let task = &agent.tasks()[r.chain[m]];
-                let goal = &ep.goals[2 * seg.start..2 * seg.start + 2];
+                let task = &agent.tasks()[r.chain()[m]];
+                let goal = r.goal(seg.start);
                 let inside = task.within(r.obs(seg.start), goal);
                 started_inside += inside as usize;
-                if let Some(t) = r.solved_at[m] {
+                if let Some(t) = r.solved_at()[m] {
                     let len = t + 1 - seg.start;
                     assert!(
                         len >= hold,
                         "{pairs}: rollout {w}: segment {m} solved after {len} steps"
                     );
                     // Solved means the goal was out of reach at some step of the segment before.
-                    let left = !inside
-                        || (seg.start..=t)
-                            .any(|s| !task.within(r.obs(s + 1), &ep.goals[2 * s..2 * s + 2]));
+                    let left =
+                        !inside || (seg.start..=t).any(|s| !task.within(r.obs(s + 1), r.goal(s)));
                     assert!(
                         left,
                         "{pairs}: rollout {w}: segment {m} solved without reaching its goal"
@@ -197,8 +196,8 @@ fn a_goal_satisfied_from_the_start_is_not_a_success() {
     let ep = agent
         .rollout_with(&Scripted, &mut arena, seed, &spec, &mut rng)
         .unwrap();
-    assert!(!ep.rollout.final_success);
-    assert_eq!(ep.len(), 200);
+    assert!(!ep.rollout.final_success());
+    assert_eq!(ep.rollout.len(), 200);
 }
 
 /// Low-level control that has learned each task only from the states a chain delivers: the

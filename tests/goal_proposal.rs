@@ -66,19 +66,21 @@ fn real_rollout(agent: &Agent, arena: &mut Arena, seed: u64) -> Rollout {
 /// Marks the transitions in which the tool's or the heavy object's `held` flag flips as
 /// surprising in that object's goal space.
 fn possession_surprise(r: &mut Rollout) {
-    let n = r.obs_dim;
+    let n = r.obs_dim();
+    let mut mask = r.surprise().clone();
     for t in 0..r.len() {
         for (object, task) in [(TOOL, TOOL_TASK), (HEAVY, HEAVY_TASK)] {
             let flag = 2 * 5 + 2 + object; // agent, 4 objects, agent velocity, then the flags
             let (before, after) = (
-                r.observations[t * n + flag],
-                r.observations[(t + 1) * n + flag],
+                r.observations()[t * n + flag],
+                r.observations()[(t + 1) * n + flag],
             );
             if before == 0.0 && after == 1.0 {
-                r.surprise.set(t, task, true);
+                mask.set(t, task, true);
             }
         }
     }
+    r.set_surprise(mask).unwrap();
 }
 
 /// The median (upper of the two middle values; NaN when empty).
@@ -134,8 +136,8 @@ fn learn_curve(
     let mut curve = Vec::new();
     for e in 0..episodes {
         let r = real_rollout(&agent, &mut arena, 1000 * seed + e);
-        assert_eq!(r.chain, vec![LOCO, TOOL_TASK, HEAVY_TASK]);
-        assert!(r.final_success, "the crafted chain solves the heavy task");
+        assert_eq!(r.chain(), vec![LOCO, TOOL_TASK, HEAVY_TASK]);
+        assert!(r.final_success(), "the crafted chain solves the heavy task");
         g.observe(&r, &mut rng).unwrap();
         g.update(rng.next_u64()).unwrap();
         let mut ok = 0;
@@ -344,7 +346,7 @@ fn forward_model_surprise_and_hand_overs_teach_loco_to_tool() {
         for (k, c) in counts.iter_mut().enumerate() {
             *c += s.count(k);
         }
-        r.surprise = s;
+        r.set_surprise(s).unwrap();
         fm.observe(&r).unwrap();
         fm.update(&mut rng).unwrap();
         g.observe(&r, &mut rng).unwrap();
@@ -439,8 +441,8 @@ fn self_driven(cfg: LearnedGoalConfig, seed: u64, episodes: u64) -> Vec<(usize, 
             .unwrap()
             .rollout;
         possession_surprise(&mut r);
-        if r.chain.len() > 1
-            && let Some(t) = r.solved_at[0]
+        if r.chain().len() > 1
+            && let Some(t) = r.solved_at()[0]
         {
             gaps.push(dist(&r.obs(t + 1)[0..2], &r.obs(t + 1)[2..4]));
         }

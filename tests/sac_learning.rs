@@ -163,8 +163,8 @@ fn cycles_to_learn(
                 let ep = agent
                     .rollout_with(c.as_ref(), &mut arena, seed, &spec, &mut rng)
                     .unwrap();
-                env_steps += ep.len();
-                outcomes.push_back(ep.rollout.final_success);
+                env_steps += ep.rollout.len();
+                outcomes.push_back(ep.rollout.final_success());
                 episodes.push(ep);
             }
         }

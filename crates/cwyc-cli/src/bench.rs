@@ -83,17 +83,27 @@ fn fill_buffers(
             .map(|_| rng.uniform_range(-1.0, 1.0))
             .collect();
         let task = rollouts % k;
-        let mut ep = cwyc_env::experiment::Episode {
-            rollout: cwyc_core::Rollout::unsolved_single_task(n, 2, obs, actions, task, k, t_max),
-            goals: vec![0.5; t_max * 2],
+        let goal_dims: Vec<usize> = agent.tasks().iter().map(|t| t.goal_space.dim()).collect();
+        let rollout = cwyc_core::Rollout::new(cwyc_core::RolloutParts {
+            obs_dim: n,
+            action_dim: 2,
+            goals: vec![0.5; t_max * goal_dims[task]],
+            goal_dims,
+            observations: obs,
+            actions,
+            active: vec![task; t_max],
+            chain: vec![task],
+            solved_at: vec![None],
+            max_steps: t_max,
             rewards: vec![-1.0; t_max],
-            terminal: vec![false; t_max],
-            truncated: (0..t_max).map(|t| t + 1 == t_max).collect(),
             env_seed: 0,
+            solvable: vec![true; k],
+        })?;
+        let mut recorded = cwyc_env::experiment::Recorded {
+            rollout,
             frames: Vec::new(),
-            solvable: Vec::new(),
         };
-        agent.ingest(std::slice::from_mut(&mut ep))?;
+        agent.ingest(std::slice::from_mut(&mut recorded))?;
         rollouts += 1;
         pushed += t_max;
     }
@@ -134,14 +144,11 @@ fn bench_cycle(
     let mut steps = 0u64;
     for c in 0..warmup + cycles {
         let t0 = Instant::now();
-        let cwyc_core::Cycle {
-            episodes: eps,
-            rollout_s,
-            learn: rep,
-        } = agent.cycle(&mut arenas, c, None, threads)?;
+        let cycle = agent.cycle(&mut arenas, c, None, threads)?;
         let whole = t0.elapsed().as_secs_f64();
+        let (rollout_s, rep) = (cycle.rollout_s, &cycle.learn);
         if c >= warmup {
-            steps += eps.iter().map(|e| e.len() as u64).sum::<u64>();
+            steps += cycle.steps();
             totals.rollout += rollout_s;
             totals.sac += rep.sac_s;
             totals.forward_model += rep.forward_model_s;

@@ -37,7 +37,7 @@ use crate::learners::TaskLearner;
 use crate::planner::{self, PlannerConfig, TaskPlanner};
 use crate::replay::ReplayBuffer;
 use crate::rng::{Rng, RngState, derive_seed, tag};
-use crate::rollout::{Episode, FrameSchedule, RolloutJob, RolloutSpec};
+use crate::rollout::{FrameSchedule, Recorded, RolloutJob, RolloutSpec};
 use crate::sac::{Sac, SacConfig};
 use crate::selector::{self, SelectorConfig, TaskSelector};
 use crate::task::TaskSpec;
@@ -121,7 +121,7 @@ pub struct SubgoalGap {
 #[derive(Debug)]
 pub struct Cycle<F = ()> {
     /// The rollouts, in worker order, with their surprise masks filled.
-    pub episodes: Vec<Episode<F>>,
+    pub rollouts: Vec<Recorded<F>>,
     /// Wall-clock seconds of the rollouts.
     pub rollout_s: f64,
     /// What the learning phase did.
@@ -131,7 +131,7 @@ pub struct Cycle<F = ()> {
 impl<F> Cycle<F> {
     /// Env steps of the cycle (the sum of the rollouts' lengths).
     pub fn steps(&self) -> u64 {
-        self.episodes.iter().map(|e| e.len() as u64).sum()
+        self.rollouts.iter().map(|r| r.rollout.len() as u64).sum()
     }
 }
 
@@ -387,11 +387,11 @@ impl Agent {
     ) -> Result<Cycle<E::Frame>> {
         let start = Instant::now();
         let jobs = self.training_jobs(cycle, frames);
-        let mut episodes = self.collect(envs, jobs, threads)?;
+        let mut rollouts = self.collect(envs, jobs, threads)?;
         let rollout_s = start.elapsed().as_secs_f64();
-        let learn = self.learn(&mut episodes, threads)?;
+        let learn = self.learn(&mut rollouts, threads)?;
         Ok(Cycle {
-            episodes,
+            rollouts,
             rollout_s,
             learn,
         })

@@ -1,9 +1,11 @@
 //! What one rollout hands to the CWYC components (history, forward model, selector, planner,
-//! goal proposal): the data of Algorithm 1, line 18 ("store episode in history buffer").
+//! goal proposal) and to the learners: the data of Algorithm 1, line 18 ("store episode in
+//! history buffer").
 //!
-//! The training loop fills a [`Rollout`] while acting and, after the forward model has scored
-//! it (surprise is computed *before* the model trains on the rollout), attaches a
-//! [`Surprise`] mask. Every component reads the same `Rollout` in its `observe`.
+//! The training loop fills a [`RolloutParts`] while acting, checks it once into a [`Rollout`]
+//! and, after the forward model has scored it (surprise is computed *before* the model trains
+//! on the rollout), attaches a [`Surprise`] mask. Every component reads the same `Rollout` in
+//! its `observe`, and the learners' replay buffers are filled from it.
 //!
 //! # Conventions
 //! - Step `t` is the transition `o_t, a_t → o_{t+1}`; a rollout of `T` steps holds `T + 1`
@@ -99,133 +101,76 @@ impl Surprise {
     }
 }
 
-/// One rollout of a task chain, as the training loop records it.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct Rollout {
+fn fits(who: &str, what: &str, expected: usize, got: usize) -> Result<()> {
+    if expected == got {
+        Ok(())
+    } else {
+        Err(Error::Dimension {
+            what: format!("{who}: rollout {what}"),
+            expected,
+            got,
+        })
+    }
+}
+
+/// Everything one rollout produced, before [`Rollout::new`] checks it. The fields are those of
+/// [`Rollout`] (see its accessors).
+#[derive(Clone, Debug, PartialEq)]
+pub struct RolloutParts {
     /// Observation width `n`.
     pub obs_dim: usize,
     /// Action width.
     pub action_dim: usize,
+    /// The goal width of every task, in task order; its length is the task count `K`.
+    pub goal_dims: Vec<usize>,
     /// `o_0 … o_T`, row-major `(T + 1) × obs_dim`.
     pub observations: Vec<f32>,
     /// `a_0 … a_{T-1}`, row-major `T × action_dim`.
     pub actions: Vec<f32>,
-    /// The active task (index into the task list) at each step, length `T`.
+    /// The active task at each step, length `T`.
     pub active: Vec<usize>,
-    /// The task chain κ (task indices); the last entry is the final task.
+    /// The task chain κ; the last entry is the final task.
     pub chain: Vec<usize>,
-    /// For each chain position, the step in which that task succeeded (see the module docs).
+    /// For each chain position, the step in which that task succeeded (module docs).
     pub solved_at: Vec<Option<usize>>,
-    /// Whether the final task succeeded.
-    pub final_success: bool,
     /// The maximal rollout length `T_T` (1600 in the paper); a failed task "took" `T_T`.
     pub max_steps: usize,
-    /// Surprise per step and task, from [the forward model].
-    pub surprise: Surprise,
+    /// The goal in force at each step, concatenated (step `t` has the active task's width).
+    pub goals: Vec<f32>,
+    /// The active task's reward at each step (Suppl. A.1: `−‖s'_m − g‖`), length `T`.
+    pub rewards: Vec<f32>,
+    /// The episode seed the environment was reset with.
+    pub env_seed: u64,
+    /// Per task, whether it could be solved in this episode at all (ground truth for
+    /// diagnostics, never shown to the agent), length `K`.
+    pub solvable: Vec<bool>,
+}
+
+/// One rollout of a task chain (Algorithm 1, lines 4–16): what every CWYC component reads in
+/// its `observe` and what the learners' replay buffers are filled from. Built only by
+/// [`Rollout::new`], which checks it, so a `Rollout` is consistent by construction and the
+/// components check only that it fits them ([`Rollout::check_tasks`],
+/// [`Rollout::check_obs_dim`]).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Rollout {
+    parts: RolloutParts,
+    /// Where step `t`'s goal starts in `goals`.
+    goal_at: Vec<usize>,
+    surprise: Surprise,
 }
 
 impl Rollout {
-    /// A rollout in which one task, `task`, was active at every step and never solved, with no
-    /// surprise yet: `observations` holds `T + 1` rows of `obs_dim`, `actions` `T` rows of
-    /// `action_dim`, and `T_T = max_steps`.
-    pub fn unsolved_single_task(
-        obs_dim: usize,
-        action_dim: usize,
-        observations: Vec<f32>,
-        actions: Vec<f32>,
-        task: usize,
-        n_tasks: usize,
-        max_steps: usize,
-    ) -> Self {
-        let steps = actions.len().checked_div(action_dim).unwrap_or(0);
-        Self {
-            obs_dim,
-            action_dim,
-            observations,
-            actions,
-            active: vec![task; steps],
-            chain: vec![task],
-            solved_at: vec![None],
-            final_success: false,
-            max_steps,
-            surprise: Surprise::none(steps, n_tasks),
-        }
-    }
-
-    /// Number of transitions `T`.
-    pub fn len(&self) -> usize {
-        self.active.len()
-    }
-
-    /// Whether the rollout has no transition.
-    pub fn is_empty(&self) -> bool {
-        self.active.is_empty()
-    }
-
-    /// Observation `o_t` (`t ≤ T`).
-    ///
-    /// # Panics
-    /// If `t > T`.
-    pub fn obs(&self, t: usize) -> &[f32] {
-        &self.observations[t * self.obs_dim..(t + 1) * self.obs_dim]
-    }
-
-    /// Action `a_t` (`t < T`).
-    ///
-    /// # Panics
-    /// If `t ≥ T`.
-    pub fn action(&self, t: usize) -> &[f32] {
-        &self.actions[t * self.action_dim..(t + 1) * self.action_dim]
-    }
-
-    /// The final task (last entry of κ).
-    ///
-    /// # Panics
-    /// If the chain is empty ([`Rollout::validate`] rejects that).
-    pub fn final_task(&self) -> usize {
-        self.chain[self.chain.len() - 1]
-    }
-
-    /// The steps during which chain position `m` was active, `start..end` (empty if the
-    /// chain never got there).
-    pub fn segment(&self, m: usize) -> std::ops::Range<usize> {
-        let mut start = 0;
-        for k in 0..m {
-            match self.solved_at.get(k).copied().flatten() {
-                Some(t) => start = t + 1,
-                None => return 0..0,
-            }
-        }
-        let end = match self.solved_at.get(m).copied().flatten() {
-            Some(t) => t + 1,
-            None => self.len(),
-        };
-        start.min(self.len())..end.min(self.len())
-    }
-
-    /// The subtasks attempted in this rollout, in chain order, with whether each succeeded
-    /// (handed over): every chain position before the final task whose segment was entered
-    /// and had at least one step.
-    pub fn subtask_attempts(&self) -> Vec<(usize, bool)> {
-        let last = self.chain.len().saturating_sub(1);
-        (0..last)
-            .filter(|&m| !self.segment(m).is_empty())
-            .map(|m| {
-                (
-                    self.chain[m],
-                    self.solved_at.get(m).copied().flatten().is_some(),
-                )
-            })
-            .collect()
-    }
-
-    /// Checks all lengths and the consistency of chain, active tasks and solve steps.
+    /// Checks `parts` and builds the rollout, with no surprise yet ([`Rollout::set_surprise`]).
     ///
     /// # Errors
-    /// [`Error::Dimension`] or [`Error::Config`] naming the inconsistent field, and
-    /// [`Error::NonFinite`] for a non-finite observation or action.
-    pub fn validate(&self, n_tasks: usize) -> Result<()> {
-        let t = self.len();
+    /// [`Error::Dimension`] or [`Error::Config`] naming the inconsistent field (lengths, task
+    /// indices, solve steps out of order or after an unsolved task, steps after the final
+    /// task's success, active tasks against the chain's segments, more steps than `T_T`), and [`Error::NonFinite`] for a non-finite
+    /// observation, action, goal or reward.
+    pub fn new(parts: RolloutParts) -> Result<Self> {
+        let p = &parts;
+        let t = p.active.len();
+        let k = p.goal_dims.len();
         let dim = |what: &str, expected: usize, got: usize| -> Result<()> {
             if expected == got {
                 Ok(())
@@ -241,45 +186,51 @@ impl Rollout {
             field: format!("rollout.{field}"),
             reason,
         };
-        dim(
-            "observations",
-            (t + 1) * self.obs_dim,
-            self.observations.len(),
-        )?;
-        dim("actions", t * self.action_dim, self.actions.len())?;
-        dim("solved_at", self.chain.len(), self.solved_at.len())?;
-        dim("surprise.steps", t, self.surprise.steps())?;
-        dim("surprise.n_tasks", n_tasks, self.surprise.n_tasks())?;
-        if self.chain.is_empty() {
+        if k == 0 {
+            return Err(bad("goal_dims", "must name at least one task".into()));
+        }
+        dim("observations", (t + 1) * p.obs_dim, p.observations.len())?;
+        dim("actions", t * p.action_dim, p.actions.len())?;
+        dim("solved_at", p.chain.len(), p.solved_at.len())?;
+        dim("rewards", t, p.rewards.len())?;
+        dim("solvable", k, p.solvable.len())?;
+        if p.chain.is_empty() {
             return Err(bad("chain", "must hold at least the final task".into()));
         }
-        if let Some(&k) = self
-            .chain
-            .iter()
-            .chain(&self.active)
-            .find(|&&k| k >= n_tasks)
-        {
-            return Err(bad("chain", format!("task {k} of {n_tasks}")));
+        if let Some(&task) = p.chain.iter().chain(&p.active).find(|&&c| c >= k) {
+            return Err(bad("chain", format!("task {task} of {k}")));
         }
-        if t > self.max_steps {
+        if t > p.max_steps {
             return Err(bad(
                 "max_steps",
-                format!("{t} steps exceed T_T = {}", self.max_steps),
+                format!("{t} steps exceed T_T = {}", p.max_steps),
             ));
         }
-        if self
-            .observations
+        let mut goal_at = Vec::with_capacity(t);
+        let mut off = 0;
+        for &c in &p.active {
+            goal_at.push(off);
+            off += p.goal_dims[c];
+        }
+        dim(
+            "goals (the active task's goal at every step)",
+            off,
+            p.goals.len(),
+        )?;
+        if p.observations
             .iter()
-            .chain(&self.actions)
+            .chain(&p.actions)
+            .chain(&p.goals)
+            .chain(&p.rewards)
             .any(|x| !x.is_finite())
         {
             return Err(Error::NonFinite {
-                what: "rollout observations or actions".into(),
+                what: "rollout observations, actions, goals or rewards".into(),
             });
         }
         let mut last: Option<usize> = None;
         let mut failed = false;
-        for (m, s) in self.solved_at.iter().enumerate() {
+        for (m, s) in p.solved_at.iter().enumerate() {
             match (*s, failed) {
                 (Some(_), true) => {
                     return Err(bad(
@@ -296,48 +247,260 @@ impl Rollout {
                 (None, _) => failed = true,
             }
         }
-        if self.final_success != self.solved_at.last().is_some_and(|s| s.is_some()) {
+        if let Some(Some(end)) = p.solved_at.last()
+            && end + 1 != t
+        {
             return Err(bad(
-                "final_success",
-                "must equal whether the last chain task was solved".into(),
+                "solved_at",
+                format!("the final task succeeded in step {end}, but the rollout has {t} steps"),
             ));
         }
-        for m in 0..self.chain.len() {
-            if let Some(step) = self.segment(m).find(|&s| self.active[s] != self.chain[m]) {
+        let rollout = Self {
+            surprise: Surprise::none(t, k),
+            goal_at,
+            parts,
+        };
+        for m in 0..rollout.parts.chain.len() {
+            let task = rollout.parts.chain[m];
+            if let Some(step) = rollout
+                .segment(m)
+                .find(|&s| rollout.parts.active[s] != task)
+            {
                 return Err(bad(
                     "active",
-                    format!("step {step} should belong to chain task {}", self.chain[m]),
+                    format!("step {step} should belong to chain task {task}"),
                 ));
             }
         }
+        Ok(rollout)
+    }
+
+    /// Checks that the rollout has the `n_tasks` tasks of the component `who` (constant time:
+    /// the rollout itself was checked when it was built).
+    ///
+    /// # Errors
+    /// [`Error::Dimension`] naming `who` for another task count.
+    pub fn check_tasks(&self, who: &str, n_tasks: usize) -> Result<()> {
+        fits(who, "task count", n_tasks, self.n_tasks())
+    }
+
+    /// Checks that the rollout's observations have the `obs_dim` coordinates of the component
+    /// `who`.
+    ///
+    /// # Errors
+    /// [`Error::Dimension`] naming `who` for another width.
+    pub fn check_obs_dim(&self, who: &str, obs_dim: usize) -> Result<()> {
+        fits(who, "observation width", obs_dim, self.parts.obs_dim)
+    }
+
+    /// Attaches the forward model's surprise mask (Eq. S14).
+    ///
+    /// # Errors
+    /// [`Error::Dimension`] if the mask does not cover `T` steps of `K` tasks.
+    pub fn set_surprise(&mut self, surprise: Surprise) -> Result<()> {
+        for (what, expected, got) in [
+            ("rollout surprise steps", self.len(), surprise.steps()),
+            ("rollout surprise tasks", self.n_tasks(), surprise.n_tasks()),
+        ] {
+            if expected != got {
+                return Err(Error::Dimension {
+                    what: what.into(),
+                    expected,
+                    got,
+                });
+            }
+        }
+        self.surprise = surprise;
         Ok(())
+    }
+
+    /// The parts it was built from (e.g. to change one and build again).
+    pub fn into_parts(self) -> RolloutParts {
+        self.parts
+    }
+
+    /// The parts it was built from.
+    pub fn parts(&self) -> &RolloutParts {
+        &self.parts
+    }
+
+    /// Number of transitions `T`.
+    pub fn len(&self) -> usize {
+        self.parts.active.len()
+    }
+
+    /// Whether the rollout has no transition.
+    pub fn is_empty(&self) -> bool {
+        self.parts.active.is_empty()
+    }
+
+    /// Observation width `n`.
+    pub fn obs_dim(&self) -> usize {
+        self.parts.obs_dim
+    }
+
+    /// Action width.
+    pub fn action_dim(&self) -> usize {
+        self.parts.action_dim
+    }
+
+    /// Number of tasks `K`.
+    pub fn n_tasks(&self) -> usize {
+        self.parts.goal_dims.len()
+    }
+
+    /// `o_0 … o_T`, row-major.
+    pub fn observations(&self) -> &[f32] {
+        &self.parts.observations
+    }
+
+    /// `a_0 … a_{T-1}`, row-major.
+    pub fn actions(&self) -> &[f32] {
+        &self.parts.actions
+    }
+
+    /// Observation `o_t` (`t ≤ T`).
+    ///
+    /// # Panics
+    /// If `t > T`.
+    pub fn obs(&self, t: usize) -> &[f32] {
+        let n = self.parts.obs_dim;
+        &self.parts.observations[t * n..(t + 1) * n]
+    }
+
+    /// Action `a_t` (`t < T`).
+    ///
+    /// # Panics
+    /// If `t ≥ T`.
+    pub fn action(&self, t: usize) -> &[f32] {
+        let a = self.parts.action_dim;
+        &self.parts.actions[t * a..(t + 1) * a]
+    }
+
+    /// The active task at each step.
+    pub fn active(&self) -> &[usize] {
+        &self.parts.active
+    }
+
+    /// The task chain κ; the last entry is the final task.
+    pub fn chain(&self) -> &[usize] {
+        &self.parts.chain
+    }
+
+    /// For each chain position, the step in which that task succeeded.
+    pub fn solved_at(&self) -> &[Option<usize>] {
+        &self.parts.solved_at
+    }
+
+    /// Whether the final task succeeded.
+    pub fn final_success(&self) -> bool {
+        self.parts.solved_at.last().is_some_and(|s| s.is_some())
+    }
+
+    /// The final task (last entry of κ, which is never empty).
+    pub fn final_task(&self) -> usize {
+        self.parts.chain[self.parts.chain.len() - 1]
+    }
+
+    /// The maximal rollout length `T_T`.
+    pub fn max_steps(&self) -> usize {
+        self.parts.max_steps
+    }
+
+    /// The goal in force at step `t` (`t < T`), in the active task's goal space.
+    ///
+    /// # Panics
+    /// If `t ≥ T`.
+    pub fn goal(&self, t: usize) -> &[f32] {
+        let start = self.goal_at[t];
+        &self.parts.goals[start..start + self.parts.goal_dims[self.parts.active[t]]]
+    }
+
+    /// The active task's reward at step `t`.
+    ///
+    /// # Panics
+    /// If `t ≥ T`.
+    pub fn reward(&self, t: usize) -> f32 {
+        self.parts.rewards[t]
+    }
+
+    /// Whether step `t` ended the active task's episode by success (its transition reached
+    /// the goal: a solve step of the chain).
+    pub fn terminal(&self, t: usize) -> bool {
+        self.parts.solved_at.contains(&Some(t))
+    }
+
+    /// Whether step `t` hit the time limit `T_T` without ending by success.
+    pub fn truncated(&self, t: usize) -> bool {
+        t + 1 == self.parts.max_steps && !self.terminal(t)
+    }
+
+    /// The episode seed the environment was reset with.
+    pub fn env_seed(&self) -> u64 {
+        self.parts.env_seed
+    }
+
+    /// Per task, whether it could be solved in this episode at all.
+    pub fn solvable(&self) -> &[bool] {
+        &self.parts.solvable
+    }
+
+    /// Surprise per step and task, from the forward model (all false until
+    /// [`Rollout::set_surprise`]).
+    pub fn surprise(&self) -> &Surprise {
+        &self.surprise
+    }
+
+    /// The steps during which chain position `m` was active, `start..end` (empty if the
+    /// chain never got there).
+    pub fn segment(&self, m: usize) -> std::ops::Range<usize> {
+        let solved_at = &self.parts.solved_at;
+        let mut start = 0;
+        for k in 0..m {
+            match solved_at.get(k).copied().flatten() {
+                Some(t) => start = t + 1,
+                None => return 0..0,
+            }
+        }
+        let end = match solved_at.get(m).copied().flatten() {
+            Some(t) => t + 1,
+            None => self.len(),
+        };
+        start.min(self.len())..end.min(self.len())
+    }
+
+    /// The subtasks attempted in this rollout, in chain order, with whether each succeeded
+    /// (handed over): every chain position before the final task whose segment was entered
+    /// and had at least one step.
+    pub fn subtask_attempts(&self) -> Vec<(usize, bool)> {
+        let chain = &self.parts.chain;
+        let last = chain.len().saturating_sub(1);
+        (0..last)
+            .filter(|&m| !self.segment(m).is_empty())
+            .map(|m| {
+                (
+                    chain[m],
+                    self.parts.solved_at.get(m).copied().flatten().is_some(),
+                )
+            })
+            .collect()
     }
 }
 
 #[cfg(test)]
-pub(crate) mod tests {
+mod tests {
     use super::*;
 
-    /// A rollout of `t` steps of a 2-d observation walking along x; chain and solve steps given.
-    pub(crate) fn walk(t: usize, chain: Vec<usize>, solved_at: Vec<Option<usize>>) -> Rollout {
-        let mut r = Rollout {
-            obs_dim: 2,
-            action_dim: 1,
-            observations: (0..=t).flat_map(|i| [i as f32, 0.0]).collect(),
-            actions: vec![1.0; t],
-            active: vec![0; t],
-            final_success: solved_at.last().is_some_and(|s| s.is_some()),
-            chain,
-            solved_at,
-            max_steps: 100,
-            surprise: Surprise::none(t, 3),
-        };
-        for m in 0..r.chain.len() {
-            for s in r.segment(m) {
-                r.active[s] = r.chain[m];
-            }
-        }
-        r
+    /// The parts of a rollout of `t` steps of a 2-d observation walking along x, 3 tasks;
+    /// chain and solve steps given, the active tasks following the chain.
+    fn walk_parts(t: usize, chain: Vec<usize>, solved_at: Vec<Option<usize>>) -> RolloutParts {
+        let obs = (0..=t).flat_map(|i| [i as f32, 0.0]).collect();
+        crate::test_support::chain_parts(&chain, solved_at, 2, obs, 100, 3)
+    }
+
+    /// [`walk_parts`], built.
+    fn walk(t: usize, chain: Vec<usize>, solved_at: Vec<Option<usize>>) -> Rollout {
+        Rollout::new(walk_parts(t, chain, solved_at)).unwrap()
     }
 
     #[test]
@@ -346,31 +509,66 @@ pub(crate) mod tests {
         assert_eq!(r.segment(0), 0..3);
         assert_eq!(r.segment(1), 3..6);
         assert_eq!(r.segment(2), 6..10);
-        r.validate(3).unwrap();
+        assert_eq!(r.active()[..7], [0, 0, 0, 1, 1, 1, 2]);
+        assert!(r.terminal(2) && r.terminal(5) && !r.terminal(9) && !r.final_success());
+        assert_eq!(r.subtask_attempts(), [(0, true), (1, true)]);
         let r = walk(10, vec![0, 1], vec![None, None]);
         assert_eq!(r.segment(1), 0..0);
-        r.validate(3).unwrap();
+        assert_eq!(r.subtask_attempts(), [(0, false)]);
+        let r = walk(100, vec![0, 1], vec![Some(2), None]);
+        assert!(r.truncated(99) && !r.truncated(98));
     }
 
     #[test]
     fn inconsistent_rollouts_are_rejected() {
-        let mut r = walk(10, vec![0, 1], vec![Some(2), Some(7)]);
-        r.validate(3).unwrap();
-        r.final_success = false;
+        let err = |p: RolloutParts| Rollout::new(p).unwrap_err().to_string();
+        let ok = walk_parts(8, vec![0, 1], vec![Some(2), Some(7)]);
+        assert!(Rollout::new(ok.clone()).unwrap().final_success());
+        let mut p = ok.clone();
+        p.active[4] = 2;
+        assert!(err(p).contains("active"));
+        let mut p = ok.clone();
+        p.observations[3] = f32::NAN;
+        assert!(matches!(Rollout::new(p), Err(Error::NonFinite { .. })));
+        let mut p = ok.clone();
+        p.rewards[0] = f32::INFINITY;
+        assert!(matches!(Rollout::new(p), Err(Error::NonFinite { .. })));
+        assert!(err(walk_parts(8, vec![0, 1], vec![None, Some(7)])).contains("solved_at"));
+        // Nothing happens after the final task's success: the rollout ends there.
+        assert!(err(walk_parts(10, vec![0, 1], vec![Some(2), Some(7)])).contains("step 7"));
+        let mut p = ok.clone();
+        p.goals.pop();
+        assert!(err(p).contains("goals"));
+        let mut p = ok.clone();
+        p.solvable.pop();
+        assert!(err(p).contains("solvable"));
+        let mut p = ok.clone();
+        p.chain[0] = 3;
+        assert!(err(p).contains("task 3 of 3"));
+        let mut p = ok;
+        p.max_steps = 5;
+        assert!(err(p).contains("T_T"));
+    }
+
+    #[test]
+    fn a_rollout_checks_what_is_attached_and_whom_it_fits() {
+        let mut r = walk(10, vec![0, 1], vec![Some(2), None]);
+        assert!(r.set_surprise(Surprise::none(9, 3)).is_err());
+        assert!(r.set_surprise(Surprise::none(10, 2)).is_err());
+        let mut s = Surprise::none(10, 3);
+        s.set(4, 1, true);
+        r.set_surprise(s).unwrap();
+        assert!(r.surprise().any(1));
+        r.check_tasks("planner", 3).unwrap();
         assert!(
-            r.validate(3)
+            r.check_tasks("planner", 4)
                 .unwrap_err()
                 .to_string()
-                .contains("final_success")
+                .contains("planner")
         );
-        let mut r = walk(10, vec![0, 1], vec![Some(2), Some(7)]);
-        r.active[4] = 2;
-        assert!(r.validate(3).unwrap_err().to_string().contains("active"));
-        let mut r = walk(10, vec![0, 1], vec![Some(2), Some(7)]);
-        r.observations[3] = f32::NAN;
-        assert!(matches!(r.validate(3), Err(Error::NonFinite { .. })));
-        let r = walk(10, vec![0, 1], vec![None, Some(7)]);
-        assert!(r.validate(3).is_err());
+        r.check_obs_dim("G", 2).unwrap();
+        assert!(r.check_obs_dim("G", 3).is_err());
+        assert_eq!(r.goal(3), [0.0, 0.0]);
     }
 
     #[test]

@@ -14,7 +14,7 @@ use crate::error::Result;
 use crate::goal_proposal::NetworkLoss;
 use crate::learners::train_parallel_with;
 use crate::replay::Transition;
-use crate::rollout::Episode;
+use crate::rollout::Recorded;
 use crate::sac::SacLosses;
 use crate::selector::SelectorObservation;
 
@@ -41,27 +41,34 @@ pub struct LearnReport {
 }
 
 impl Agent {
-    /// Every component learns from the cycle's episodes (see the module docs). Fills each
-    /// episode's surprise mask.
+    /// Every component learns from the cycle's rollouts (see the module docs). Fills each
+    /// rollout's surprise mask.
     ///
     /// # Errors
     /// The first component error; a non-finite loss names its component or learner.
-    pub fn learn<F>(&mut self, episodes: &mut [Episode<F>], threads: usize) -> Result<LearnReport> {
-        self.ingest(episodes)?;
+    pub fn learn<F>(
+        &mut self,
+        rollouts: &mut [Recorded<F>],
+        threads: usize,
+    ) -> Result<LearnReport> {
+        self.ingest(rollouts)?;
         self.train_components(threads)
     }
 
-    /// The first half of [`Agent::learn`]: every component ingests the episodes (surprise,
+    /// The first half of [`Agent::learn`]: every component ingests the rollouts (surprise,
     /// history, selector, planner, G's data, the replay buffers); nothing trains.
     ///
     /// # Errors
     /// The first component error.
-    pub fn ingest<F>(&mut self, episodes: &mut [Episode<F>]) -> Result<()> {
-        for ep in episodes.iter_mut() {
-            ep.rollout.surprise = self.forward_model.surprise(&ep.rollout)?;
+    pub fn ingest<F>(&mut self, rollouts: &mut [Recorded<F>]) -> Result<()> {
+        for rec in rollouts.iter_mut() {
+            let surprise = self.forward_model.surprise(&rec.rollout)?;
+            rec.rollout.set_surprise(surprise)?;
         }
-        for ep in episodes.iter() {
-            let r = &ep.rollout;
+        for rec in rollouts.iter() {
+            let r = &rec.rollout;
+            r.check_tasks("agent", self.tasks.len())?;
+            r.check_obs_dim("agent", self.obs_dim)?;
             // Subtask attempts first (they happened first), then the final task's (S12).
             let mut subtasks = Vec::new();
             if self.history.counts_subtasks() {
@@ -70,8 +77,8 @@ impl Agent {
                     subtasks.push(task);
                 }
             }
-            self.history.record(r.final_task(), r.final_success);
-            let surprised = r.surprise.any_per_task();
+            self.history.record(r.final_task(), r.final_success());
+            let surprised = r.surprise().any_per_task();
             self.selector.observe(&SelectorObservation {
                 task: r.final_task(),
                 subtasks: &subtasks,
@@ -83,20 +90,16 @@ impl Agent {
                 self.goals.observe(r, &mut self.rng)?;
             }
             self.forward_model.observe(r)?;
-            let mut off = 0;
             for t in 0..r.len() {
-                let c = r.active[t];
-                let g = self.tasks[c].goal_space.dim();
-                self.learners[c].replay.push(&Transition {
+                self.learners[r.active()[t]].replay.push(&Transition {
                     obs: r.obs(t),
-                    goal: &ep.goals[off..off + g],
+                    goal: r.goal(t),
                     action: r.action(t),
-                    reward: ep.rewards[t],
+                    reward: r.reward(t),
                     next_obs: r.obs(t + 1),
-                    terminal: ep.terminal[t],
-                    truncated: ep.truncated[t],
+                    terminal: r.terminal(t),
+                    truncated: r.truncated(t),
                 })?;
-                off += g;
             }
         }
         Ok(())

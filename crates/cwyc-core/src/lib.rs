@@ -37,7 +37,7 @@ mod test_support;
 
 pub use agent::{Agent, AgentConfig, AgentState, Cycle, SubgoalGap};
 pub use env::{EnvSpec, Environment};
-pub use episode::{Rollout, Surprise};
+pub use episode::{Rollout, RolloutParts, Surprise};
 pub use error::{Error, Result};
 pub use forward_model::{ForwardModel, ForwardModelConfig, SurpriseConfig, SurpriseRule};
 pub use goal_proposal::{GoalBounds, GoalProposal, GoalProposalConfig, GoalProposer};
@@ -54,7 +54,7 @@ pub use planner::{
 pub use replay::{Batch, ReplayBuffer, Transition};
 pub use rng::{Rng, RngState};
 pub use rollout::{
-    ActRequest, Controller, Episode, Frame, FrameSchedule, Learned, RolloutJob, RolloutSpec,
+    ActRequest, Controller, Frame, FrameSchedule, Learned, Recorded, RolloutJob, RolloutSpec,
 };
 pub use sac::{Entropy, Sac, SacConfig, SacLosses};
 pub use selector::{LearningProgressBandit, SelectorConfig, TaskSelector, UniformSelector};

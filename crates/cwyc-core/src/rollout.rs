@@ -27,7 +27,7 @@
 
 use crate::agent::Agent;
 use crate::env::Environment;
-use crate::episode::{Rollout, Surprise};
+use crate::episode::{Rollout, RolloutParts};
 use crate::error::{Error, Result};
 use crate::learners::TaskLearner;
 use crate::rng::Rng;
@@ -77,40 +77,13 @@ pub struct RolloutJob {
     pub spec: RolloutSpec,
 }
 
-/// One rollout with everything the learners need.
+/// A rollout and the frames recorded of it ([`RolloutSpec::frames`]; none by default).
 #[derive(Clone, Debug)]
-pub struct Episode<F = ()> {
-    /// The rollout as the CWYC components read it (its surprise mask is filled by
-    /// [`Agent::learn`]).
+pub struct Recorded<F = ()> {
+    /// The rollout (its surprise mask is filled by [`Agent::learn`]).
     pub rollout: Rollout,
-    /// The goal in force at each step, concatenated (step `t` has the active task's goal
-    /// dimension).
-    pub goals: Vec<f32>,
-    /// Reward of the active task at each step (Suppl. A.1: `−‖s'_m − g‖`).
-    pub rewards: Vec<f32>,
-    /// Whether step `t` ended the active task's episode by success.
-    pub terminal: Vec<bool>,
-    /// Whether step `t` hit the time limit `T_T`.
-    pub truncated: Vec<bool>,
-    /// The episode seed the environment was reset with.
-    pub env_seed: u64,
     /// Recorded frames (if requested), in step order.
     pub frames: Vec<Frame<F>>,
-    /// Per task, whether it could be solved in this episode at all
-    /// ([`Environment::task_solvable`]; ground truth for diagnostics, never shown to the agent).
-    pub solvable: Vec<bool>,
-}
-
-impl<F> Episode<F> {
-    /// Number of steps.
-    pub fn len(&self) -> usize {
-        self.rollout.len()
-    }
-
-    /// Whether the rollout has no step (never the case for a finished rollout).
-    pub fn is_empty(&self) -> bool {
-        self.rollout.is_empty()
-    }
 }
 
 /// What a controller is asked at one step of a rollout.
@@ -155,7 +128,7 @@ impl<E: ?Sized> Controller<E> for Learned<'_> {
 }
 
 /// A finished job of [`Agent::collect_with`]: its index and outcome.
-type Finished<F> = (usize, Result<Episode<F>>);
+type Finished<F> = (usize, Result<Recorded<F>>);
 
 impl Agent {
     /// The goal of chain position `pos`: the environment's (or the spec's) for the final task,
@@ -205,7 +178,7 @@ impl Agent {
         env_seed: u64,
         spec: &RolloutSpec,
         rng: &mut Rng,
-    ) -> Result<Episode<E::Frame>> {
+    ) -> Result<Recorded<E::Frame>> {
         self.rollout_with(&Learned(&self.learners), env, env_seed, spec, rng)
     }
 
@@ -221,7 +194,7 @@ impl Agent {
         env_seed: u64,
         spec: &RolloutSpec,
         rng: &mut Rng,
-    ) -> Result<Episode<E::Frame>> {
+    ) -> Result<Recorded<E::Frame>> {
         let k = self.tasks.len();
         let n = self.obs_dim;
         let t_max = self.max_steps;
@@ -283,8 +256,6 @@ impl Agent {
         let mut active = Vec::with_capacity(t_max);
         let mut goals = Vec::with_capacity(t_max * self.tasks[tau].goal_space.dim());
         let mut rewards = Vec::with_capacity(t_max);
-        let mut terminal = Vec::with_capacity(t_max);
-        let mut truncated = Vec::with_capacity(t_max);
         let mut solved_at = vec![None; chain.len()];
         let mut frames = Vec::new();
         let frame_ns = env.spec().step_ns();
@@ -303,7 +274,6 @@ impl Agent {
         let mut pos = 0;
         let mut goal = self.goal_for(env, &chain, pos, &observations[..n], spec, rng)?;
         let mut tracker = SuccessTracker::begin(&self.tasks[chain[0]], &observations[..n], &goal);
-        let mut final_success = false;
         for t in 0..t_max {
             let c = chain[pos];
             let obs = &observations[t * n..(t + 1) * n];
@@ -328,13 +298,10 @@ impl Agent {
             active.push(c);
             goals.extend_from_slice(&goal);
             rewards.push(reward);
-            terminal.push(success);
-            truncated.push(!success && t + 1 == t_max);
             record(env, t + 1, &mut frames);
             if success {
                 solved_at[pos] = Some(t);
                 if pos + 1 == chain.len() {
-                    final_success = true;
                     break;
                 }
                 pos += 1;
@@ -347,29 +314,22 @@ impl Agent {
                 goal = self.goal_for(env, &chain, pos, next, spec, rng)?;
             }
         }
-        let steps = active.len();
-        let rollout = Rollout {
+        let rollout = Rollout::new(RolloutParts {
             obs_dim: n,
             action_dim: self.action_dim,
+            goal_dims: self.tasks.iter().map(|t| t.goal_space.dim()).collect(),
             observations,
             actions,
             active,
             chain,
             solved_at,
-            final_success,
             max_steps: t_max,
-            surprise: Surprise::none(steps, k),
-        };
-        Ok(Episode {
-            rollout,
             goals,
             rewards,
-            terminal,
-            truncated,
             env_seed,
-            frames,
             solvable,
-        })
+        })?;
+        Ok(Recorded { rollout, frames })
     }
 
     /// Runs one rollout per job on up to `threads` threads, acting with the learners, and
@@ -382,7 +342,7 @@ impl Agent {
         envs: &mut [E],
         jobs: Vec<RolloutJob>,
         threads: usize,
-    ) -> Result<Vec<Episode<E::Frame>>> {
+    ) -> Result<Vec<Recorded<E::Frame>>> {
         self.collect_with(&Learned(&self.learners), envs, jobs, threads)
     }
 
@@ -399,7 +359,7 @@ impl Agent {
         envs: &mut [E],
         jobs: Vec<RolloutJob>,
         threads: usize,
-    ) -> Result<Vec<Episode<E::Frame>>> {
+    ) -> Result<Vec<Recorded<E::Frame>>> {
         if envs.len() < jobs.len() {
             return Err(Error::Config {
                 field: "envs".into(),
@@ -407,7 +367,7 @@ impl Agent {
             });
         }
         let threads = threads.clamp(1, jobs.len().max(1));
-        let mut slots: Vec<Option<Result<Episode<E::Frame>>>> =
+        let mut slots: Vec<Option<Result<Recorded<E::Frame>>>> =
             (0..jobs.len()).map(|_| None).collect();
         let mut work: Vec<Vec<(usize, &mut E, RolloutJob)>> =
             (0..threads).map(|_| Vec::new()).collect();

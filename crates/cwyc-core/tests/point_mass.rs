@@ -153,7 +153,7 @@ fn the_loop_learns_to_reach_in_the_point_mass_world() {
     for c in 0..150u64 {
         let cycle = agent.cycle(&mut envs, c, None, 2).unwrap();
         steps += cycle.steps();
-        assert_eq!(cycle.episodes.len(), 4);
+        assert_eq!(cycle.rollouts.len(), 4);
         assert_eq!(cycle.learn.sac.len(), 2);
         let reach = agent.history.competences()[0];
         if c % 10 == 0 {
@@ -184,7 +184,7 @@ fn cycles_do_not_depend_on_the_thread_count() {
         let mut rollouts = Vec::new();
         for c in 0..3 {
             let cycle = agent.cycle(&mut envs, c, None, threads).unwrap();
-            rollouts.extend(cycle.episodes.into_iter().map(|e| e.rollout));
+            rollouts.extend(cycle.rollouts.into_iter().map(|r| r.rollout));
         }
         let state = serde_json::to_string(&agent.state().unwrap()).unwrap();
         let weights: Vec<Vec<f32>> = agent
@@ -212,7 +212,7 @@ fn cycles_do_not_depend_on_the_thread_count() {
     );
     assert_eq!(one.2, two.2);
     // Different workers get different episodes.
-    assert_ne!(one.0[0].observations, one.0[1].observations);
+    assert_ne!(one.0[0].observations(), one.0[1].observations());
 }
 
 #[test]
@@ -229,7 +229,7 @@ fn rollouts_record_frames_and_follow_the_environment() {
     };
     let (seed, mut rng) = agent.rollout_streams(0, 0);
     let ep = agent.rollout(&mut env, seed, &spec, &mut rng).unwrap();
-    let t = ep.len();
+    let t = ep.rollout.len();
     assert!(t > 0 && t <= 25);
     // A frame at steps 0, 3, 6, …, stamped 1000 ns + t · 0.1 s.
     let at: Vec<u64> = ep.frames.iter().map(|f| f.time_ns).collect();
@@ -239,15 +239,15 @@ fn rollouts_record_frames_and_follow_the_environment() {
         .collect();
     assert_eq!(at, want);
     assert_eq!(ep.frames[0].frame.to_vec(), ep.rollout.obs(0));
-    assert_eq!(ep.solvable, [true, true]);
-    assert_eq!(ep.env_seed, seed);
+    assert_eq!(ep.rollout.solvable(), [true, true]);
+    assert_eq!(ep.rollout.env_seed(), seed);
     // The final goal is the environment's, and rewards are −‖s' − g‖ of the reach task.
     env.reset(seed).unwrap();
     let goal = env.goal(0).to_vec();
-    assert_eq!(&ep.goals[..2], goal.as_slice());
+    assert_eq!(ep.rollout.goal(0), goal.as_slice());
     let r0 = -((ep.rollout.obs(1)[0] - goal[0]).powi(2) + (ep.rollout.obs(1)[1] - goal[1]).powi(2))
         .sqrt();
-    assert!((ep.rewards[0] - r0).abs() < 1e-6);
+    assert!((ep.rollout.reward(0) - r0).abs() < 1e-6);
 }
 
 /// A controller that asks for a 3-d action in a 2-d world.

@@ -300,19 +300,10 @@ impl ForwardModel {
     /// Stores the rollout's transitions and updates the normalisers.
     ///
     /// # Errors
-    /// [`Error::Dimension`] for a rollout of other widths; [`Error::NonFinite`] naming
-    /// `forward_model` for a non-finite observation or action (nothing is stored).
+    /// [`Error::Dimension`] for a rollout of other widths (its values are finite by
+    /// construction, [`Rollout::new`]).
     pub fn observe(&mut self, r: &Rollout) -> Result<()> {
         self.check_dims(r)?;
-        if r.observations
-            .iter()
-            .chain(&r.actions)
-            .any(|x| !x.is_finite())
-        {
-            return Err(Error::NonFinite {
-                what: format!("{COMPONENT}: rollout observations or actions"),
-            });
-        }
         let cap = self.config.capacity * self.row();
         for t in 0..r.len() {
             self.obs_stats.push(r.obs(t));
@@ -329,23 +320,15 @@ impl ForwardModel {
         Ok(())
     }
 
-    /// Widths and lengths of a rollout (`T + 1` observation rows, `T` action rows, `T` from
-    /// `active`), so that a malformed rollout is an error, not a slice panic.
+    /// The widths of a rollout (its lengths are consistent by construction).
     fn check_dims(&self, r: &Rollout) -> Result<()> {
-        let t = r.len();
         for (what, expected, got) in [
-            ("forward_model: observation width", self.obs_dim, r.obs_dim),
-            ("forward_model: action width", self.act_dim, r.action_dim),
             (
-                "forward_model: observation values (T + 1 rows)",
-                (t + 1) * self.obs_dim,
-                r.observations.len(),
+                "forward_model: observation width",
+                self.obs_dim,
+                r.obs_dim(),
             ),
-            (
-                "forward_model: action values (T rows)",
-                t * self.act_dim,
-                r.actions.len(),
-            ),
+            ("forward_model: action width", self.act_dim, r.action_dim()),
         ] {
             if expected != got {
                 return Err(Error::Dimension {
@@ -445,10 +428,10 @@ impl ForwardModel {
         self.check_dims(r)?;
         let t = r.len();
         let n = self.obs_dim;
-        let pred = self.predict(&r.observations[..t * n], &r.actions)?;
+        let pred = self.predict(&r.observations()[..t * n], r.actions())?;
         let abs: Vec<f32> = pred
             .iter()
-            .zip(&r.observations[n..])
+            .zip(&r.observations()[n..])
             .map(|(p, o)| (p - o).abs())
             .collect();
         let k = self.goal_spaces.len();
@@ -716,6 +699,7 @@ fn check_finite(x: &[f32]) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::episode::RolloutParts;
     use crate::test_support::{goal_spaces, locomotion_rollout};
 
     /// A synthetic arena rollout: the agent moves by `0.3·a` with random actions (turning back
@@ -905,10 +889,10 @@ mod tests {
             &mut rng,
         )
         .unwrap();
-        let mut r = rollout(10, &mut rng, None);
-        r.observations[5] = f32::NAN;
-        let err = fm.observe(&r).unwrap_err().to_string();
-        assert!(err.contains("forward_model"), "{err}");
+        // A rollout with a non-finite value cannot be built, so the model never stores one.
+        let mut parts = rollout(10, &mut rng, None).into_parts();
+        parts.observations[5] = f32::NAN;
+        assert!(matches!(Rollout::new(parts), Err(Error::NonFinite { .. })));
         assert!(fm.is_empty());
         // A NaN that reached the replay (e.g. from an old checkpoint) makes the loss NaN.
         fm.observe(&rollout(10, &mut rng, None)).unwrap();
@@ -966,14 +950,20 @@ mod tests {
         }
         fm.restore(good).unwrap();
 
-        let r = rollout(20, &mut rng, None);
-        let mut short_obs = r.clone();
-        short_obs.observations.truncate(10 * 16);
-        let mut short_act = r.clone();
-        short_act.actions.pop();
-        let mut long_active = r.clone();
-        long_active.active.push(0);
-        for bad in [short_obs, short_act, long_active] {
+        // Rollouts of other widths (a consistent rollout of another world).
+        let r = rollout(20, &mut rng, None).into_parts();
+        let narrow = RolloutParts {
+            obs_dim: 8,
+            observations: r.observations[..21 * 8].to_vec(),
+            ..r.clone()
+        };
+        let one_handed = RolloutParts {
+            action_dim: 1,
+            actions: r.actions[..20].to_vec(),
+            ..r
+        };
+        for bad in [narrow, one_handed] {
+            let bad = Rollout::new(bad).unwrap();
             assert!(matches!(fm.observe(&bad), Err(Error::Dimension { .. })));
             assert!(matches!(fm.errors(&bad), Err(Error::Dimension { .. })));
             assert!(matches!(fm.surprise(&bad), Err(Error::Dimension { .. })));

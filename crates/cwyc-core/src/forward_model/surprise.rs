@@ -351,10 +351,12 @@ mod tests {
         };
         assert!(fm.set_surprise_config(bad).is_err());
         assert_eq!(fm.surprise(&r).unwrap().count(0), 10);
-        // A malformed rollout never reaches the rule.
-        let mut short = r.clone();
-        short.observations.truncate(5 * 16);
-        assert!(matches!(fm.surprise(&short), Err(Error::Dimension { .. })));
+        // A rollout of another width never reaches the rule.
+        let mut narrow = r.clone().into_parts();
+        narrow.obs_dim = 8;
+        narrow.observations.truncate(11 * 8);
+        let narrow = crate::Rollout::new(narrow).unwrap();
+        assert!(matches!(fm.surprise(&narrow), Err(Error::Dimension { .. })));
         // The configured rules, by kind.
         assert!(
             build(&SurpriseConfig::RunningError {

@@ -305,21 +305,14 @@ pub fn check_request(
     Ok(())
 }
 
-/// The checks of a rollout to learn from: valid for `n_tasks` tasks
-/// ([`Rollout::validate`]) and of observation width `obs_dim`.
+/// The checks of a rollout to learn from (constant time; the rollout is consistent by
+/// construction): `n_tasks` tasks and observation width `obs_dim`.
 ///
 /// # Errors
-/// What [`Rollout::validate`] reports, and [`Error::Dimension`] for another width.
+/// [`Error::Dimension`] for another task count or width.
 pub fn check_rollout(obs_dim: usize, n_tasks: usize, r: &Rollout) -> Result<()> {
-    r.validate(n_tasks)?;
-    if r.obs_dim != obs_dim {
-        return Err(Error::Dimension {
-            what: "goal_proposal: rollout observation width".into(),
-            expected: obs_dim,
-            got: r.obs_dim,
-        });
-    }
-    Ok(())
+    r.check_tasks("goal_proposal", n_tasks)?;
+    r.check_obs_dim("goal_proposal", obs_dim)
 }
 
 /// Every goal space must lie inside the observation.
@@ -534,7 +527,7 @@ impl GoalProposal {
     /// ([`LearnedGoalConfig::negative_replacement`]); nothing is drawn before.
     ///
     /// # Errors
-    /// What [`Rollout::validate`] reports, and [`Error::Dimension`] for another width.
+    /// [`Error::Dimension`] for a rollout of another task count or width ([`check_rollout`]).
     pub fn observe(&mut self, r: &Rollout, rng: &mut Rng) -> Result<()> {
         check_rollout(self.inner.obs_dim(), self.inner.goal_spaces().len(), r)?;
         self.inner.observe(r, rng)

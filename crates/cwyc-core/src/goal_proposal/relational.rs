@@ -648,7 +648,7 @@ impl RelationalGoals {
         let k = self.goal_spaces.len();
         let cfg = self.config.clone();
         for c in 0..k {
-            let steps: Vec<usize> = (0..r.len()).filter(|&t| r.active[t] == c).collect();
+            let steps: Vec<usize> = (0..r.len()).filter(|&t| r.active()[t] == c).collect();
             if steps.is_empty() && cfg.negatives == NegativeSource::CurrentTask {
                 continue;
             }
@@ -659,20 +659,20 @@ impl RelationalGoals {
                 // surprise t' of `next` in its own segment). Negatives come before the first key.
                 let mut pos: Vec<(f64, usize)> = steps
                     .iter()
-                    .filter(|&&t| r.surprise.get(t, n))
+                    .filter(|&&t| r.surprise().get(t, n))
                     .map(|&t| (t as f64, t.saturating_add(cfg.surprise_delay).min(r.len())))
                     .collect();
-                for m in 0..r.chain.len().saturating_sub(1) {
-                    if r.chain[m] == c
-                        && r.chain[m + 1] == n
-                        && r.solved_at[m + 1].is_some()
-                        && let Some(ts) = r.solved_at[m]
+                for m in 0..r.chain().len().saturating_sub(1) {
+                    if r.chain()[m] == c
+                        && r.chain()[m + 1] == n
+                        && r.solved_at()[m + 1].is_some()
+                        && let Some(ts) = r.solved_at()[m]
                     {
                         let state = match cfg.switching_state {
                             SwitchingState::HandOver => ts + 1,
                             SwitchingState::FirstResponse => r
                                 .segment(m + 1)
-                                .find(|&t| r.surprise.get(t, n))
+                                .find(|&t| r.surprise().get(t, n))
                                 .map_or(ts + 1, |t| {
                                     t.saturating_add(cfg.surprise_delay).min(r.len())
                                 }),

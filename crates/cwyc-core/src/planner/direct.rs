@@ -50,7 +50,7 @@ impl TaskPlanner for DirectPlanner {
     }
 
     fn observe(&mut self, rollout: &Rollout) -> Result<()> {
-        rollout.validate(self.n_tasks)
+        rollout.check_tasks("planner", self.n_tasks)
     }
 
     fn state(&self) -> Result<serde_json::Value> {

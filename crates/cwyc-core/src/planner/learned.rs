@@ -393,9 +393,9 @@ impl LearnedPlanner {
         // for the edges after it unless `after_failure = "skip"`.
         let mut start = 0usize;
         let mut failed = false;
-        for (m, &task) in r.chain.iter().enumerate() {
-            let pred = if m == 0 { None } else { Some(r.chain[m - 1]) };
-            let t = match (failed, r.solved_at[m], self.config.time) {
+        for (m, &task) in r.chain().iter().enumerate() {
+            let pred = if m == 0 { None } else { Some(r.chain()[m - 1]) };
+            let t = match (failed, r.solved_at()[m], self.config.time) {
                 (false, Some(s), TimeMeasure::Segment) => (s + 1 - start) as f64,
                 (false, Some(s), TimeMeasure::Absolute) => (s + 1) as f64,
                 _ => self.max_steps as f64,
@@ -405,38 +405,38 @@ impl LearnedPlanner {
             Self::push(w, &mut self.times[c], t);
             self.attempts[task] += 1;
             self.last_recorded[c] = self.attempts[task];
-            if !failed && r.solved_at[m].is_some() {
+            if !failed && r.solved_at()[m].is_some() {
                 self.retests[c] = 0;
             } else if stale {
                 self.retests[c] = self.retests[c].saturating_add(1);
             }
-            match r.solved_at[m] {
+            match r.solved_at()[m] {
                 Some(s) if !failed => start = s + 1,
                 _ if self.config.after_failure == AfterFailure::Skip => break,
                 _ => failed = true,
             }
         }
         // The start column: the first task's own surprise during its segment (S7 for `S → i`).
-        let first = r.chain[0];
+        let first = r.chain()[0];
         let seg = r.segment(0);
         if !seg.is_empty() {
-            let s = r.surprise.any_in(first, seg);
+            let s = r.surprise().any_in(first, seg);
             let c = self.cell(first, None);
             Self::push(w, &mut self.surprise[c], s);
         }
         // Surprise of every task i while task j was active, for every active j (with
         // `HandedOver`, a sample of 0 unless j reached its goal).
-        for (m, &j) in r.chain.iter().enumerate() {
+        for (m, &j) in r.chain().iter().enumerate() {
             let seg = r.segment(m);
             if seg.is_empty() {
                 continue;
             }
             let credit = match self.config.surprise_credit {
                 SurpriseCredit::AnySegment => true,
-                SurpriseCredit::HandedOver => r.solved_at[m].is_some(),
+                SurpriseCredit::HandedOver => r.solved_at()[m].is_some(),
             };
             for i in (0..self.n_tasks).filter(|&i| i != j) {
-                let s = credit && r.surprise.any_in(i, seg.clone());
+                let s = credit && r.surprise().any_in(i, seg.clone());
                 let c = self.cell(i, Some(j));
                 Self::push(w, &mut self.surprise[c], s);
             }
@@ -528,16 +528,17 @@ impl TaskPlanner for LearnedPlanner {
     /// Learns the running averages of Eq. S7 from one rollout.
     ///
     /// # Errors
-    /// Whatever [`Rollout::validate`] reports, and [`Error::Config`] (naming `planner`) if the
-    /// rollout's `T_T` differs from the planner's.
+    /// [`Error::Dimension`] for a rollout of another task count, and [`Error::Config`]
+    /// (naming `planner`) if the rollout's `T_T` differs from the planner's.
     fn observe(&mut self, rollout: &Rollout) -> Result<()> {
-        rollout.validate(self.n_tasks)?;
-        if rollout.max_steps != self.max_steps {
+        rollout.check_tasks("planner", self.n_tasks)?;
+        if rollout.max_steps() != self.max_steps {
             return Err(Error::Config {
                 field: "planner.max_steps".into(),
                 reason: format!(
                     "rollout has T_T = {}, the planner {}",
-                    rollout.max_steps, self.max_steps
+                    rollout.max_steps(),
+                    self.max_steps
                 ),
             });
         }
@@ -615,7 +616,8 @@ impl TaskPlanner for LearnedPlanner {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::episode::Surprise;
+    use crate::episode::RolloutParts;
+    use crate::test_support::{chain_parts, with_surprise};
 
     const NAMES: [&str; 5] = ["locomotion", "tool", "heavy", "unreliable", "random"];
 
@@ -649,36 +651,28 @@ mod tests {
             }
         }
         let steps = if ok { t } else { t_max };
-        rollout(chain, solved_at, ok, steps, t_max)
+        rollout(chain, solved_at, steps, t_max)
     }
 
     /// A rollout of `steps` steps of `chain` with these solve steps, each step marked with
-    /// the task of its segment.
+    /// the task of its segment, 3 tasks.
     fn rollout(
         chain: &[usize],
         solved_at: Vec<Option<usize>>,
-        ok: bool,
         steps: usize,
         t_max: usize,
     ) -> Rollout {
-        let mut r = Rollout {
-            obs_dim: 1,
-            action_dim: 1,
-            observations: vec![0.0; steps + 1],
-            actions: vec![0.0; steps],
-            active: vec![0; steps],
-            chain: chain.to_vec(),
-            final_success: ok,
-            solved_at,
-            max_steps: t_max,
-            surprise: Surprise::none(steps, 3),
-        };
-        for (m, &task) in chain.iter().enumerate() {
-            for s in r.segment(m) {
-                r.active[s] = task;
-            }
-        }
-        r
+        with_surprise(parts(chain, solved_at, steps, t_max), &[])
+    }
+
+    /// The parts of [`rollout`].
+    fn parts(
+        chain: &[usize],
+        solved_at: Vec<Option<usize>>,
+        steps: usize,
+        t_max: usize,
+    ) -> RolloutParts {
+        chain_parts(chain, solved_at, 1, vec![0.0; steps + 1], t_max, 3)
     }
 
     /// A chain that solves every task in 100 steps (`ok`) or none.
@@ -687,7 +681,7 @@ mod tests {
         let solved_at = (0..chain.len())
             .map(|m| ok.then_some(100 * (m + 1) - 1))
             .collect();
-        rollout(chain, solved_at, ok, steps, 1600)
+        rollout(chain, solved_at, steps, 1600)
     }
 
     fn train(cfg: LearnedPlannerConfig, seed: u64, rollouts: usize) -> LearnedPlanner {
@@ -839,20 +833,14 @@ mod tests {
     fn the_start_column_gets_the_first_tasks_own_surprise() {
         let mut p = LearnedPlanner::new(&LearnedPlannerConfig::default(), 3, 100).unwrap();
         // Chain [1] fails, but task 1's own coordinates were surprised during its segment.
-        let mut r = simulate(&[2], &mut Rng::seed_from_u64(0), 100);
-        r.chain = vec![1];
-        r.solved_at = vec![None];
-        r.active = vec![1; r.len()];
-        r.surprise.set(10, 1, true);
+        let r = with_surprise(parts(&[1], vec![None], 100, 100), &[(10, 1)]);
         p.observe(&r).unwrap();
         let l = &p;
         assert!((l.q(1, None) - 0.1).abs() < 1e-12, "{}", l.q(1, None));
         assert_eq!(l.q(2, None), 0.0);
         // A surprise of another task while 1 was active never goes to the start column (and,
         // 1 having failed, not to the edge 1 → 2 either).
-        let mut r2 = r.clone();
-        r2.surprise = Surprise::none(r.len(), 3);
-        r2.surprise.set(10, 2, true);
+        let r2 = with_surprise(r.into_parts(), &[(10, 2)]);
         p.observe(&r2).unwrap();
         let l = &p;
         assert!((l.q(1, None) - 0.05).abs() < 1e-12, "{}", l.q(1, None));
@@ -864,11 +852,7 @@ mod tests {
     fn surprise_credits_an_edge_only_when_the_predecessor_hands_over() {
         // Chain [0, 2]: task 0 fails (its segment runs to the time limit), but task 1's
         // coordinates were surprised while 0 was active.
-        let mut failed = simulate(&[2], &mut Rng::seed_from_u64(0), 100);
-        failed.chain = vec![0, 2];
-        failed.solved_at = vec![None, None];
-        failed.active = vec![0; failed.len()];
-        failed.surprise.set(10, 1, true);
+        let failed = with_surprise(parts(&[0, 2], vec![None, None], 100, 100), &[(10, 1)]);
         // The default: the edge 0 → 1 cannot be tested after a failed 0, so no credit.
         let mut p = LearnedPlanner::new(&LearnedPlannerConfig::default(), 3, 100).unwrap();
         p.observe(&failed).unwrap();
@@ -885,12 +869,9 @@ mod tests {
         assert!((row[1] - 1.0).abs() < 1e-12, "{row:?}");
         // Task 0 handed over at step 20 with task 1 surprised during its segment: credited,
         // before task 1 (or anything after 0) ever succeeded.
-        let mut handed = failed.clone();
-        handed.solved_at = vec![Some(20), None];
-        for t in 21..handed.len() {
-            handed.active[t] = 2;
-        }
-        p.observe(&handed).unwrap();
+        let handed = parts(&[0, 2], vec![Some(20), None], 100, 100);
+        p.observe(&with_surprise(handed.clone(), &[(10, 1)]))
+            .unwrap();
         let l = &p;
         assert!(
             (l.q(1, Some(0)) - 0.05).abs() < 1e-12,
@@ -899,10 +880,7 @@ mod tests {
         );
         assert_eq!(l.mean_time(0, None), 60.5);
         // A surprise after the hand-over (while 2 was active) is not 0's.
-        let mut late = handed.clone();
-        late.surprise = Surprise::none(late.len(), 3);
-        late.surprise.set(50, 1, true);
-        p.observe(&late).unwrap();
+        p.observe(&with_surprise(handed, &[(50, 1)])).unwrap();
         assert!((p.q(1, Some(0)) - 1.0 / 30.0).abs() < 1e-12);
     }
 
@@ -912,26 +890,12 @@ mod tests {
         // random object) hands over to it once, by luck and fast, then never again: the
         // situation of a `cwyc` run at 1.05·10⁶ steps (module docs).
         let rollout = |chain: Vec<usize>, solved_at: Vec<Option<usize>>| {
-            let ok = solved_at.last().copied().flatten();
-            let steps = ok.map_or(1600, |s| s + 1);
-            let mut r = Rollout {
-                obs_dim: 1,
-                action_dim: 1,
-                observations: vec![0.0; steps + 1],
-                actions: vec![0.0; steps],
-                active: vec![chain[0]; steps],
-                final_success: ok.is_some(),
-                chain,
-                solved_at,
-                max_steps: 1600,
-                surprise: Surprise::none(steps, NAMES.len()),
-            };
-            for m in 0..r.chain.len() {
-                for t in r.segment(m) {
-                    r.active[t] = r.chain[m];
-                }
-            }
-            r
+            let steps = solved_at.last().copied().flatten().map_or(1600, |s| s + 1);
+            let obs = vec![0.0; steps + 1];
+            with_surprise(
+                chain_parts(&chain, solved_at, 1, obs, 1600, NAMES.len()),
+                &[],
+            )
         };
         let run = |after_failure: AfterFailure| {
             // The run's measure (segment times), so the numbers are the situation's.
@@ -1010,8 +974,7 @@ mod tests {
                     }
                 }
                 let steps = if ok { t } else { 1600 };
-                p.observe(&rollout(&chain, solved_at, ok, steps, 1600))
-                    .unwrap();
+                p.observe(&rollout(&chain, solved_at, steps, 1600)).unwrap();
             }
             p.b_row(1)[1]
         };
@@ -1051,8 +1014,7 @@ mod tests {
                     vec![None; chain.len()]
                 };
                 let steps = if direct { 100 } else { 1600 };
-                p.observe(&rollout(&chain, solved_at, direct, steps, 1600))
-                    .unwrap();
+                p.observe(&rollout(&chain, solved_at, steps, 1600)).unwrap();
             }
             detours
         };

@@ -120,7 +120,8 @@ pub trait TaskPlanner: std::fmt::Debug + Send + Sync {
     /// Learns from one rollout. The fixed planners only check it.
     ///
     /// # Errors
-    /// Whatever [`Rollout::validate`] reports; an implementation's own errors.
+    /// [`Error::Dimension`] for a rollout of another task count
+    /// ([`Rollout::check_tasks`]); an implementation's own errors.
     fn observe(&mut self, rollout: &Rollout) -> Result<()>;
 
     /// The learned statistics, for a checkpoint (not the settings).

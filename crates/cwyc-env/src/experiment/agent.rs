@@ -19,7 +19,7 @@ use crate::experiment::config::ExperimentConfig;
 use crate::experiment::error::{Error, Result};
 
 /// A rollout on the arena, with its recorded Foxglove scenes.
-pub type Episode = cwyc_core::Episode<SceneUpdate>;
+pub type Recorded = cwyc_core::Recorded<SceneUpdate>;
 
 /// The arena's facts for the agent, after building the arena once: an invalid arena, or one
 /// in which no start arrangement can be sampled, fails here, before anything is written.
@@ -108,10 +108,11 @@ impl SubgoalProbes {
                     let r = agent
                         .rollout_with(&Scripted, &mut arena, seed, &spec, &mut rng)?
                         .rollout;
-                    for m in 1..r.chain.len().saturating_sub(1) {
-                        if let Some(ts) = r.solved_at[m - 1] {
-                            let states =
-                                handed_over.entry((r.chain[m], r.chain[m + 1])).or_default();
+                    for m in 1..r.chain().len().saturating_sub(1) {
+                        if let Some(ts) = r.solved_at()[m - 1] {
+                            let states = handed_over
+                                .entry((r.chain()[m], r.chain()[m + 1]))
+                                .or_default();
                             if states.len() < count {
                                 states.push(r.obs(ts + 1).to_vec());
                             }
@@ -166,31 +167,31 @@ mod tests {
             ..RolloutSpec::default()
         };
         let (seed, mut rng) = agent.rollout_streams(0, 0);
-        let ep = agent.rollout(&mut arena, seed, &spec, &mut rng).unwrap();
+        let r = agent
+            .rollout(&mut arena, seed, &spec, &mut rng)
+            .unwrap()
+            .rollout;
         // Crafted graph: locomotion → tool → heavy.
-        assert_eq!(ep.rollout.chain, vec![0, 1, heavy]);
-        ep.rollout.validate(agent.tasks().len()).unwrap();
-        let t = ep.len();
-        assert_eq!(ep.rewards.len(), t);
-        assert_eq!(ep.goals.len(), 2 * t);
+        assert_eq!(r.chain(), [0, 1, heavy]);
+        let t = r.len();
         assert_eq!(
-            ep.terminal.iter().filter(|&&x| x).count(),
-            ep.rollout.solved_at.iter().flatten().count()
+            (0..t).filter(|&s| r.terminal(s)).count(),
+            r.solved_at().iter().flatten().count()
         );
-        // Rewards are −‖s'_m − g‖ of the active task on the next state.
+        // Rewards are −‖s'_m − g‖ of the active task on the next state, for its goal.
         for s in 0..t {
-            let task = &agent.tasks()[ep.rollout.active[s]];
-            let r = task.reward(ep.rollout.obs(s + 1), &ep.goals[2 * s..2 * s + 2]);
-            assert_eq!(r, ep.rewards[s]);
+            let task = &agent.tasks()[r.active()[s]];
+            assert_eq!(r.goal(s).len(), 2);
+            assert_eq!(task.reward(r.obs(s + 1), r.goal(s)), r.reward(s));
         }
         // An untrained agent does not solve the heavy task in 200 steps: truncated at the end.
-        assert!(!ep.rollout.final_success);
+        assert!(!r.final_success());
         assert_eq!(t, 200);
-        assert!(ep.truncated[t - 1] && !ep.truncated[..t - 1].iter().any(|&x| x));
+        assert!(r.truncated(t - 1) && !(0..t - 1).any(|s| r.truncated(s)));
         // Same seed and stream: the same episode.
         let (seed, mut rng) = agent.rollout_streams(0, 0);
         let again = agent.rollout(&mut arena, seed, &spec, &mut rng).unwrap();
-        assert_eq!(again.rollout, ep.rollout);
+        assert_eq!(again.rollout, r);
     }
 
     #[test]
@@ -203,10 +204,9 @@ mod tests {
         let two = agent.collect(&mut arenas, jobs(), 2).unwrap();
         for (a, b) in one.iter().zip(&two) {
             assert_eq!(a.rollout, b.rollout);
-            assert_eq!(a.rewards, b.rewards);
         }
         // Different workers get different episodes.
-        assert_ne!(one[0].rollout.observations, one[1].rollout.observations);
+        assert_ne!(one[0].rollout.observations(), one[1].rollout.observations());
     }
 
     #[test]
@@ -226,12 +226,14 @@ mod tests {
         let mut c2 = c.clone();
         c2.env.episode_len = 400;
         let agent2 = build(&c2).unwrap();
-        let ep = agent2
+        let r = agent2
             .rollout_with(&Scripted, &mut arena, seed, &spec, &mut rng)
-            .unwrap();
-        assert!(ep.rollout.final_success);
-        assert!(ep.len() < 400, "{}", ep.len());
-        assert!(ep.terminal[ep.len() - 1] && ep.terminal.iter().filter(|&&x| x).count() == 1);
+            .unwrap()
+            .rollout;
+        assert!(r.final_success());
+        let t = r.len();
+        assert!(t < 400, "{t}");
+        assert!(r.terminal(t - 1) && (0..t).filter(|&s| r.terminal(s)).count() == 1);
         let bad = RolloutSpec {
             final_task: Some(99),
             ..RolloutSpec::default()
@@ -256,7 +258,7 @@ mod tests {
         let mut eps = agent.collect(&mut arenas, jobs, 2).unwrap();
         let mut per_task = vec![0; agent.tasks().len()];
         for e in &eps {
-            for &a in &e.rollout.active {
+            for &a in e.rollout.active() {
                 per_task[a] += 1;
             }
         }

@@ -193,7 +193,10 @@ impl ConfigLayers {
             let from_layers = file
                 .iter()
                 .map(|(name, t)| (t.get(key), format!("{key} in {name}")))
-                .chain(sets.iter().map(|(s, v)| (v.get(key), format!("override {s}"))));
+                .chain(
+                    sets.iter()
+                        .map(|(s, v)| (v.get(key), format!("override {s}"))),
+                );
             for (value, source) in from_layers {
                 let Some(value) = value else { continue };
                 let Some(name) = value.as_str() else {

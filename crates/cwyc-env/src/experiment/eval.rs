@@ -16,10 +16,10 @@ use std::path::{Path, PathBuf};
 
 use crate::Arena;
 use cwyc_core::rng::{derive_seed, tag};
-use cwyc_core::{Rng, TaskSpec};
+use cwyc_core::{Rng, Rollout, TaskSpec};
 use serde::Serialize;
 
-use crate::experiment::agent::{Agent, Episode};
+use crate::experiment::agent::Agent;
 use crate::experiment::checkpoint;
 use crate::experiment::config::ExperimentConfig;
 use crate::experiment::error::{Error, Result};
@@ -204,7 +204,8 @@ pub fn evaluate_agent(
             .collect();
         let controller = opts.policy.controller(agent);
         let eps = agent.collect_with(controller.as_ref(), &mut arenas, jobs, opts.threads)?;
-        let t = task_eval(&eps, i, agent.tasks());
+        let rollouts: Vec<Rollout> = eps.into_iter().map(|e| e.rollout).collect();
+        let t = task_eval(&rollouts, i, agent.tasks());
         total += t.success;
         tasks.insert(name.clone(), t);
     }
@@ -250,37 +251,29 @@ fn gap(tasks: &[TaskSpec], a: usize, b: usize, obs: &[f32]) -> Option<f64> {
 }
 
 /// Task `i`'s numbers over its episodes (task 0 is locomotion, task `o + 1` object `o`).
-fn task_eval(eps: &[Episode], i: usize, tasks: &[TaskSpec]) -> TaskEval {
+fn task_eval(eps: &[Rollout], i: usize, tasks: &[TaskSpec]) -> TaskEval {
     let names: Vec<&str> = tasks.iter().map(|t| t.name.as_str()).collect();
     let n = eps.len();
     let solved: Vec<usize> = eps
         .iter()
-        .filter(|e| e.rollout.final_success)
-        .map(|e| e.len())
+        .filter(|r| r.final_success())
+        .map(|r| r.len())
         .collect();
-    let responsive = |e: &Episode| e.solvable.get(i).copied().unwrap_or(true);
+    let responsive = |r: &Rollout| r.solvable()[i];
     let resp = eps.iter().filter(|e| responsive(e)).count();
     let resp_solved = eps
         .iter()
-        .filter(|e| responsive(e) && e.rollout.final_success)
+        .filter(|r| responsive(r) && r.final_success())
         .count();
     let mut chains = BTreeMap::new();
     let mut links: Vec<LinkTally> = Vec::new();
-    for e in eps {
-        let r = &e.rollout;
-        let resp = responsive(e) as usize;
-        let label: Vec<&str> = r.chain.iter().map(|&c| names[c]).collect();
+    for r in eps {
+        let resp = responsive(r) as usize;
+        let label: Vec<&str> = r.chain().iter().map(|&c| names[c]).collect();
         *chains.entry(label.join(" -> ")).or_insert(0) += 1;
-        // Where step t's goal starts in `e.goals` (each step holds its active task's goal).
-        let mut goal_at = Vec::with_capacity(r.len());
-        let mut offset = 0;
-        for &c in &r.active {
-            goal_at.push(offset);
-            offset += tasks[c].goal_space.dim();
-        }
         let mut start = 0;
-        for m in 0..r.chain.len().saturating_sub(1) {
-            let (from, to) = (r.chain[m], r.chain[m + 1]);
+        for m in 0..r.chain().len().saturating_sub(1) {
+            let (from, to) = (r.chain()[m], r.chain()[m + 1]);
             let k = match links.iter().position(|l| l.from == from && l.to == to) {
                 Some(k) => k,
                 None => {
@@ -302,14 +295,14 @@ fn task_eval(eps: &[Episode], i: usize, tasks: &[TaskSpec]) -> TaskEval {
             l.reached_resp += resp;
             if start < r.len() {
                 let dim = tasks[from].goal_space.dim();
-                let goal = &e.goals[goal_at[start]..goal_at[start] + dim];
+                let goal = r.goal(start);
                 // The ideal subgoal is `to`'s coordinates: the error is their distance to it.
                 let ideal = &tasks[to].goal_space;
                 if ideal.dim() == dim {
                     l.errors.push(ideal.distance(r.obs(start), goal) as f64);
                 }
             }
-            match r.solved_at[m] {
+            match r.solved_at()[m] {
                 Some(t) => {
                     l.steps.push(t + 1 - start);
                     l.handed_resp += resp;

@@ -22,7 +22,7 @@ pub mod run_lock;
 pub mod surprise_check;
 pub mod train;
 
-pub use agent::{Agent, Episode};
+pub use agent::{Agent, Recorded};
 pub use config::{ConfigLayers, ExperimentConfig, PRESETS};
 pub use error::{Error, Result};
 pub use policy::PolicyKind;

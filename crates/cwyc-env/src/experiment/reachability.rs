@@ -110,7 +110,7 @@ pub fn reachability(
             .collect();
         let eps = loaded.agent.collect(&mut arenas, jobs, threads)?;
         for (&(r, c, _), ep) in chunk.iter().zip(&eps) {
-            if ep.rollout.final_success {
+            if ep.rollout.final_success() {
                 hits[r][c] += 1;
             }
         }

@@ -31,7 +31,7 @@ use crate::config::ObjectKind;
 use crate::scripted::scripted_action;
 use crate::{ACTION_DIM, Arena};
 use cwyc_core::rng::{derive_seed, tag};
-use cwyc_core::{Rng, Rollout, SurpriseConfig};
+use cwyc_core::{Environment, Rng, Rollout, RolloutParts, SurpriseConfig};
 use serde::Serialize;
 
 use crate::experiment::error::{Error, Result};
@@ -213,6 +213,9 @@ pub fn check(
             order[e % order.len()]
         };
         let mut obs = arena.reset(seed)?.to_vec();
+        let goal = arena.goal(task).to_vec();
+        let spec = arena.tasks()[task].clone();
+        let mut rewards = Vec::with_capacity(t_max);
         let responsive: Vec<bool> = (0..objects.len()).map(|i| arena.is_responsive(i)).collect();
         let mut actions = Vec::with_capacity(t_max * ACTION_DIM);
         let mut events: Vec<Vec<(usize, usize)>> = vec![Vec::new(); k];
@@ -232,6 +235,7 @@ pub fn check(
             }
             obs.extend_from_slice(arena.step(&a)?);
             actions.extend_from_slice(&a);
+            rewards.push(spec.reward(&obs[(t + 1) * n..], &goal));
             for (i, o) in objects.iter().enumerate() {
                 if !held_before[i] && arena.is_held(i) {
                     events[i + 1].push((t, t + pull));
@@ -252,7 +256,23 @@ pub fn check(
             }
             immovable[0].push(false);
         }
-        let rollout = Rollout::unsolved_single_task(n, ACTION_DIM, obs, actions, task, k, t_max);
+        // The episode as a rollout of `task` that never counted as solved (the scripted play
+        // carries on to the time limit).
+        let rollout = Rollout::new(RolloutParts {
+            obs_dim: n,
+            action_dim: ACTION_DIM,
+            goal_dims: arena.tasks().iter().map(|t| t.goal_space.dim()).collect(),
+            observations: obs,
+            actions,
+            active: vec![task; t_max],
+            chain: vec![task],
+            solved_at: vec![None],
+            max_steps: t_max,
+            goals: goal.repeat(t_max),
+            rewards,
+            env_seed: seed,
+            solvable: (0..k).map(|i| arena.task_solvable(i)).collect(),
+        })?;
         let mask = loaded.agent.forward_model.surprise(&rollout)?;
         for (i, ts) in tasks.iter_mut().enumerate() {
             let flags: Vec<usize> = (0..t_max).filter(|&t| mask.get(t, i)).collect();

@@ -16,7 +16,7 @@ use std::time::Instant;
 use crate::{Arena, ArenaConfig, ObjectKind};
 use serde::{Deserialize, Serialize};
 
-use crate::experiment::agent::{Agent, Episode, LearnReport, SubgoalProbes};
+use crate::experiment::agent::{Agent, LearnReport, Recorded, SubgoalProbes};
 use crate::experiment::checkpoint::{self, Progress};
 use crate::experiment::config::ExperimentConfig;
 use crate::experiment::error::{Error, Result};
@@ -190,7 +190,7 @@ impl Session<'_> {
         &mut self,
         agent: &Agent,
         p: &Progress,
-        episodes: &[Episode],
+        rollouts: &[Recorded],
         report: &LearnReport,
     ) -> Result<()> {
         let names = &self.names;
@@ -198,23 +198,26 @@ impl Session<'_> {
         let (cycle, env_steps) = (p.cycle, p.env_steps);
         let sr = agent.history.competences();
         let overall = sr.iter().sum::<f64>() / sr.len() as f64;
-        for (w, ep) in episodes.iter().enumerate() {
-            let r = &ep.rollout;
+        for (w, recorded) in rollouts.iter().enumerate() {
+            let r = &recorded.rollout;
             let rec = RolloutRecord {
                 cycle,
                 env_steps,
                 worker: w,
                 final_task: names[r.final_task()].clone(),
-                chain: r.chain.iter().map(|&c| names[c].clone()).collect(),
-                solved_at: r.solved_at.clone(),
-                success: r.final_success,
+                chain: r.chain().iter().map(|&c| names[c].clone()).collect(),
+                solved_at: r.solved_at().to_vec(),
+                success: r.final_success(),
                 steps: r.len(),
             };
             self.log.write(Topic::Rollouts, now, &rec)?;
             for (i, name) in names.iter().enumerate() {
-                let steps: Vec<usize> = (0..r.len()).filter(|&t| r.surprise.get(t, i)).collect();
+                let steps: Vec<usize> = (0..r.len()).filter(|&t| r.surprise().get(t, i)).collect();
                 if !steps.is_empty() {
-                    let active = steps.iter().map(|&t| names[r.active[t]].clone()).collect();
+                    let active = steps
+                        .iter()
+                        .map(|&t| names[r.active()[t]].clone())
+                        .collect();
                     let ev = SurpriseEvent {
                         cycle,
                         env_steps,
@@ -226,7 +229,7 @@ impl Session<'_> {
                     self.log.write(Topic::Surprise, now, &ev)?;
                 }
             }
-            for f in &ep.frames {
+            for f in &recorded.frames {
                 self.log.write(Topic::Arena, f.time_ns, &f.frame)?;
             }
         }
@@ -238,9 +241,9 @@ impl Session<'_> {
         };
         self.log.write(Topic::Competence, now, &comp)?;
         let mut chosen: BTreeMap<String, u64> = names.iter().map(|n| (n.clone(), 0)).collect();
-        for ep in episodes {
+        for recorded in rollouts {
             *chosen
-                .get_mut(&names[ep.rollout.final_task()])
+                .get_mut(&names[recorded.rollout.final_task()])
                 .expect("invariant: known task") += 1;
         }
         let alloc = Allocation {
@@ -561,12 +564,13 @@ pub fn train_with(
             every: config.run.scene_stride,
             start_ns: t0,
         });
+        let cycle = agent.cycle(&mut arenas, c, frames, threads)?;
+        let steps = cycle.steps();
         let cwyc_core::Cycle {
-            episodes,
+            rollouts,
             rollout_s,
             learn: report,
-        } = agent.cycle(&mut arenas, c, frames, threads)?;
-        let steps: u64 = episodes.iter().map(|e| e.len() as u64).sum();
+        } = cycle;
         progress.cycle += 1;
         progress.env_steps += steps;
         let sr = agent.history.competences();
@@ -575,7 +579,7 @@ pub fn train_with(
         }
         let overall = sr.iter().sum::<f64>() / sr.len() as f64;
         progress.best_overall = progress.best_overall.max(overall);
-        s.log_cycle(&agent, &progress, &episodes, &report)?;
+        s.log_cycle(&agent, &progress, &rollouts, &report)?;
         let cycle_s = cycle_start.elapsed().as_secs_f64();
         progress.wall_time_s = wall_before + session_start.elapsed().as_secs_f64();
         let timing = Timing {

@@ -2,12 +2,11 @@
 //! [`GoalProposal`] around every kind).
 
 use super::*;
-use crate::episode::Surprise;
 use crate::goal_proposal::{
     CraftedGoalConfig, GoalBounds, GoalProposal, GoalProposalConfig, GoalProposer,
     RandomGoalConfig, encode_state,
 };
-use crate::test_support::goal_spaces;
+use crate::test_support::{chain_parts, goal_spaces, with_surprise};
 
 const DELTA: f32 = 1.0;
 
@@ -107,20 +106,13 @@ fn rollout(stage: Stage, rng: &mut Rng) -> Rollout {
         Stage::LocoTool => (vec![0], 0, 1),
         Stage::ToolHeavy => (vec![1, 2], 1, 2),
     };
-    let mut surprise = Surprise::none(steps, 5);
-    surprise.set(40, other, true);
-    Rollout {
-        obs_dim: 16,
-        action_dim: 2,
-        observations: obs,
-        actions: vec![0.0; 2 * steps],
-        active: vec![task; steps],
-        solved_at: vec![None; chain.len()],
-        chain,
-        final_success: false,
-        max_steps: steps,
-        surprise,
-    }
+    let solved_at = vec![None; chain.len()];
+    let r = with_surprise(
+        chain_parts(&chain, solved_at, 16, obs, steps, 5),
+        &[(40, other)],
+    );
+    assert!(r.active().iter().all(|&a| a == task));
+    r
 }
 
 /// Fraction of fresh random states whose subgoal is within δ of the target; for
@@ -262,29 +254,15 @@ fn rule_rollout() -> Rollout {
     // coordinates are surprised in step 5 (while task 0 is active) and in step 13 (in its
     // own segment: task 1's learner getting hold of its object).
     let steps = 20;
-    let mut surprise = Surprise::none(steps, 5);
-    surprise.set(5, 1, true);
-    surprise.set(13, 1, true);
-    let mut active = vec![0; 10];
-    active.extend(vec![1; 10]);
-    Rollout {
-        obs_dim: 16,
-        action_dim: 2,
-        observations: (0..=steps)
-            .flat_map(|t| {
-                let mut s = vec![0.0f32; 16];
-                s[0] = t as f32;
-                s
-            })
-            .collect(),
-        actions: vec![0.0; 2 * steps],
-        active,
-        chain: vec![0, 1],
-        solved_at: vec![Some(9), Some(19)],
-        final_success: true,
-        max_steps: 100,
-        surprise,
-    }
+    let obs = (0..=steps)
+        .flat_map(|t| {
+            let mut s = vec![0.0f32; 16];
+            s[0] = t as f32;
+            s
+        })
+        .collect();
+    let parts = chain_parts(&[0, 1], vec![Some(9), Some(19)], 16, obs, 100, 5);
+    with_surprise(parts, &[(5, 1), (13, 1)])
 }
 
 fn stored(g: &RelationalGoals, c: usize, n: usize) -> (Vec<f32>, Vec<f32>) {
