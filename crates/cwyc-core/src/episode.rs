@@ -101,12 +101,13 @@ impl Surprise {
     }
 }
 
-fn fits(who: &str, what: &str, expected: usize, got: usize) -> Result<()> {
+/// [`Error::Dimension`] naming `what` unless `expected == got`.
+fn same(what: impl FnOnce() -> String, expected: usize, got: usize) -> Result<()> {
     if expected == got {
         Ok(())
     } else {
         Err(Error::Dimension {
-            what: format!("{who}: rollout {what}"),
+            what: what(),
             expected,
             got,
         })
@@ -171,17 +172,7 @@ impl Rollout {
         let p = &parts;
         let t = p.active.len();
         let k = p.goal_dims.len();
-        let dim = |what: &str, expected: usize, got: usize| -> Result<()> {
-            if expected == got {
-                Ok(())
-            } else {
-                Err(Error::Dimension {
-                    what: format!("rollout.{what}"),
-                    expected,
-                    got,
-                })
-            }
-        };
+        let dim = |what: &str, expected, got| same(|| format!("rollout.{what}"), expected, got);
         let bad = |field: &str, reason: String| Error::Config {
             field: format!("rollout.{field}"),
             reason,
@@ -281,7 +272,11 @@ impl Rollout {
     /// # Errors
     /// [`Error::Dimension`] naming `who` for another task count.
     pub fn check_tasks(&self, who: &str, n_tasks: usize) -> Result<()> {
-        fits(who, "task count", n_tasks, self.n_tasks())
+        same(
+            || format!("{who}: rollout task count"),
+            n_tasks,
+            self.n_tasks(),
+        )
     }
 
     /// Checks that the rollout's observations have the `obs_dim` coordinates of the component
@@ -290,7 +285,11 @@ impl Rollout {
     /// # Errors
     /// [`Error::Dimension`] naming `who` for another width.
     pub fn check_obs_dim(&self, who: &str, obs_dim: usize) -> Result<()> {
-        fits(who, "observation width", obs_dim, self.parts.obs_dim)
+        same(
+            || format!("{who}: rollout observation width"),
+            obs_dim,
+            self.parts.obs_dim,
+        )
     }
 
     /// Attaches the forward model's surprise mask (Eq. S14).
@@ -298,18 +297,16 @@ impl Rollout {
     /// # Errors
     /// [`Error::Dimension`] if the mask does not cover `T` steps of `K` tasks.
     pub fn set_surprise(&mut self, surprise: Surprise) -> Result<()> {
-        for (what, expected, got) in [
-            ("rollout surprise steps", self.len(), surprise.steps()),
-            ("rollout surprise tasks", self.n_tasks(), surprise.n_tasks()),
-        ] {
-            if expected != got {
-                return Err(Error::Dimension {
-                    what: what.into(),
-                    expected,
-                    got,
-                });
-            }
-        }
+        same(
+            || "rollout surprise steps".into(),
+            self.len(),
+            surprise.steps(),
+        )?;
+        same(
+            || "rollout surprise tasks".into(),
+            self.n_tasks(),
+            surprise.n_tasks(),
+        )?;
         self.surprise = surprise;
         Ok(())
     }
