@@ -84,21 +84,15 @@ fn fill_buffers(
             .collect();
         let task = rollouts % k;
         let goal_dims: Vec<usize> = agent.tasks().iter().map(|t| t.goal_space.dim()).collect();
-        let rollout = cwyc_core::Rollout::new(cwyc_core::RolloutParts {
-            obs_dim: n,
-            action_dim: 2,
-            goals: vec![0.5; t_max * goal_dims[task]],
+        let goal = vec![0.5; goal_dims[task]];
+        let rollout = cwyc_core::Rollout::new(cwyc_core::RolloutParts::unsolved(
+            task,
+            &goal,
             goal_dims,
-            observations: obs,
+            obs,
             actions,
-            active: vec![task; t_max],
-            chain: vec![task],
-            solved_at: vec![None],
-            max_steps: t_max,
-            rewards: vec![-1.0; t_max],
-            env_seed: 0,
-            solvable: vec![true; k],
-        })?;
+            vec![-1.0; t_max],
+        ))?;
         let mut recorded = cwyc_env::experiment::Recorded {
             rollout,
             frames: Vec::new(),

@@ -147,6 +147,38 @@ pub struct RolloutParts {
     pub solvable: Vec<bool>,
 }
 
+impl RolloutParts {
+    /// The parts of an episode in which `task` alone was active, with the goal `goal`, for all
+    /// `T = rewards.len()` steps, and never solved, so `T` is its time limit `T_T` (a diagnostic
+    /// episode played to the end). The widths follow from the lengths; every task is solvable
+    /// and the episode seed is 0 unless the caller sets them.
+    pub fn unsolved(
+        task: usize,
+        goal: &[f32],
+        goal_dims: Vec<usize>,
+        observations: Vec<f32>,
+        actions: Vec<f32>,
+        rewards: Vec<f32>,
+    ) -> Self {
+        let t = rewards.len();
+        Self {
+            obs_dim: observations.len() / (t + 1),
+            action_dim: actions.len().checked_div(t).unwrap_or(0),
+            solvable: vec![true; goal_dims.len()],
+            goal_dims,
+            observations,
+            actions,
+            active: vec![task; t],
+            chain: vec![task],
+            solved_at: vec![None],
+            max_steps: t,
+            goals: goal.repeat(t),
+            rewards,
+            env_seed: 0,
+        }
+    }
+}
+
 /// One rollout of a task chain (Algorithm 1, lines 4–16): what every CWYC component reads in
 /// its `observe` and what the learners' replay buffers are filled from. Built only by
 /// [`Rollout::new`], which checks it, so a `Rollout` is consistent by construction and the
@@ -545,6 +577,21 @@ mod tests {
         let mut p = ok;
         p.max_steps = 5;
         assert!(err(p).contains("T_T"));
+    }
+
+    #[test]
+    fn an_unsolved_episode_runs_to_its_time_limit() {
+        let obs = (0..=6).flat_map(|i| [i as f32, 0.0]).collect();
+        let p = RolloutParts::unsolved(1, &[3.0], vec![1, 1, 2], obs, vec![0.5; 6], vec![-1.0; 6]);
+        assert_eq!((p.obs_dim, p.action_dim, p.max_steps), (2, 1, 6));
+        let r = Rollout::new(p).unwrap();
+        assert_eq!(r.active(), [1; 6]);
+        assert!(!r.final_success() && r.truncated(5) && !r.truncated(4));
+        assert_eq!(r.goal(2), [3.0]);
+        // A goal of the wrong width for the task is refused when built.
+        let obs = (0..=6).flat_map(|i| [i as f32, 0.0]).collect();
+        let p = RolloutParts::unsolved(2, &[3.0], vec![1, 1, 2], obs, vec![0.5; 6], vec![-1.0; 6]);
+        assert!(Rollout::new(p).unwrap_err().to_string().contains("goals"));
     }
 
     #[test]

@@ -95,7 +95,13 @@ pub fn with_surprise(parts: RolloutParts, flags: &[(usize, usize)]) -> Rollout {
 /// A rollout of `steps` transitions in the tool-use layout where only locomotion (task 0) was
 /// attempted and not solved, from row-major observations (`steps + 1` rows) and actions.
 pub fn locomotion_rollout(observations: Vec<f32>, actions: Vec<f32>, steps: usize) -> Rollout {
-    let mut parts = chain_parts(&[0], vec![None], LAYOUT.len(), observations, steps, 5);
-    parts.actions = actions;
+    let parts = RolloutParts::unsolved(
+        0,
+        &[0.0; 2],
+        vec![2; 5],
+        observations,
+        actions,
+        vec![-1.0; steps],
+    );
     Rollout::new(parts).expect("a consistent fixture")
 }

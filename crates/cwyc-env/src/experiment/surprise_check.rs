@@ -258,21 +258,11 @@ pub fn check(
         }
         // The episode as a rollout of `task` that never counted as solved (the scripted play
         // carries on to the time limit).
-        let rollout = Rollout::new(RolloutParts {
-            obs_dim: n,
-            action_dim: ACTION_DIM,
-            goal_dims: arena.tasks().iter().map(|t| t.goal_space.dim()).collect(),
-            observations: obs,
-            actions,
-            active: vec![task; t_max],
-            chain: vec![task],
-            solved_at: vec![None],
-            max_steps: t_max,
-            goals: goal.repeat(t_max),
-            rewards,
-            env_seed: seed,
-            solvable: (0..k).map(|i| arena.task_solvable(i)).collect(),
-        })?;
+        let goal_dims = arena.tasks().iter().map(|t| t.goal_space.dim()).collect();
+        let mut parts = RolloutParts::unsolved(task, &goal, goal_dims, obs, actions, rewards);
+        parts.env_seed = seed;
+        parts.solvable = (0..k).map(|i| arena.task_solvable(i)).collect();
+        let rollout = Rollout::new(parts)?;
         let mask = loaded.agent.forward_model.surprise(&rollout)?;
         for (i, ts) in tasks.iter_mut().enumerate() {
             let flags: Vec<usize> = (0..t_max).filter(|&t| mask.get(t, i)).collect();
