@@ -204,6 +204,9 @@ pub(crate) struct Workspace {
     /// `∂L/∂q` of a critic, `(n)`, and `∂L/∂a` of the actor loss, `(n, act)`.
     dq: [Vec<f32>; 2],
     da: Vec<f32>,
+    /// The rows a twin back-propagates in the actor step, and their `∂L/∂ã`, `(rows, act)`.
+    rows: Vec<usize>,
+    dxc: Vec<f32>,
     /// Flat gradients of the policy and of both critics, in `vars()` order.
     pub(crate) g_actor: Vec<f32>,
     pub(crate) g_critic: Vec<f32>,
@@ -297,6 +300,8 @@ impl Workspace {
             y: Vec::new(),
             dq: Default::default(),
             da: Vec::new(),
+            rows: Vec::new(),
+            dxc: Vec::new(),
             g_actor,
             g_critic,
         }
@@ -320,7 +325,7 @@ impl Workspace {
             v.resize(2 * n * a, 0.0);
         }
         self.logp.resize(2 * n, 0.0);
-        for v in [&mut self.dmean, &mut self.dz, &mut self.da] {
+        for v in [&mut self.dmean, &mut self.dz, &mut self.da, &mut self.dxc] {
             v.resize(n * a, 0.0);
         }
         for v in [&mut self.qin_next, &mut self.qin] {
@@ -333,6 +338,7 @@ impl Workspace {
             self.dq[k].resize(n, 0.0);
         }
         self.y.resize(n, 0.0);
+        self.rows.reserve(n);
     }
 
     /// The noise buffer `(2n, act)` for a batch of `n` rows (next-action noise first, then the
@@ -551,20 +557,58 @@ impl Workspace {
             loss += k.alpha * lp - qv;
             logp_sum += lp;
         }
+        // Back through each twin only for the rows it is the smaller one on (both on a tie):
+        // the other rows have `∂L/∂Q_k = 0` and would only add exact zeros to `∂L/∂ã`, so with
+        // `min(Q₁, Q₂)` the two backward passes cover `n` rows together instead of `2n` (the
+        // FLOPs of one of the step's 16 large matmuls). Each row of `∂L/∂ã` is a sum over the
+        // hidden units that does not depend on the other rows, and a row both twins reach is
+        // still `Q₁`'s part plus `Q₂`'s, so the step gives the same bits as the full pass. A
+        // twin's activations are not needed after this pass, so its rows are compacted in place.
+        self.da.fill(0.0);
         for q in 0..nq {
             let c = &self.q[q];
             let last = c.layers() - 1;
             let hw = c.dims[last];
             let b = &mut self.q_b[q];
+            let rows = &mut self.rows;
+            rows.clear();
+            rows.extend((0..n).filter(|&r| self.dq[q][r] != 0.0));
+            if rows.is_empty() {
+                continue;
+            }
+            if rows.len() == 1 && n > 1 {
+                // `gemm` multiplies a one-row matrix by a separate matrix-vector kernel that
+                // sums in another order; a second row with `∂L/∂Q_k = 0` (it adds exact
+                // zeros) keeps the products on the kernel of the full pass and its bits (a
+                // batch of one row is on that kernel in the full pass too).
+                let extra = usize::from(rows[0] == 0);
+                rows.insert(usize::from(extra > rows[0]), extra);
+            }
+            let m = rows.len();
+            for (j, &r) in rows.iter().enumerate() {
+                self.dq[q][j] = self.dq[q][r];
+            }
+            for l in 0..last {
+                let w_l = c.dims[l + 1];
+                for (j, &r) in rows.iter().enumerate() {
+                    b.h[l].copy_within(r * w_l..(r + 1) * w_l, j * w_l);
+                }
+            }
             let w = c.dense(qp, last).w;
             matmul(
                 &mut b.d[last - 1],
-                Mat::rm(&self.dq[q], n, 1),
+                Mat::rm(&self.dq[q][..m], m, 1),
                 Mat::rm(w, hw, 1).t(),
                 false,
             );
-            let dx = Some((&mut self.da[..], i..i + a, q > 0));
-            trunk_bwd(c, qp, last, &self.qin, n, 0, b, None, dx);
+            // The input is only read for parameter gradients, which this pass does not take.
+            let dx = Some((&mut self.dxc[..], i..i + a, false));
+            trunk_bwd(c, qp, last, &self.qin, m, 0, b, None, dx);
+            for (&r, d) in rows.iter().zip(self.dxc.chunks_exact(a)) {
+                for (o, &v) in self.da[r * a..(r + 1) * a].iter_mut().zip(d) {
+                    *o += v;
+                }
+            }
         }
         // Through the tanh-Gaussian head.
         let ca = k.alpha * inv_n;

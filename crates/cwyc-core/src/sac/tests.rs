@@ -183,13 +183,72 @@ fn assert_close(what: &str, ours: &[f32], reference: &[f32]) {
     }
 }
 
+/// Runs the hand-written critic and actor halves of a step on `b` with the noise `eps` and
+/// compares losses and gradients with candle's autograd graph; returns the rows on which `Q₁`
+/// and `Q₂` were the smaller twin in the actor step (ties count for both).
+fn assert_step_matches_candle(
+    sac: &mut Sac,
+    b: &Batch,
+    eps: &[f32],
+    (od, gd, ad): (usize, usize, usize),
+    what: &str,
+) -> (Vec<usize>, Vec<usize>) {
+    let n = b.size;
+    let dev = Device::Cpu;
+    let eps_next = Tensor::from_slice(&eps[..n * ad], (n, ad), &dev).unwrap();
+    let eps_pi = Tensor::from_slice(&eps[n * ad..], (n, ad), &dev).unwrap();
+    let (closs, q1) = sac.critic_loss(b, &eps_next).unwrap();
+    let cg = flat_grads(&sac.critic.vars(), &closs.backward().unwrap());
+    let mut x = Vec::new();
+    hcat(&b.obs, od, &b.goal, gd, n, &mut x);
+    let s = Tensor::from_slice(&x, (n, od + gd), &dev).unwrap();
+    let (aloss, logp) = sac.actor_loss(&s, &eps_pi).unwrap();
+    let ag = flat_grads(&sac.actor.vars(), &aloss.backward().unwrap());
+    // Which twin is smaller on each row of the actor step (candle's graph, same inputs).
+    let (a_pi, _) = sac.actor.sample(&s, &eps_pi, Mode::Train).unwrap();
+    let qin = Tensor::cat(&[&s, &a_pi], 1).unwrap();
+    let q = |k| {
+        let t = sac.critic.forward(k, &qin, Mode::Frozen).unwrap();
+        t.flatten_all().unwrap().to_vec1::<f32>().unwrap()
+    };
+    let (qa, qb) = (q(0), q(1));
+    let split = (
+        (0..n).filter(|&r| qa[r] <= qb[r]).collect(),
+        (0..n).filter(|&r| qb[r] <= qa[r]).collect(),
+    );
+
+    sac.work.noise_mut(n).copy_from_slice(eps);
+    let k = sac.step_consts();
+    let pp = fused::Params::of_vars(sac.actor_opt.vars()).unwrap();
+    let qp = fused::Params::of_vars(sac.critic_opt.vars()).unwrap();
+    let tp = fused::Params::of_tensors(sac.target.params.iter()).unwrap();
+    let c = sac.work.critic_step(&pp, &qp, &tp, b, od, &k);
+    let a = sac.work.actor_step(&pp, &qp, &k);
+
+    let scalar = |t: &Tensor| t.to_scalar::<f32>().unwrap();
+    let mean = |t: &Tensor| scalar(&t.mean_all().unwrap());
+    assert!(
+        (c.loss - scalar(&closs)).abs() < 1e-5 * (1.0 + c.loss.abs()),
+        "{what}"
+    );
+    assert!((c.q_mean - mean(&q1)).abs() < 1e-5, "{what}");
+    assert!(
+        (a.loss - scalar(&aloss)).abs() < 1e-5 * (1.0 + a.loss.abs()),
+        "{what}"
+    );
+    assert!((a.mean_logp - mean(&logp)).abs() < 1e-5, "{what}");
+    assert_close(&format!("critic {what}"), &sac.work.g_critic, &cg);
+    assert_close(&format!("actor {what}"), &sac.work.g_actor, &ag);
+    split
+}
+
 /// The hand-written step (`sac::fused`) has the losses and gradients of the candle-autograd
 /// graph (itself checked against finite differences above), on tiny networks with one and two
 /// hidden layers and two action dimensions, for every option that changes the maths: twin-min
 /// or `Q₁` actor loss, fixed or automatic temperature, bootstrapping through truncation or not.
 #[test]
 fn hand_written_gradients_match_candle_autograd() {
-    let mut cases = 0;
+    let (mut cases, mut mixed) = (0, 0);
     for hidden in [vec![6], vec![5, 4]] {
         for actor_critic in [ActorCritic::Min, ActorCritic::Q1] {
             for (entropy, time_limit_as_terminal) in [
@@ -221,48 +280,57 @@ fn hand_written_gradients_match_candle_autograd() {
                 let b = wide_batch(&mut rng, n, od, gd, ad);
                 let mut eps = vec![0.0f32; 2 * n * ad];
                 rng.fill_normal(&mut eps);
-
-                // Candle autograd.
-                let dev = Device::Cpu;
-                let eps_next = Tensor::from_slice(&eps[..n * ad], (n, ad), &dev).unwrap();
-                let eps_pi = Tensor::from_slice(&eps[n * ad..], (n, ad), &dev).unwrap();
-                let (closs, q1) = sac.critic_loss(&b, &eps_next).unwrap();
-                let cg = flat_grads(&sac.critic.vars(), &closs.backward().unwrap());
-                let mut x = Vec::new();
-                hcat(&b.obs, od, &b.goal, gd, n, &mut x);
-                let s = Tensor::from_slice(&x, (n, od + gd), &dev).unwrap();
-                let (aloss, logp) = sac.actor_loss(&s, &eps_pi).unwrap();
-                let ag = flat_grads(&sac.actor.vars(), &aloss.backward().unwrap());
-
-                // Hand-written.
-                sac.work.noise_mut(n).copy_from_slice(&eps);
-                let k = sac.step_consts();
-                let pp = fused::Params::of_vars(sac.actor_opt.vars()).unwrap();
-                let qp = fused::Params::of_vars(sac.critic_opt.vars()).unwrap();
-                let tp = fused::Params::of_tensors(sac.target.params.iter()).unwrap();
-                let c = sac.work.critic_step(&pp, &qp, &tp, &b, od, &k);
-                let a = sac.work.actor_step(&pp, &qp, &k);
-
                 let what = format!("{hidden:?} {actor_critic:?} {entropy:?}");
-                let scalar = |t: &Tensor| t.to_scalar::<f32>().unwrap();
-                let mean = |t: &Tensor| scalar(&t.mean_all().unwrap());
-                assert!(
-                    (c.loss - scalar(&closs)).abs() < 1e-5 * (1.0 + c.loss.abs()),
-                    "{what}"
-                );
-                assert!((c.q_mean - mean(&q1)).abs() < 1e-5, "{what}");
-                assert!(
-                    (a.loss - scalar(&aloss)).abs() < 1e-5 * (1.0 + a.loss.abs()),
-                    "{what}"
-                );
-                assert!((a.mean_logp - mean(&logp)).abs() < 1e-5, "{what}");
-                assert_close(&format!("critic {what}"), &sac.work.g_critic, &cg);
-                assert_close(&format!("actor {what}"), &sac.work.g_actor, &ag);
+                let split = assert_step_matches_candle(&mut sac, &b, &eps, (od, gd, ad), &what);
+                if actor_critic == ActorCritic::Min && !split.0.is_empty() && !split.1.is_empty() {
+                    mixed += 1;
+                }
                 cases += 1;
             }
         }
     }
     assert_eq!(cases, 8);
+    // In some twin-min case each twin is the smaller one on some rows, so the actor step's
+    // backward passes through both twins, on different rows, are compared.
+    assert!(mixed > 0);
+}
+
+/// The actor step back-propagates through each twin only on the rows where it is the smaller
+/// one: still candle's gradient when one twin is smaller on every row (the other gets no rows)
+/// and when the twins are equal (every row a tie, half the gradient through each), on a batch
+/// of seven rows and on a batch of one.
+#[test]
+fn actor_gradient_through_one_or_tied_twins_matches_candle_autograd() {
+    let (od, gd, ad) = (3, 2, 2);
+    let cases = [7, 1]
+        .into_iter()
+        .flat_map(|n| [(0.0f32, (n, n)), (10.0, (n, 0)), (-10.0, (0, n))].map(|c| (n, c)));
+    for (n, (offset, expected)) in cases {
+        let cfg = SacConfig {
+            hidden: vec![5, 4],
+            ..tiny_config()
+        };
+        let mut rng = Rng::seed_from_u64(41);
+        let mut sac = Sac::new(od, gd, ad, &cfg, &mut rng, "twins").unwrap();
+        // Q₂ := Q₁, its output bias moved by `offset`.
+        let vars = sac.critic.vars();
+        let half = vars.len() / 2;
+        for k in 0..half {
+            let v = vars[k].as_tensor();
+            let v = if k == half - 1 {
+                v.affine(1.0, offset as f64).unwrap()
+            } else {
+                v.copy().unwrap()
+            };
+            vars[half + k].set(&v).unwrap();
+        }
+        let b = wide_batch(&mut rng, n, od, gd, ad);
+        let mut eps = vec![0.0f32; 2 * n * ad];
+        rng.fill_normal(&mut eps);
+        let what = format!("Q₂ = Q₁ + {offset}, {n} rows");
+        let (r1, r2) = assert_step_matches_candle(&mut sac, &b, &eps, (od, gd, ad), &what);
+        assert_eq!((r1.len(), r2.len()), expected, "{what}");
+    }
 }
 
 #[test]
@@ -670,4 +738,37 @@ fn learns_a_point_mass_goal_reaching_task() {
         }
     }
     assert!(best >= 45, "best success {best}/50");
+}
+
+/// The rows where a twin is the smaller one are compacted before its backward pass; a twin
+/// that is the smaller one on exactly one row, the first or a later one, still gives candle's
+/// gradient. Independently initialised twins give both splits on some of the seeds tried.
+#[test]
+fn actor_gradient_with_a_twin_smaller_on_one_row_matches_candle_autograd() {
+    let (od, gd, ad, n) = (3, 2, 2, 7);
+    let (mut at_first, mut at_later) = (0, 0);
+    for seed in 0..400 {
+        let cfg = SacConfig {
+            hidden: vec![5, 4],
+            ..tiny_config()
+        };
+        let mut rng = Rng::seed_from_u64(seed);
+        let mut sac = Sac::new(od, gd, ad, &cfg, &mut rng, "one-row").unwrap();
+        let b = wide_batch(&mut rng, n, od, gd, ad);
+        let mut eps = vec![0.0f32; 2 * n * ad];
+        rng.fill_normal(&mut eps);
+        let what = format!("seed {seed}");
+        let (r1, r2) = assert_step_matches_candle(&mut sac, &b, &eps, (od, gd, ad), &what);
+        for rows in [r1, r2] {
+            match rows[..] {
+                [0] => at_first += 1,
+                [_] => at_later += 1,
+                _ => {}
+            }
+        }
+        if at_first > 0 && at_later > 0 {
+            return;
+        }
+    }
+    panic!("no single-row split at the first and at a later row: {at_first}, {at_later}");
 }
