@@ -581,8 +581,11 @@ impl Workspace {
                 // sums in another order; a second row with `∂L/∂Q_k = 0` (it adds exact
                 // zeros) keeps the products on the kernel of the full pass and its bits (a
                 // batch of one row is on that kernel in the full pass too).
-                let extra = usize::from(rows[0] == 0);
-                rows.insert(usize::from(extra > rows[0]), extra);
+                if rows[0] == 0 {
+                    rows.push(1);
+                } else {
+                    rows.insert(0, 0);
+                }
             }
             let m = rows.len();
             for (j, &r) in rows.iter().enumerate() {
