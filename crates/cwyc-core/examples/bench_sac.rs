@@ -13,7 +13,12 @@
 //!   thread, to show the scaling;
 //! * `infer_batch1`: one deterministic `act` call (host slice → tensor → host);
 //! * `matmul_64x256x256` / `matmul_512`: candle's matmul alone on one thread, the attainable
-//!   matmul rate to compare the step's GFLOP/s with.
+//!   matmul rate to compare the step's GFLOP/s with;
+//! * `fma_peak_1_core`: the core's arithmetic ceiling, 12 independent chains of 8-wide fused
+//!   multiply-adds held in registers (no memory traffic; AVX2 + FMA, skipped elsewhere), and as
+//!   `cycle_s` the time the matmul FLOPs the step really computes
+//!   (`Sac::executed_update_flops`) over a 5 × 200 cycle would take on 2 cores at that
+//!   ceiling: no implementation of the same updates can be faster on this machine.
 //!
 //! candle's intra-op threads are switched off by re-running the binary with
 //! `RAYON_NUM_THREADS=1` if it is not set (candle reads it on every matmul).
@@ -85,7 +90,8 @@ const USAGE: &str = "usage: bench_sac [ROUNDS]   (default 5)
 
 Prints one JSON line per measurement (peer, name, ms_per_step, cycle_s, infer_us, gflops,
 per_round): one_learner_1_thread, cycle_5x200_2_threads, cycle_5x200_1_thread,
-infer_batch1, matmul_64x256x256, matmul_512. GFLOP/s count the 146.0 MFLOP of matmul of
+infer_batch1, matmul_64x256x256, matmul_512, fma_peak_1_core (its cycle_s: the executed matmul
+FLOPs of a 5 x 200 cycle on 2 cores at that peak, a floor). GFLOP/s count the 146.0 MFLOP of matmul of
 one step (Sac::update_flops). Re-runs itself with RAYON_NUM_THREADS=1 CANDLE_NUM_THREADS=1
 unless RAYON_NUM_THREADS is set.";
 
@@ -115,6 +121,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut rng = Rng::seed_from_u64(2);
     let mut sac = Sac::new(OBS, GOAL, ACT, &cfg, &mut rng, "bench")?;
     let flops = sac.update_flops(cfg.batch_size);
+    let executed = sac.executed_update_flops(cfg.batch_size);
     let batches: Vec<Batch> = (0..200)
         .map(|_| replay.sample(cfg.batch_size, &mut data))
         .collect::<Result<_, _>>()?;
@@ -214,5 +221,56 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         }
         line(name, None, None, None, Some(median(rates.clone())), &rates);
     }
+
+    // The arithmetic ceiling of one core.
+    if let Some(mut peak) = fma_peak_gflops() {
+        let mut rates = vec![peak];
+        for _ in 1..rounds {
+            peak = fma_peak_gflops().unwrap_or(peak);
+            rates.push(peak);
+        }
+        let best = rates.iter().copied().fold(0.0, f64::max);
+        line(
+            "fma_peak_1_core",
+            None,
+            Some(executed * steps / (2.0 * best * 1e9)),
+            None,
+            Some(best),
+            &rates,
+        );
+    }
     Ok(())
+}
+
+/// GFLOP/s of 12 independent 8-wide FMA chains kept in registers for 2·10⁷ iterations (one
+/// FMA = 2 FLOP per lane): the core's peak, which no matmul can beat. `None` without AVX2+FMA.
+fn fma_peak_gflops() -> Option<f64> {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+        const ITERS: usize = 20_000_000;
+        let t = Instant::now();
+        // SAFETY: the CPU has AVX2 and FMA (checked just above).
+        #[allow(unsafe_code)]
+        let sink = unsafe { fma_chains(ITERS) };
+        let s = t.elapsed().as_secs_f64();
+        std::hint::black_box(sink);
+        return Some((ITERS * 12 * 8 * 2) as f64 / s / 1e9);
+    }
+    None
+}
+
+#[cfg(target_arch = "x86_64")]
+#[allow(unsafe_code)]
+#[target_feature(enable = "avx2,fma")]
+fn fma_chains(iters: usize) -> f32 {
+    use std::arch::x86_64::{_mm256_cvtss_f32, _mm256_fmadd_ps, _mm256_set1_ps};
+    let a = _mm256_set1_ps(std::hint::black_box(0.999_999));
+    let b = _mm256_set1_ps(std::hint::black_box(1e-7));
+    let mut acc = [_mm256_set1_ps(1.0); 12];
+    for _ in 0..iters {
+        for r in &mut acc {
+            *r = _mm256_fmadd_ps(a, *r, b);
+        }
+    }
+    acc.iter().map(|&r| _mm256_cvtss_f32(r)).sum()
 }

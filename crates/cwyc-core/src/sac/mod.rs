@@ -682,6 +682,24 @@ impl Sac {
         let actor = fwd(&policy) + 2.0 * fwd(&q) + 2.0 * fwd(&q) + pi_bwd;
         critic + actor
     }
+
+    /// The matmul FLOPs the hand-written step (`sac::fused`) really computes in one
+    /// [`Sac::update`] with batch `n`: [`Sac::update_flops`] less what the actor half skips
+    /// (`docs/sac.md`): its backward passes through the frozen twins cover `n` rows together
+    /// instead of `2n`, and their first layers only the action columns. A twin left with a
+    /// single row is padded to two (at most 2 rows more), which this count leaves out.
+    pub fn executed_update_flops(&self, n: usize) -> f64 {
+        let (i, a) = (self.obs_dim + self.goal_dim, self.action_dim);
+        let h = &self.config.hidden;
+        let mut d = vec![i + a];
+        d.extend_from_slice(h);
+        d.push(1);
+        let q_fwd: f64 = d.windows(2).map(|w| (w[0] * w[1]) as f64).sum();
+        let first = (d[0] * d[1]) as f64;
+        let nominal = 2.0 * n as f64 * 2.0 * q_fwd;
+        let executed = 2.0 * n as f64 * (q_fwd - first + (a * d[1]) as f64);
+        self.update_flops(n) - nominal + executed
+    }
 }
 
 #[cfg(test)]

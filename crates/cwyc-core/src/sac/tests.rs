@@ -668,6 +668,15 @@ fn flop_count_matches_the_benchmark_workload() {
     let sac = Sac::new(22, 2, 2, &cfg, &mut Rng::seed_from_u64(0), "f").unwrap();
     let mflop = sac.update_flops(64) / 1e6;
     assert!((mflop - 146.0).abs() < 0.1, "{mflop}");
+    // The actor half's backward through the twins: 64 rows over both (not 128), and of the
+    // first layer (26 → 256) only the 2 action columns: 2·64·(2·256 + 256·256 + 256·1).
+    let saved = 2.0 * 2.0 * 64.0 * (26.0 * 256.0 + 65536.0 + 256.0) - 2.0 * 64.0 * 66304.0;
+    let executed = sac.executed_update_flops(64);
+    assert!(
+        (sac.update_flops(64) - executed - saved).abs() < 1.0,
+        "{executed}"
+    );
+    assert!((executed / 1e6 - 135.9).abs() < 0.1, "{executed}");
 }
 
 /// A 2-D point mass: position in [-1, 1]², action = velocity·0.15, goal within the square,
