@@ -90,8 +90,9 @@ const USAGE: &str = "usage: bench_sac [ROUNDS]   (default 5)
 
 Prints one JSON line per measurement (peer, name, ms_per_step, cycle_s, infer_us, gflops,
 per_round): one_learner_1_thread, cycle_5x200_2_threads, cycle_5x200_1_thread,
-infer_batch1, matmul_64x256x256, matmul_512, fma_peak_1_core (its cycle_s: the executed matmul
-FLOPs of a 5 x 200 cycle on 2 cores at that peak, a floor). GFLOP/s count the 146.0 MFLOP of matmul of
+infer_batch1, matmul_64x256x256, matmul_512, fma_peak_1_core (the core's FMA ceiling; its
+cycle_s is the floor of a 5 x 200 cycle on 2 cores at that ceiling, from the matmul FLOPs
+the step computes, Sac::executed_update_flops). GFLOP/s count the 146.0 MFLOP of matmul of
 one step (Sac::update_flops). Re-runs itself with RAYON_NUM_THREADS=1 CANDLE_NUM_THREADS=1
 unless RAYON_NUM_THREADS is set.";
 
@@ -223,13 +224,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     }
 
     // The arithmetic ceiling of one core.
-    if let Some(mut peak) = fma_peak_gflops() {
-        let mut rates = vec![peak];
-        for _ in 1..rounds {
-            peak = fma_peak_gflops().unwrap_or(peak);
-            rates.push(peak);
-        }
-        let best = rates.iter().copied().fold(0.0, f64::max);
+    let rates: Vec<f64> = (0..rounds.max(1))
+        .filter_map(|_| fma_peak_gflops())
+        .collect();
+    if let Some(best) = rates.iter().copied().reduce(f64::max) {
         line(
             "fma_peak_1_core",
             None,
