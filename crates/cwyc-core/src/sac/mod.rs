@@ -653,8 +653,22 @@ impl Sac {
 
     /// The number of floating-point operations of the matmuls in one [`Sac::update`] with batch
     /// `n` (forward `2·n·in·out` per layer, weight gradient and input gradient the same again
-    /// where computed), as in `docs/sac.md` P2.
+    /// where computed), as in `docs/sac.md` P2: the nominal count, what autograd would do.
     pub fn update_flops(&self, n: usize) -> f64 {
+        self.matmul_flops(n, false)
+    }
+
+    /// The matmul FLOPs the hand-written step (`sac::fused`) really computes in one
+    /// [`Sac::update`] with batch `n`: [`Sac::update_flops`] less what the actor half skips
+    /// (`docs/sac.md`): its backward passes through the frozen twins cover `n` rows together
+    /// instead of `2n`, and their first layers only the action columns. A twin left with a
+    /// single row is padded to two (at most 2 rows more), which this count leaves out.
+    pub fn executed_update_flops(&self, n: usize) -> f64 {
+        self.matmul_flops(n, true)
+    }
+
+    /// [`Sac::update_flops`] (`executed = false`) or [`Sac::executed_update_flops`].
+    fn matmul_flops(&self, n: usize, executed: bool) -> f64 {
         let (i, a) = (self.obs_dim + self.goal_dim, self.action_dim);
         let h = &self.config.hidden;
         let chain = |input: usize, out: usize| -> Vec<(usize, usize)> {
@@ -676,29 +690,17 @@ impl Sac {
         let q_bwd_w = fwd(&q);
         let q_bwd_x = q.iter().skip(1).map(|&l| f(l)).sum::<f64>();
         let critic = fwd(&policy) + 4.0 * fwd(&q) + 2.0 * (q_bwd_w + q_bwd_x);
-        // Actor: π fwd, 2 Q fwd, 2 Q bwd (inputs only, all layers), π bwd (weights; inputs of
+        // Actor: π fwd, 2 Q fwd, 2 Q bwd (inputs only, all layers; executed: n rows over both
+        // twins, and of the first layer only the action columns), π bwd (weights; inputs of
         // layers ≥ 2).
+        let q_frozen_bwd = if executed {
+            f((a, q[0].1)) + q_bwd_x
+        } else {
+            2.0 * fwd(&q)
+        };
         let pi_bwd = fwd(&policy) + policy.iter().skip(1).map(|&l| f(l)).sum::<f64>();
-        let actor = fwd(&policy) + 2.0 * fwd(&q) + 2.0 * fwd(&q) + pi_bwd;
+        let actor = fwd(&policy) + 2.0 * fwd(&q) + q_frozen_bwd + pi_bwd;
         critic + actor
-    }
-
-    /// The matmul FLOPs the hand-written step (`sac::fused`) really computes in one
-    /// [`Sac::update`] with batch `n`: [`Sac::update_flops`] less what the actor half skips
-    /// (`docs/sac.md`): its backward passes through the frozen twins cover `n` rows together
-    /// instead of `2n`, and their first layers only the action columns. A twin left with a
-    /// single row is padded to two (at most 2 rows more), which this count leaves out.
-    pub fn executed_update_flops(&self, n: usize) -> f64 {
-        let (i, a) = (self.obs_dim + self.goal_dim, self.action_dim);
-        let h = &self.config.hidden;
-        let mut d = vec![i + a];
-        d.extend_from_slice(h);
-        d.push(1);
-        let q_fwd: f64 = d.windows(2).map(|w| (w[0] * w[1]) as f64).sum();
-        let first = (d[0] * d[1]) as f64;
-        let nominal = 2.0 * n as f64 * 2.0 * q_fwd;
-        let executed = 2.0 * n as f64 * (q_fwd - first + (a * d[1]) as f64);
-        self.update_flops(n) - nominal + executed
     }
 }
 
