@@ -109,11 +109,17 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             .status()?;
         std::process::exit(status.code().unwrap_or(1));
     }
-    let rounds: usize = std::env::args()
-        .nth(1)
-        .map(|s| s.parse())
-        .transpose()?
-        .unwrap_or(5);
+    let rounds: usize = match std::env::args().nth(1) {
+        None => 5,
+        Some(s) => match s.parse() {
+            Ok(r) if r > 0 => r,
+            _ => {
+                return Err(
+                    format!("bench_sac: ROUNDS must be a positive integer, got {s:?}").into(),
+                );
+            }
+        },
+    };
     let cfg = config();
     let mut data = Rng::seed_from_u64(1);
     let replay = filled_replay(&mut data, 20_000);
@@ -224,9 +230,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     }
 
     // The arithmetic ceiling of one core.
-    let rates: Vec<f64> = (0..rounds.max(1))
-        .filter_map(|_| fma_peak_gflops())
-        .collect();
+    let rates: Vec<f64> = (0..rounds).filter_map(|_| fma_peak_gflops()).collect();
     if let Some(best) = rates.iter().copied().reduce(f64::max) {
         line(
             "fma_peak_1_core",
