@@ -159,21 +159,47 @@ fn core_names_no_physics_engine_and_no_front_end() {
     assert!(hits.is_empty(), "{hits:?}");
 }
 
+/// The arena's physics, rendering and scripted control do not use the experiment driver:
+/// only `world.rs` (the arena as the driver's world) and `analysis/` do.
 #[test]
 fn the_arena_does_not_use_the_experiments() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("crates/cwyc-env/src");
     let mut hits = Vec::new();
+    let mut seen = Vec::new();
     for entry in std::fs::read_dir(&root).expect("readable source folder") {
         let path = entry.expect("entry").path();
-        if path.is_dir() || path.file_name().is_some_and(|n| n == "lib.rs") {
+        if path.is_dir()
+            || path
+                .file_name()
+                .is_some_and(|n| n == "lib.rs" || n == "world.rs")
+        {
             continue;
         }
+        seen.push(
+            path.file_name()
+                .expect("a name")
+                .to_string_lossy()
+                .into_owned(),
+        );
         let text = std::fs::read_to_string(&path).expect("readable source");
         for needle in ["crate::experiment", "experiment::"] {
             if text.contains(needle) {
                 hits.push(format!("{} uses {needle}", path.display()));
             }
         }
+    }
+    seen.sort();
+    for physics in [
+        "arena.rs",
+        "config.rs",
+        "render.rs",
+        "scene.rs",
+        "scripted.rs",
+    ] {
+        assert!(
+            seen.iter().any(|s| s == physics),
+            "{physics} not found in {seen:?}"
+        );
     }
     assert!(hits.is_empty(), "{hits:?}");
 }

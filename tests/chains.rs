@@ -3,12 +3,13 @@
 //! chain hands over, so whatever a learning run fails at is learning, not mechanics. And no
 //! task counts as solved in the first steps of its segment or because its goal already held.
 
+use cwyc_core::experiment::ConfigLayers;
+use cwyc_core::experiment::eval::{EvalOptions, EvalReport, evaluate_agent};
+use cwyc_core::experiment::policy::PolicyKind;
+use cwyc_core::experiment::world::build;
 use cwyc_core::{ActRequest, Controller, RolloutSpec};
 use cwyc_env::Arena;
-use cwyc_env::experiment::agent::build;
-use cwyc_env::experiment::config::{ConfigLayers, ExperimentConfig};
-use cwyc_env::experiment::eval::{EvalOptions, EvalReport, evaluate_agent};
-use cwyc_env::experiment::policy::PolicyKind;
+use cwyc_env::ArenaExperiment as ExperimentConfig;
 use cwyc_env::scripted::Scripted;
 
 pub(crate) fn config(preset: &str, sets: &[&str]) -> ExperimentConfig {
@@ -17,7 +18,7 @@ pub(crate) fn config(preset: &str, sets: &[&str]) -> ExperimentConfig {
         sets: sets.iter().map(|s| s.to_string()).collect(),
         ..ConfigLayers::default()
     }
-    .resolve()
+    .resolve::<cwyc_env::ArenaConfig>()
     .unwrap()
 }
 

@@ -4,14 +4,14 @@
 //! its own) and at real hand-overs; the proposals are scored on states the arena produces,
 //! against the ideal subgoal (agent at the tool; tool at the heavy object).
 
+use cwyc_core::experiment::ConfigLayers;
 use cwyc_core::goal_proposal::{
     GoalProposalConfig, LearnedGoalConfig, PairCoordinates, RandomGoalConfig, SwitchingState,
 };
 use cwyc_core::{ActRequest, Controller, RolloutSpec};
+use cwyc_core::{Agent, experiment::SubgoalProbes};
 use cwyc_core::{GoalProposal, GoalSpace, Rng, Rollout};
 use cwyc_env::Arena;
-use cwyc_env::experiment::agent::{Agent, SubgoalProbes};
-use cwyc_env::experiment::config::ConfigLayers;
 use cwyc_env::scripted::Scripted;
 use cwyc_env::scripted::scripted_action;
 
@@ -106,9 +106,9 @@ fn crafted_with(sets: &[&str]) -> (Agent, Arena, usize, Vec<GoalSpace>) {
         sets: sets.iter().map(|s| s.to_string()).collect(),
         ..ConfigLayers::default()
     }
-    .resolve()
+    .resolve::<cwyc_env::ArenaConfig>()
     .unwrap();
-    let agent = cwyc_env::experiment::agent::build(&config).unwrap();
+    let agent = cwyc_core::experiment::world::build(&config).unwrap();
     let arena = Arena::new(config.env.clone()).unwrap();
     let n = arena.obs_dim();
     let spaces = arena.tasks().iter().map(|t| t.goal_space.clone()).collect();

@@ -6,11 +6,12 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::sync::mpsc;
 
+use cwyc_core::experiment::ConfigLayers;
+use cwyc_core::experiment::run_log::REPRODUCIBLE_TOPICS;
+use cwyc_core::experiment::{Error, Resume, TrainOptions, train};
 use cwyc_core::record::read_messages;
 use cwyc_core::rng::Rng;
-use cwyc_env::experiment::config::{ConfigLayers, ExperimentConfig};
-use cwyc_env::experiment::logging::REPRODUCIBLE_TOPICS;
-use cwyc_env::experiment::{Error, Resume, TrainOptions, train};
+use cwyc_env::ArenaExperiment as ExperimentConfig;
 
 fn tiny(steps: u64, extra: &[&str]) -> ExperimentConfig {
     ConfigLayers {
@@ -33,7 +34,7 @@ fn tiny(steps: u64, extra: &[&str]) -> ExperimentConfig {
         .collect(),
         ..ConfigLayers::default()
     }
-    .resolve()
+    .resolve::<cwyc_env::ArenaConfig>()
     .unwrap()
 }
 
@@ -108,7 +109,11 @@ fn a_second_session_on_a_run_directory_is_refused_while_the_first_runs() {
                 && msg.contains(&format!("pid {}", std::process::id())),
             "{resume:?}: {msg}"
         );
-        let e = train(None, &opts(dir.path(), Resume::Required), &mut || false).unwrap_err();
+        let e =
+            train::<cwyc_env::ArenaConfig>(None, &opts(dir.path(), Resume::Required), &mut || {
+                false
+            })
+            .unwrap_err();
         assert!(e.to_string().contains("in use"), "{e}");
     }
     assert!(
@@ -119,7 +124,9 @@ fn a_second_session_on_a_run_directory_is_refused_while_the_first_runs() {
     let s = first.join().unwrap().unwrap();
     assert!(s.finished);
     // The lock went with the first session: the next one resumes (nothing left to do).
-    let again = train(None, &opts(dir.path(), Resume::Required), &mut || false).unwrap();
+    let again =
+        train::<cwyc_env::ArenaConfig>(None, &opts(dir.path(), Resume::Required), &mut || false)
+            .unwrap();
     assert_eq!(again.cycles, s.cycles);
 }
 
@@ -153,7 +160,7 @@ fn rejected_commands_leave_the_run_directory_byte_identical() {
     // A larger budget with every checkpoint unusable: `steps` in config.toml stays.
     let mut longer = c.clone();
     longer.steps = 6000;
-    let ckpts = cwyc_env::experiment::checkpoint::list(dir.path()).unwrap();
+    let ckpts = cwyc_core::experiment::run_checkpoint::list(dir.path()).unwrap();
     assert!(ckpts.len() >= 2, "{ckpts:?}");
     let states: Vec<(PathBuf, Vec<u8>)> = ckpts
         .iter()
@@ -188,7 +195,8 @@ fn rejected_commands_leave_the_run_directory_byte_identical() {
 
     // A run directory that does not exist is not created by a rejected command.
     let missing = dir.path().join("nothing-here");
-    let e = train(None, &opts(&missing, Resume::Required), &mut || false).unwrap_err();
+    let e = train::<cwyc_env::ArenaConfig>(None, &opts(&missing, Resume::Required), &mut || false)
+        .unwrap_err();
     assert!(e.to_string().contains("no checkpoint"), "{e}");
     let e = train(Some(&bad), &opts(&missing, Resume::Auto), &mut || false).unwrap_err();
     assert!(e.to_string().contains("rollouts"), "{e}");
@@ -215,7 +223,7 @@ fn an_unusable_newest_checkpoint_falls_back_to_the_previous_one_and_continues_ex
     let mut part = opts(dir.path(), Resume::Never);
     part.max_cycles = Some(5);
     train(Some(&c), &part, &mut || false).unwrap();
-    let ckpts = cwyc_env::experiment::checkpoint::list(dir.path()).unwrap();
+    let ckpts = cwyc_core::experiment::run_checkpoint::list(dir.path()).unwrap();
     let names: Vec<u64> = ckpts.iter().map(|(n, _)| *n).collect();
     assert_eq!(names, vec![2, 4, 5]);
     // The newest is corrupt, and a foreign checkpoint (another seed's) sits beside it.
@@ -238,7 +246,9 @@ fn an_unusable_newest_checkpoint_falls_back_to_the_previous_one_and_continues_ex
     )
     .unwrap();
 
-    let s2 = train(None, &opts(dir.path(), Resume::Required), &mut || false).unwrap();
+    let s2 =
+        train::<cwyc_env::ArenaConfig>(None, &opts(dir.path(), Resume::Required), &mut || false)
+            .unwrap();
     assert_eq!(s2.warnings.len(), 2, "{:?}", s2.warnings);
     assert!(
         s2.warnings[0].contains("cycle-00000099")
@@ -329,7 +339,9 @@ fn no_set_line_panics_and_every_error_names_its_key() {
             sets: sets.clone(),
             ..ConfigLayers::default()
         };
-        match std::panic::catch_unwind(|| layers.resolve().map_err(Box::new)) {
+        match std::panic::catch_unwind(|| {
+            layers.resolve::<cwyc_env::ArenaConfig>().map_err(Box::new)
+        }) {
             Err(_) => panic!("--set {sets:?} panicked"),
             Ok(Ok(c)) => {
                 c.validate().unwrap();

@@ -11,10 +11,10 @@
 //! per 5 rollouts of 1600). Success (reaching δ) ends the episode as a terminal transition; the
 //! time limit is a truncation and bootstraps.
 
+use cwyc_core::Agent;
 use cwyc_core::replay::Transition;
 use cwyc_core::{ActRequest, Controller, Learned, RolloutSpec};
 use cwyc_core::{Entropy, ReplayBuffer, Rng, Sac, SacConfig, TaskLearner};
-use cwyc_env::experiment::agent::Agent;
 use cwyc_env::scripted::Scripted;
 use cwyc_env::{Arena, ArenaConfig};
 
@@ -145,7 +145,7 @@ fn cycles_to_learn(
     budget: u64,
 ) -> Option<u64> {
     let config = crate::chains::config("crafted", &[]);
-    let mut agent = cwyc_env::experiment::agent::build(&config).unwrap();
+    let mut agent = cwyc_core::experiment::world::build(&config).unwrap();
     let mut arena = Arena::new(config.env.clone()).unwrap();
     let final_task = agent.task_names().iter().position(|n| n == task).unwrap();
     let spec = RolloutSpec {

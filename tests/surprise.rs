@@ -9,10 +9,10 @@
 //! `crafted` run reaches that many rollouts at ≈ 1.3·10⁵ env steps).
 
 use cwyc_core::RolloutSpec;
+use cwyc_core::experiment::eval::Loaded;
+use cwyc_core::experiment::run_checkpoint::Progress;
 use cwyc_env::Arena;
-use cwyc_env::experiment::checkpoint::Progress;
-use cwyc_env::experiment::eval::Loaded;
-use cwyc_env::experiment::surprise_check::{Play, check};
+use cwyc_env::analysis::surprise_check::{Play, check};
 use cwyc_env::scripted::Scripted;
 
 /// At the default light carrying (`held_mass_fraction` 0.01). The heavy object's attachment
@@ -22,7 +22,7 @@ use cwyc_env::scripted::Scripted;
 #[test]
 fn surprise_flags_pickups_and_attachments_and_nothing_else() {
     let config = crate::chains::config("crafted", &[]);
-    let mut agent = cwyc_env::experiment::agent::build(&config).unwrap();
+    let mut agent = cwyc_core::experiment::world::build(&config).unwrap();
     let mut arena = Arena::new(config.env.clone()).unwrap();
     let k = agent.task_names().len();
     let mut rng = cwyc_core::Rng::seed_from_u64(11);

@@ -3,10 +3,11 @@
 
 use std::path::Path;
 
+use cwyc_core::experiment::ConfigLayers;
+use cwyc_core::experiment::run_log::REPRODUCIBLE_TOPICS;
+use cwyc_core::experiment::{Error, Event, Resume, TrainOptions, train, train_with};
 use cwyc_core::record::read_messages;
-use cwyc_env::experiment::config::{ConfigLayers, ExperimentConfig};
-use cwyc_env::experiment::logging::REPRODUCIBLE_TOPICS;
-use cwyc_env::experiment::{Error, Event, Resume, TrainOptions, train, train_with};
+use cwyc_env::ArenaExperiment as ExperimentConfig;
 
 /// A config small enough for a test: 100-step episodes, tiny networks, few updates.
 fn tiny(preset: &str, env: &str, steps: u64) -> ExperimentConfig {
@@ -31,7 +32,7 @@ fn tiny(preset: &str, env: &str, steps: u64) -> ExperimentConfig {
         .chain([format!("steps={steps}")])
         .collect(),
     }
-    .resolve()
+    .resolve::<cwyc_env::ArenaConfig>()
     .unwrap()
 }
 
@@ -63,7 +64,7 @@ fn topics(s: &[(String, u64, serde_json::Value)]) -> Vec<&str> {
 
 #[test]
 fn every_preset_trains_on_both_arenas() {
-    for preset in cwyc_env::experiment::PRESETS {
+    for preset in cwyc_core::experiment::PRESETS {
         for (env, _) in cwyc_env::PRESETS {
             let dir = tempfile::tempdir().unwrap();
             let c = tiny(preset.name, env, 600);
@@ -166,7 +167,7 @@ fn an_interrupted_and_resumed_run_equals_an_uninterrupted_one() {
     let mut rest = opts(resumed.path(), 2);
     rest.resume = Resume::Required;
     let mut events = Vec::new();
-    let s2 = train_with(None, &rest, &mut || false, &mut |e| {
+    let s2 = train_with::<cwyc_env::ArenaConfig>(None, &rest, &mut || false, &mut |e| {
         events.push(match e {
             Event::Start {
                 cycle,
@@ -303,20 +304,21 @@ fn the_training_loop_learns_locomotion() {
         .map(|s| s.to_string())
         .collect(),
     }
-    .resolve()
+    .resolve::<cwyc_env::ArenaConfig>()
     .unwrap();
     let dir = tempfile::tempdir().unwrap();
     let s = train(Some(&c), &opts(dir.path(), 2), &mut || false).unwrap();
     let comp = s.final_competence["locomotion"];
     assert!(comp >= 0.8, "competence {comp} after {} steps", s.env_steps);
-    let loaded = cwyc_env::experiment::eval::load_latest(dir.path()).unwrap();
-    let opts = cwyc_env::experiment::eval::EvalOptions {
+    let loaded =
+        cwyc_core::experiment::eval::load_latest::<cwyc_env::ArenaConfig>(dir.path()).unwrap();
+    let opts = cwyc_core::experiment::eval::EvalOptions {
         episodes: 20,
         deterministic: true,
         threads: 2,
-        policy: cwyc_env::experiment::PolicyKind::Learned,
+        policy: cwyc_core::experiment::PolicyKind::Learned,
     };
-    let e = cwyc_env::experiment::eval::evaluate(&loaded, &opts).unwrap();
+    let e = cwyc_core::experiment::eval::evaluate(&loaded, &opts).unwrap();
     let sr = e.tasks["locomotion"].success;
     assert!(sr >= 0.8, "eval success {sr}");
 }

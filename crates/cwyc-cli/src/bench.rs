@@ -60,10 +60,7 @@ pub enum BenchCommand {
 
 /// Synthetic full-length rollouts (random walks of every coordinate) until every learner's
 /// replay buffer and the forward model's buffer are full.
-fn fill_buffers(
-    agent: &mut cwyc_env::experiment::Agent,
-    config: &cwyc_env::experiment::ExperimentConfig,
-) -> Result<usize> {
+fn fill_buffers(agent: &mut cwyc_core::Agent, config: &cwyc_env::ArenaExperiment) -> Result<usize> {
     let arena = Arena::new(config.env.clone())?;
     let (n, k, t_max) = (arena.obs_dim(), agent.tasks().len(), arena.episode_len());
     let cap = config
@@ -93,7 +90,7 @@ fn fill_buffers(
             actions,
             vec![-1.0; t_max],
         ))?;
-        let mut recorded = cwyc_env::experiment::Recorded {
+        let mut recorded = cwyc_env::Recorded {
             rollout,
             frames: Vec::new(),
         };
@@ -114,13 +111,13 @@ fn peak_rss() -> Option<u64> {
 
 /// Measures training cycles of `config` with `threads` threads.
 fn bench_cycle(
-    config: &cwyc_env::experiment::ExperimentConfig,
+    config: &cwyc_env::ArenaExperiment,
     cycles: u64,
     warmup: u64,
     threads: usize,
     json: bool,
 ) -> Result<()> {
-    let mut agent = cwyc_env::experiment::agent::build(config)?;
+    let mut agent = cwyc_core::experiment::world::build(config)?;
     let mut arenas: Vec<Arena> = (0..config.agent.rollouts)
         .map(|_| Arena::new(config.env.clone()))
         .collect::<Result<_, _>>()?;
@@ -289,7 +286,7 @@ pub fn run(cmd: BenchCommand) -> Result<()> {
         }
         BenchCommand::Full { config, threads } => {
             let config = config.resolve()?;
-            let mut agent = cwyc_env::experiment::agent::build(&config)?;
+            let mut agent = cwyc_core::experiment::world::build(&config)?;
             let t0 = Instant::now();
             let rollouts = fill_buffers(&mut agent, &config)?;
             println!(
@@ -307,12 +304,13 @@ pub fn run(cmd: BenchCommand) -> Result<()> {
                 t0.elapsed().as_secs_f64()
             );
             let dir = std::env::temp_dir().join(format!("cwyc-bench-full-{}", std::process::id()));
-            let progress = cwyc_env::experiment::checkpoint::Progress {
+            let progress = cwyc_core::experiment::run_checkpoint::Progress {
                 best: vec![0.0; agent.tasks().len()],
                 ..Default::default()
             };
             let t0 = Instant::now();
-            let ckpt = cwyc_env::experiment::checkpoint::save(&dir, &config, &agent, &progress, 1)?;
+            let ckpt =
+                cwyc_core::experiment::run_checkpoint::save(&dir, &config, &agent, &progress, 1)?;
             let save_s = t0.elapsed().as_secs_f64();
             let size: u64 = std::fs::read_dir(&ckpt)?
                 .filter_map(|e| e.ok()?.metadata().ok())
@@ -320,7 +318,7 @@ pub fn run(cmd: BenchCommand) -> Result<()> {
                 .sum();
             drop(agent);
             let t0 = Instant::now();
-            let (agent, _) = cwyc_env::experiment::checkpoint::load(&ckpt, &config)?;
+            let (agent, _) = cwyc_core::experiment::run_checkpoint::load(&ckpt, &config)?;
             let load_s = t0.elapsed().as_secs_f64();
             println!(
                 "checkpoint: {:.0} MiB written in {save_s:.1} s, read in {load_s:.1} s; peak RSS {:.0} MiB",

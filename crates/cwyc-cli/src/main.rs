@@ -1,7 +1,7 @@
 //! `cwyc`: the command-line program of the CWYC reimplementation.
 //!
 //! Subcommands: `train`, `eval`, `reachability`, `graph`, `surprise`, `config`, `presets` (the
-//! experiments of `cwyc_env::experiment`), `env` (inspect and render the arena) and `bench`
+//! experiments of `cwyc_core::experiment`), `env` (inspect and render the arena) and `bench`
 //! (throughput measurements). The program parses arguments, shows progress, handles signals
 //! and prints; everything it runs is in the libraries.
 //! Errors are printed with their whole cause chain and exit with code 2. A training run stopped
@@ -106,8 +106,8 @@ fn main() -> ExitCode {
         Err(err) => {
             eprintln!("error: {}", message(&err));
             let interrupted = matches!(
-                err.downcast_ref::<cwyc_env::experiment::Error>(),
-                Some(cwyc_env::experiment::Error::Interrupted { .. })
+                err.downcast_ref::<cwyc_core::experiment::Error>(),
+                Some(cwyc_core::experiment::Error::Interrupted { .. })
             );
             ExitCode::from(if interrupted { EXIT_INTERRUPTED } else { 2 })
         }

@@ -1,11 +1,11 @@
 //! Progress of `cwyc train` on the terminal: an `indicatif` bar on a terminal, plain lines on
 //! stderr otherwise (`--no-bar`), fed by the training driver's events
-//! (`cwyc_env::experiment::Event`).
+//! (`cwyc_core::experiment::Event`).
 
 use std::io::IsTerminal;
 use std::time::Instant;
 
-use cwyc_env::experiment::{CycleStatus, Event};
+use cwyc_core::experiment::{CycleStatus, Event};
 
 /// Shows the events of one training session.
 pub struct Reporter {

@@ -5,12 +5,14 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 
 use anyhow::{Context, Result, bail};
-use cwyc_env::experiment::config::{ConfigLayers, PRESETS};
+use cwyc_core::experiment::{
+    ConfigLayers, Error, PRESETS, PolicyKind, Resume, TrainOptions, eval, task_graph as graph,
+    train_with,
+};
+use cwyc_env::analysis::{reachability, surprise_check};
+use cwyc_env::{ArenaConfig, ArenaExperiment};
 
 use crate::progress::Reporter;
-use cwyc_env::experiment::{
-    Error, PolicyKind, Resume, TrainOptions, eval, graph, reachability, surprise_check, train_with,
-};
 
 /// The config layers of a command line.
 #[derive(clap::Args, Debug, Clone, Default)]
@@ -46,7 +48,7 @@ impl ConfigArgs {
     }
 
     /// The merged, validated config.
-    pub fn resolve(&self) -> Result<cwyc_env::experiment::ExperimentConfig> {
+    pub fn resolve(&self) -> Result<ArenaExperiment> {
         let file = match &self.config {
             Some(p) => Some((
                 p.display().to_string(),
@@ -67,7 +69,7 @@ impl ConfigArgs {
             file,
             sets,
         }
-        .resolve()?)
+        .resolve::<ArenaConfig>()?)
     }
 }
 
@@ -225,7 +227,7 @@ pub fn run_eval(args: EvalArgs) -> Result<()> {
                     "--run-dir evaluates the run's own config; drop --preset/--env/--config/--set/--seed/--steps"
                 );
             }
-            eval::evaluate(&eval::load_latest(dir)?, &opts)?
+            eval::evaluate(&eval::load_latest::<ArenaConfig>(dir)?, &opts)?
         }
         None => {
             if policy == PolicyKind::Learned {
@@ -234,7 +236,7 @@ pub fn run_eval(args: EvalArgs) -> Result<()> {
                 );
             }
             let config = args.config.resolve()?;
-            let agent = cwyc_env::experiment::agent::build(&config)?;
+            let agent = cwyc_core::experiment::world::build(&config)?;
             eval::evaluate_agent(&agent, &config, &opts)?
         }
     };
@@ -319,7 +321,7 @@ pub fn run_surprise(args: SurpriseArgs) -> Result<()> {
         .as_deref()
         .map(surprise_check::surprise_rule)
         .transpose()?;
-    let mut loaded = eval::load_latest(&args.run_dir)?;
+    let mut loaded = eval::load_latest::<ArenaConfig>(&args.run_dir)?;
     let r = surprise_check::check(&mut loaded, args.episodes, play, args.window, rule)?;
     if args.json {
         println!("{}", serde_json::to_string_pretty(&r)?);
@@ -378,7 +380,7 @@ pub struct ReachabilityArgs {
 
 /// Runs `cwyc reachability`.
 pub fn run_reachability(args: ReachabilityArgs) -> Result<()> {
-    let loaded = eval::load_latest(&args.run_dir)?;
+    let loaded = eval::load_latest::<ArenaConfig>(&args.run_dir)?;
     let threads = threads(args.threads)?;
     let map = reachability::reachability(&loaded, &args.task, args.grid, args.starts, threads)?;
     let text = serde_json::to_string_pretty(&map)?;
@@ -420,7 +422,7 @@ pub struct GraphArgs {
 
 /// Runs `cwyc graph`.
 pub fn run_graph(args: GraphArgs) -> Result<()> {
-    let loaded = eval::load_latest(&args.run_dir)?;
+    let loaded = eval::load_latest::<ArenaConfig>(&args.run_dir)?;
     let g = graph::Graph::of(&loaded.agent);
     match args.format {
         GraphFormat::Dot => print!("{}", g.to_dot()),

@@ -7,9 +7,9 @@ use std::path::Path;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
+use cwyc_core::experiment::run_log::REPRODUCIBLE_TOPICS;
 use cwyc_core::record::read_messages;
 use cwyc_core::rng::Rng;
-use cwyc_env::experiment::logging::REPRODUCIBLE_TOPICS;
 
 const SETS: &[&str] = &[
     "env.episode_len=100",
@@ -55,7 +55,7 @@ fn stream(dir: &Path) -> Vec<(String, u64, serde_json::Value)> {
 /// Every `cycle-*` directory holds all of a checkpoint's files.
 fn checkpoints_complete(dir: &Path) -> usize {
     let mut n = 0;
-    for (_, c) in cwyc_env::experiment::checkpoint::list(dir).unwrap() {
+    for (_, c) in cwyc_core::experiment::run_checkpoint::list(dir).unwrap() {
         for f in ["state.bin", "graph.dot", "graph.json"]
             .into_iter()
             .map(String::from)

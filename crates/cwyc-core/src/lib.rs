@@ -4,7 +4,8 @@
 //! reward (paper Suppl. A.1), the seeded random streams every component draws from, the
 //! intrinsic motivation, task selector, task planner, goal proposal networks and the
 //! goal-conditioned SAC learners of Fig. 2, and the agent that holds them with its training
-//! cycle (Algorithm 1: [`agent`], [`rollout`], [`learn`]).
+//! cycle (Algorithm 1: [`agent`], [`rollout`], [`learn`]), and the experiment driver that runs
+//! it on any world with run directories, checkpoints, resume and logs ([`experiment`]).
 //!
 //! It deliberately knows nothing about rapier, the command line or Python: the agent runs on
 //! any [`Environment`] ([`env`](mod@env)), a world that produces observations with named coordinates
@@ -16,6 +17,7 @@ mod dense;
 pub mod env;
 pub mod episode;
 pub mod error;
+pub mod experiment;
 pub mod forward_model;
 pub mod goal_proposal;
 pub mod history;

@@ -364,3 +364,236 @@ fn an_inconsistent_environment_is_refused_when_the_agent_is_built() {
     assert_eq!(b.range(4), Some([f32::NEG_INFINITY, f32::INFINITY]));
     assert_eq!(b.range(0), Some([-1.0 + 0.6, 1.0 - 0.6]));
 }
+
+/// The point-mass world as a world of the experiment driver: its description is plain data
+/// (the run's `config.toml` holds it), so a run is re-made from its directory alone.
+mod through_the_driver {
+    use super::*;
+    use cwyc_core::experiment::eval::{EvalOptions, evaluate, load_latest};
+    use cwyc_core::experiment::run_log::REPRODUCIBLE_TOPICS;
+    use cwyc_core::experiment::{
+        Event, ExperimentConfig, PolicyKind, Resume, TrainOptions, World, train, train_with,
+    };
+    use serde::{Deserialize, Serialize};
+    use std::path::Path;
+
+    /// The description: the rollout length is the one setting of this world.
+    #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+    #[serde(deny_unknown_fields)]
+    struct PointMassWorld {
+        episode_len: usize,
+    }
+
+    impl World for PointMassWorld {
+        type Env = PointMass;
+        type Frame = [f32; 4];
+        const KIND: &'static str = "point-mass";
+        const FRAME_TOPIC: Option<(&'static str, &'static str)> =
+            Some(("/point_mass", "test.PointMassFrame"));
+
+        fn default_preset() -> &'static str {
+            "point-mass"
+        }
+
+        fn preset(name: &str) -> Option<Self> {
+            (name == "point-mass").then_some(Self { episode_len: 25 })
+        }
+
+        fn preset_names() -> Vec<String> {
+            vec!["point-mass".into()]
+        }
+
+        fn validate(&self) -> cwyc_core::experiment::Result<()> {
+            if !(1..=1000).contains(&self.episode_len) {
+                return Err(cwyc_core::experiment::Error::config(
+                    "env.episode_len",
+                    "must be in 1..=1000",
+                ));
+            }
+            Ok(())
+        }
+
+        fn make(&self) -> cwyc_core::experiment::Result<PointMass> {
+            let mut env = PointMass::new();
+            env.spec.episode_len = self.episode_len;
+            Ok(env)
+        }
+
+        fn max_competence(&self) -> Option<f64> {
+            Some(1.0)
+        }
+    }
+
+    fn experiment(steps: u64) -> ExperimentConfig<PointMassWorld> {
+        let mut c = ExperimentConfig::with_world("point-mass", PointMassWorld { episode_len: 25 });
+        c.agent = config();
+        c.seed = 11;
+        c.steps = steps;
+        c.run.checkpoint_every = 3;
+        c.run.scene_every = 2;
+        c.run.weights_every = 2;
+        c
+    }
+
+    fn opts(dir: &Path, resume: Resume, threads: usize) -> TrainOptions {
+        TrainOptions {
+            run_dir: dir.to_path_buf(),
+            resume,
+            threads,
+            max_cycles: None,
+        }
+    }
+
+    /// Every message of a log on the reproducible topics and the world's frame topic.
+    fn messages(dir: &Path) -> Vec<(String, u64, Vec<u8>)> {
+        let mut out = Vec::new();
+        let complete = cwyc_core::record::for_each_raw(&dir.join("log.mcap"), |t, _, time, d| {
+            if REPRODUCIBLE_TOPICS.contains(&t) || t == "/point_mass" {
+                out.push((t.to_string(), time, d.to_vec()));
+            }
+            true
+        })
+        .unwrap();
+        assert!(complete);
+        out
+    }
+
+    #[test]
+    fn trains_with_a_run_directory_log_and_checkpoints_and_resumes_exactly() {
+        let tmp = tempfile::tempdir().unwrap();
+        let whole = tmp.path().join("whole");
+        let s = train(
+            Some(&experiment(1500)),
+            &opts(&whole, Resume::Never, 2),
+            &mut || false,
+        )
+        .unwrap();
+        assert!(s.finished && s.env_steps >= 1500, "{s:?}");
+        assert_eq!(
+            (s.world.as_str(), s.max_competence),
+            ("point-mass", Some(1.0))
+        );
+        for f in ["config.toml", "log.mcap", "summary.json", "checkpoints"] {
+            assert!(whole.join(f).exists(), "{f} missing");
+        }
+        let all = messages(&whole);
+        let frames = all.iter().filter(|m| m.0 == "/point_mass").count();
+        assert!(frames > 0, "no frames logged");
+        assert!(all.iter().any(|m| m.0 == "/meta"));
+
+        // Interrupted after 4 cycles, then resumed from the directory alone, on another
+        // thread count: the same log, message for message.
+        let part = tmp.path().join("part");
+        let mut first = opts(&part, Resume::Never, 1);
+        first.max_cycles = Some(4);
+        let s1 = train(Some(&experiment(1500)), &first, &mut || false).unwrap();
+        assert!(!s1.finished && s1.cycles == 4);
+        let mut resumed_from = None;
+        let s2 = train_with::<PointMassWorld>(
+            None,
+            &opts(&part, Resume::Required, 2),
+            &mut || false,
+            &mut |e| {
+                if let Event::Start { cycle, .. } = e {
+                    resumed_from = Some(cycle);
+                }
+            },
+        )
+        .unwrap();
+        assert_eq!(resumed_from, Some(4));
+        assert_eq!(
+            (s2.cycles, s2.env_steps, &s2.final_competence),
+            (s.cycles, s.env_steps, &s.final_competence)
+        );
+        assert!(messages(&part) == all, "the resumed run's log differs");
+
+        // Evaluation and the analyses read the run as they read an arena's.
+        let loaded = load_latest::<PointMassWorld>(&part).unwrap();
+        let report = evaluate(
+            &loaded,
+            &EvalOptions {
+                episodes: 8,
+                deterministic: true,
+                threads: 2,
+                policy: PolicyKind::Learned,
+            },
+        )
+        .unwrap();
+        assert_eq!(report.tasks["reach"].episodes, 8);
+        assert_eq!(report.env_steps, s.env_steps);
+        let e = evaluate(
+            &loaded,
+            &EvalOptions {
+                episodes: 8,
+                deterministic: true,
+                threads: 2,
+                policy: PolicyKind::Scripted,
+            },
+        )
+        .unwrap_err();
+        assert!(e.to_string().contains("no scripted controller"), "{e}");
+
+        // Another world's description in the directory is another run.
+        let mut other = experiment(3000);
+        other.env.episode_len = 30;
+        let e = train(Some(&other), &opts(&part, Resume::Auto, 1), &mut || false).unwrap_err();
+        assert!(e.to_string().contains("another config"), "{e}");
+        // And an arena's reader refuses it by kind (here: a world of another kind).
+        let text = std::fs::read_to_string(part.join("config.toml")).unwrap();
+        assert!(text.contains("world = \"point-mass\""), "{text}");
+    }
+
+    #[test]
+    fn a_world_error_mid_run_is_the_callers_and_leaves_a_resumable_run() {
+        #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+        struct Failing {
+            fail_after: usize,
+        }
+        impl World for Failing {
+            type Env = PointMass;
+            type Frame = [f32; 4];
+            const KIND: &'static str = "failing-point-mass";
+            const FRAME_TOPIC: Option<(&'static str, &'static str)> = None;
+            fn default_preset() -> &'static str {
+                "failing"
+            }
+            fn preset(_: &str) -> Option<Self> {
+                None
+            }
+            fn preset_names() -> Vec<String> {
+                Vec::new()
+            }
+            fn validate(&self) -> cwyc_core::experiment::Result<()> {
+                Ok(())
+            }
+            fn make(&self) -> cwyc_core::experiment::Result<PointMass> {
+                let mut env = PointMass::new();
+                env.fail_after = self.fail_after;
+                Ok(env)
+            }
+        }
+        let tmp = tempfile::tempdir().unwrap();
+        let dir = tmp.path().join("run");
+        let mut c = ExperimentConfig::with_world("failing", Failing { fail_after: 10 });
+        c.agent = config();
+        c.steps = 500;
+        let e = train(Some(&c), &opts(&dir, Resume::Never, 1), &mut || false).unwrap_err();
+        assert!(e.to_string().contains("worn out"), "{e}");
+        assert!(e.world_source().is_some(), "{e:?}");
+        // Nothing was checkpointed: the directory holds a run that cannot be resumed, and
+        // that no new run replaces.
+        let log = std::fs::read(dir.join("log.mcap")).unwrap();
+        let e = train(Some(&c), &opts(&dir, Resume::Required, 1), &mut || false).unwrap_err();
+        assert!(e.to_string().contains("no checkpoint"), "{e}");
+        let mut other = c.clone();
+        other.seed = 9;
+        let e = train(Some(&other), &opts(&dir, Resume::Never, 1), &mut || false).unwrap_err();
+        assert!(e.to_string().contains("already holds a run"), "{e}");
+        let e = train(Some(&other), &opts(&dir, Resume::Auto, 1), &mut || false).unwrap_err();
+        assert!(e.to_string().contains("another run"), "{e}");
+        assert_eq!(std::fs::read(dir.join("log.mcap")).unwrap(), log);
+        // The same run again starts from the beginning (it redoes what it had done).
+        let e = train(Some(&c), &opts(&dir, Resume::Auto, 1), &mut || false).unwrap_err();
+        assert!(e.to_string().contains("worn out"), "{e}");
+    }
+}

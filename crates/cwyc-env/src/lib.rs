@@ -10,9 +10,10 @@
 //! [`Arena::tasks`]) turn observations into rewards and success. The env draws one random goal
 //! per task at reset ([`Arena::goal`]), as the paper's environment does.
 //!
-//! [`experiment`] runs the CWYC agent (`cwyc_core::Agent`) on the arena: experiment configs and
-//! presets, the training driver (run directory, checkpoints, resume, MCAP logs) and the
-//! analyses of a run. The physics modules do not use it.
+//! The arena is a world of core's experiment driver ([`world`]: `impl World for ArenaConfig`),
+//! which trains the CWYC agent on it with run directories, checkpoints, resume and MCAP logs;
+//! [`analysis`] holds the analyses of a run that need the arena itself. The physics modules use
+//! neither.
 //!
 //! ```
 //! use cwyc_env::{Arena, ArenaConfig};
@@ -23,14 +24,16 @@
 //! # Ok::<(), cwyc_env::ArenaError>(())
 //! ```
 
+pub mod analysis;
 pub mod arena;
 pub mod config;
 pub mod error;
-pub mod experiment;
 pub mod render;
 pub mod scene;
 pub mod scripted;
+pub mod world;
 
 pub use arena::{ACTION_DIM, Arena, env_spec};
 pub use config::{ArenaConfig, ObjectConfig, ObjectKind, PRESETS};
 pub use error::{ArenaError, Result};
+pub use world::{ArenaExperiment, Recorded, arena_error, max_competence};

@@ -433,7 +433,9 @@ fn _cwyc(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("TrainingError", py.get_type::<TrainingError>())?;
     m.add("LogError", py.get_type::<LogError>())?;
     m.add_function(wrap_pyfunction!(training::train, m)?)?;
-    m.add_function(wrap_pyfunction!(gym::train_env, m)?)?;
+    m.add_function(wrap_pyfunction!(gym::train_world, m)?)?;
+    m.add_function(wrap_pyfunction!(gym::run_world, m)?)?;
+    m.add_function(wrap_pyfunction!(gym::evaluate_world, m)?)?;
     m.add_function(wrap_pyfunction!(training::resolve_config, m)?)?;
     m.add_function(wrap_pyfunction!(training::presets, m)?)?;
     m.add_function(wrap_pyfunction!(training::read_log_messages, m)?)?;

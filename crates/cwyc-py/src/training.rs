@@ -1,5 +1,6 @@
 //! Training, run logs and the analyses of a run directory: thin bindings over
-//! `cwyc_env::experiment`.
+//! core's experiment driver (`cwyc_core::experiment`) and the arena's analyses
+//! (`cwyc_env::analysis`).
 //!
 //! Everything heavy runs with the GIL released. Results cross into Python as JSON text (the
 //! Python side, `cwyc/training.py` and `cwyc/log.py`, decodes them), which keeps this layer free
@@ -13,12 +14,13 @@ use pyo3::exceptions::{PyFileNotFoundError, PyKeyboardInterrupt, PyRuntimeWarnin
 use pyo3::prelude::*;
 
 use cwyc_core::GoalProposalConfig;
-use cwyc_core::record::{McapLog, RecordError, for_each_raw};
-use cwyc_env::experiment::config::{ConfigLayers, ExperimentConfig, PRESETS};
-use cwyc_env::experiment::error::Error;
-use cwyc_env::experiment::{
-    CycleStatus, Event, Resume, TrainOptions, eval, goal_map, reachability,
+use cwyc_core::experiment::{
+    ConfigLayers, CycleStatus, Error, Event, ExperimentConfig, PRESETS, Resume, TrainOptions,
+    World, eval,
 };
+use cwyc_core::record::{McapLog, RecordError, for_each_raw};
+use cwyc_env::ArenaConfig;
+use cwyc_env::analysis::{goal_map, reachability};
 
 use crate::args::{self, Bounds};
 use crate::{CheckpointError, ConfigError, CwycError, LogError, RunDirError, TrainingError, to_py};
@@ -31,7 +33,16 @@ pub(crate) fn experiment_err(err: Error) -> PyErr {
         Error::Checkpoint { .. } => CheckpointError::new_err(msg),
         Error::RunDir { .. } | Error::RunExists { .. } => RunDirError::new_err(msg),
         Error::Record(e) => record_err(e),
-        Error::Arena(e) => to_py(e),
+        Error::Core(cwyc_core::Error::Environment(source)) => {
+            match source.downcast::<cwyc_env::ArenaError>() {
+                Ok(arena) => to_py(*arena),
+                Err(other) => match other.downcast::<crate::gym::PythonError>() {
+                    // The Python world's own exception, raised as itself.
+                    Ok(raised) => raised.0,
+                    Err(other) => CwycError::new_err(other.to_string()),
+                },
+            }
+        }
         Error::Core(_) => TrainingError::new_err(msg),
         Error::Interrupted { .. } => PyKeyboardInterrupt::new_err(msg),
         Error::Io { .. } => CwycError::new_err(msg),
@@ -76,8 +87,8 @@ pub(crate) fn layers(
     {
         let path = dir.join("config.toml");
         if path.is_file() {
-            let stored =
-                cwyc_env::experiment::train::read_run_config(dir).map_err(experiment_err)?;
+            let stored = cwyc_core::experiment::read_run_config::<ArenaConfig>(dir)
+                .map_err(experiment_err)?;
             let text = std::fs::read_to_string(&path)
                 .map_err(|e| CwycError::new_err(format!("{}: {e}", path.display())))?;
             return Ok(ConfigLayers {
@@ -100,7 +111,7 @@ pub(crate) fn layers(
 /// episode buffers, network layers, batches) against the wheel's bounds: the config's own
 /// validation accepts any `usize` there, and a typo such as `agent.rollouts = 1000000` would
 /// abort the process on a failed allocation instead of raising.
-fn check_config_sizes(cfg: &ExperimentConfig) -> PyResult<()> {
+pub(crate) fn check_config_sizes<W>(cfg: &ExperimentConfig<W>, episode_len: usize) -> PyResult<()> {
     let check = |key: &str, value: usize, (lo, hi): Bounds| {
         let v = value as u64;
         if v < lo || v > hi {
@@ -121,7 +132,7 @@ fn check_config_sizes(cfg: &ExperimentConfig) -> PyResult<()> {
             .try_for_each(|&w| check(key, w, args::HIDDEN_WIDTH))
     };
     check("agent.rollouts", cfg.agent.rollouts, args::ROLLOUTS)?;
-    check("env.episode_len", cfg.env.episode_len, args::EPISODE_LEN)?;
+    check("env.episode_len", episode_len, args::EPISODE_LEN)?;
     hidden("agent.sac.hidden", &cfg.agent.sac.hidden)?;
     check(
         "agent.sac.batch_size",
@@ -171,9 +182,9 @@ pub(crate) fn resolve_config(
     let preset = args::opt_string(preset, "preset")?;
     let env = args::opt_string(env, "env")?;
     let cfg = layers(preset, env, config, sets, None)?
-        .resolve()
+        .resolve::<ArenaConfig>()
         .map_err(experiment_err)?;
-    check_config_sizes(&cfg)?;
+    check_config_sizes(&cfg, cfg.env.episode_len)?;
     cfg.to_toml_string().map_err(experiment_err)
 }
 
@@ -264,16 +275,62 @@ pub(crate) fn train(
         (Resume::Never, _) => None,
         (_, dir) => dir.as_deref(),
     };
-    let cfg: ExperimentConfig = layers(preset, env, config, sets, resume_dir)?
-        .resolve()
+    let cfg: ExperimentConfig<ArenaConfig> = layers(preset, env, config, sets, resume_dir)?
+        .resolve::<ArenaConfig>()
         .map_err(experiment_err)?;
-    check_config_sizes(&cfg)?;
-    let run_dir = run_dir.unwrap_or_else(|| {
-        PathBuf::from(format!(
-            "runs/{}-{}-seed{}",
-            cfg.preset, cfg.env_preset, cfg.seed
-        ))
-    });
+    check_config_sizes(&cfg, cfg.env.episode_len)?;
+    let run_dir = run_dir.unwrap_or_else(|| default_run_dir(&cfg));
+    run_session(
+        py,
+        &cfg,
+        Session {
+            run_dir,
+            resume,
+            threads,
+            progress,
+            max_cycles,
+            callback,
+            report_every,
+        },
+    )
+}
+
+/// `runs/<preset>-<env preset>-seed<seed>`.
+pub(crate) fn default_run_dir<W>(cfg: &ExperimentConfig<W>) -> PathBuf {
+    PathBuf::from(format!(
+        "runs/{}-{}-seed{}",
+        cfg.preset, cfg.env_preset, cfg.seed
+    ))
+}
+
+/// How a training call runs (everything but the config).
+pub(crate) struct Session {
+    pub run_dir: PathBuf,
+    pub resume: Resume,
+    pub threads: usize,
+    pub progress: bool,
+    pub max_cycles: Option<u64>,
+    pub callback: Option<Py<PyAny>>,
+    pub report_every: u64,
+}
+
+/// One training session of `cfg` on any world through core's driver, with the GIL released,
+/// Python's signal handlers polled and the callback called after every `report_every`-th
+/// cycle. Returns the run directory and the summary's JSON.
+pub(crate) fn run_session<W: World>(
+    py: Python<'_>,
+    cfg: &ExperimentConfig<W>,
+    session: Session,
+) -> PyResult<(String, String)> {
+    let Session {
+        run_dir,
+        resume,
+        threads,
+        progress,
+        max_cycles,
+        callback,
+        report_every,
+    } = session;
     let opts = TrainOptions {
         run_dir: run_dir.clone(),
         resume,
@@ -335,7 +392,7 @@ pub(crate) fn train(
         };
         // Boxed: the error enum is large (clippy::result_large_err).
         let result =
-            cwyc_env::experiment::train_with(Some(&cfg), &opts, &mut should_stop, &mut on_event)
+            cwyc_core::experiment::train_with(Some(cfg), &opts, &mut should_stop, &mut on_event)
                 .map_err(Box::new);
         (result, pending.into_inner())
     });
@@ -448,7 +505,7 @@ pub(crate) fn _write_raw_log(
 
 /// `cwyc eval`: per-task success and chain hand-overs from the run's newest checkpoint, with
 /// the learned or the scripted low-level control, as the JSON of
-/// `cwyc_env::experiment::eval::EvalReport`.
+/// `cwyc_core::experiment::eval::EvalReport`.
 #[pyfunction]
 #[pyo3(signature = (run_dir, episodes = None, stochastic = None, threads = None, policy = None))]
 pub(crate) fn evaluate(
@@ -465,14 +522,14 @@ pub(crate) fn evaluate(
         None => false,
     };
     let policy = args::opt_string(policy, "policy")?;
-    let policy: cwyc_env::experiment::PolicyKind = policy
+    let policy: cwyc_core::experiment::PolicyKind = policy
         .as_deref()
         .unwrap_or("learned")
         .parse()
         .map_err(experiment_err)?;
     let threads = thread_count(threads)?;
     py.detach(|| {
-        let loaded = eval::load_latest(&run_dir).map_err(experiment_err)?;
+        let loaded = eval::load_latest::<ArenaConfig>(&run_dir).map_err(experiment_err)?;
         let opts = eval::EvalOptions {
             episodes,
             deterministic: !stochastic,
@@ -501,7 +558,7 @@ pub(crate) fn reachability_map(
     let starts = args::opt_usize_in(starts, "starts", args::STARTS)?.unwrap_or(20);
     let threads = thread_count(threads)?;
     py.detach(|| {
-        let loaded = eval::load_latest(&run_dir).map_err(experiment_err)?;
+        let loaded = eval::load_latest::<ArenaConfig>(&run_dir).map_err(experiment_err)?;
         let map = reachability::reachability(&loaded, &task, grid, starts, threads)
             .map_err(experiment_err)?;
         Ok(serde_json::to_string(&map).expect("invariant: the map serialises"))
@@ -509,7 +566,7 @@ pub(crate) fn reachability_map(
 }
 
 /// `G_{current→next}(s)` over the arena (paper Fig. 5) from the run's newest checkpoint, as
-/// the JSON of `cwyc_env::experiment::goal_map::GoalValueMap` plus `varied` (the names of the two
+/// the JSON of `cwyc_env::analysis::goal_map::GoalValueMap` plus `varied` (the names of the two
 /// coordinates moved over the grid: the current task's goal space).
 #[pyfunction]
 #[pyo3(signature = (run_dir, current, next, grid = None, start = None))]
@@ -530,7 +587,7 @@ pub(crate) fn goal_value_map(
     };
     let current = current.as_str();
     py.detach(|| {
-        let loaded = eval::load_latest(&run_dir).map_err(experiment_err)?;
+        let loaded = eval::load_latest::<ArenaConfig>(&run_dir).map_err(experiment_err)?;
         let map = goal_map::goal_value_map(&loaded, current, &next, grid, start)
             .map_err(experiment_err)?;
         let varied: Vec<String> = loaded

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -51,7 +53,7 @@ class PointMass(gym.Env):
         return self.obs.copy(), 0.0, False, False, {}
 
 
-def train(steps: int, **kw):
+def train(steps, run_dir, **kw):
     args = dict(
         env=PointMass,
         goal_spaces=GOALS,
@@ -63,37 +65,97 @@ def train(steps: int, **kw):
         seed=3,
         overrides=SMALL,
         threads=2,
+        run_dir=run_dir,
     )
     args.update(kw)
     return cwyc.train(**args)
 
 
-def test_the_agent_learns_to_reach_in_a_gymnasium_env():
+def reproducible(run_dir):
+    """Every topic of a run's log but the wall-clock `/timing`, as plain rows."""
+    log = cwyc.read_log(os.path.join(run_dir, "log.mcap"))
+    return {
+        t: getattr(log, t).to_dict("records")
+        for t in ("competence", "allocation", "planner", "rollouts", "surprise", "losses")
+    }
+
+
+def test_the_agent_learns_to_reach_in_a_gymnasium_env_with_the_run_tooling(tmp_path):
     seen = []
-    result = train(6_000, callback=seen.append)
-    assert result["env_steps"] >= 6_000
+    d = tmp_path / "run"
+    result = train(6_000, d, callback=seen.append)
+    assert result["env_steps"] >= 6_000 and result["finished"]
     assert [s["cycle"] for s in seen] == list(range(1, result["cycles"] + 1))
-    assert result["curve"] == seen
-    assert set(result["competence"]) == {"reach", "push"}
+    assert result["world"] == "python" and result["max_competence"] is None
+    assert set(result["final_competence"]) == {"reach", "push"}
     # The reach task is learned (measured: 0.8 after ≈ 2900 steps; in core's Rust twin of this world after ≈ 4100).
-    assert result["competence"]["reach"] >= 0.8, result["curve"][-1]
-    assert "attempts" in result["planner"]
+    assert result["final_competence"]["reach"] >= 0.8, seen[-1]
+    # The same run directory as the arena's: config, log, checkpoints, summary.
+    assert sorted(p.name for p in d.iterdir() if not p.name.startswith(".")) == [
+        "checkpoints", "config.toml", "log.mcap", "summary.json"
+    ]
+    config = (d / "config.toml").read_text()
+    assert 'world = "python"' in config and 'factory = "test_own_env:PointMass"' in config
+    log = cwyc.read_log(d / "log.mcap")
+    assert log.complete and log.meta["world"] == "python"
+    assert log.meta["coordinates"] == NAMES
+    assert list(log.competence["cycle"]) == [s["cycle"] for s in seen]
+    assert log.competence["reach"].iloc[-1] == seen[-1]["competence"]["reach"]
+    # Evaluation re-makes the environment from the factory config.toml names.
+    report = cwyc.evaluate(d, episodes=10)
+    assert set(report["tasks"]) == {"reach", "push"} and report["env_steps"] == result["env_steps"]
+    assert report["tasks"]["reach"]["success"] >= 0.5, report["tasks"]["reach"]
+    with pytest.raises(cwyc.ConfigError, match="scripted controller"):
+        cwyc.evaluate(d, policy="scripted")
 
 
-def test_same_seed_same_curve_on_any_thread_count():
-    a = train(400, threads=1)
-    b = train(400, threads=2)
-    assert a == b
-    c = train(400, seed=4)
-    assert c["curve"] != a["curve"] or c["planner"] != a["planner"]
+def test_same_seed_same_log_on_any_thread_count(tmp_path):
+    a = train(400, tmp_path / "a", threads=1)
+    b = train(400, tmp_path / "b", threads=2)
+    assert reproducible(tmp_path / "a") == reproducible(tmp_path / "b")
+    for k in ("cycles", "env_steps", "final_competence", "best_competence"):
+        assert a[k] == b[k]
+    train(400, tmp_path / "c", seed=4)
+    assert reproducible(tmp_path / "c") != reproducible(tmp_path / "a")
 
 
-def test_an_instance_is_copied_for_each_rollout():
+def test_an_interrupted_run_resumes_exactly_from_its_factory(tmp_path):
+    whole = tmp_path / "whole"
+    train(600, whole, overrides={**SMALL, "run.checkpoint_every": 3})
+    part = tmp_path / "part"
+    first = train(600, part, overrides={**SMALL, "run.checkpoint_every": 3}, max_cycles=4)
+    assert not first["finished"]
+    # Only the run directory: the environment is re-made from `test_own_env:PointMass`.
+    rest = cwyc.train(run_dir=part, resume="required", threads=1)
+    assert rest["finished"] and rest["world"] == "python"
+    assert reproducible(part) == reproducible(whole)
+    # A changed environment is another run's, not silently a different one.
+    with pytest.raises(cwyc.RunDirError, match="another config"):
+        train(900, part, resume="auto", delta=0.2)
+
+
+def test_an_instance_is_copied_for_each_rollout_and_must_be_given_again(tmp_path):
     env = PointMass()
-    result = train(200, env=env)
+    d = tmp_path / "run"
+    result = train(200, d, env=env, overrides={**SMALL, "run.checkpoint_every": 1})
     assert result["env_steps"] >= 200
     # The instance itself ran one of the rollouts.
     assert env.actions
+    assert "factory" not in (d / "config.toml").read_text()
+    with pytest.raises(cwyc.ConfigError, match="give env= again"):
+        cwyc.train(run_dir=d, resume="auto", steps=400)
+    with pytest.raises(cwyc.ConfigError, match="give env= again"):
+        cwyc.evaluate(d, episodes=2)
+    assert cwyc.evaluate(d, episodes=2, env=PointMass())["tasks"]["reach"]["episodes"] == 2
+    resumed = train(400, d, env=PointMass(), resume="auto")
+    assert resumed["env_steps"] >= 400
+
+
+def test_a_factory_given_by_name(tmp_path):
+    result = train(100, tmp_path / "run", env="test_own_env:PointMass")
+    assert result["env_steps"] >= 100
+    with pytest.raises(cwyc.ConfigError, match="cannot import"):
+        train(100, tmp_path / "x", env="no_such_module_here:Env")
 
 
 def test_actions_are_mapped_onto_the_action_box_and_goals_come_from_info():
@@ -126,23 +188,34 @@ class Ending(PointMass):
         return obs, r, len(self.actions) >= 3, trunc, info
 
 
-def test_errors_name_what_is_wrong():
+class NaNs(PointMass):
+    def step(self, action):
+        obs, *rest = super().step(action)
+        if len(self.actions) == 7:
+            obs[1] = np.nan
+        return (obs, *rest)
+
+
+def test_errors_name_what_is_wrong(tmp_path):
+    d = tmp_path / "run"
     with pytest.raises(Boom, match="caught fire"):
-        train(100, env=Exploding)
+        train(100, d, env=Exploding)
     with pytest.raises(cwyc.ConfigError, match="ended its episode after 3 steps"):
-        train(100, env=Ending)
+        train(100, tmp_path / "a", env=Ending)
+    with pytest.raises(cwyc.TrainingError, match="non-finite value in observation"):
+        train(100, tmp_path / "b", env=NaNs)
     with pytest.raises(cwyc.ConfigError, match="goal_spaces: required"):
-        train(100, goal_spaces=None)
+        train(100, d, goal_spaces=None)
     with pytest.raises(cwyc.ConfigError, match="unknown coordinate 'box.z'"):
-        train(100, goal_spaces={"push": ["box.x", "box.z"]})
+        train(100, d, goal_spaces={"push": ["box.x", "box.z"]})
     with pytest.raises(cwyc.ConfigError, match="delta"):
-        train(100, delta=-1.0)
+        train(100, d, delta=-1.0)
     with pytest.raises(cwyc.ConfigError, match="steps: required"):
-        train(None)
-    with pytest.raises(cwyc.ConfigError, match="run_dir, resume: not available"):
-        train(100, run_dir="x", resume="auto")
-    with pytest.raises(cwyc.ConfigError, match="only agent"):
-        train(100, overrides={"env.episode_len": 10})
+        train(None, tmp_path / "fresh")
+    with pytest.raises(cwyc.ConfigError, match="not from `env.\\*` keys"):
+        train(100, d, overrides={"env.episode_len": 10})
+    # A rejected call leaves no run directory behind.
+    assert not (tmp_path / "fresh").exists()
     with pytest.raises(cwyc.ConfigError, match="goal_spaces: only with your own environment"):
         cwyc.train("cwyc", goal_spaces=GOALS)
     with pytest.raises(cwyc.ConfigError, match="action space must be bounded"):

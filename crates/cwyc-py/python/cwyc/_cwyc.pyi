@@ -73,19 +73,26 @@ class TrainingError(CwycError):
 class LogError(CwycError):
     """A run log (log.mcap) could not be read or written."""
 
-def train_env(
+def train_world(
     make_adapter: Callable[[], object],
-    coordinates: Sequence[str],
-    bounds: Sequence[tuple[float, float]],
-    tasks: Sequence[tuple[str, Sequence[str], float, int]],
-    action_dim: int,
-    episode_len: int,
-    seed: int,
-    steps: int,
+    description: str,
     preset: str | None = None,
     sets: Sequence[str] = ...,
+    run_dir: str | None = None,
+    resume: str = "never",
     threads: int = 1,
+    progress: bool = False,
+    max_cycles: int | None = None,
     callback: Callable[[str], object] | None = None,
+    report_every: int = 1,
+) -> tuple[str, str]: ...
+def run_world(run_dir: str) -> tuple[str, str]: ...
+def evaluate_world(
+    run_dir: str,
+    make_adapter: Callable[[], object],
+    episodes: int = 20,
+    stochastic: bool = False,
+    threads: int = 1,
 ) -> str: ...
 def train(
     preset: str | None = None,

@@ -41,7 +41,7 @@ TOPICS = {
 
 _BASE = ["log_time", "cycle", "env_steps"]
 _FIRST = {
-    "/meta": ["version", "preset", "env_preset", "seed", "tasks", "coordinates", "pairs",
+    "/meta": ["version", "preset", "world", "env_preset", "seed", "tasks", "coordinates", "pairs",
               "max_competence", "half_size", "config"],
     "/competence": ["overall"],
     "/rollouts": ["worker", "final_task", "chain", "solved_at", "success", "steps"],

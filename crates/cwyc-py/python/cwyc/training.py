@@ -5,6 +5,7 @@ and the analyses of a run's newest checkpoint (:func:`evaluate`, :func:`reachabi
 from __future__ import annotations
 
 import copy
+import importlib
 import json
 import math
 import os
@@ -219,9 +220,11 @@ def train(
         goal_spaces, delta, hold_steps, coordinate_names, episode_len: only with your own
             environment, below.
 
-    **Your own environment.** ``env`` may instead be a Gymnasium environment (or a function
-    returning a new one) with 1-d ``Box`` observation and action spaces; the agent then
-    trains on it through the same cycle. ``goal_spaces`` names the tasks and their goal
+    **Your own environment.** ``env`` may instead be a Gymnasium environment, a class or
+    function of no arguments returning a new one, or the ``"module:callable"`` name of such a
+    factory, with 1-d ``Box`` observation and action spaces; the agent then trains on it
+    through the same driver as the arena, with the same run directory (``config.toml``,
+    ``log.mcap``, ``checkpoints/``, ``summary.json``), lock and exact resume. ``goal_spaces`` names the tasks and their goal
     coordinates (``{"reach": [0, 1], "push": ["box.x", "box.y"]}``, indices or names from
     ``coordinate_names``, default ``x0, x1, …``), ``delta`` their precision δ (a number or task
     → number), ``hold_steps`` the steps within δ success needs (default 1, the paper's Eq. S2),
@@ -229,13 +232,15 @@ def train(
     ``steps`` is required. Goals
     of the final task come from the reset's ``info["goals"]`` (task → goal) or are drawn
     uniformly in the observation space's box; rewards are ignored, and an episode that ends
-    before ``episode_len`` is an error. One environment per rollout of a cycle: the function
-    is called for each, an instance is copied (``copy.deepcopy``). Only ``agent.*`` overrides
-    apply; there is no run directory, log or checkpoint (``run_dir``, ``resume``, ``config``,
-    ``progress``, ``max_cycles`` and ``report_every`` are refused). Returns ``cycles,
-    env_steps, competence, overall``, the per-cycle ``curve`` and the planner's learned
-    statistics (``planner``); ``callback`` gets each cycle's ``cycle, env_steps, competence,
-    overall``. See ``docs/environments.md``.
+    before ``episode_len`` is an error. One environment per rollout of a cycle: a factory is
+    called for each, an instance is copied (``copy.deepcopy``). Only ``agent.*``, ``seed``,
+    ``steps`` and ``run.*`` overrides apply (the world's description comes from the
+    environment). The run's ``config.toml`` records the world's layout and, for a factory that
+    can be imported by its ``__module__`` and ``__qualname__`` (not ``__main__``, not a lambda
+    or a function defined inside another), its ``module:callable``: ``train(run_dir=D,
+    resume="auto")`` and ``evaluate(D)`` then re-make the environment from it; otherwise give
+    ``env=`` again (a changed environment is refused as another run's). See
+    ``docs/environments.md``.
 
     Returns:
         The summary (as in ``summary.json``) plus ``run_dir``.
@@ -254,20 +259,13 @@ def train(
         KeyboardInterrupt: on Ctrl-C (SIGINT), after the current cycle has finished and a
             checkpoint has been written; ``train(..., resume="auto")`` continues the run.
     """
-    if env is not None and not isinstance(env, str):
-        arena_only = {
-            "run_dir": run_dir is not None,
-            "resume": resume != "never",
-            "config": config is not None,
-            "progress": progress is not False,
-            "max_cycles": max_cycles is not None,
-            "report_every": report_every != 1,
-        }
-        refused = [k for k, given in arena_only.items() if given]
-        if refused:
-            raise ConfigError(f"{', '.join(refused)}: not available with your own environment (no run directory)")
+    resumed_world = None
+    if env is None and run_dir is not None and resume != "never":
+        resumed_world = _stored_world(run_dir)
+    if (env is not None and not (isinstance(env, str) and ":" not in env)) or resumed_world is not None:
         return _train_env(
             env,
+            stored=resumed_world,
             goal_spaces=goal_spaces,
             delta=delta,
             hold_steps=hold_steps,
@@ -277,8 +275,14 @@ def train(
             steps=steps,
             seed=seed,
             overrides=overrides,
+            config=config,
+            run_dir=run_dir,
+            resume=resume,
             threads=threads,
+            progress=progress,
+            max_cycles=max_cycles,
             callback=callback,
+            report_every=report_every,
         )
     own_env_only = {
         "goal_spaces": goal_spaces is not None,
@@ -404,30 +408,56 @@ def _box(space: Any, what: str) -> tuple[np.ndarray, np.ndarray]:
     return np.asarray(low, dtype=np.float64), np.asarray(high, dtype=np.float64)
 
 
-def _train_env(
-    env: Any,
+def _import_factory(name: str) -> Any:
+    """The callable ``module:qualname`` names."""
+    module, _, qual = name.partition(":")
+    if not module or not qual:
+        raise ConfigError(f"env: {name!r} is not a 'module:callable' name")
+    try:
+        obj: Any = importlib.import_module(module)
+        for part in qual.split("."):
+            obj = getattr(obj, part)
+    except (ImportError, AttributeError) as e:
+        raise ConfigError(f"env: cannot import the environment factory {name!r}: {e}") from None
+    if not callable(obj):
+        raise ConfigError(f"env: {name!r} is not callable")
+    return obj
+
+
+def _factory_name(factory: Any) -> Optional[str]:
+    """``module:qualname`` of a factory that can be imported back as itself, else ``None``."""
+    module = getattr(factory, "__module__", None)
+    qual = getattr(factory, "__qualname__", None)
+    if not isinstance(module, str) or not isinstance(qual, str) or module == "__main__" or "<" in qual:
+        return None
+    name = f"{module}:{qual}"
+    try:
+        return name if _import_factory(name) is factory else None
+    except ConfigError:
+        return None
+
+
+def _stored_world(run_dir: Any) -> Optional[dict[str, Any]]:
+    """The ``env`` table of a Python world's run in ``run_dir`` (``None``: no run there, or an
+    arena's)."""
+    path = _args.path(run_dir, "run_dir")
+    if not os.path.isfile(os.path.join(path, "config.toml")):
+        return None
+    kind, env = _cwyc.run_world(path)
+    return json.loads(env) if kind == "python" else None
+
+
+def _describe(
+    first: Any,
     *,
     goal_spaces: Any,
     delta: Any,
     hold_steps: Any,
     coordinate_names: Any,
     episode_len: Any,
-    preset: Any,
-    steps: Any,
-    seed: Any,
-    overrides: Any,
-    threads: Any,
-    callback: Any,
-) -> dict[str, Any]:
-    """``train(env=<a Gymnasium environment>)``: see :func:`train`."""
-    if callable(env) and (isinstance(env, type) or not hasattr(env, "step")):
-        make = env
-        first = make()
-    else:
-        first = env
-        make = None
-    if not (hasattr(first, "reset") and hasattr(first, "step")):
-        raise ConfigError(f"env: a Gymnasium environment (or a function making one) expected, got {_args.describe(first)}")
+) -> tuple[dict[str, Any], list[tuple[str, list[int]]]]:
+    """The world's description (``PythonWorld`` on the Rust side) read from the environment
+    and the arguments, with each task's goal coordinates as indices."""
     obs_low, obs_high = _box(first.observation_space, "observation")
     act_low, act_high = _box(first.action_space, "action")
     if not (np.all(np.isfinite(act_low)) and np.all(np.isfinite(act_high))):
@@ -469,38 +499,140 @@ def _train_env(
         if episode_len is None:
             raise ConfigError("episode_len: required (the environment has no max_episode_steps)")
     episode_len = _args.integer(episode_len, "episode_len", 1, 10**7)
-    if steps is None:
-        raise ConfigError("steps: required with your own environment (a budget in env steps)")
-    steps = _args.integer(steps, "steps", 1, _SEED_MAX)
-    seed = _args.integer(seed if seed is not None else 0, "seed", 0, _SEED_MAX)
-    threads = _threads(threads) or 1
-    if callback is not None and not callable(callback):
-        raise ConfigError(f"callback must be callable, got {_args.describe(callback)}")
+    description = {
+        "coordinates": names,
+        "bounds": [[float(lo), float(hi)] for lo, hi in zip(obs_low, obs_high)],
+        "tasks": [
+            {"name": t, "goal": [names[i] for i in idx], "delta": deltas[t], "hold_steps": hold}
+            for t, idx in tasks
+        ],
+        "action_dim": int(act_low.shape[0]),
+        "episode_len": episode_len,
+    }
+    return description, tasks
+
+
+def _from_stored(stored: dict[str, Any]) -> dict[str, Any]:
+    """The arguments of :func:`_describe` that reproduce a stored description."""
+    tasks = stored.get("tasks", [])
+    return {
+        "coordinate_names": stored.get("coordinates"),
+        "goal_spaces": {t["name"]: t["goal"] for t in tasks},
+        "delta": {t["name"]: t["delta"] for t in tasks},
+        "hold_steps": tasks[0]["hold_steps"] if tasks else 1,
+        "episode_len": stored.get("episode_len"),
+    }
+
+
+def _make_world(env: Any, stored: Optional[dict[str, Any]], **described: Any):
+    """``(description, make_adapter)`` for a Python world: ``env`` (an instance, a factory or
+    its ``module:callable`` name) or, when ``env`` is ``None``, the factory ``stored`` names,
+    with the layout from the arguments or, where they are not given, from ``stored``."""
+    if env is None:
+        factory = stored.get("factory") if stored else None
+        if factory is None:
+            raise ConfigError(
+                "env: the run was trained on an environment given as an instance or a factory "
+                "that cannot be imported; give env= again to resume or evaluate it"
+            )
+        env = factory
+    if stored is not None:
+        for key, value in _from_stored(stored).items():
+            if described.get(key) is None or (key == "hold_steps" and described[key] == 1):
+                described[key] = value
+    name: Optional[str] = None
+    if isinstance(env, str):
+        name = env
+        env = _import_factory(env)
+    if callable(env) and (isinstance(env, type) or not hasattr(env, "step")):
+        make = env
+        name = name or _factory_name(make)
+        first = make()
+    else:
+        first = env
+        make = None
+    if not (hasattr(first, "reset") and hasattr(first, "step")):
+        raise ConfigError(f"env: a Gymnasium environment (or a function making one) expected, got {_args.describe(first)}")
+    description, tasks = _describe(first, **described)
+    if name is not None:
+        description["factory"] = name
     made = [first]
+    episode_len = description["episode_len"]
 
     def make_adapter() -> _GymAdapter:
         e = made.pop() if made else (make() if make is not None else copy.deepcopy(first))
         return _GymAdapter(e, tasks, episode_len)
 
+    return description, make_adapter
+
+
+def _train_env(
+    env: Any,
+    *,
+    stored: Optional[dict[str, Any]],
+    goal_spaces: Any,
+    delta: Any,
+    hold_steps: Any,
+    coordinate_names: Any,
+    episode_len: Any,
+    preset: Any,
+    steps: Any,
+    seed: Any,
+    overrides: Any,
+    config: Any,
+    run_dir: Any,
+    resume: Any,
+    threads: Any,
+    progress: Any,
+    max_cycles: Any,
+    callback: Any,
+    report_every: Any,
+) -> dict[str, Any]:
+    """``train(env=<a Gymnasium environment>)``: see :func:`train`."""
+    if config is not None:
+        raise ConfigError("config: not available with your own environment (give overrides)")
+    resume = _args.string(resume, "resume", ("never", "auto", "required"))
+    run_dir_s = _args.optional_path(run_dir, "run_dir")
+    if stored is None and run_dir_s is not None and resume != "never":
+        stored = _stored_world(run_dir_s)
+    if steps is None and stored is None:
+        raise ConfigError("steps: required with your own environment (a budget in env steps)")
+    threads = _threads(threads) or 1
+    progress = _args.boolean(progress, "progress")
+    max_cycles = _args.optional_integer(max_cycles, "max_cycles", 0, _SEED_MAX)
+    report_every = _args.integer(report_every, "report_every", 1, _SEED_MAX)
+    if callback is not None and not callable(callback):
+        raise ConfigError(f"callback must be callable, got {_args.describe(callback)}")
+    description, make_adapter = _make_world(
+        env,
+        stored,
+        goal_spaces=goal_spaces,
+        delta=delta,
+        hold_steps=hold_steps,
+        coordinate_names=coordinate_names,
+        episode_len=episode_len,
+    )
+    sets = _sets(overrides, seed, steps)
     on_cycle = None
     if callback is not None:
         def on_cycle(text: str) -> None:
             callback(json.loads(text))
-    text = _cwyc.train_env(
+    path, text = _cwyc.train_world(
         make_adapter,
-        names,
-        [(float(lo), float(hi)) for lo, hi in zip(obs_low, obs_high)],
-        [(t, [names[i] for i in idx], deltas[t], hold) for t, idx in tasks],
-        int(act_low.shape[0]),
-        episode_len,
-        seed,
-        steps,
+        json.dumps(description),
         preset=_args.optional_string(preset, "preset"),
-        sets=override_sets(overrides),
+        sets=sets,
+        run_dir=run_dir_s,
+        resume=resume,
         threads=threads,
+        progress=progress,
+        max_cycles=max_cycles,
         callback=on_cycle,
+        report_every=report_every,
     )
-    return json.loads(text)
+    summary = json.loads(text)
+    summary["run_dir"] = path
+    return summary
 
 
 def resolve_config(
@@ -545,6 +677,7 @@ def evaluate(
     stochastic: bool = False,
     threads: Optional[int] = None,
     policy: str = "learned",
+    env: Any = None,
 ) -> dict[str, Any]:
     """Per-task success and chain hand-overs from the run's newest checkpoint (``cwyc eval``).
 
@@ -557,12 +690,29 @@ def evaluate(
     chains`` and ``links``: per chain link ``from, to, reached, handed_over, rate, median_steps,
     mean_steps, reached_when_responsive, handed_over_when_responsive, median_gap_at_hand_over,
     median_subgoal_error``).
+
+    A run on your own environment is evaluated on that environment, re-made from the
+    factory its ``config.toml`` names, or from ``env`` (an instance or a factory, as given to
+    :func:`train`) when it names none; only ``policy="learned"`` applies there.
     """
     run_dir = _args.path(run_dir, "run_dir")
     episodes = _args.integer(episodes, "episodes", *_args.bounds("episodes"))
     stochastic = _args.boolean(stochastic, "stochastic")
     threads = _threads(threads)
     policy = _args.string(policy, "policy")
+    stored = _stored_world(run_dir) if os.path.isdir(run_dir) else None
+    if stored is not None:
+        if policy != "learned":
+            raise ConfigError(f"policy: {policy!r} needs the arena's scripted controller; your own environment has none")
+        _, make_adapter = _make_world(
+            env, stored, goal_spaces=None, delta=None, hold_steps=1, coordinate_names=None, episode_len=None
+        )
+        return json.loads(
+            _cwyc.evaluate_world(run_dir, make_adapter, episodes=episodes, stochastic=stochastic,
+                                 threads=threads or 1)
+        )
+    if env is not None:
+        raise ConfigError("env: only for a run on your own environment")
     return json.loads(
         _cwyc.evaluate(run_dir, episodes=episodes, stochastic=stochastic, threads=threads,
                        policy=policy)

@@ -1,13 +1,12 @@
 //! Which low-level controller a rollout acts with (paper Fig. 2, component \[7\]): the tasks'
-//! SAC learners or the arena's scripted controller. The seam itself is
-//! [`cwyc_core::Controller`]; the scripted controller is [`crate::scripted::Scripted`].
+//! SAC learners or the world's scripted controller ([`World::scripted`], the arena's
+//! `Scripted` in crate `cwyc-env`). The seam itself is [`crate::Controller`].
 
-use crate::Arena;
-use crate::scripted::Scripted;
-use cwyc_core::{Agent, Controller, Learned};
 use serde::{Deserialize, Serialize};
 
-use crate::experiment::error::{Error, Result};
+use crate::experiment::failure::{Error, Result};
+use crate::experiment::world::World;
+use crate::{Agent, Controller, Learned};
 
 /// Which controller a rollout acts with.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -16,7 +15,7 @@ pub enum PolicyKind {
     /// The agent's SAC learners.
     #[default]
     Learned,
-    /// The arena's scripted controller.
+    /// The world's scripted controller.
     Scripted,
 }
 
@@ -29,11 +28,24 @@ impl PolicyKind {
         }
     }
 
-    /// The controller this kind names, for `agent`'s rollouts on the arena.
-    pub fn controller(self, agent: &Agent) -> Box<dyn Controller<Arena> + '_> {
+    /// The controller this kind names, for `agent`'s rollouts on `world`.
+    ///
+    /// # Errors
+    /// [`Error::Config`] (key `policy`) for `scripted` on a world without a scripted
+    /// controller.
+    pub fn controller<'a, W: World>(
+        self,
+        agent: &'a Agent,
+        world: &W,
+    ) -> Result<Box<dyn Controller<W::Env> + 'a>> {
         match self {
-            Self::Learned => Box::new(Learned(&agent.learners)),
-            Self::Scripted => Box::new(Scripted),
+            Self::Learned => Ok(Box::new(Learned(&agent.learners))),
+            Self::Scripted => world.scripted().ok_or_else(|| {
+                Error::config(
+                    "policy",
+                    format!("a world of kind `{}` has no scripted controller", W::KIND),
+                )
+            }),
         }
     }
 }

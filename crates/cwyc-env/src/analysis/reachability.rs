@@ -13,8 +13,9 @@ use cwyc_core::Rng;
 use cwyc_core::rng::{derive_seed, tag};
 use serde::Serialize;
 
-use crate::experiment::error::{Error, Result};
-use crate::experiment::eval::Loaded;
+use crate::ArenaConfig;
+use cwyc_core::experiment::eval::Loaded;
+use cwyc_core::experiment::{Error, Result};
 use cwyc_core::{RolloutJob, RolloutSpec};
 
 /// The reachability map.
@@ -48,7 +49,7 @@ pub const MAX_STARTS: usize = 1000;
 /// # Errors
 /// [`Error::Config`] for an unknown task or a zero grid/start count; a rollout's error.
 pub fn reachability(
-    loaded: &Loaded,
+    loaded: &Loaded<ArenaConfig>,
     task: &str,
     grid: usize,
     starts: usize,

@@ -1,12 +1,12 @@
 //! Checkpoints of a training run: everything needed to continue exactly.
 //!
 //! A checkpoint is a directory `checkpoints/cycle-NNNNNNNN/` holding
-//! - `state.bin`: a `cwyc_core::storage` container (magic `CWYC-RUN`, format version, payload
+//! - `state.bin`: a `crate::storage` container (magic `CWYC-RUN`, format version, payload
 //!   length, CRC-32) holding the MessagePack encoding of [`RunState`]: the counters, the agent's component states (history,
 //!   selector, planner, G with its buffers, forward model with its replay) and the learning
 //!   stream;
 //! - `learner-<i>.bin`: each task's SAC learner with its Adam moments, replay buffer and stream
-//!   (`cwyc_core::sac::checkpoint`, the same container with its own magic and version);
+//!   (`crate::sac::checkpoint`, the same container with its own magic and version);
 //! - `graph.dot` and `graph.json`: the task graph B at that point (for people, not for resume).
 //!
 //! Atomicity: the directory is written as `.tmp-cycle-NNNNNNNN`, every file is synced, and the
@@ -19,12 +19,12 @@
 use std::fs;
 use std::path::{Path, PathBuf};
 
-use cwyc_core::TaskLearner;
 use serde::{Deserialize, Serialize};
 
-use crate::experiment::config::ExperimentConfig;
-use crate::experiment::error::{Error, Result};
-use cwyc_core::{Agent, AgentState};
+use crate::experiment::failure::{Error, Result};
+use crate::experiment::settings::ExperimentConfig;
+use crate::experiment::world::{self, World};
+use crate::{Agent, AgentState, TaskLearner};
 
 const MAGIC: &[u8; 8] = b"CWYC-RUN";
 /// Version of `state.bin`; bump on any change of [`RunState`] or the component states.
@@ -32,9 +32,11 @@ const MAGIC: &[u8; 8] = b"CWYC-RUN";
 /// ([`cwyc_core::TaskSelector::state`], [`cwyc_core::TaskPlanner::state`]), no longer their
 /// settings.
 /// 3: the goal proposal's and the forward model's states are their learned values only
-/// ([`cwyc_core::GoalProposer::state`], [`cwyc_core::forward_model::ForwardModelState`]), no
+/// ([`crate::GoalProposer::state`], [`crate::forward_model::ForwardModelState`]), no
 /// longer their settings, widths and goal spaces.
 /// 4: the learned planner's state holds its failed retests per edge (`retest_growth`).
+/// (The `config` string gained a `world` key with the generic driver; that is no format
+/// change: a config without it reads as an arena's.)
 pub const FORMAT_VERSION: u32 = 4;
 
 /// Counters of a run (part of every checkpoint).
@@ -100,7 +102,7 @@ pub fn latest(run_dir: &Path) -> Result<Option<PathBuf>> {
 }
 
 fn write_synced(path: &Path, bytes: &[u8]) -> Result<()> {
-    cwyc_core::storage::write_synced(path, bytes).map_err(Error::from_storage)
+    crate::storage::write_synced(path, bytes).map_err(Error::from_storage)
 }
 
 /// Writes a checkpoint of `agent` and `progress` into `run_dir/checkpoints/`, then deletes all
@@ -108,9 +110,9 @@ fn write_synced(path: &Path, bytes: &[u8]) -> Result<()> {
 ///
 /// # Errors
 /// [`Error::Io`], [`Error::Core`] if something cannot be written or read.
-pub fn save(
+pub fn save<W: World>(
     run_dir: &Path,
-    config: &ExperimentConfig,
+    config: &ExperimentConfig<W>,
     agent: &Agent,
     progress: &Progress,
     keep: usize,
@@ -138,9 +140,9 @@ pub fn save(
     Ok(dst)
 }
 
-fn write_dir(
+fn write_dir<W: World>(
     tmp: &Path,
-    config: &ExperimentConfig,
+    config: &ExperimentConfig<W>,
     agent: &Agent,
     progress: &Progress,
 ) -> Result<()> {
@@ -152,18 +154,18 @@ fn write_dir(
     };
     let payload = rmp_serde::to_vec_named(&state)
         .map_err(|e| Error::config("checkpoint", format!("cannot encode the state: {e}")))?;
-    let bytes = cwyc_core::storage::seal(MAGIC, FORMAT_VERSION, &payload);
+    let bytes = crate::storage::seal(MAGIC, FORMAT_VERSION, &payload);
     write_synced(&tmp.join("state.bin"), &bytes)?;
     for (i, l) in agent.learners.iter().enumerate() {
         l.save(tmp.join(format!("learner-{i}.bin")))?;
     }
-    let graph = crate::experiment::graph::Graph::of(agent);
+    let graph = crate::experiment::task_graph::Graph::of(agent);
     write_synced(&tmp.join("graph.dot"), graph.to_dot().as_bytes())?;
     write_synced(&tmp.join("graph.json"), graph.to_json().as_bytes())
 }
 
 fn sync_dir(dir: &Path) {
-    cwyc_core::storage::sync_dir(dir);
+    crate::storage::sync_dir(dir);
 }
 
 /// Removes checkpoint directory `dir` so that it is never seen half-deleted: it is first
@@ -208,8 +210,8 @@ pub fn read_state(dir: &Path) -> Result<RunState> {
         reason,
     };
     let bytes = fs::read(&path).map_err(|e| bad(format!("cannot read: {e}")))?;
-    let payload = cwyc_core::storage::open(&bytes, MAGIC, FORMAT_VERSION, "cwyc run checkpoint")
-        .map_err(bad)?;
+    let payload =
+        crate::storage::open(&bytes, MAGIC, FORMAT_VERSION, "cwyc run checkpoint").map_err(bad)?;
     rmp_serde::from_slice(payload).map_err(|e| bad(format!("cannot decode: {e}")))
 }
 
@@ -218,16 +220,17 @@ pub fn read_state(dir: &Path) -> Result<RunState> {
 /// # Errors
 /// As [`read_state`]; [`Error::Checkpoint`] if the checkpoint belongs to another config or a
 /// learner file is bad; the components' state checks.
-pub fn load(dir: &Path, config: &ExperimentConfig) -> Result<(Agent, Progress)> {
+pub fn load<W: World>(dir: &Path, config: &ExperimentConfig<W>) -> Result<(Agent, Progress)> {
     let state = read_state(dir)?;
-    let saved = ExperimentConfig::from_toml_str(&state.config, "checkpoint config")?;
+    let saved = ExperimentConfig::<W>::from_toml_str(&state.config, "checkpoint config")?;
     if !saved.same_run_as(config) {
         return Err(Error::Checkpoint {
             path: dir.to_path_buf(),
             reason: "written by a run with another config".into(),
         });
     }
-    let k = crate::arena::task_specs(&config.env).len();
+    let spec = world::checked_spec(config)?;
+    let k = spec.tasks.len();
     let mut learners = Vec::with_capacity(k);
     for i in 0..k {
         let path = dir.join(format!("learner-{i}.bin"));
@@ -236,7 +239,7 @@ pub fn load(dir: &Path, config: &ExperimentConfig) -> Result<(Agent, Progress)> 
             reason: e.to_string(),
         })?);
     }
-    let agent = crate::experiment::agent::restore(config, state.agent, learners)?;
+    let agent = world::restore(config, &spec, state.agent, learners)?;
     if state.progress.best.len() != k {
         return Err(Error::Checkpoint {
             path: dir.to_path_buf(),

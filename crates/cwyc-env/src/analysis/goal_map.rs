@@ -7,8 +7,9 @@ use cwyc_core::Rng;
 use cwyc_core::rng::{derive_seed, tag};
 use serde::Serialize;
 
-use crate::experiment::error::{Error, Result};
-use crate::experiment::eval::Loaded;
+use crate::ArenaConfig;
+use cwyc_core::experiment::eval::Loaded;
+use cwyc_core::experiment::{Error, Result};
 
 /// `G`'s value map for one network and one start state.
 #[derive(Clone, Debug, Serialize)]
@@ -45,7 +46,7 @@ pub const MAX_GRID: usize = 1000;
 /// [`Error::Config`] for unknown tasks, `current == next`, a fixed (non-learned) goal proposal,
 /// a current task whose goal space is not 2-d, or `grid == 0`.
 pub fn goal_value_map(
-    loaded: &Loaded,
+    loaded: &Loaded<ArenaConfig>,
     current: &str,
     next: &str,
     grid: usize,
@@ -119,8 +120,8 @@ pub fn goal_value_map(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::experiment::config::ConfigLayers;
-    use crate::experiment::{Resume, TrainOptions, train};
+    use cwyc_core::experiment::ConfigLayers;
+    use cwyc_core::experiment::{Resume, TrainOptions, train};
 
     #[test]
     fn value_map_of_a_trained_network_and_its_errors() {
@@ -138,7 +139,7 @@ mod tests {
             .collect(),
             ..ConfigLayers::default()
         }
-        .resolve()
+        .resolve::<ArenaConfig>()
         .unwrap();
         let opts = TrainOptions {
             run_dir: dir.path().into(),
@@ -147,7 +148,7 @@ mod tests {
             max_cycles: None,
         };
         train(Some(&c), &opts, &mut || false).unwrap();
-        let loaded = crate::experiment::eval::load_latest(dir.path()).unwrap();
+        let loaded = cwyc_core::experiment::eval::load_latest::<ArenaConfig>(dir.path()).unwrap();
         let m = goal_value_map(&loaded, "locomotion", "tool", 4, 0).unwrap();
         assert_eq!(m.value.len(), 4);
         assert!(

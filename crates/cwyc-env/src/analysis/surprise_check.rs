@@ -34,8 +34,9 @@ use cwyc_core::rng::{derive_seed, tag};
 use cwyc_core::{Environment, Rng, Rollout, RolloutParts, SurpriseConfig};
 use serde::Serialize;
 
-use crate::experiment::error::{Error, Result};
-use crate::experiment::eval::Loaded;
+use crate::ArenaConfig;
+use cwyc_core::experiment::eval::Loaded;
+use cwyc_core::experiment::{Error, Result};
 
 /// How the diagnostic episodes are played.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
@@ -156,18 +157,18 @@ pub fn match_flags(events: &[(usize, usize)], flags: &[usize], window: usize) ->
 /// # Errors
 /// [`Error::Config`] for zero episodes; arena and forward-model errors.
 pub fn check(
-    loaded: &mut Loaded,
+    loaded: &mut Loaded<ArenaConfig>,
     episodes: usize,
     play: Play,
     window: usize,
     rule: Option<SurpriseConfig>,
 ) -> Result<SurpriseReport> {
-    if !(1..=crate::experiment::eval::MAX_EPISODES).contains(&episodes) {
+    if !(1..=cwyc_core::experiment::eval::MAX_EPISODES).contains(&episodes) {
         return Err(Error::config(
             "episodes",
             format!(
                 "must be in 1..={}, got {episodes}",
-                crate::experiment::eval::MAX_EPISODES
+                cwyc_core::experiment::eval::MAX_EPISODES
             ),
         ));
     }

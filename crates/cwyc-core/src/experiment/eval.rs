@@ -5,8 +5,8 @@
 //! Each task is the forced final task of `episodes` rollouts from start states derived from the
 //! run's seed (`eval` stream, the same for every checkpoint, so numbers are comparable over a
 //! run). Chains come from the planner as in training (its ε-greedy exploration included), goals
-//! from G, actions from the policies' modes unless `--stochastic`, or from the arena's scripted
-//! controller ([`PolicyKind::Scripted`]): with a preset's B and G and scripted low-level
+//! from G, actions from the policies' modes unless `--stochastic`, or from the world's scripted
+//! controller ([`PolicyKind::Scripted`], where it has one): with a preset's B and G and scripted low-level
 //! control, the report shows whether the chain machinery itself works (every link of a
 //! controllable task's chain should hand over). The paper reports training-time success rates
 //! (the original had no separate evaluation); this is the extra, cleaner measurement.
@@ -14,23 +14,21 @@
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-use crate::Arena;
-use cwyc_core::rng::{derive_seed, tag};
-use cwyc_core::{Rng, Rollout, TaskSpec};
 use serde::Serialize;
 
-use crate::experiment::agent::Agent;
-use crate::experiment::checkpoint;
-use crate::experiment::config::ExperimentConfig;
-use crate::experiment::error::{Error, Result};
+use crate::experiment::driver::read_run_config;
+use crate::experiment::failure::{Error, Result};
 use crate::experiment::policy::PolicyKind;
-use crate::experiment::train::read_run_config;
-use cwyc_core::{RolloutJob, RolloutSpec};
+use crate::experiment::run_checkpoint as checkpoint;
+use crate::experiment::settings::ExperimentConfig;
+use crate::experiment::world::World;
+use crate::rng::{derive_seed, tag};
+use crate::{Agent, Rng, Rollout, RolloutJob, RolloutSpec, TaskSpec};
 
 /// A run's newest checkpoint, loaded.
-pub struct Loaded {
+pub struct Loaded<W> {
     /// The run's config.
-    pub config: ExperimentConfig,
+    pub config: ExperimentConfig<W>,
     /// The agent.
     pub agent: Agent,
     /// The checkpoint's counters.
@@ -43,14 +41,35 @@ pub struct Loaded {
 ///
 /// # Errors
 /// [`Error::RunDir`] if the directory has no config or checkpoint; [`Error::Checkpoint`].
-pub fn load_latest(run_dir: &Path) -> Result<Loaded> {
+pub fn load_latest<W: World>(run_dir: &Path) -> Result<Loaded<W>> {
+    load_latest_with(run_dir, |c| Ok(c))
+}
+
+/// [`load_latest`] with the run's config passed through `install` first: a world whose
+/// description cannot make environments by itself (a Python world, whose factory lives in the
+/// interpreter) gets what it needs there. What `install` returns must describe the same run.
+///
+/// # Errors
+/// As [`load_latest`]; `install`'s error; [`Error::RunDir`] if the installed config is
+/// another run's.
+pub fn load_latest_with<W: World>(
+    run_dir: &Path,
+    install: impl FnOnce(ExperimentConfig<W>) -> Result<ExperimentConfig<W>>,
+) -> Result<Loaded<W>> {
     if !run_dir.is_dir() {
         return Err(Error::RunDir {
             path: run_dir.to_path_buf(),
             reason: "does not exist".into(),
         });
     }
-    let config = read_run_config(run_dir)?;
+    let stored: ExperimentConfig<W> = read_run_config(run_dir)?;
+    let config = install(stored.clone())?;
+    if !config.same_run_as(&stored) {
+        return Err(Error::RunDir {
+            path: run_dir.to_path_buf(),
+            reason: "holds a run of another world or config (config.toml)".into(),
+        });
+    }
     let Some(dir) = checkpoint::latest(run_dir)? else {
         return Err(Error::RunDir {
             path: run_dir.to_path_buf(),
@@ -148,14 +167,14 @@ pub struct EvalOptions {
     pub policy: PolicyKind,
 }
 
-/// Most episodes per task (each has its own arena while the task is evaluated).
+/// Most episodes per task (each has its own environment while the task is evaluated).
 pub const MAX_EPISODES: usize = 10_000;
 
 /// [`evaluate_agent`] on a checkpoint: the report names it and its env steps.
 ///
 /// # Errors
 /// As [`evaluate_agent`].
-pub fn evaluate(loaded: &Loaded, opts: &EvalOptions) -> Result<EvalReport> {
+pub fn evaluate<W: World>(loaded: &Loaded<W>, opts: &EvalOptions) -> Result<EvalReport> {
     let mut report = evaluate_agent(&loaded.agent, &loaded.config, opts)?;
     report.checkpoint = Some(loaded.checkpoint.clone());
     report.env_steps = loaded.progress.env_steps;
@@ -167,9 +186,9 @@ pub fn evaluate(loaded: &Loaded, opts: &EvalOptions) -> Result<EvalReport> {
 ///
 /// # Errors
 /// [`Error::Config`] for zero episodes; a rollout's error.
-pub fn evaluate_agent(
+pub fn evaluate_agent<W: World>(
     agent: &Agent,
-    config: &ExperimentConfig,
+    config: &ExperimentConfig<W>,
     opts: &EvalOptions,
 ) -> Result<EvalReport> {
     if !(1..=MAX_EPISODES).contains(&opts.episodes) {
@@ -179,9 +198,10 @@ pub fn evaluate_agent(
         ));
     }
     let seed = config.seed;
-    let mut arenas: Vec<Arena> = (0..opts.episodes)
-        .map(|_| Arena::new(config.env.clone()))
-        .collect::<std::result::Result<_, _>>()?;
+    let controller = opts.policy.controller(agent, &config.env)?;
+    let mut envs: Vec<W::Env> = (0..opts.episodes)
+        .map(|_| config.env.make())
+        .collect::<Result<_>>()?;
     let names = agent.task_names();
     let mut tasks = BTreeMap::new();
     let mut total = 0.0;
@@ -202,8 +222,7 @@ pub fn evaluate_agent(
                 }
             })
             .collect();
-        let controller = opts.policy.controller(agent);
-        let eps = agent.collect_with(controller.as_ref(), &mut arenas, jobs, opts.threads)?;
+        let eps = agent.collect_with(controller.as_ref(), &mut envs, jobs, opts.threads)?;
         let rollouts: Vec<Rollout> = eps.into_iter().map(|e| e.rollout).collect();
         let t = task_eval(&rollouts, i, agent.tasks());
         total += t.success;

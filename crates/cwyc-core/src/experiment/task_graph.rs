@@ -3,7 +3,7 @@
 
 use serde::Serialize;
 
-use crate::experiment::agent::Agent;
+use crate::Agent;
 
 /// Edges with a probability below this are left out of the dot drawing (not of the JSON).
 const DRAW_BELOW: f64 = 0.05;

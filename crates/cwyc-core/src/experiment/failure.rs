@@ -1,5 +1,7 @@
-//! Errors of the experiment driver (`cwyc_env::experiment`): one enum, each variant naming what went wrong and
-//! where (config key, file, component).
+//! Errors of the experiment driver and the analyses of a run ([`crate::experiment`]): one
+//! enum, each variant naming what went wrong and where (config key, file, component). A
+//! world's own errors (the arena's, a Python environment's exception) travel inside
+//! [`Error::Core`] as [`crate::Error::Environment`]; [`Error::world_source`] finds them.
 
 use std::path::PathBuf;
 
@@ -49,21 +51,19 @@ pub enum Error {
         reason: String,
     },
     /// A new run was asked for in a directory that already holds one.
-    #[error("run directory {} already holds a run (checkpoints/); resume it or choose another \
-             directory", path.display())]
+    #[error("run directory {} already holds a run (config.toml, checkpoints/); \
+             resume it or choose another directory", path.display())]
     RunExists {
         /// The run directory.
         path: PathBuf,
     },
-    /// A learning component failed (non-finite loss, bad state, dimension mismatch).
+    /// A learning component failed (non-finite loss, bad state, dimension mismatch), or the
+    /// world did ([`crate::Error::Environment`]).
     #[error(transparent)]
-    Core(cwyc_core::Error),
-    /// The arena rejected a config or an action.
-    #[error(transparent)]
-    Arena(#[from] crate::ArenaError),
+    Core(#[from] crate::Error),
     /// The MCAP log could not be written or read.
     #[error(transparent)]
-    Record(#[from] cwyc_core::record::RecordError),
+    Record(#[from] crate::record::RecordError),
     /// Training stopped on request (SIGINT/SIGTERM or Ctrl-C in Python) after writing a
     /// checkpoint.
     #[error("interrupted after cycle {cycle}; checkpoint written, resume the run to continue")]
@@ -76,32 +76,27 @@ pub enum Error {
 /// `Result` with [`Error`].
 pub type Result<T, E = Error> = std::result::Result<T, E>;
 
-/// A core error; the arena's own errors, which reach us through the agent as
-/// [`cwyc_core::Error::Environment`], become [`Error::Arena`] again.
-impl From<cwyc_core::Error> for Error {
-    fn from(e: cwyc_core::Error) -> Self {
-        match e {
-            cwyc_core::Error::Environment(source) => match source.downcast::<crate::ArenaError>() {
-                Ok(arena) => Self::Arena(*arena),
-                Err(other) => Self::Core(cwyc_core::Error::Environment(other)),
-            },
-            other => Self::Core(other),
+impl Error {
+    /// The world's own error, if this is one (the arena's `ArenaError`, a Python exception):
+    /// front ends downcast it to show it as itself.
+    pub fn world_source(&self) -> Option<&(dyn std::error::Error + Send + Sync + 'static)> {
+        match self {
+            Self::Core(crate::Error::Environment(source)) => Some(source.as_ref()),
+            _ => None,
         }
     }
-}
 
-impl Error {
     /// An [`Error::Io`] for `path`.
     pub fn io(path: impl Into<PathBuf>) -> impl FnOnce(std::io::Error) -> Self {
         let path = path.into();
         move |source| Self::Io { path, source }
     }
 
-    /// [`Error::Io`] for an I/O failure that a core file helper (`cwyc_core::storage`)
+    /// [`Error::Io`] for an I/O failure that a core file helper (`crate::storage`)
     /// reported; any other core error as [`Error::Core`].
-    pub fn from_storage(e: cwyc_core::Error) -> Self {
+    pub fn from_storage(e: crate::Error) -> Self {
         match e {
-            cwyc_core::Error::Io { path, source } => Self::Io {
+            crate::Error::Io { path, source } => Self::Io {
                 path: path.into(),
                 source,
             },

@@ -1,7 +1,9 @@
-//! The training driver: run directory, cycles, logging, checkpoints, resume, progress.
+//! The training driver: run directory, cycles, logging, checkpoints, resume, progress, on any
+//! [`World`] (one loop, the world a parameter: the arena, a point-mass world, a Python
+//! Gymnasium environment all train through [`train_with`]).
 //!
 //! A run directory holds `config.toml` (the fully resolved config), `log.mcap`
-//! ([`crate::experiment::logging`]), `checkpoints/` ([`crate::experiment::checkpoint`]) and, when the run stops,
+//! ([`crate::experiment::run_log`]), `checkpoints/` ([`crate::experiment::run_checkpoint`]) and, when the run stops,
 //! `summary.json` ([`Summary`]). Resuming loads the newest checkpoint and rewrites the log to
 //! the messages written up to it, so an interrupted and resumed run produces the same log
 //! stream (every topic but `/timing`) as an uninterrupted one.
@@ -13,18 +15,18 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use crate::{Arena, ArenaConfig, ObjectKind};
 use serde::{Deserialize, Serialize};
 
-use crate::experiment::agent::{Agent, LearnReport, Recorded, SubgoalProbes};
-use crate::experiment::checkpoint::{self, Progress};
-use crate::experiment::config::ExperimentConfig;
-use crate::experiment::error::{Error, Result};
-use crate::experiment::logging::{
+use crate::experiment::failure::{Error, Result};
+use crate::experiment::run_checkpoint::{self as checkpoint, Progress};
+use crate::experiment::run_lock::RunLock;
+use crate::experiment::run_log::{
     Allocation, Competence, GoalWeights, Losses, NetWeights, PlannerMatrix, RolloutRecord, RunLog,
     RunMeta, SacLossRecord, SurpriseEvent, Timing, Topic,
 };
-use crate::experiment::run_lock::RunLock;
+use crate::experiment::settings::ExperimentConfig;
+use crate::experiment::world::{self, SubgoalProbes, World};
+use crate::{Agent, Environment, LearnReport, Recorded};
 
 /// Whether to continue a run.
 #[derive(Clone, Debug, PartialEq, Eq)]
@@ -57,7 +59,10 @@ pub struct Summary {
     pub version: String,
     /// Agent preset.
     pub preset: String,
-    /// Arena preset.
+    /// The kind of world ([`World::KIND`]).
+    #[serde(default = "arena_kind")]
+    pub world: String,
+    /// World preset.
     pub env_preset: String,
     /// Seed.
     pub seed: u64,
@@ -81,8 +86,8 @@ pub struct Summary {
     pub final_overall: f64,
     /// Best overall competence seen.
     pub best_overall: f64,
-    /// The arena's achievable overall competence.
-    pub max_competence: f64,
+    /// The world's achievable overall competence, where it knows it ([`World::max_competence`]).
+    pub max_competence: Option<f64>,
     /// The newest checkpoint.
     pub checkpoint: Option<PathBuf>,
     /// What the session warned about (a newest checkpoint that could not be used).
@@ -135,27 +140,15 @@ pub struct CycleStatus {
     pub timing: Timing,
 }
 
-/// The best overall competence an arena allows: locomotion and every movable object 1, an
-/// unreliable object its responsiveness probability, static and random objects 0, averaged
-/// over the tasks (Sec. 3.2: 0.7 in the tool-use arena).
-pub fn max_competence(env: &ArenaConfig) -> f64 {
-    let per: f64 = env
-        .objects
-        .iter()
-        .map(|o| match o.kind {
-            ObjectKind::Tool | ObjectKind::Heavy => 1.0,
-            ObjectKind::Unreliable => o.responsive_probability(),
-            _ => 0.0,
-        })
-        .sum();
-    (1.0 + per) / (1.0 + env.objects.len() as f64)
+fn arena_kind() -> String {
+    "arena".into()
 }
 
 /// Reads `config.toml` of a run directory.
 ///
 /// # Errors
 /// [`Error::RunDir`] if it is missing, [`Error::Config`] if it does not parse.
-pub fn read_run_config(run_dir: &Path) -> Result<ExperimentConfig> {
+pub fn read_run_config<W: World>(run_dir: &Path) -> Result<ExperimentConfig<W>> {
     let path = run_dir.join("config.toml");
     let text = std::fs::read_to_string(&path).map_err(|e| Error::RunDir {
         path: run_dir.to_path_buf(),
@@ -168,8 +161,30 @@ fn map_of<T: Clone>(names: &[String], v: &[T]) -> BTreeMap<String, T> {
     names.iter().cloned().zip(v.iter().cloned()).collect()
 }
 
-struct Session<'a> {
-    config: &'a ExperimentConfig,
+/// The kind of world a run directory's `config.toml` describes (its `world` key; `arena` when
+/// it has none), so a front end knows which [`World`] to read it with.
+///
+/// # Errors
+/// [`Error::RunDir`] if it is missing or unreadable, [`Error::Config`] if it is no TOML or
+/// `world` is not a string.
+pub fn run_world_kind(run_dir: &Path) -> Result<String> {
+    let path = run_dir.join("config.toml");
+    let text = std::fs::read_to_string(&path).map_err(|e| Error::RunDir {
+        path: run_dir.to_path_buf(),
+        reason: format!("cannot read config.toml: {e}"),
+    })?;
+    let table: toml::Table = text
+        .parse()
+        .map_err(|e: toml::de::Error| Error::config(path.display().to_string(), e.to_string()))?;
+    match table.get("world") {
+        None => Ok("arena".into()),
+        Some(toml::Value::String(s)) => Ok(s.clone()),
+        Some(_) => Err(Error::config("world", "must be a string")),
+    }
+}
+
+struct Session<'a, W> {
+    config: &'a ExperimentConfig<W>,
     names: Vec<String>,
     log: RunLog,
     frame_ns: u64,
@@ -181,7 +196,7 @@ struct Session<'a> {
 /// How many states per network [`NetWeights::subgoal_error`] averages over.
 const SUBGOAL_PROBES: usize = 32;
 
-impl Session<'_> {
+impl<W: World> Session<'_, W> {
     fn time(&self, env_steps: u64) -> u64 {
         env_steps * self.frame_ns
     }
@@ -190,7 +205,7 @@ impl Session<'_> {
         &mut self,
         agent: &Agent,
         p: &Progress,
-        rollouts: &[Recorded],
+        rollouts: &[Recorded<W::Frame>],
         report: &LearnReport,
     ) -> Result<()> {
         let names = &self.names;
@@ -230,7 +245,7 @@ impl Session<'_> {
                 }
             }
             for f in &recorded.frames {
-                self.log.write(Topic::Arena, f.time_ns, &f.frame)?;
+                self.log.write_frame(f.time_ns, &f.frame)?;
             }
         }
         let comp = Competence {
@@ -326,20 +341,30 @@ impl Session<'_> {
 }
 
 /// What [`prepare`] found: the config to run and, when resuming, the checkpoint loaded.
-struct Start {
-    config: ExperimentConfig,
+struct Start<W> {
+    config: ExperimentConfig<W>,
     resumed: Option<(PathBuf, Agent, Progress)>,
     warnings: Vec<String>,
 }
 
 /// Every check of [`train`] before anything is written: whether the directory may be
-/// (re)started, the config, and, when resuming, the newest usable checkpoint (an unusable
-/// newest one, corrupt or foreign, is skipped with a warning naming both). Reads only.
-fn prepare(config: Option<&ExperimentConfig>, opts: &TrainOptions) -> Result<Start> {
+/// (re)started, the config, the world (made once: a world that cannot be made fails here),
+/// and, when resuming, the newest usable checkpoint (an unusable newest one, corrupt or
+/// foreign, is skipped with a warning naming both). Reads only.
+fn prepare<W: World>(
+    config: Option<&ExperimentConfig<W>>,
+    opts: &TrainOptions,
+) -> Result<Start<W>> {
     let dir = &opts.run_dir;
     let checkpoints = checkpoint::list(dir)?;
+    // A run that has started but not yet written its first checkpoint (its `config.toml` is
+    // written once the session holds the directory and has created the log) is a run too: a
+    // new run never replaces it. A log without `config.toml` is a session that failed before
+    // it committed to its run (a full disk), which the next session overwrites.
+    let started = dir.join("config.toml").exists();
     let resuming = match (&opts.resume, checkpoints.is_empty()) {
         (Resume::Never, false) => return Err(Error::RunExists { path: dir.clone() }),
+        (Resume::Never, true) if started => return Err(Error::RunExists { path: dir.clone() }),
         (Resume::Required, true) => {
             return Err(Error::RunDir {
                 path: dir.clone(),
@@ -350,10 +375,34 @@ fn prepare(config: Option<&ExperimentConfig>, opts: &TrainOptions) -> Result<Sta
     };
     let stored = if resuming {
         Some(read_run_config(dir)?)
+    } else if started {
+        // `--resume auto` on a run without a checkpoint starts it again from the beginning,
+        // which reproduces what it had done (same seed, same config), so nothing is lost; a
+        // directory of another run, or one whose config cannot be read, is refused.
+        match read_run_config::<W>(dir) {
+            Ok(s) if config.is_none_or(|c| s.same_run_as(c)) => Some(s),
+            Ok(_) => {
+                return Err(Error::RunDir {
+                    path: dir.clone(),
+                    reason: "holds another run that has no checkpoint yet (config.toml); \
+                             choose another directory"
+                        .into(),
+                });
+            }
+            Err(e) => {
+                return Err(Error::RunDir {
+                    path: dir.clone(),
+                    reason: format!(
+                        "holds a started run whose config cannot be read ({e}); choose \
+                         another directory"
+                    ),
+                });
+            }
+        }
     } else {
         None
     };
-    let config: ExperimentConfig = match (config, &stored) {
+    let config: ExperimentConfig<W> = match (config, &stored) {
         (Some(c), Some(s)) => {
             if !s.same_run_as(c) {
                 return Err(Error::RunDir {
@@ -375,6 +424,11 @@ fn prepare(config: Option<&ExperimentConfig>, opts: &TrainOptions) -> Result<Sta
         }
     };
     config.validate()?;
+    if !resuming {
+        // The agent is built for the world before anything is written, so a world that
+        // cannot be made, or an agent that does not fit it, leaves no directory behind.
+        world::build(&config)?;
+    }
     let mut warnings = Vec::new();
     let mut resumed = None;
     if resuming {
@@ -427,7 +481,7 @@ fn prepare(config: Option<&ExperimentConfig>, opts: &TrainOptions) -> Result<Sta
 /// # Errors
 /// [`Error::Io`]; the temporary file is removed and `path` is left as it was.
 pub(crate) fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    cwyc_core::storage::write_atomic(path, bytes).map_err(Error::from_storage)
+    crate::storage::write_atomic(path, bytes).map_err(Error::from_storage)
 }
 
 /// Trains (or continues) the run of `config` in `opts.run_dir`. `config = None` resumes with
@@ -438,8 +492,8 @@ pub(crate) fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
 /// [`Error::RunDir`] for a run directory that holds another run (without resume) or no
 /// checkpoint (resume required); [`Error::Checkpoint`] for a bad checkpoint; any component's
 /// error (a NaN names its component); [`Error::Interrupted`].
-pub fn train(
-    config: Option<&ExperimentConfig>,
+pub fn train<W: World>(
+    config: Option<&ExperimentConfig<W>>,
     opts: &TrainOptions,
     should_stop: &mut dyn FnMut() -> bool,
 ) -> Result<Summary> {
@@ -452,8 +506,8 @@ pub fn train(
 ///
 /// # Errors
 /// As [`train`].
-pub fn train_with(
-    config: Option<&ExperimentConfig>,
+pub fn train_with<W: World>(
+    config: Option<&ExperimentConfig<W>>,
     opts: &TrainOptions,
     should_stop: &mut dyn FnMut() -> bool,
     on_event: &mut dyn FnMut(Event<'_>),
@@ -477,13 +531,19 @@ pub fn train_with(
     let latest = resumed.as_ref().map(|r| r.0.clone());
     let (mut agent, mut progress, log) = match resumed {
         Some((_, agent, progress)) => {
-            let log = RunLog::resume(&log_path, config.run.flush_every, progress.log_messages)?;
+            let log = RunLog::resume::<W::Frame>(
+                &log_path,
+                config.run.flush_every,
+                W::FRAME_TOPIC,
+                progress.log_messages,
+            )?;
             (agent, progress, log)
         }
         None => {
-            let agent = crate::experiment::agent::build(&config)?;
+            let agent = world::build(&config)?;
             let k = agent.tasks().len();
-            let log = RunLog::create(&log_path, config.run.flush_every)?;
+            let log =
+                RunLog::create::<W::Frame>(&log_path, config.run.flush_every, W::FRAME_TOPIC)?;
             let progress = Progress {
                 best: vec![0.0; k],
                 ..Progress::default()
@@ -497,8 +557,12 @@ pub fn train_with(
         config.to_toml_string()?.as_bytes(),
     )?;
     let names = agent.task_names();
-    let frame_ns = crate::experiment::logging::step_ns(config.env.physics.dt);
-    let mut s = Session {
+    let mut envs: Vec<W::Env> = (0..config.agent.rollouts)
+        .map(|_| config.env.make())
+        .collect::<Result<_>>()?;
+    let spec = envs[0].spec().clone();
+    let frame_ns = spec.step_ns();
+    let mut s: Session<'_, W> = Session {
         config: &config,
         names: names.clone(),
         log,
@@ -511,26 +575,23 @@ pub fn train_with(
         },
     };
     if !resuming {
-        let arena = Arena::new(config.env.clone())?;
         let meta = RunMeta {
             version: env!("CARGO_PKG_VERSION").into(),
             preset: config.preset.clone(),
+            world: config.world.clone(),
             env_preset: config.env_preset.clone(),
             seed: config.seed,
             tasks: names.clone(),
-            coordinates: arena.coordinate_names().to_vec(),
+            coordinates: spec.coordinates.clone(),
             pairs: agent.goals.pairs().iter().map(|&(k, l)| [k, l]).collect(),
-            max_competence: max_competence(&config.env),
-            half_size: config.env.half_size,
+            max_competence: config.env.max_competence(),
+            half_size: config.env.half_size(),
             config: config.to_toml_string()?,
         };
         s.log.write(Topic::Meta, 0, &meta)?;
         s.log.flush()?;
     }
 
-    let mut arenas: Vec<Arena> = (0..config.agent.rollouts)
-        .map(|_| Arena::new(config.env.clone()))
-        .collect::<std::result::Result<_, _>>()?;
     let threads = opts.threads.max(1);
     on_event(Event::Start {
         cycle: progress.cycle,
@@ -545,7 +606,7 @@ pub fn train_with(
     let mut last_checkpoint: Option<PathBuf> = latest.clone().filter(|_| resuming);
     // The cycle of the newest checkpoint on disk (the resumed one, or none for a new run).
     let mut saved_at = last_checkpoint.as_ref().map(|_| progress.cycle);
-    let save = |agent: &Agent, progress: &mut Progress, log: &RunLog| {
+    let save = |agent: &Agent, progress: &mut Progress, log: &RunLog| -> Result<PathBuf> {
         progress.log_messages = log.written();
         checkpoint::save(dir, &config, agent, progress, config.run.keep_checkpoints)
     };
@@ -560,13 +621,13 @@ pub fn train_with(
         let c = progress.cycle;
         let scene = config.run.scene_every > 0 && c % config.run.scene_every == 0;
         let t0 = s.time(progress.env_steps) + 1;
-        let frames = scene.then_some(cwyc_core::FrameSchedule {
+        let frames = (scene && W::FRAME_TOPIC.is_some()).then_some(crate::FrameSchedule {
             every: config.run.scene_stride,
             start_ns: t0,
         });
-        let cycle = agent.cycle(&mut arenas, c, frames, threads)?;
+        let cycle = agent.cycle(&mut envs, c, frames, threads)?;
         let steps = cycle.steps();
-        let cwyc_core::Cycle {
+        let crate::Cycle {
             rollouts,
             rollout_s,
             learn: report,
@@ -625,6 +686,7 @@ pub fn train_with(
     let summary = Summary {
         version: env!("CARGO_PKG_VERSION").into(),
         preset: config.preset.clone(),
+        world: config.world.clone(),
         env_preset: config.env_preset.clone(),
         seed: config.seed,
         cycles: progress.cycle,
@@ -637,7 +699,7 @@ pub fn train_with(
         best_competence: map_of(&names, &progress.best),
         final_overall: sr.iter().sum::<f64>() / sr.len() as f64,
         best_overall: progress.best_overall,
-        max_competence: max_competence(&config.env),
+        max_competence: config.env.max_competence(),
         checkpoint: last_checkpoint,
         warnings,
     };

@@ -1,7 +1,8 @@
 //! The run log `log.mcap`: one JSON-schema channel per topic, readable in Foxglove and from
 //! Python (`cwyc.read_log`).
 //!
-//! Log times are *simulated* time, `env_steps · dt` (0.05 s per env step), so that the same
+//! Log times are *simulated* time, `env_steps · dt` (the world's [`crate::EnvSpec::step_seconds`];
+//! 0.05 s per env step in the arena), so that the same
 //! seed gives the same log byte for byte apart from the `/timing` topic (wall-clock seconds),
 //! and so that Foxglove's timeline is the agent's experience. A cycle's messages carry the time
 //! at its end; a logged rollout's scenes start at the cycle's start and advance by `dt` per
@@ -18,17 +19,16 @@
 //! | `/losses` | [`Losses`] | every cycle |
 //! | `/goal_proposal/weights` | [`GoalWeights`] | every `run.weights_every` cycles (Fig. 4a / S1) |
 //! | `/timing` | [`Timing`] | every cycle (wall clock: not reproducible) |
-//! | `/arena` | `foxglove.SceneUpdate` | one rollout every `run.scene_every` cycles |
+//! | the world's frame topic (the arena's `/arena`, `foxglove.SceneUpdate`) | the world's frame | one rollout every `run.scene_every` cycles, for a world with frames ([`crate::experiment::World::FRAME_TOPIC`]) |
 
 use std::collections::BTreeMap;
 use std::path::Path;
 
-use crate::scene::SceneUpdate;
-use cwyc_core::record::{Channel, McapLog, for_each_raw};
+use crate::record::{Channel, McapLog, for_each_raw};
 use schemars::JsonSchema;
 use serde::Serialize;
 
-use crate::experiment::error::Result;
+use crate::experiment::failure::{Error, Result};
 
 /// Describes the run: written once at the start of the log.
 #[derive(Clone, Debug, Serialize, JsonSchema)]
@@ -37,7 +37,9 @@ pub struct RunMeta {
     pub version: String,
     /// Agent preset.
     pub preset: String,
-    /// Arena preset.
+    /// The kind of world ([`crate::experiment::World::KIND`]).
+    pub world: String,
+    /// World preset.
     pub env_preset: String,
     /// Seed.
     pub seed: u64,
@@ -47,11 +49,11 @@ pub struct RunMeta {
     pub coordinates: Vec<String>,
     /// The coordinate pairs `(k, l)` of G's weights, in the order of [`GoalWeights`].
     pub pairs: Vec<[usize; 2]>,
-    /// The best overall competence this arena allows (Sec. 3.2: 0.7 in tool-use: the 50 %
-    /// object counts 0.5, the random object 0).
-    pub max_competence: f64,
-    /// Arena half size (for maps over the arena).
-    pub half_size: f32,
+    /// The best overall competence this world allows, where it knows it (Sec. 3.2: 0.7 in
+    /// tool-use: the 50 % object counts 0.5, the random object 0).
+    pub max_competence: Option<f64>,
+    /// Half the side of a square world (the arena's `half_size`, for maps over it).
+    pub half_size: Option<f32>,
     /// The resolved config as TOML.
     pub config: String,
 }
@@ -184,8 +186,8 @@ pub struct NetWeights {
     pub min_abs: Vec<f32>,
     /// Mean distance between G's noiseless subgoal and the ideal one (the next task's
     /// coordinates) over 32 fixed states in which the current task starts its segment of a
-    /// working chain ([`crate::experiment::agent::SubgoalProbes`]; the poster's plot of G's error against
-    /// its positives; [`crate::experiment::agent::Agent::subgoal_gap`]). `null` when the goal spaces
+    /// working chain ([`crate::experiment::world::SubgoalProbes`]; the poster's plot of G's error against
+    /// its positives; [`crate::Agent::subgoal_gap`]). `null` when the goal spaces
     /// differ in size.
     pub subgoal_error: Option<f64>,
     /// Fraction of those states whose subgoal lies within the current task's δ of the ideal
@@ -230,7 +232,7 @@ pub struct Timing {
     pub steps_per_s: f64,
 }
 
-pub use cwyc_core::env::step_ns;
+pub use crate::env::step_ns;
 
 /// The open log with its channels.
 pub struct RunLog {
@@ -245,7 +247,8 @@ pub struct RunLog {
     losses: Channel,
     weights: Channel,
     timing: Channel,
-    arena: Channel,
+    /// The world's frames: its topic name and channel (none for a world without frames).
+    frames: Option<(String, Channel)>,
 }
 
 /// Topics whose messages are identical between runs with the same seed and config.
@@ -260,13 +263,19 @@ pub const REPRODUCIBLE_TOPICS: &[&str] = &[
     "/goal_proposal/weights",
     "/arena",
 ];
+// (`/arena` is the arena's frame topic; a world's own frame topic is as reproducible.)
 
 impl RunLog {
-    /// Creates (truncates) the log at `path` and registers the channels.
+    /// Creates (truncates) the log at `path` and registers the channels; `frames` is the
+    /// topic and schema name of the world's frames of type `F`, if it has any.
     ///
     /// # Errors
     /// [`crate::experiment::Error::Record`] if the file cannot be written.
-    pub fn create(path: &Path, flush_every: usize) -> Result<Self> {
+    pub fn create<F: Serialize + JsonSchema>(
+        path: &Path,
+        flush_every: usize,
+        frames: Option<(&str, &str)>,
+    ) -> Result<Self> {
         let mut log = McapLog::create(path, flush_every)?;
         Ok(Self {
             meta: log.channel::<RunMeta>("/meta", "cwyc.RunMeta")?,
@@ -278,7 +287,12 @@ impl RunLog {
             losses: log.channel::<Losses>("/losses", "cwyc.Losses")?,
             weights: log.channel::<GoalWeights>("/goal_proposal/weights", "cwyc.GoalWeights")?,
             timing: log.channel::<Timing>("/timing", "cwyc.Timing")?,
-            arena: log.channel::<SceneUpdate>("/arena", "foxglove.SceneUpdate")?,
+            frames: match frames {
+                Some((topic, schema)) => {
+                    Some((topic.to_string(), log.channel::<F>(topic, schema)?))
+                }
+                None => None,
+            },
             log,
             written: 0,
         })
@@ -291,9 +305,14 @@ impl RunLog {
     /// # Errors
     /// [`crate::experiment::Error::RunDir`] if the old log holds fewer than `keep` readable messages;
     /// [`crate::experiment::Error::Record`] / [`crate::experiment::Error::Io`] if the new log cannot be written.
-    pub fn resume(path: &Path, flush_every: usize, keep: u64) -> Result<Self> {
+    pub fn resume<F: Serialize + JsonSchema>(
+        path: &Path,
+        flush_every: usize,
+        frames: Option<(&str, &str)>,
+        keep: u64,
+    ) -> Result<Self> {
         let tmp = path.with_extension("mcap.resume");
-        let result = Self::copy_prefix(path, &tmp, flush_every, keep);
+        let result = Self::copy_prefix::<F>(path, &tmp, flush_every, frames, keep);
         if result.is_err() {
             // A refused resume leaves the run directory as it was.
             let _ = std::fs::remove_file(&tmp);
@@ -301,15 +320,23 @@ impl RunLog {
         result
     }
 
-    fn copy_prefix(path: &Path, tmp: &Path, flush_every: usize, keep: u64) -> Result<Self> {
-        let mut log = Self::create(tmp, flush_every)?;
+    fn copy_prefix<F: Serialize + JsonSchema>(
+        path: &Path,
+        tmp: &Path,
+        flush_every: usize,
+        frames: Option<(&str, &str)>,
+        keep: u64,
+    ) -> Result<Self> {
+        let mut log = Self::create::<F>(tmp, flush_every, frames)?;
         let mut failed = None;
         if keep > 0 {
             // Copy the raw payloads: a long run's log need not be parsed to be resumed. The
             // reader checks CRCs, so damage is reported, not copied under fresh CRCs.
             let read = for_each_raw(path, |topic, _schema, time, data| {
-                let Some(ch) = Topic::from_name(topic).map(|t| log.channel(t)) else {
-                    return true; // not ours: left out
+                let ch = match (Topic::from_name(topic), &log.frames) {
+                    (Some(t), _) => log.channel(t),
+                    (None, Some((name, ch))) if name == topic => *ch,
+                    _ => return true, // not ours: left out
                 };
                 if let Err(e) = log.log.write_raw(ch, time, data) {
                     failed = Some(e);
@@ -325,7 +352,7 @@ impl RunLog {
             read?;
         }
         if log.written < keep {
-            return Err(crate::experiment::error::Error::RunDir {
+            return Err(Error::RunDir {
                 path: path.to_path_buf(),
                 reason: format!(
                     "the log holds {} readable messages, the checkpoint expects at least {keep}",
@@ -334,7 +361,7 @@ impl RunLog {
             });
         }
         log.flush()?;
-        std::fs::rename(tmp, path).map_err(crate::experiment::error::Error::io(path))?;
+        std::fs::rename(tmp, path).map_err(Error::io(path))?;
         Ok(log)
     }
 
@@ -349,8 +376,19 @@ impl RunLog {
             Topic::Losses => self.losses,
             Topic::Weights => self.weights,
             Topic::Timing => self.timing,
-            Topic::Arena => self.arena,
         }
+    }
+
+    /// Writes one of the world's frames at `log_time_ns` (nothing for a world without frames).
+    ///
+    /// # Errors
+    /// [`crate::experiment::Error::Record`].
+    pub fn write_frame<F: Serialize>(&mut self, log_time_ns: u64, frame: &F) -> Result<()> {
+        if let Some((_, ch)) = &self.frames {
+            self.log.write(*ch, log_time_ns, frame)?;
+            self.written += 1;
+        }
+        Ok(())
     }
 
     /// Writes `msg` on `topic`'s channel at `log_time_ns`.
@@ -388,7 +426,8 @@ impl RunLog {
     }
 }
 
-/// The log's topics (names in [`TOPICS`]).
+/// The log's own topics (names in [`TOPICS`]); the world's frames have a topic of the
+/// world's ([`RunLog::write_frame`]).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Topic {
     /// `/meta`
@@ -409,8 +448,6 @@ pub enum Topic {
     Weights,
     /// `/timing`
     Timing,
-    /// `/arena`
-    Arena,
 }
 
 /// Every topic with its name, in channel order.
@@ -424,7 +461,6 @@ pub const TOPICS: &[(Topic, &str)] = &[
     (Topic::Losses, "/losses"),
     (Topic::Weights, "/goal_proposal/weights"),
     (Topic::Timing, "/timing"),
-    (Topic::Arena, "/arena"),
 ];
 
 impl Topic {

@@ -13,7 +13,7 @@
 use std::fs::File;
 use std::path::{Path, PathBuf};
 
-use crate::experiment::error::{Error, Result};
+use crate::experiment::failure::{Error, Result};
 
 /// Name of the lock file in a run directory.
 pub const LOCK_FILE: &str = ".lock";
@@ -77,7 +77,7 @@ impl RunLock {
             std::process::id(),
             host()
         );
-        crate::experiment::train::write_atomic(&self.path, text.as_bytes())
+        crate::experiment::driver::write_atomic(&self.path, text.as_bytes())
     }
 }
 

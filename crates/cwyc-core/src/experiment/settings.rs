@@ -22,48 +22,76 @@
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
-use crate::ArenaConfig;
+use crate::experiment::failure::{Error, Result};
+use crate::experiment::world::World;
 
-use crate::experiment::error::{Error, Result};
-
-/// A training run: what to train, on which arena, for how long, and how to record it.
+/// A training run: what to train, on which world, for how long, and how to record it. `W` is
+/// the world's description ([`World`]; the arena's `ArenaConfig` in crate `cwyc-env`).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct ExperimentConfig {
+#[serde(deny_unknown_fields, bound = "W: World")]
+pub struct ExperimentConfig<W> {
+    /// Which kind of world `env` describes ([`World::KIND`]): `arena` for the tool-use arena
+    /// (the default, so a `config.toml` written before worlds had kinds reads as an arena's).
+    #[serde(default = "arena_kind")]
+    pub world: String,
     /// The agent preset this config started from (`cwyc presets`). Wherever it is given (the
     /// preset argument, a config file's `preset`, an override `preset=…`) it selects that
     /// preset's layer, so the recorded name is what ran; layers that disagree are an error.
     pub preset: String,
-    /// The arena preset the `env` table started from; selected like `preset`.
+    /// The world preset the `env` table started from (the arena's `tool-use`); selected like
+    /// `preset`.
     pub env_preset: String,
     /// The one seed every random stream is derived from.
+    #[serde(default)]
     pub seed: u64,
     /// Budget in environment steps (the sum of rollout lengths; paper Fig. 3: 10⁷).
+    #[serde(default = "default_steps")]
     pub steps: u64,
-    /// The arena (crate `cwyc-env`).
-    pub env: ArenaConfig,
+    /// The world's description ([`World`]).
+    pub env: W,
     /// The agent: every component of Fig. 2 and the loop's own settings.
+    #[serde(default)]
     pub agent: AgentConfig,
     /// Checkpoints, logs and progress reports (they do not change what is learned).
+    #[serde(default)]
     pub run: RunConfig,
 }
 
-impl Default for ExperimentConfig {
-    fn default() -> Self {
+fn arena_kind() -> String {
+    "arena".into()
+}
+
+fn default_steps() -> u64 {
+    10_000_000
+}
+
+impl<W: World> ExperimentConfig<W> {
+    /// The defaults (the full CWYC agent, 10⁷ steps, seed 0) on world `env` of preset
+    /// `env_preset`.
+    pub fn with_world(env_preset: impl Into<String>, env: W) -> Self {
         Self {
+            world: W::KIND.into(),
             preset: "cwyc".into(),
-            env_preset: "tool-use".into(),
+            env_preset: env_preset.into(),
             seed: 0,
-            steps: 10_000_000,
-            env: ArenaConfig::tool_use(),
+            steps: default_steps(),
+            env,
             agent: AgentConfig::default(),
             run: RunConfig::default(),
         }
     }
 }
 
+/// The defaults on the world's default description (the arena's: the full CWYC agent on
+/// `tool-use`, 10⁷ steps, seed 0).
+impl<W: World + Default> Default for ExperimentConfig<W> {
+    fn default() -> Self {
+        Self::with_world(W::default_preset(), W::default())
+    }
+}
+
 /// The agent of Fig. 2 and Algorithm 1 (defined in `cwyc-core`, which builds the agent).
-pub use cwyc_core::AgentConfig;
+pub use crate::AgentConfig;
 
 /// How a run is recorded.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
@@ -174,7 +202,21 @@ impl ConfigLayers {
     /// # Errors
     /// [`Error::UnknownPreset`] (agent or arena), [`Error::Config`] naming the key for a TOML
     /// syntax error, an unknown key, a wrong type or an invalid value.
-    pub fn resolve(&self) -> Result<ExperimentConfig> {
+    pub fn resolve<W: World>(&self) -> Result<ExperimentConfig<W>> {
+        self.resolve_with(None)
+    }
+
+    /// [`resolve`](Self::resolve) on a world given by value instead of by preset (a Python
+    /// world's description, read from its spaces): `world` is the base of the `env` table, and
+    /// its name is the `env_preset` unless a layer names the same one.
+    ///
+    /// # Errors
+    /// As [`resolve`](Self::resolve); a layer naming another `env_preset` is an error.
+    pub fn resolve_on<W: World>(&self, name: &str, world: W) -> Result<ExperimentConfig<W>> {
+        self.resolve_with(Some((name, world)))
+    }
+
+    fn resolve_with<W: World>(&self, given: Option<(&str, W)>) -> Result<ExperimentConfig<W>> {
         let file = match &self.file {
             Some((name, text)) => Some((name.as_str(), parse_table(text, name)?)),
             None => None,
@@ -187,6 +229,11 @@ impl ConfigLayers {
         // `preset` and `env_preset` name what the run is: whichever layer gives them selects
         // that preset's layer (so the recorded identity is what ran), and layers that disagree
         // are an error.
+        let (given_name, given_world) = match given {
+            Some((name, w)) => (Some(name.to_string()), Some(w)),
+            None => (None, None),
+        };
+        let env_flag = given_name.clone().or_else(|| self.env_preset.clone());
         let chosen = |key: &str, flag: &Option<String>, flag_name: &str| -> Result<String> {
             let mut found: Option<(String, String)> =
                 flag.as_ref().map(|v| (v.clone(), flag_name.to_string()));
@@ -217,29 +264,24 @@ impl ConfigLayers {
                     if key == "preset" {
                         "cwyc".into()
                     } else {
-                        "tool-use".into()
+                        W::default_preset().into()
                     }
                 },
                 |(v, _)| v,
             ))
         };
         let preset_name = &chosen("preset", &self.preset, "the preset argument")?;
-        let env_name = &chosen("env_preset", &self.env_preset, "the arena preset argument")?;
+        let env_name = &chosen("env_preset", &env_flag, "the world preset argument")?;
         let p = preset(preset_name)?;
-        let env = ArenaConfig::preset(env_name).map_err(|_| Error::UnknownPreset {
-            name: env_name.into(),
-            known: crate::PRESETS
-                .iter()
-                .map(|p| p.0)
-                .collect::<Vec<_>>()
-                .join(", "),
-        })?;
-        let base = ExperimentConfig {
-            preset: preset_name.into(),
-            env_preset: env_name.into(),
-            env,
-            ..ExperimentConfig::default()
+        let env = match given_world {
+            Some(w) => w,
+            None => W::preset(env_name).ok_or_else(|| Error::UnknownPreset {
+                name: env_name.into(),
+                known: W::preset_names().join(", "),
+            })?,
         };
+        let mut base = ExperimentConfig::with_world(env_name.clone(), env);
+        base.preset = preset_name.into();
         let mut value =
             toml::Value::try_from(&base).map_err(|e| Error::config("defaults", e.to_string()))?;
         let mut layer = parse_table(p.toml, &format!("preset {preset_name}"))?;
@@ -262,7 +304,7 @@ impl ConfigLayers {
     }
 }
 
-impl ExperimentConfig {
+impl<W: World> ExperimentConfig<W> {
     /// Parses a fully written config (a run directory's `config.toml`).
     ///
     /// # Errors
@@ -287,23 +329,27 @@ impl ExperimentConfig {
     /// [`Error::Config`] naming the section.
     pub fn validate(&self) -> Result<()> {
         preset(&self.preset).map_err(|e| Error::config("preset", e.to_string()))?;
-        if !crate::PRESETS.iter().any(|(n, _)| *n == self.env_preset) {
+        if self.world != W::KIND {
             return Err(Error::config(
-                "env_preset",
+                "world",
                 format!(
-                    "unknown arena preset `{}` (known: {})",
-                    self.env_preset,
-                    crate::PRESETS
-                        .iter()
-                        .map(|p| p.0)
-                        .collect::<Vec<_>>()
-                        .join(", ")
+                    "this config describes a world of kind `{}`, not `{}`",
+                    self.world,
+                    W::KIND
                 ),
             ));
         }
-        self.env
-            .validate()
-            .map_err(|e| Error::config("env", e.to_string()))?;
+        if W::preset(&self.env_preset).is_none() && W::preset(W::default_preset()).is_some() {
+            return Err(Error::config(
+                "env_preset",
+                format!(
+                    "unknown world preset `{}` (known: {})",
+                    self.env_preset,
+                    W::preset_names().join(", ")
+                ),
+            ));
+        }
+        self.env.validate()?;
         let a = &self.agent;
         let wrap = |key: &str, r: std::result::Result<(), String>| {
             r.map_err(|reason| Error::config(format!("agent.{key}"), reason))
@@ -324,10 +370,8 @@ impl ExperimentConfig {
             return Err(Error::config("agent.rollouts", "must be at least 1"));
         }
         // Sizes that allocate: bounded so that a typo is an error, not an aborted process.
-        let sizes: [(&str, usize, usize); 8] = [
+        let sizes: [(&str, usize, usize); 6] = [
             ("agent.rollouts", a.rollouts, 1024),
-            ("env.episode_len", self.env.episode_len, 100_000),
-            ("env.physics.substeps", self.env.physics.substeps, 1000),
             ("agent.sac.batch_size", a.sac.batch_size, 65_536),
             ("agent.sac.buffer_size", a.sac.buffer_size, 100_000_000),
             (
@@ -361,13 +405,11 @@ impl ExperimentConfig {
                 ));
             }
         }
-        if !(a.goal_margin.is_finite()
-            && a.goal_margin >= 0.0
-            && a.goal_margin < self.env.half_size)
-        {
+        // The margin against the world's ranges is checked when the agent is built for them.
+        if !(a.goal_margin.is_finite() && a.goal_margin >= 0.0) {
             return Err(Error::config(
                 "agent.goal_margin",
-                format!("must be in [0, env.half_size = {})", self.env.half_size),
+                format!("must be a finite number ≥ 0, got {}", a.goal_margin),
             ));
         }
         if self.steps == 0 {
@@ -460,7 +502,7 @@ fn merge(base: &mut toml::Value, over: toml::Value) {
     }
 }
 
-fn from_value(value: toml::Value) -> Result<ExperimentConfig> {
+fn from_value<W: World>(value: toml::Value) -> Result<ExperimentConfig<W>> {
     serde_path_to_error::deserialize(value).map_err(|e| {
         let path = e.path().to_string();
         Error::config(
@@ -468,202 +510,4 @@ fn from_value(value: toml::Value) -> Result<ExperimentConfig> {
             e.into_inner().to_string(),
         )
     })
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use cwyc_core::{GoalProposalConfig, PlannerConfig, SelectorConfig};
-
-    fn layers(preset: &str, sets: &[&str]) -> ConfigLayers {
-        ConfigLayers {
-            preset: Some(preset.into()),
-            sets: sets.iter().map(|s| s.to_string()).collect(),
-            ..ConfigLayers::default()
-        }
-    }
-
-    #[test]
-    fn the_preset_key_selects_the_preset_wherever_it_is_given() {
-        let sac = layers("sac", &[]).resolve().unwrap();
-        let by_set = ConfigLayers {
-            sets: vec!["preset=sac".into()],
-            ..ConfigLayers::default()
-        }
-        .resolve()
-        .unwrap();
-        assert_eq!(by_set, sac);
-        let by_file = ConfigLayers {
-            file: Some(("f.toml".into(), "preset = \"sac\"\nseed = 3\n".into())),
-            ..ConfigLayers::default()
-        }
-        .resolve()
-        .unwrap();
-        assert_eq!(by_file.agent, sac.agent);
-        assert_eq!((by_file.preset.as_str(), by_file.seed), ("sac", 3));
-        // A run's own config.toml used as a file reproduces that run.
-        let own = ConfigLayers {
-            file: Some(("config.toml".into(), sac.to_toml_string().unwrap())),
-            ..ConfigLayers::default()
-        }
-        .resolve()
-        .unwrap();
-        assert_eq!(own, sac);
-        let env = ConfigLayers {
-            sets: vec!["env_preset=distractor".into()],
-            ..ConfigLayers::default()
-        }
-        .resolve()
-        .unwrap();
-        assert_eq!(env.env, ArenaConfig::preset("distractor").unwrap());
-        for (layers, needle) in [
-            (
-                layers("cwyc", &["preset=sac"]),
-                "contradicts `cwyc` from the preset argument",
-            ),
-            (
-                ConfigLayers {
-                    file: Some(("f.toml".into(), "preset = \"crafted\"".into())),
-                    sets: vec!["preset=sac".into()],
-                    ..ConfigLayers::default()
-                },
-                "contradicts `crafted` from preset in f.toml",
-            ),
-            (layers("cwyc", &["preset=bogus"]), "contradicts"),
-            (
-                ConfigLayers {
-                    sets: vec!["preset=bogus".into()],
-                    ..ConfigLayers::default()
-                },
-                "bogus",
-            ),
-            (
-                ConfigLayers {
-                    sets: vec!["env_preset=moon".into()],
-                    ..ConfigLayers::default()
-                },
-                "moon",
-            ),
-            (layers("cwyc", &["preset=3"]), "must be a string"),
-        ] {
-            let err = layers.resolve().unwrap_err().to_string();
-            assert!(err.contains(needle), "{err}");
-        }
-        let mut text = sac.to_toml_string().unwrap();
-        text = text.replace("preset = \"sac\"", "preset = \"bogus\"");
-        let err = ExperimentConfig::from_toml_str(&text, "config.toml")
-            .unwrap_err()
-            .to_string();
-        assert!(err.contains("bogus"), "{err}");
-    }
-
-    #[test]
-    fn every_preset_resolves_on_every_arena() {
-        for p in PRESETS {
-            assert!(!p.description().is_empty(), "{} has no description", p.name);
-            for (env, _) in crate::PRESETS {
-                let c = ConfigLayers {
-                    env_preset: Some(env.to_string()),
-                    ..layers(p.name, &[])
-                }
-                .resolve()
-                .unwrap_or_else(|e| panic!("{} on {env}: {e}", p.name));
-                assert_eq!(c.preset, p.name);
-                // The written config reads back to the same value.
-                let text = c.to_toml_string().unwrap();
-                assert_eq!(ExperimentConfig::from_toml_str(&text, "t").unwrap(), c);
-            }
-        }
-    }
-
-    #[test]
-    fn presets_select_their_alternatives() {
-        let sac = layers("sac", &[]).resolve().unwrap();
-        assert!(matches!(sac.agent.selector, SelectorConfig::Uniform(_)));
-        assert!(matches!(sac.agent.planner, PlannerConfig::Direct(_)));
-        let crafted = layers("crafted", &[]).resolve().unwrap();
-        assert!(matches!(crafted.agent.planner, PlannerConfig::Crafted(_)));
-        assert!(matches!(
-            crafted.agent.goal_proposal,
-            GoalProposalConfig::Crafted(_)
-        ));
-        let cwyc = layers("cwyc", &[]).resolve().unwrap();
-        assert_eq!(cwyc, ExperimentConfig::default());
-    }
-
-    #[test]
-    fn sets_override_and_switch_kinds() {
-        let c = layers(
-            "cwyc",
-            &[
-                "agent.sac.lr=0.001",
-                "seed=7",
-                "agent.planner.kind=\"direct\"",
-            ],
-        )
-        .resolve()
-        .unwrap();
-        assert_eq!(c.agent.sac.lr, 0.001);
-        assert_eq!(c.seed, 7);
-        assert!(matches!(c.agent.planner, PlannerConfig::Direct(_)));
-        // Switching back to the learned kinds from a preset that replaced them gives every
-        // setting of the learned kind its default, not some older value.
-        let c = layers(
-            "crafted",
-            &[
-                "agent.planner.kind=learned",
-                "agent.goal_proposal.kind=learned",
-            ],
-        )
-        .resolve()
-        .unwrap();
-        assert_eq!(c.agent, AgentConfig::default());
-        // A bare word is a string.
-        let c = layers("cwyc", &["agent.selector.kind=uniform"])
-            .resolve()
-            .unwrap();
-        assert!(matches!(c.agent.selector, SelectorConfig::Uniform(_)));
-        let c = layers(
-            "cwyc",
-            &["agent.sac.entropy={ mode = \"auto\", initial_alpha = 0.1 }"],
-        )
-        .resolve()
-        .unwrap();
-        assert!(matches!(
-            c.agent.sac.entropy,
-            cwyc_core::Entropy::Auto { initial_alpha, target: None } if initial_alpha == 0.1
-        ));
-    }
-
-    #[test]
-    fn errors_name_the_key() {
-        let e = layers("cwyc", &["agent.sac.lrr=0.1"])
-            .resolve()
-            .unwrap_err();
-        let msg = e.to_string();
-        assert!(msg.contains("agent.sac") && msg.contains("lrr"), "{msg}");
-        let e = layers("cwyc", &["agent.sac.lr=fast"])
-            .resolve()
-            .unwrap_err();
-        assert!(e.to_string().contains("agent.sac.lr"), "{e}");
-        let e = layers("cwyc", &["seed"]).resolve().unwrap_err();
-        assert!(e.to_string().contains("key.path=value"), "{e}");
-        let e = layers("nope", &[]).resolve().unwrap_err();
-        assert!(matches!(e, Error::UnknownPreset { .. }), "{e}");
-        let e = layers("cwyc", &["agent.rollouts=0"]).resolve().unwrap_err();
-        assert!(e.to_string().contains("agent.rollouts"), "{e}");
-        let e = layers("cwyc", &["agent.sac.lr=-1"]).resolve().unwrap_err();
-        assert!(e.to_string().contains("agent.sac"), "{e}");
-    }
-
-    #[test]
-    fn same_run_ignores_budget_only() {
-        let a = ExperimentConfig::default();
-        let mut b = a.clone();
-        b.steps += 1;
-        b.run.scene_every = 3;
-        assert!(a.same_run_as(&b));
-        b.seed = 1;
-        assert!(!a.same_run_as(&b));
-    }
 }
