@@ -375,9 +375,12 @@ pub(crate) fn train_world(
         (Resume::Never, _) => None,
         (_, dir) => dir.as_deref(),
     };
-    let cfg = world_layers(preset, sets, resume_dir)?
+    let adapter = world.make_adapter.clone();
+    let mut cfg = world_layers(preset, sets, resume_dir)?
         .resolve_on(PRESET, world)
         .map_err(experiment_err)?;
+    // Layering goes through the description's data, which does not hold the adapter factory.
+    cfg.env.make_adapter = adapter;
     check_config_sizes(&cfg, cfg.env.episode_len)?;
     let run_dir = run_dir.unwrap_or_else(|| crate::training::default_run_dir(&cfg));
     run_session(

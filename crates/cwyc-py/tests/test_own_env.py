@@ -75,7 +75,7 @@ def reproducible(run_dir):
     """Every topic of a run's log but the wall-clock `/timing`, as plain rows."""
     log = cwyc.read_log(os.path.join(run_dir, "log.mcap"))
     return {
-        t: getattr(log, t).to_dict("records")
+        t: log[t].to_dict("records")
         for t in ("competence", "allocation", "planner", "rollouts", "surprise", "losses")
     }
 
@@ -99,8 +99,8 @@ def test_the_agent_learns_to_reach_in_a_gymnasium_env_with_the_run_tooling(tmp_p
     log = cwyc.read_log(d / "log.mcap")
     assert log.complete and log.meta["world"] == "python"
     assert log.meta["coordinates"] == NAMES
-    assert list(log.competence["cycle"]) == [s["cycle"] for s in seen]
-    assert log.competence["reach"].iloc[-1] == seen[-1]["competence"]["reach"]
+    assert list(log["competence"]["cycle"]) == [s["cycle"] for s in seen]
+    assert log["competence"]["reach"].iloc[-1] == seen[-1]["competence"]["reach"]
     # Evaluation re-makes the environment from the factory config.toml names.
     report = cwyc.evaluate(d, episodes=10)
     assert set(report["tasks"]) == {"reach", "push"} and report["env_steps"] == result["env_steps"]
@@ -223,4 +223,4 @@ def test_errors_name_what_is_wrong(tmp_path):
         class Unbounded(PointMass):
             action_space = gym.spaces.Box(-np.inf, np.inf, (2,), np.float32)
 
-        train(100, env=Unbounded)
+        train(100, d, env=Unbounded)
