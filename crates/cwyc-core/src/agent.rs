@@ -35,6 +35,7 @@ use crate::history::{History, HistoryConfig};
 use crate::learn::LearnReport;
 use crate::learners::TaskLearner;
 use crate::planner::{self, PlannerConfig, TaskPlanner};
+use crate::relabel::{RelabelConfig, Reward};
 use crate::replay::ReplayBuffer;
 use crate::rng::{Rng, RngState, derive_seed, tag};
 use crate::rollout::{FrameSchedule, Recorded, RolloutJob, RolloutSpec};
@@ -60,6 +61,12 @@ pub struct AgentConfig {
     pub goal_margin: f32,
     /// One goal-conditioned SAC learner per task (Suppl. A.7, D).
     pub sac: SacConfig,
+    /// The reward the task learners learn from (Suppl. A.1's distance, or HER's sparse one;
+    /// [`crate::relabel`]).
+    pub reward: Reward,
+    /// Hindsight goal relabelling of the learners' replay (off, or HER's `future` with `k`
+    /// copies; [`crate::relabel`]).
+    pub relabel: RelabelConfig,
     /// Success histories and learning progress (Suppl. A.2, G).
     pub history: HistoryConfig,
     /// Forward model and surprise (Suppl. A.2, S3, S13–S14).
@@ -79,6 +86,8 @@ impl Default for AgentConfig {
             resample_goal_every: 5,
             goal_margin: 0.6,
             sac: SacConfig::default(),
+            reward: Reward::default(),
+            relabel: RelabelConfig::default(),
             history: HistoryConfig::default(),
             forward_model: ForwardModelConfig::default(),
             selector: SelectorConfig::default(),

@@ -90,14 +90,53 @@ impl Agent {
                 self.goals.observe(r, &mut self.rng)?;
             }
             self.forward_model.observe(r)?;
-            for t in 0..r.len() {
-                self.learners[r.active()[t]].replay.push(&Transition {
+            self.store_transitions(r)?;
+        }
+        Ok(())
+    }
+
+    /// Every step of `r` into the replay of its active task's learner, with the configured
+    /// reward and, with relabelling on, `k` hindsight copies each ([`crate::relabel`]).
+    fn store_transitions(&mut self, r: &crate::Rollout) -> Result<()> {
+        let (reward, copies) = (self.config.reward, self.config.relabel.copies());
+        let ends = if copies > 0 {
+            crate::relabel::segment_ends(r.active())
+        } else {
+            Vec::new()
+        };
+        let mut hindsight = Vec::new();
+        for t in 0..r.len() {
+            let m = r.active()[t];
+            let task = &self.tasks[m];
+            let next = r.obs(t + 1);
+            let learner = &mut self.learners[m];
+            learner.replay.push(&Transition {
+                obs: r.obs(t),
+                goal: r.goal(t),
+                action: r.action(t),
+                // The rollout's reward is the distance one (Suppl. A.1), recomputed only for
+                // another kind, so a run with the default stores the same bits as before.
+                reward: match reward {
+                    crate::Reward::Distance => r.reward(t),
+                    other => other.of(task, next, r.goal(t)),
+                },
+                next_obs: next,
+                terminal: r.terminal(t),
+                truncated: r.truncated(t),
+            })?;
+            for _ in 0..copies {
+                // HER's `future`: a state of the same segment after s_t, i.e. s_{t'} with
+                // t' in t + 1 ..= ends[t] + 1.
+                let later = t + 1 + learner.rng.below(ends[t] - t + 1);
+                hindsight.resize(task.goal_space.dim(), 0.0);
+                task.goal_space.achieved_into(r.obs(later), &mut hindsight);
+                learner.replay.push(&Transition {
                     obs: r.obs(t),
-                    goal: r.goal(t),
+                    goal: &hindsight,
                     action: r.action(t),
-                    reward: r.reward(t),
-                    next_obs: r.obs(t + 1),
-                    terminal: r.terminal(t),
+                    reward: reward.of(task, next, &hindsight),
+                    next_obs: next,
+                    terminal: false,
                     truncated: r.truncated(t),
                 })?;
             }

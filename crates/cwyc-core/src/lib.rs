@@ -27,6 +27,7 @@ pub mod nn;
 pub mod optim;
 pub mod planner;
 pub mod record;
+pub mod relabel;
 pub mod replay;
 pub mod rng;
 pub mod rollout;
@@ -53,6 +54,7 @@ pub use optim::{Adam, AdamConfig, AdamState};
 pub use planner::{
     CraftedPlanner, DirectPlanner, LearnedPlanner, PlannerConfig, RandomPlanner, TaskPlanner,
 };
+pub use relabel::{RelabelConfig, Reward};
 pub use replay::{Batch, ReplayBuffer, Transition};
 pub use rng::{Rng, RngState};
 pub use rollout::{
