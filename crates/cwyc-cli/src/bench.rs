@@ -8,6 +8,28 @@ use cwyc_env::Arena;
 
 use crate::env_cmd::ArenaArgs;
 
+/// The most envs `bench env` steps in its threaded run: as many as a config may roll out at
+/// once (`agent.rollouts`); every one is a whole physics world in memory.
+pub const MAX_ENVS: usize = 1024;
+/// The most env steps of one `bench env` measurement (per env in the threaded run).
+pub const MAX_STEPS: usize = 1_000_000_000;
+/// The most threads of a measurement (`bench env`, `cycle`, `full`).
+pub const MAX_THREADS: usize = 1024;
+/// The most measured cycles, and the most warm-up cycles, of `bench cycle`.
+pub const MAX_CYCLES: u64 = 1_000_000;
+
+/// `value` of the option `name` is in `1..=max`, or the error says the range.
+fn bounded<T: PartialOrd + From<u8> + std::fmt::Display>(
+    name: &str,
+    value: T,
+    max: T,
+) -> Result<()> {
+    if value < T::from(1) || value > max {
+        bail!("{name} must be in 1..={max}, got {value}");
+    }
+    Ok(())
+}
+
 /// `cwyc bench …`
 #[derive(clap::Subcommand, Debug)]
 pub enum BenchCommand {
@@ -15,13 +37,13 @@ pub enum BenchCommand {
     Env {
         #[command(flatten)]
         arena: ArenaArgs,
-        /// Env steps per measurement (per env for the threaded run).
+        /// Env steps per measurement (per env for the threaded run), 1 to 10^9.
         #[arg(long, default_value_t = 400_000)]
         steps: usize,
-        /// Envs in the threaded run.
+        /// Envs in the threaded run, 1 to 1024.
         #[arg(long, default_value_t = 5)]
         envs: usize,
-        /// Threads in the threaded run.
+        /// Threads in the threaded run, 1 to 1024.
         #[arg(long, default_value_t = 2)]
         threads: usize,
         /// Print JSON lines instead of text.
@@ -33,13 +55,13 @@ pub enum BenchCommand {
     Cycle {
         #[command(flatten)]
         config: crate::train_cmd::ConfigArgs,
-        /// Cycles measured (after the warm-up).
+        /// Cycles measured (after the warm-up), 1 to 10^6.
         #[arg(long, default_value_t = 5)]
         cycles: u64,
-        /// Cycles run first and not measured (they fill the replay buffers).
+        /// Cycles run first and not measured (they fill the replay buffers), 0 to 10^6.
         #[arg(long, default_value_t = 2)]
         warmup: u64,
-        /// Thread counts to measure, comma separated.
+        /// Thread counts to measure, comma separated, each 1 to 1024.
         #[arg(long, default_value = "1,2", value_delimiter = ',')]
         threads: Vec<usize>,
         /// Print JSON lines instead of text.
@@ -52,7 +74,7 @@ pub enum BenchCommand {
     Full {
         #[command(flatten)]
         config: crate::train_cmd::ConfigArgs,
-        /// Threads.
+        /// Threads, 1 to 1024.
         #[arg(long, default_value_t = 2)]
         threads: usize,
     },
@@ -162,7 +184,7 @@ fn bench_cycle(
     let predict = |len: f64| 1e7 / (rollouts * len) * (learn + rollouts * len * per_step) / 3600.0;
     let lengths = [1600.0, 800.0, 400.0, 200.0];
     if json {
-        println!(
+        outln!(
             "{}",
             serde_json::json!({
                 "preset": config.preset, "threads": threads, "cycles": cycles,
@@ -178,9 +200,9 @@ fn bench_cycle(
                     .collect::<Vec<_>>(),
                 "peak_rss_mib": rss,
             })
-        );
+        )?;
     } else {
-        println!(
+        outln!(
             "{} on {threads} thread(s): {rate:.0} env steps/s, {:.3} s/cycle ({:.0} steps): \
              rollouts {:.3} s, learning {learn:.3} s (together: SAC {:.3} s, forward model \
              {:.3} s, G {:.3} s); 10^7 steps at this rate: {:.2} h; peak RSS {rss:.0} MiB",
@@ -192,17 +214,17 @@ fn bench_cycle(
             totals.forward_model / n,
             totals.goal_proposal / n,
             hours_1e7
-        );
+        )?;
         let table: Vec<String> = lengths
             .iter()
             .map(|&l| format!("{l:.0} steps: {:.2} h", predict(l)))
             .collect();
-        println!(
+        outln!(
             "  10^7 steps at an average rollout length of {} (learning {learn:.3} s per cycle, \
              rollouts {:.1} µs per env step)",
             table.join(", "),
             per_step * 1e6
-        );
+        )?;
     }
     Ok(())
 }
@@ -236,9 +258,9 @@ pub fn run(cmd: BenchCommand) -> Result<()> {
             threads,
             json,
         } => {
-            if steps == 0 || envs == 0 || threads == 0 {
-                bail!("--steps, --envs and --threads must be at least 1");
-            }
+            bounded("--steps", steps, MAX_STEPS)?;
+            bounded("--envs", envs, MAX_ENVS)?;
+            bounded("--threads", threads, MAX_THREADS)?;
             let cfg = arena.load()?;
             // One env, one core.
             let mut env = Arena::new(cfg.clone())?;
@@ -246,7 +268,7 @@ pub fn run(cmd: BenchCommand) -> Result<()> {
             let t0 = Instant::now();
             let sum = drive(&mut env, steps, 1)?;
             let single = steps as f64 / t0.elapsed().as_secs_f64();
-            report(json, "rapier", 1, 1, single, sum);
+            report(json, "rapier", 1, 1, single, sum)?;
 
             // Several envs split into contiguous chunks, one chunk per thread.
             let mut pool: Vec<Arena> = (0..envs)
@@ -281,28 +303,29 @@ pub fn run(cmd: BenchCommand) -> Result<()> {
                 threads.min(envs),
                 multi,
                 sums.iter().sum(),
-            );
+            )?;
             Ok(())
         }
         BenchCommand::Full { config, threads } => {
+            bounded("--threads", threads, MAX_THREADS)?;
             let config = config.resolve()?;
             let mut agent = cwyc_core::experiment::world::build(&config)?;
             let t0 = Instant::now();
             let rollouts = fill_buffers(&mut agent, &config)?;
-            println!(
+            outln!(
                 "filled the buffers with {rollouts} synthetic rollouts in {:.1} s; peak RSS {:.0} MiB",
                 t0.elapsed().as_secs_f64(),
                 peak_rss().unwrap_or(0) as f64 / 1048576.0
-            );
+            )?;
             let mut arenas: Vec<Arena> = (0..config.agent.rollouts)
                 .map(|_| Arena::new(config.env.clone()))
                 .collect::<Result<_, _>>()?;
             let t0 = Instant::now();
             agent.cycle(&mut arenas, 0, None, threads)?;
-            println!(
+            outln!(
                 "one cycle with full buffers: {:.2} s",
                 t0.elapsed().as_secs_f64()
-            );
+            )?;
             let dir = std::env::temp_dir().join(format!("cwyc-bench-full-{}", std::process::id()));
             let progress = cwyc_core::experiment::run_checkpoint::Progress {
                 best: vec![0.0; agent.tasks().len()],
@@ -320,13 +343,13 @@ pub fn run(cmd: BenchCommand) -> Result<()> {
             let t0 = Instant::now();
             let (agent, _) = cwyc_core::experiment::run_checkpoint::load(&ckpt, &config)?;
             let load_s = t0.elapsed().as_secs_f64();
-            println!(
-                "checkpoint: {:.0} MiB written in {save_s:.1} s, read in {load_s:.1} s; peak RSS {:.0} MiB",
-                size as f64 / 1048576.0,
-                peak_rss().unwrap_or(0) as f64 / 1048576.0
-            );
+            let rss = peak_rss().unwrap_or(0) as f64 / 1048576.0;
             drop(agent);
             std::fs::remove_dir_all(&dir)?;
+            outln!(
+                "checkpoint: {:.0} MiB written in {save_s:.1} s, read in {load_s:.1} s; peak RSS {rss:.0} MiB",
+                size as f64 / 1048576.0,
+            )?;
             Ok(())
         }
         BenchCommand::Cycle {
@@ -336,8 +359,12 @@ pub fn run(cmd: BenchCommand) -> Result<()> {
             threads,
             json,
         } => {
-            if cycles == 0 || threads.contains(&0) {
-                bail!("--cycles and every --threads value must be at least 1");
+            bounded("--cycles", cycles, MAX_CYCLES)?;
+            if warmup > MAX_CYCLES {
+                bail!("--warmup must be in 0..={MAX_CYCLES}, got {warmup}");
+            }
+            for &t in &threads {
+                bounded("--threads", t, MAX_THREADS)?;
             }
             let config = config.resolve()?;
             for t in threads {
@@ -348,13 +375,21 @@ pub fn run(cmd: BenchCommand) -> Result<()> {
     }
 }
 
-fn report(json: bool, engine: &str, envs: usize, threads: usize, rate: f64, checksum: f64) {
+fn report(
+    json: bool,
+    engine: &str,
+    envs: usize,
+    threads: usize,
+    rate: f64,
+    checksum: f64,
+) -> Result<()> {
     if json {
-        println!(
+        outln!(
             "{}",
             serde_json::json!({"engine": engine, "envs": envs, "threads": threads, "env_steps_per_s": rate, "checksum": checksum})
-        );
+        )?;
     } else {
-        println!("{engine}: {envs} env(s) on {threads} thread(s): {rate:.0} env steps/s");
+        outln!("{engine}: {envs} env(s) on {threads} thread(s): {rate:.0} env steps/s")?;
     }
+    Ok(())
 }

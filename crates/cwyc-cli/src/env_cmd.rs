@@ -90,33 +90,33 @@ pub fn run(cmd: EnvCommand) -> Result<()> {
         EnvCommand::Info { arena, list, toml } => {
             if list {
                 for (name, about) in PRESETS {
-                    println!("{name:<12} {about}");
+                    outln!("{name:<12} {about}")?;
                 }
                 return Ok(());
             }
             let cfg = arena.load()?;
             if toml {
-                print!("{}", cfg.to_toml_string());
+                out!("{}", cfg.to_toml_string())?;
                 return Ok(());
             }
             let env = Arena::new(cfg)?;
-            println!("observation ({} coordinates):", env.obs_dim());
+            outln!("observation ({} coordinates):", env.obs_dim())?;
             for (i, name) in env.coordinate_names().iter().enumerate() {
-                println!("  {i:>3}  {name}");
+                outln!("  {i:>3}  {name}")?;
             }
-            println!("tasks ({}):", env.tasks().len());
+            outln!("tasks ({}):", env.tasks().len())?;
             for (i, t) in env.tasks().iter().enumerate() {
-                println!(
+                outln!(
                     "  {i:>3}  {:<12} goal space {:<24} delta {}",
                     t.name,
                     t.goal_space.names.join(", "),
                     t.delta
-                );
+                )?;
             }
-            println!(
+            outln!(
                 "action: (F_x, F_y) in [-1, 1]^2; episode length T_T = {}",
                 env.episode_len()
-            );
+            )?;
             Ok(())
         }
         EnvCommand::Render {
@@ -193,15 +193,15 @@ pub fn run(cmd: EnvCommand) -> Result<()> {
                 save_gif(&frames, 40, &out)?;
             }
             match solved_at {
-                Some(s) => println!("task `{task}` solved at step {s}"),
-                None => println!("task `{task}` not solved in {steps} steps"),
+                Some(s) => outln!("task `{task}` solved at step {s}")?,
+                None => outln!("task `{task}` not solved in {steps} steps")?,
             }
-            println!(
+            outln!(
                 "wrote {} ({} frame{})",
                 out.display(),
                 if is_png { 1 } else { frames.len() },
                 if is_png || frames.len() == 1 { "" } else { "s" }
-            );
+            )?;
             Ok(())
         }
     }

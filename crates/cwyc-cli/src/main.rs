@@ -7,10 +7,31 @@
 //! Errors are printed with their whole cause chain and exit with code 2. A training run stopped
 //! by SIGINT/SIGTERM after writing its checkpoint exits with code 3 (`EXIT_INTERRUPTED`), so a
 //! batch script can tell "stopped cleanly, resume with `--resume auto`" from a failure.
+//! Everything printed to stdout goes through `out!` / `outln!`, which return a failed write
+//! (a full disk, `/dev/full`) as such an error naming stdout instead of panicking as `print!`
+//! does; a closed pipe still ends the program through SIGPIPE (`default_sigpipe`).
 
 use std::process::ExitCode;
 
+use anyhow::Context;
 use clap::Parser;
+
+/// `print!` that returns a failed write to stdout as an error (`anyhow::Result<()>`).
+macro_rules! out {
+    ($($arg:tt)*) => {
+        $crate::write_stdout(format_args!($($arg)*))
+    };
+}
+
+/// `println!` that returns a failed write to stdout as an error (`anyhow::Result<()>`).
+macro_rules! outln {
+    () => {
+        $crate::write_stdout(format_args!("\n"))
+    };
+    ($($arg:tt)*) => {
+        $crate::write_stdout(format_args!("{}\n", format_args!($($arg)*)))
+    };
+}
 
 mod bench;
 mod env_cmd;
@@ -71,8 +92,8 @@ fn single_threaded_kernels() {
 }
 
 /// A closed stdout (`cwyc eval … | head -1`) ends the program quietly, as it does any Unix
-/// filter, instead of making `println!` panic: Rust ignores SIGPIPE by default, so its default
-/// action is restored.
+/// filter, instead of a write error: Rust ignores SIGPIPE by default, so its default action is
+/// restored.
 #[allow(unsafe_code)]
 fn default_sigpipe() {
     #[cfg(unix)]
@@ -81,6 +102,17 @@ fn default_sigpipe() {
     unsafe {
         libc::signal(libc::SIGPIPE, libc::SIG_DFL);
     }
+}
+
+/// Writes `args` to stdout and flushes it, so that a failed write is this call's error (named
+/// "writing to stdout") and not lost in stdout's buffer or turned into a panic.
+fn write_stdout(args: std::fmt::Arguments<'_>) -> anyhow::Result<()> {
+    use std::io::Write;
+    let mut stdout = std::io::stdout().lock();
+    stdout
+        .write_fmt(args)
+        .and_then(|()| stdout.flush())
+        .context("writing to stdout")
 }
 
 /// The exit code of a run that a signal stopped after its checkpoint was written.

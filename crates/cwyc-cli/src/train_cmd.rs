@@ -160,10 +160,10 @@ pub fn run_train(args: TrainArgs) -> Result<()> {
     );
     reporter.finish();
     let summary = result.map_err(with_flags)?;
-    println!(
+    outln!(
         "{}",
         serde_json::to_string_pretty(&summary).context("summary")?
-    );
+    )?;
     Ok(())
 }
 
@@ -241,26 +241,31 @@ pub fn run_eval(args: EvalArgs) -> Result<()> {
         }
     };
     if args.json {
-        println!("{}", serde_json::to_string_pretty(&report)?);
+        outln!("{}", serde_json::to_string_pretty(&report)?)?;
         return Ok(());
     }
     match &report.checkpoint {
-        Some(c) => println!(
+        Some(c) => outln!(
             "checkpoint {} ({} env steps), {} policy, {} episodes per task",
             c.display(),
             report.env_steps,
             report.policy,
             args.episodes
-        ),
-        None => println!(
+        )?,
+        None => outln!(
             "fresh `{}` agent, {} policy, {} episodes per task",
-            report.preset, report.policy, args.episodes
-        ),
+            report.preset,
+            report.policy,
+            args.episodes
+        )?,
     }
-    println!(
+    outln!(
         "{:<14} {:>8} {:>11} {:>14}  chain links (handed over / reached, median steps)",
-        "task", "success", "responsive", "steps (solved)"
-    );
+        "task",
+        "success",
+        "responsive",
+        "steps (solved)"
+    )?;
     for (name, t) in &report.tasks {
         let steps = t
             .mean_steps_when_solved
@@ -275,14 +280,14 @@ pub fn run_eval(args: EvalArgs) -> Result<()> {
                 format!("{}->{} {}/{} ({m})", l.from, l.to, l.handed_over, l.reached)
             })
             .collect();
-        println!(
+        outln!(
             "{name:<14} {:>8.2} {:>11.2} {steps:>14}  {}",
             t.success,
             t.success_when_responsive,
             links.join(", ")
-        );
+        )?;
     }
-    println!("{:<14} {:>8.2}", "overall", report.overall);
+    outln!("{:<14} {:>8.2}", "overall", report.overall)?;
     Ok(())
 }
 
@@ -324,10 +329,10 @@ pub fn run_surprise(args: SurpriseArgs) -> Result<()> {
     let mut loaded = eval::load_latest::<ArenaConfig>(&args.run_dir)?;
     let r = surprise_check::check(&mut loaded, args.episodes, play, args.window, rule)?;
     if args.json {
-        println!("{}", serde_json::to_string_pretty(&r)?);
+        outln!("{}", serde_json::to_string_pretty(&r)?)?;
         return Ok(());
     }
-    println!(
+    outln!(
         "checkpoint {} ({} env steps), {} episodes ({:?} play), window ±{}, rule {:?}",
         r.checkpoint.display(),
         r.env_steps,
@@ -335,14 +340,20 @@ pub fn run_surprise(args: SurpriseArgs) -> Result<()> {
         r.policy,
         r.window,
         r.rule
-    );
-    println!(
+    )?;
+    outln!(
         "{:<14} {:>7} {:>7} {:>9} {:>7} {:>9} {:>11}",
-        "task", "events", "recall", "carried", "flags", "precision", "immovable"
-    );
+        "task",
+        "events",
+        "recall",
+        "carried",
+        "flags",
+        "precision",
+        "immovable"
+    )?;
     let f = |x: Option<f64>| x.map_or("-".to_string(), |v| format!("{v:.2}"));
     for (name, t) in &r.tasks {
-        println!(
+        outln!(
             "{name:<14} {:>7} {:>7} {:>9} {:>7} {:>9} {:>11}",
             t.events,
             f(t.recall),
@@ -350,7 +361,7 @@ pub fn run_surprise(args: SurpriseArgs) -> Result<()> {
             t.flags,
             f(t.precision),
             t.flags_while_immovable
-        );
+        )?;
     }
     Ok(())
 }
@@ -370,7 +381,8 @@ pub struct ReachabilityArgs {
     /// Start states per point.
     #[arg(long, default_value_t = 20)]
     starts: usize,
-    /// Output JSON file; a PNG heat map is written next to it.
+    /// Output JSON file; a PNG heat map is written next to it (the same name ending in
+    /// `.png`), so the JSON file's name must not end in `.png`.
     #[arg(long)]
     out: PathBuf,
     /// Threads.
@@ -380,14 +392,14 @@ pub struct ReachabilityArgs {
 
 /// Runs `cwyc reachability`.
 pub fn run_reachability(args: ReachabilityArgs) -> Result<()> {
+    let png = heat_map_path(&args.out)?;
     let loaded = eval::load_latest::<ArenaConfig>(&args.run_dir)?;
     let threads = threads(args.threads)?;
     let map = reachability::reachability(&loaded, &args.task, args.grid, args.starts, threads)?;
     let text = serde_json::to_string_pretty(&map)?;
     std::fs::write(&args.out, text).with_context(|| format!("writing {}", args.out.display()))?;
-    let png = args.out.with_extension("png");
     reachability::save_png(&map, &png, 24)?;
-    println!(
+    outln!(
         "{}: coverage {:.3} ({}×{} points, {} starts); wrote {} and {}",
         map.task,
         map.coverage,
@@ -396,8 +408,27 @@ pub fn run_reachability(args: ReachabilityArgs) -> Result<()> {
         map.starts,
         args.out.display(),
         png.display()
-    );
+    )?;
     Ok(())
+}
+
+/// Where `cwyc reachability --out OUT` writes its PNG heat map: `OUT` with the extension
+/// `.png`. An `OUT` that already ends in `.png` (in any case: on a case-insensitive file system
+/// `x.PNG` and `x.png` are one file) is refused, as the heat map would overwrite the JSON.
+fn heat_map_path(out: &std::path::Path) -> Result<PathBuf> {
+    let png = out.with_extension("png");
+    let collides = out
+        .extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("png"));
+    if collides || png == out {
+        bail!(
+            "--out {}: that is where the PNG heat map goes (the JSON file's name with `.png`); \
+             name the JSON file, e.g. --out {}",
+            out.display(),
+            out.with_extension("json").display()
+        );
+    }
+    Ok(png)
 }
 
 /// Output formats of `cwyc graph`.
@@ -425,27 +456,27 @@ pub fn run_graph(args: GraphArgs) -> Result<()> {
     let loaded = eval::load_latest::<ArenaConfig>(&args.run_dir)?;
     let g = graph::Graph::of(&loaded.agent);
     match args.format {
-        GraphFormat::Dot => print!("{}", g.to_dot()),
-        GraphFormat::Json => println!("{}", g.to_json()),
+        GraphFormat::Dot => out!("{}", g.to_dot())?,
+        GraphFormat::Json => outln!("{}", g.to_json())?,
     }
     Ok(())
 }
 
 /// Runs `cwyc config`.
 pub fn run_config(args: ConfigArgs) -> Result<()> {
-    print!("{}", args.resolve()?.to_toml_string()?);
+    out!("{}", args.resolve()?.to_toml_string()?)?;
     Ok(())
 }
 
 /// Runs `cwyc presets`.
 pub fn run_presets() -> Result<()> {
-    println!("agent presets (--preset):");
+    outln!("agent presets (--preset):")?;
     for p in PRESETS {
-        println!("  {:<15} {}", p.name, p.description());
+        outln!("  {:<15} {}", p.name, p.description())?;
     }
-    println!("arena presets (--env):");
+    outln!("arena presets (--env):")?;
     for (name, what) in cwyc_env::PRESETS {
-        println!("  {name:<15} {what}");
+        outln!("  {name:<15} {what}")?;
     }
     Ok(())
 }

@@ -493,3 +493,321 @@ fn bench_cycle_reports_the_run_time_against_rollout_length() {
         }
     }
 }
+
+/// Runs `cwyc args` with stdout on `/dev/full`, where every write fails with ENOSPC.
+fn into_full_stdout(args: &[&str]) -> Output {
+    let full = std::fs::OpenOptions::new()
+        .write(true)
+        .open("/dev/full")
+        .expect("/dev/full opens");
+    Command::new(env!("CARGO_BIN_EXE_cwyc"))
+        .args(args)
+        .stdout(Stdio::from(full))
+        .stderr(Stdio::piped())
+        .output()
+        .expect("the cwyc binary runs")
+}
+
+/// `cwyc args` into a full stdout: exit status 2 and one `error:` line naming stdout and the
+/// cause, never a panic (`println!` panics with "failed printing to stdout").
+fn full_stdout_fails(args: &[&str]) {
+    let out = into_full_stdout(args);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!err.contains("panicked"), "cwyc {args:?}: {err}");
+    assert_eq!(out.status.code(), Some(2), "cwyc {args:?}: {err}");
+    let last = err.trim_end().lines().last().unwrap_or("");
+    assert!(
+        last.starts_with("error: writing to stdout") && last.contains("No space left on device"),
+        "cwyc {args:?}: {err}"
+    );
+}
+
+#[test]
+fn a_full_stdout_is_an_error_naming_stdout() {
+    let tmp = tempfile::tempdir().unwrap();
+    let png = tmp.path().join("frame.png");
+    let scripted = [
+        "eval",
+        "--preset",
+        "crafted",
+        "--policy",
+        "scripted",
+        "--episodes",
+        "1",
+        "--threads",
+        "2",
+    ];
+    let mut scripted_json = scripted.to_vec();
+    scripted_json.push("--json");
+    for args in [
+        &["presets"][..],
+        &["env", "info"],
+        &["env", "info", "--list"],
+        &["env", "info", "--toml"],
+        &["config"],
+        &["config", "--preset", "sac"],
+        &scripted,
+        &scripted_json,
+        &[
+            "bench",
+            "env",
+            "--steps",
+            "10",
+            "--envs",
+            "1",
+            "--threads",
+            "1",
+        ],
+        &[
+            "bench",
+            "env",
+            "--steps",
+            "10",
+            "--envs",
+            "1",
+            "--threads",
+            "1",
+            "--json",
+        ],
+        &[
+            "env",
+            "render",
+            "--steps",
+            "2",
+            "--size",
+            "16",
+            "--out",
+            png.to_str().unwrap(),
+        ],
+    ] {
+        full_stdout_fails(args);
+    }
+}
+
+#[test]
+fn a_trained_run_into_a_full_stdout_and_its_analyses() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("run");
+    let d = dir.to_str().unwrap();
+    // `train` writes summary.json, then fails printing it.
+    full_stdout_fails(&train_args(d, &["--steps", "200"]));
+    let summary: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(dir.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(summary["finished"], true);
+    let reach = tmp.path().join("reach.json");
+    let reach = reach.to_str().unwrap();
+    for args in [
+        &["eval", "--run-dir", d, "--episodes", "1"][..],
+        &["eval", "--run-dir", d, "--episodes", "1", "--json"],
+        &["graph", "--run-dir", d],
+        &["graph", "--run-dir", d, "--format", "json"],
+        &["surprise", "--run-dir", d, "--episodes", "1"],
+        &["surprise", "--run-dir", d, "--episodes", "1", "--json"],
+        &[
+            "reachability",
+            "--run-dir",
+            d,
+            "--grid",
+            "1",
+            "--starts",
+            "1",
+            "--out",
+            reach,
+        ],
+    ] {
+        full_stdout_fails(args);
+    }
+
+    // `reachability --out` never names the PNG heat map's path: the JSON would be overwritten.
+    for name in ["same.png", "same.PNG"] {
+        let out = tmp.path().join(name);
+        let o = out.to_str().unwrap();
+        fails(
+            &[
+                "reachability",
+                "--run-dir",
+                d,
+                "--grid",
+                "1",
+                "--starts",
+                "1",
+                "--out",
+                o,
+            ],
+            &["--out", name, "PNG heat map", "same.json"],
+        );
+        assert!(!out.exists(), "{name} written");
+    }
+    // Without an extension: the JSON at the name, the PNG beside it.
+    let bare = tmp.path().join("bare");
+    let stdout = ok(&[
+        "reachability",
+        "--run-dir",
+        d,
+        "--grid",
+        "1",
+        "--starts",
+        "1",
+        "--out",
+        bare.to_str().unwrap(),
+    ]);
+    let map: serde_json::Value = serde_json::from_slice(&std::fs::read(&bare).unwrap()).unwrap();
+    assert_eq!(map["grid"], 1);
+    assert!(bare.with_extension("png").metadata().unwrap().len() > 0);
+    assert!(stdout.contains("bare.png"), "{stdout}");
+
+    // A window past every step index matches every flag with every event of its episode, as a
+    // window longer than the episodes does (`f + window` must not overflow into "nothing
+    // matches"), and a wider window never matches less.
+    let surprise = |window: &str| -> serde_json::Value {
+        let r: serde_json::Value = serde_json::from_str(&ok(&[
+            "surprise",
+            "--run-dir",
+            d,
+            "--episodes",
+            "3",
+            "--window",
+            window,
+            "--json",
+        ]))
+        .unwrap();
+        r["tasks"].clone()
+    };
+    let wide = surprise("1000000");
+    assert_eq!(surprise("18446744073709551614"), wide);
+    assert_eq!(surprise("18446744073709551615"), wide);
+    let narrow = surprise("3");
+    for (name, t) in wide.as_object().unwrap() {
+        for k in ["events_flagged", "flags_near_event", "carried_flagged"] {
+            assert!(
+                t[k].as_u64().unwrap() >= narrow[name][k].as_u64().unwrap(),
+                "{name} {k}: {t} against ±3: {}",
+                narrow[name]
+            );
+        }
+    }
+}
+
+#[test]
+fn reachability_refuses_an_out_that_is_its_png_before_loading_anything() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("same.png");
+    fails(
+        &[
+            "reachability",
+            "--run-dir",
+            "/nonexistent/run",
+            "--out",
+            out.to_str().unwrap(),
+        ],
+        &["--out", "same.png", "PNG heat map"],
+    );
+    assert!(!out.exists());
+}
+
+#[test]
+fn a_set_holding_a_newline_is_refused_not_cut_short() {
+    // `--set $'agent.sac.lr=0.002\nagent.sac.tau=0.5'` used to set the learning rate and drop
+    // the second line.
+    let out = cwyc(&["config", "--set", "agent.sac.lr=0.002\nagent.sac.tau=0.5"]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("agent.sac.lr=0.002\\nagent.sac.tau=0.5") && err.contains("control character"),
+        "{err}"
+    );
+    assert!(out.stdout.is_empty());
+}
+
+/// `cwyc args` under an address-space limit of 8 GiB and a 120 s deadline, so that an
+/// unbounded allocation or loop ends the test instead of the machine.
+fn bounded_run(args: &[&str]) -> Output {
+    let mut line = String::from("ulimit -v 8388608; exec");
+    for a in std::iter::once(env!("CARGO_BIN_EXE_cwyc")).chain(args.iter().copied()) {
+        line.push_str(&format!(" '{a}'"));
+    }
+    let mut child = Command::new("bash")
+        .args(["-c", &line])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let start = Instant::now();
+    while child.try_wait().unwrap().is_none() {
+        if start.elapsed() > Duration::from_secs(120) {
+            child.kill().unwrap();
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    child.wait_with_output().unwrap()
+}
+
+#[test]
+fn bench_counts_are_bounded() {
+    let cases: &[(&[&str], &str)] = &[
+        (
+            &["bench", "env", "--steps", "1", "--envs", "1000000000000"],
+            "--envs must be in 1..=1024, got 1000000000000",
+        ),
+        (
+            &["bench", "env", "--steps", "1", "--envs", "0"],
+            "--envs must be in 1..=1024",
+        ),
+        (
+            &["bench", "env", "--steps", "10000000000", "--envs", "1"],
+            "--steps must be in 1..=1000000000",
+        ),
+        (
+            &["bench", "env", "--steps", "1", "--threads", "100000"],
+            "--threads must be in 1..=1024",
+        ),
+        (
+            &["bench", "cycle", "--cycles", "2000000"],
+            "--cycles must be in 1..=1000000",
+        ),
+        (
+            &[
+                "bench",
+                "cycle",
+                "--cycles",
+                "1",
+                "--warmup",
+                "18446744073709551615",
+            ],
+            "--warmup must be in 0..=1000000",
+        ),
+        (
+            &["bench", "cycle", "--threads", "1,100000"],
+            "--threads must be in 1..=1024",
+        ),
+        (
+            &["bench", "full", "--threads", "100000"],
+            "--threads must be in 1..=1024",
+        ),
+    ];
+    for (args, want) in cases {
+        let out = bounded_run(args);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(
+            out.status.code(),
+            Some(2),
+            "{args:?}: {:?} {err}",
+            out.status
+        );
+        assert!(err.contains(want), "{args:?}: `{want}` not in: {err}");
+    }
+    // The bounds themselves are accepted.
+    let out = ok(&[
+        "bench",
+        "env",
+        "--steps",
+        "1",
+        "--envs",
+        "1024",
+        "--threads",
+        "2",
+        "--json",
+    ]);
+    assert!(out.contains("\"envs\":1024"), "{out}");
+}

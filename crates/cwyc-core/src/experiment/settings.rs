@@ -355,6 +355,7 @@ impl<W: World> ExperimentConfig<W> {
             r.map_err(|reason| Error::config(format!("agent.{key}"), reason))
         };
         wrap("sac", a.sac.validate().map_err(|e| e.to_string()))?;
+        a.relabel.validate()?;
         wrap("history", a.history.validate().map_err(|e| e.to_string()))?;
         wrap(
             "forward_model",
@@ -445,8 +446,16 @@ fn parse_table(text: &str, source: &str) -> Result<toml::Table> {
 }
 
 /// `key.path=value` → a nested table; the value is read as TOML (`0.1`, `true`, `"x"`,
-/// `[1, 2]`, `{ kind = "uniform" }`), and as a plain string if it is not valid TOML.
+/// `[1, 2]`, `{ kind = "uniform" }`), and as a plain string if it is not valid TOML. A control
+/// character anywhere (a newline: two lines pasted into one override) is an error: TOML would
+/// read the first line only and drop the rest.
 fn parse_set(set: &str) -> Result<toml::Value> {
+    if let Some(c) = set.chars().find(|c| c.is_control()) {
+        return Err(Error::config(
+            format!("override {}", set.escape_debug()),
+            format!("contains the control character {c:?}: give one key.path=value per override"),
+        ));
+    }
     let Some((key, raw)) = set.split_once('=') else {
         return Err(Error::config(
             format!("override {set}"),
@@ -510,4 +519,42 @@ fn from_value<W: World>(value: toml::Value) -> Result<ExperimentConfig<W>> {
             e.into_inner().to_string(),
         )
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn parse_set_refuses_control_characters() {
+        // Two overrides pasted into one (`$'agent.sac.lr=0.002\nagent.sac.tau=0.5'`) would set
+        // the first and silently drop the second.
+        for set in [
+            "agent.sac.lr=0.002\nagent.sac.tau=0.5",
+            "agent.sac.lr=0.002\r\nagent.sac.tau=0.5",
+            "agent.sac.lr=0.002\n",
+            "agent.sac.lr=\"a\u{7}b\"",
+            "agent.sac.lr=0.1\t",
+            "agent.sac\n.lr=0.1",
+            "agent.sac.lr=\u{0}",
+        ] {
+            let err = parse_set(set).expect_err(set).to_string();
+            assert!(err.contains("control character"), "{set:?}: {err}");
+            assert!(err.contains("agent.sac"), "{set:?}: {err}");
+            assert!(
+                !err.contains('\n'),
+                "{set:?}: the message is one line: {err}"
+            );
+        }
+        // What stays valid: one key, values with spaces and non-ASCII text.
+        let v = parse_set("agent.sac.lr = 0.002").unwrap();
+        assert_eq!(v["agent"]["sac"]["lr"].as_float(), Some(0.002));
+        let v = parse_set("agent.name=\"größe ünd\"").unwrap();
+        assert_eq!(v["agent"]["name"].as_str(), Some("größe ünd"));
+        let v = parse_set("agent.sac.hidden=[16, 16]").unwrap();
+        assert_eq!(
+            v["agent"]["sac"]["hidden"].as_array().map(Vec::len),
+            Some(2)
+        );
+    }
 }

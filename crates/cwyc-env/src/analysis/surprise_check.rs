@@ -138,8 +138,12 @@ pub struct SurpriseReport {
 
 /// How many `events` (inclusive transition ranges `(first, last)`) have a flag within
 /// ±`window` steps, and how many `flags` (transition indices) lie within ±`window` of an event.
+/// The sums saturate, so a window longer than the episodes (up to `usize::MAX`) matches every
+/// flag with every event instead of overflowing.
 pub fn match_flags(events: &[(usize, usize)], flags: &[usize], window: usize) -> (usize, usize) {
-    let near = |(a, b): (usize, usize), f: usize| f + window >= a && f <= b + window;
+    let near = |(a, b): (usize, usize), f: usize| {
+        f.saturating_add(window) >= a && f <= b.saturating_add(window)
+    };
     let hit = events
         .iter()
         .filter(|&&e| flags.iter().any(|&f| near(e, f)))
@@ -316,5 +320,21 @@ mod tests {
         assert_eq!(match_flags(&[(10, 14)], &[7], 3), (1, 1));
         assert_eq!(match_flags(&[], &[5], 3), (0, 0));
         assert_eq!(match_flags(&[(5, 5)], &[], 3), (0, 0));
+    }
+
+    #[test]
+    fn a_window_past_every_index_matches_everything() {
+        // `cwyc surprise --window 18446744073709551614`: `f + window` must not wrap (or
+        // overflow) into "nothing matches".
+        let events = [(0, 0), (10, 14), (usize::MAX - 1, usize::MAX)];
+        let flags = [0, 7, 1000, usize::MAX];
+        for window in [usize::MAX - 1, usize::MAX] {
+            assert_eq!(
+                match_flags(&events, &flags, window),
+                (3, 4),
+                "window {window}"
+            );
+        }
+        assert_eq!(match_flags(&[(1000, 1000)], &[0], usize::MAX - 1), (1, 1));
     }
 }
