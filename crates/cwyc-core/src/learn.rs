@@ -124,10 +124,12 @@ impl Agent {
                 terminal: r.terminal(t),
                 truncated: r.truncated(t),
             })?;
+            // The segment's last step (only read with relabelling on).
+            let end = ends.get(t).copied().unwrap_or(t);
             for _ in 0..copies {
                 // HER's `future`: a state of the same segment after s_t, i.e. s_{t'} with
-                // t' in t + 1 ..= ends[t] + 1.
-                let later = t + 1 + learner.rng.below(ends[t] - t + 1);
+                // t' in t + 1 ..= end + 1.
+                let later = t + 1 + learner.rng.below(end - t + 1);
                 hindsight.resize(task.goal_space.dim(), 0.0);
                 task.goal_space.achieved_into(r.obs(later), &mut hindsight);
                 learner.replay.push(&Transition {

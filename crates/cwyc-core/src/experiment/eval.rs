@@ -42,7 +42,7 @@ pub struct Loaded<W> {
 /// # Errors
 /// [`Error::RunDir`] if the directory has no config or checkpoint; [`Error::Checkpoint`].
 pub fn load_latest<W: World>(run_dir: &Path) -> Result<Loaded<W>> {
-    load_latest_with(run_dir, |c| Ok(c))
+    load_latest_with(run_dir, Ok)
 }
 
 /// [`load_latest`] with the run's config passed through `install` first: a world whose

@@ -29,7 +29,7 @@ use crate::{Agent, AgentState, TaskLearner};
 const MAGIC: &[u8; 8] = b"CWYC-RUN";
 /// Version of `state.bin`; bump on any change of [`RunState`] or the component states.
 /// 2: the selector's and the planner's states are their learned values only
-/// ([`cwyc_core::TaskSelector::state`], [`cwyc_core::TaskPlanner::state`]), no longer their
+/// ([`crate::TaskSelector::state`], [`crate::TaskPlanner::state`]), no longer their
 /// settings.
 /// 3: the goal proposal's and the forward model's states are their learned values only
 /// ([`crate::GoalProposer::state`], [`crate::forward_model::ForwardModelState`]), no

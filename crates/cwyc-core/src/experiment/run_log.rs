@@ -59,7 +59,7 @@ pub struct RunMeta {
 }
 
 /// Competence per task (Fig. 3a): the success rate over the attempts actually made among the
-/// last Z as final task ([`cwyc_core::History::competence`]; S12 with the attempts as
+/// last Z as final task ([`crate::History::competence`]; S12 with the attempts as
 /// denominator), so a task with few attempts is not shown at `n·p/Z`.
 #[derive(Clone, Debug, Serialize, JsonSchema)]
 pub struct Competence {
