@@ -50,7 +50,7 @@ fn episode(arena: &mut Arena, l: &mut TaskLearner, seed: u64, explore: bool) -> 
     let mut obs = arena.reset(seed).unwrap().to_vec();
     let goal = arena.goal(0).to_vec();
     for t in 0..EPISODE {
-        let a = l.sac.act(&obs, &goal, !explore, &mut l.rng).unwrap();
+        let a = l.policy.act(&obs, &goal, !explore, &mut l.rng).unwrap();
         let next = arena.step(&a).unwrap().to_vec();
         let done = task.within(&next, &goal);
         if explore {
@@ -123,9 +123,9 @@ fn sac_training_is_deterministic_for_a_seed() {
             let (_, steps) = episode(&mut arena, &mut l, ep, true);
             l.train(steps.min(50)).unwrap();
         }
-        let w = cwyc_core::nn::export_vars(&l.sac.actor().vars()).unwrap();
-        let c = cwyc_core::nn::export_vars(&l.sac.critic().vars()).unwrap();
-        (w, c, l.sac.updates())
+        let w = cwyc_core::nn::export_vars(&l.sac().unwrap().actor().vars()).unwrap();
+        let c = cwyc_core::nn::export_vars(&l.sac().unwrap().critic().vars()).unwrap();
+        (w, c, l.policy.updates())
     };
     let (a, b) = (run(), run());
     assert!(a.2 > 0);

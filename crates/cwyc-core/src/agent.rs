@@ -34,12 +34,13 @@ use crate::goal_proposal::{GoalBounds, GoalProposal, GoalProposalConfig};
 use crate::history::{History, HistoryConfig};
 use crate::learn::LearnReport;
 use crate::learners::TaskLearner;
+use crate::low_level::{self, LearnerConfig};
 use crate::planner::{self, PlannerConfig, TaskPlanner};
 use crate::relabel::{RelabelConfig, Reward};
 use crate::replay::ReplayBuffer;
 use crate::rng::{Rng, RngState, derive_seed, tag};
 use crate::rollout::{FrameSchedule, Recorded, RolloutJob, RolloutSpec};
-use crate::sac::{Sac, SacConfig};
+use crate::sac::SacConfig;
 use crate::selector::{self, SelectorConfig, TaskSelector};
 use crate::task::TaskSpec;
 
@@ -59,7 +60,10 @@ pub struct AgentConfig {
     /// Eq. S10 is unconstrained, `docs/original.md` §15 item 12). A bounded goal coordinate
     /// must be wider than `2 · margin`.
     pub goal_margin: f32,
-    /// One goal-conditioned SAC learner per task (Suppl. A.7, D).
+    /// Which goal-conditioned learner each task gets (`kind = "sac"`, the paper's;
+    /// [`crate::low_level`]).
+    pub learner: LearnerConfig,
+    /// One goal-conditioned SAC learner per task (Suppl. A.7, D): its settings.
     pub sac: SacConfig,
     /// The reward the task learners learn from (Suppl. A.1's distance, or HER's sparse one;
     /// [`crate::relabel`]).
@@ -85,6 +89,7 @@ impl Default for AgentConfig {
             rollouts: 5,
             resample_goal_every: 5,
             goal_margin: 0.6,
+            learner: LearnerConfig::default(),
             sac: SacConfig::default(),
             reward: Reward::default(),
             relabel: RelabelConfig::default(),
@@ -223,17 +228,16 @@ impl Agent {
         let mut learners = Vec::with_capacity(tasks.len());
         for (i, t) in tasks.iter().enumerate() {
             let g = t.goal_space.dim();
-            let sac = Sac::new(
-                obs_dim,
-                g,
-                action_dim,
+            let policy = low_level::build(
+                &a.learner,
                 &a.sac,
+                (obs_dim, g, action_dim),
                 &mut stream(seed, "init/sac", i as u64),
-                format!("sac[{}]", t.name),
+                &t.name,
             )?;
             let replay = ReplayBuffer::new(a.sac.buffer_size, obs_dim, g, action_dim)?;
-            learners.push(TaskLearner::new(
-                sac,
+            learners.push(TaskLearner::new_boxed(
+                policy,
                 replay,
                 stream(seed, "learner", i as u64),
             )?);
@@ -293,11 +297,18 @@ impl Agent {
             )));
         }
         for (l, t) in learners.iter().zip(&agent.tasks) {
-            let want = format!("sac[{}]", t.name);
-            if l.sac.name() != want {
+            if l.policy.kind() != config.learner.kind() {
+                return Err(mismatch(format!(
+                    "a {} learner where the config asks for {} (agent.learner.kind)",
+                    l.policy.kind(),
+                    config.learner.kind()
+                )));
+            }
+            let want = low_level::learner_name(&config.learner, &t.name);
+            if l.policy.name() != want {
                 return Err(mismatch(format!(
                     "learner `{}` where `{want}` was expected",
-                    l.sac.name()
+                    l.policy.name()
                 )));
             }
         }

@@ -15,9 +15,10 @@
 use std::path::Path;
 
 use crate::error::{Error, Result};
+use crate::low_level::{self, GoalLearner};
 use crate::replay::{Batch, ReplayBuffer};
 use crate::rng::Rng;
-use crate::sac::{Sac, SacLosses, checkpoint};
+use crate::sac::{Sac, SacLosses};
 
 /// The number of threads candle uses inside one matmul (`RAYON_NUM_THREADS`, else the number of
 /// physical cores). It should be 1 when learners run in parallel.
@@ -28,8 +29,9 @@ pub fn intra_op_threads() -> usize {
 /// A task's learner with its own replay buffer and random stream.
 #[derive(Debug)]
 pub struct TaskLearner {
-    /// The SAC learner.
-    pub sac: Sac,
+    /// The goal-conditioned learner (the kind the config's `agent.learner` names:
+    /// [`crate::low_level`]).
+    pub policy: Box<dyn GoalLearner>,
     /// Its replay buffer.
     pub replay: ReplayBuffer,
     /// Its stream for batch sampling and update noise.
@@ -42,9 +44,21 @@ impl TaskLearner {
     ///
     /// # Errors
     /// [`Error::Dimension`] if the buffer's widths differ from the learner's.
-    pub fn new(sac: Sac, replay: ReplayBuffer, rng: Rng) -> Result<Self> {
+    pub fn new<L: GoalLearner + 'static>(
+        learner: L,
+        replay: ReplayBuffer,
+        rng: Rng,
+    ) -> Result<Self> {
+        Self::new_boxed(Box::new(learner), replay, rng)
+    }
+
+    /// [`TaskLearner::new`] for a learner of any kind.
+    ///
+    /// # Errors
+    /// As [`TaskLearner::new`].
+    pub fn new_boxed(policy: Box<dyn GoalLearner>, replay: ReplayBuffer, rng: Rng) -> Result<Self> {
         let m = replay.meta();
-        let (o, g, a) = sac.dims();
+        let (o, g, a) = policy.dims();
         for (what, expected, got) in [
             ("replay obs_dim", o, m.obs_dim),
             ("replay goal_dim", g, m.goal_dim),
@@ -52,21 +66,26 @@ impl TaskLearner {
         ] {
             if expected != got {
                 return Err(Error::Dimension {
-                    what: format!("{}: {what}", crate::sac::learner(sac.name())),
+                    what: format!("{}: {what}", crate::sac::learner(policy.name())),
                     expected,
                     got,
                 });
             }
         }
         Ok(Self {
-            sac,
+            policy,
             replay,
             rng,
             batch: Batch::default(),
         })
     }
 
-    /// `iterations` gradient steps on batches of [`crate::sac::SacConfig::batch_size`] drawn
+    /// The learner as SAC, if it is one (for tests and benchmarks that read its networks).
+    pub fn sac(&self) -> Option<&Sac> {
+        self.policy.as_any().downcast_ref::<Sac>()
+    }
+
+    /// `iterations` gradient steps on batches of the learner's batch size drawn
     /// from the buffer. Returns the mean losses, or `None` if the buffer is empty (nothing to
     /// learn from yet; the original trained regardless of the amount of data,
     /// `docs/original.md` §12).
@@ -85,10 +104,10 @@ impl TaskLearner {
     /// `iterations` steps, adding each step's losses to `sum` in order (so splitting a run into
     /// chunks gives bit-identical sums). The buffer must not be empty.
     fn train_into(&mut self, iterations: usize, sum: &mut SacLosses) -> Result<()> {
-        let n = self.sac.config().batch_size;
+        let n = self.policy.batch_size();
         for _ in 0..iterations {
             self.replay.sample_into(n, &mut self.rng, &mut self.batch)?;
-            let l = self.sac.update(&self.batch, &mut self.rng)?;
+            let l = self.policy.update(&self.batch, &mut self.rng)?;
             sum.critic += l.critic;
             sum.actor += l.actor;
             sum.alpha_loss += l.alpha_loss;
@@ -103,31 +122,18 @@ impl TaskLearner {
     /// task learner takes exactly the same next actions and updates.
     ///
     /// # Errors
-    /// As [`checkpoint::save`].
+    /// As [`GoalLearner::save`].
     pub fn save(&self, path: impl AsRef<Path>) -> Result<()> {
-        checkpoint::save(
-            path.as_ref(),
-            &self.sac,
-            Some(&self.replay),
-            Some(&self.rng),
-        )
+        self.policy.save(path.as_ref(), &self.replay, &self.rng)
     }
 
-    /// Loads a file written by [`TaskLearner::save`].
+    /// Loads a file written by [`TaskLearner::save`] ([`low_level::load`]).
     ///
     /// # Errors
-    /// As [`checkpoint::load`], and [`Error::Checkpoint`] if the file holds no replay buffer
-    /// or stream.
+    /// As [`low_level::load`].
     pub fn load(path: impl AsRef<Path>) -> Result<Self> {
-        let path = path.as_ref();
-        let l = checkpoint::load(path)?;
-        let (Some(replay), Some(rng)) = (l.replay, l.rng) else {
-            return Err(Error::Checkpoint {
-                path: path.display().to_string(),
-                reason: "a learner-only checkpoint has no replay buffer or RNG".into(),
-            });
-        };
-        Self::new(l.sac, replay, rng)
+        let (policy, replay, rng) = low_level::load(path.as_ref())?;
+        Self::new_boxed(policy, replay, rng)
     }
 }
 
@@ -372,7 +378,7 @@ mod tests {
     }
 
     fn weights(l: &TaskLearner) -> Vec<Vec<f32>> {
-        crate::nn::export_vars(&l.sac.actor().vars()).unwrap()
+        crate::nn::export_vars(&l.sac().unwrap().actor().vars()).unwrap()
     }
 
     #[test]
@@ -389,8 +395,8 @@ mod tests {
             assert_eq!(r1[k].as_ref().unwrap(), r5[k].as_ref().unwrap());
             assert_eq!(weights(&one[k]), weights(&two[k]));
             assert_eq!(weights(&one[k]), weights(&five[k]));
-            assert_eq!(one[k].sac.updates(), 23);
-            assert_eq!(two[k].sac.updates(), 23);
+            assert_eq!(one[k].policy.updates(), 23);
+            assert_eq!(two[k].policy.updates(), 23);
         }
         // Different learners really differ.
         assert_ne!(weights(&one[0]), weights(&one[1]));

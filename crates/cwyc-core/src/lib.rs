@@ -23,6 +23,7 @@ pub mod goal_proposal;
 pub mod history;
 pub mod learn;
 pub mod learners;
+pub mod low_level;
 pub mod nn;
 pub mod optim;
 pub mod planner;
@@ -50,6 +51,7 @@ pub use history::{
 };
 pub use learn::LearnReport;
 pub use learners::{ParallelOutcome, SideJob, TaskLearner, train_parallel, train_parallel_with};
+pub use low_level::{GoalLearner, LearnerConfig, LearnerLosses};
 pub use optim::{Adam, AdamConfig, AdamState};
 pub use planner::{
     CraftedPlanner, DirectPlanner, LearnedPlanner, PlannerConfig, RandomPlanner, TaskPlanner,

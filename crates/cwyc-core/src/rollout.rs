@@ -123,7 +123,7 @@ impl<E: ?Sized> Controller<E> for Learned<'_> {
             field: "task".into(),
             reason: format!("no learner for task {}", r.task),
         })?;
-        learner.sac.act(r.obs, r.goal, r.deterministic, rng)
+        learner.policy.act(r.obs, r.goal, r.deterministic, rng)
     }
 }
 

@@ -191,7 +191,7 @@ fn cycles_do_not_depend_on_the_thread_count() {
             .learners
             .iter()
             .map(|l| {
-                l.sac
+                l.policy
                     .act(
                         &[0.1, 0.2, 0.3, 0.4],
                         &[0.5, 0.6],

@@ -407,38 +407,43 @@ fn checkpoint_round_trip_gives_identical_next_action_and_update() {
     a.train(7).unwrap();
     a.save(&path).unwrap();
     let mut b = TaskLearner::load(&path).unwrap();
-    assert_eq!(b.sac.name(), "ckpt");
-    assert_eq!(b.sac.updates(), 7);
+    assert_eq!(b.policy.name(), "ckpt");
+    assert_eq!(b.policy.updates(), 7);
     assert_eq!(b.replay.len(), 50);
     // Same next stochastic action (with equal streams) and deterministic action.
     let (mut ra, mut rb) = (a.rng.clone(), b.rng.clone());
     for det in [false, true] {
         assert_eq!(
-            a.sac.act(&[0.3, -0.1], &[0.7], det, &mut ra).unwrap(),
-            b.sac.act(&[0.3, -0.1], &[0.7], det, &mut rb).unwrap()
+            a.policy.act(&[0.3, -0.1], &[0.7], det, &mut ra).unwrap(),
+            b.policy.act(&[0.3, -0.1], &[0.7], det, &mut rb).unwrap()
         );
     }
     // Same next updates, bit for bit (weights, targets, moments, α, replay sampling, noise).
     let (la, lb) = (a.train(5).unwrap(), b.train(5).unwrap());
     assert_eq!(la, lb);
     assert_eq!(
-        export_vars(&a.sac.actor.vars()).unwrap(),
-        export_vars(&b.sac.actor.vars()).unwrap()
+        export_vars(&a.sac().unwrap().actor.vars()).unwrap(),
+        export_vars(&b.sac().unwrap().actor.vars()).unwrap()
     );
     assert_eq!(
-        export_vars(&a.sac.critic.vars()).unwrap(),
-        export_vars(&b.sac.critic.vars()).unwrap()
+        export_vars(&a.sac().unwrap().critic.vars()).unwrap(),
+        export_vars(&b.sac().unwrap().critic.vars()).unwrap()
     );
-    assert_eq!(a.sac.log_alpha.to_bits(), b.sac.log_alpha.to_bits());
+    assert_eq!(
+        a.sac().unwrap().log_alpha.to_bits(),
+        b.sac().unwrap().log_alpha.to_bits()
+    );
     let ta: Vec<Vec<f32>> = a
-        .sac
+        .sac()
+        .unwrap()
         .target
         .params
         .iter()
         .map(|t| t.flatten_all().unwrap().to_vec1().unwrap())
         .collect();
     let tb: Vec<Vec<f32>> = b
-        .sac
+        .sac()
+        .unwrap()
         .target
         .params
         .iter()
@@ -448,12 +453,12 @@ fn checkpoint_round_trip_gives_identical_next_action_and_update() {
 
     // The learner-only file.
     let p2 = dir.path().join("sac.ckpt");
-    a.sac.save(&p2).unwrap();
+    a.sac().unwrap().save(&p2).unwrap();
     let s = Sac::load(&p2).unwrap();
     let mut r = Rng::seed_from_u64(0);
     assert_eq!(
         s.act(&[0.3, -0.1], &[0.7], false, &mut r.clone()).unwrap(),
-        a.sac.act(&[0.3, -0.1], &[0.7], false, &mut r).unwrap()
+        a.policy.act(&[0.3, -0.1], &[0.7], false, &mut r).unwrap()
     );
     let err = TaskLearner::load(&p2).unwrap_err();
     assert!(err.to_string().contains("no replay buffer"), "{err}");
@@ -703,7 +708,7 @@ fn learns_a_point_mass_goal_reaching_task() {
         let mut p = [env.uniform_range(-1.0, 1.0), env.uniform_range(-1.0, 1.0)];
         let g = [env.uniform_range(-0.9, 0.9), env.uniform_range(-0.9, 0.9)];
         for t in 0..25 {
-            let a = l.sac.act(&p, &g, det, &mut l.rng).unwrap();
+            let a = l.policy.act(&p, &g, det, &mut l.rng).unwrap();
             let n = [
                 (p[0] + 0.15 * a[0]).clamp(-1.0, 1.0),
                 (p[1] + 0.15 * a[1]).clamp(-1.0, 1.0),

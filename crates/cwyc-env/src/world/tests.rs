@@ -142,7 +142,7 @@ mod agent {
             assert_eq!(l.replay.len(), per_task[i], "task {i}");
             assert_eq!(report.sac[i].is_some(), per_task[i] > 0);
             if per_task[i] > 0 {
-                assert_eq!(l.sac.updates(), 5);
+                assert_eq!(l.policy.updates(), 5);
             }
         }
         let attempts: u64 = (0..agent.tasks().len())
