@@ -107,6 +107,12 @@ def test_the_agent_learns_to_reach_in_a_gymnasium_env_with_the_run_tooling(tmp_p
     assert report["tasks"]["reach"]["success"] >= 0.5, report["tasks"]["reach"]
     with pytest.raises(cwyc.ConfigError, match="scripted controller"):
         cwyc.evaluate(d, policy="scripted")
+    # The figures read the run as they read an arena's (no maps: the world is not the arena).
+    from cwyc.figures import make_figures
+
+    drawn = make_figures([str(d)], str(tmp_path / "figures"))
+    assert {"competence", "allocation", "planner"} <= set(drawn), drawn
+    assert all(os.path.getsize(f) > 0 for f in drawn.values())
 
 
 def test_same_seed_same_log_on_any_thread_count(tmp_path):
