@@ -6,6 +6,8 @@ mod architecture;
 mod arena;
 /// The task hierarchy in the real arena: chains hand over, no trivial successes.
 mod chains;
+/// Components of one's own (every trait) train, checkpoint and resume through the driver.
+mod custom_components;
 /// Goal proposal G learning from real pickups and attachments.
 mod goal_proposal;
 /// Run-directory hardening: the lock, rejected commands, checkpoint fallback, `--set` inputs.

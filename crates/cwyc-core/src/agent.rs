@@ -120,6 +120,29 @@ pub struct AgentState {
     pub forward_model: ForwardModelState,
     /// The learning stream (G's negative replacement, forward-model batches, G seeds).
     pub rng: RngState,
+    /// Which implementation wrote each component's state ([`Agent::implementations`]); a state
+    /// is restored only into the same ones. `None` in checkpoints written before it was
+    /// recorded (the built-in components then).
+    #[serde(default)]
+    pub implementations: Option<Implementations>,
+}
+
+/// The implementations of an agent's components by name ([`crate::TaskSelector::name`],
+/// [`crate::TaskPlanner::name`], [`crate::GoalProposer::name`], [`crate::SurpriseRule::name`],
+/// [`crate::GoalLearner::kind`]): the config's `kind`s for the built-in ones, your own
+/// names for components you installed.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Implementations {
+    /// Task selector Π.
+    pub selector: String,
+    /// Task planner B.
+    pub planner: String,
+    /// Goal proposal G.
+    pub goal_proposal: String,
+    /// The forward model's surprise rule.
+    pub surprise: String,
+    /// Each task's learner's kind, in task order.
+    pub learners: Vec<String>,
 }
 
 /// G's subgoals against the ideal ones ([`Agent::subgoal_gap`]).
@@ -312,6 +335,47 @@ impl Agent {
                 )));
             }
         }
+        agent.learners = learners;
+        agent.restore(state)?;
+        Ok(agent)
+    }
+
+    /// Restores a checkpoint's state (everything but the learners, which restore from their
+    /// own files: [`TaskLearner::restore`]) into the components this agent has installed,
+    /// built-in or your own: the state must have been written by the same implementations
+    /// ([`Agent::implementations`]). Components are restored one after the other; on an error
+    /// the agent is to be discarded.
+    ///
+    /// # Errors
+    /// [`Error::State`] (component `agent`) for a state of other implementations or another
+    /// task count; a component's error if its state is invalid.
+    pub fn restore(&mut self, state: AgentState) -> Result<()> {
+        let k = self.tasks.len();
+        let mismatch = |reason: String| Error::State {
+            component: "agent".into(),
+            reason,
+        };
+        if let Some(saved) = &state.implementations {
+            let have = self.implementations();
+            for (what, s, h) in [
+                ("selector", &saved.selector, &have.selector),
+                ("planner", &saved.planner, &have.planner),
+                ("goal proposal", &saved.goal_proposal, &have.goal_proposal),
+                ("surprise rule", &saved.surprise, &have.surprise),
+            ] {
+                if s != h {
+                    return Err(mismatch(format!(
+                        "the checkpoint's {what} is `{s}`, this agent has `{h}` installed"
+                    )));
+                }
+            }
+            if saved.learners != have.learners {
+                return Err(mismatch(format!(
+                    "the checkpoint's learners are {:?}, this agent has {:?} installed",
+                    saved.learners, have.learners
+                )));
+            }
+        }
         state.history.validate()?;
         if state.history.n_tasks() != k {
             return Err(mismatch(format!(
@@ -319,14 +383,28 @@ impl Agent {
                 state.history.n_tasks()
             )));
         }
-        agent.learners = learners;
-        agent.history = state.history;
-        agent.selector.restore(&state.selector)?;
-        agent.planner.restore(&state.planner)?;
-        agent.goals.restore(&state.goals)?;
-        agent.forward_model.restore(state.forward_model)?;
-        agent.rng = Rng::from_state(&state.rng);
-        Ok(agent)
+        self.history = state.history;
+        self.selector.restore(&state.selector)?;
+        self.planner.restore(&state.planner)?;
+        self.goals.restore(&state.goals)?;
+        self.forward_model.restore(state.forward_model)?;
+        self.rng = Rng::from_state(&state.rng);
+        Ok(())
+    }
+
+    /// The names of the installed components' implementations (recorded in [`AgentState`]).
+    pub fn implementations(&self) -> Implementations {
+        Implementations {
+            selector: self.selector.name().into(),
+            planner: self.planner.name().into(),
+            goal_proposal: self.goals.name().into(),
+            surprise: self.forward_model.surprise_rule_name().into(),
+            learners: self
+                .learners
+                .iter()
+                .map(|l| l.policy.kind().to_string())
+                .collect(),
+        }
     }
 
     /// The checkpoint state of everything but the learners.
@@ -341,6 +419,7 @@ impl Agent {
             goals: self.goals.state()?,
             forward_model: self.forward_model.state()?,
             rng: self.rng.state(),
+            implementations: Some(self.implementations()),
         })
     }
 

@@ -127,6 +127,28 @@ impl TaskLearner {
         self.policy.save(path.as_ref(), &self.replay, &self.rng)
     }
 
+    /// Restores a file written by [`TaskLearner::save`] into this task learner, whatever its
+    /// kind ([`GoalLearner::restore`]): its learned values, replay buffer and stream.
+    ///
+    /// # Errors
+    /// As [`GoalLearner::restore`]; [`Error::Dimension`] for a buffer of other widths (the
+    /// task learner is unchanged then, its learner restored).
+    pub fn restore(&mut self, path: impl AsRef<Path>) -> Result<()> {
+        let (replay, rng) = self.policy.restore(path.as_ref())?;
+        let m = replay.meta();
+        let (o, g, a) = self.policy.dims();
+        if (m.obs_dim, m.goal_dim, m.act_dim) != (o, g, a) {
+            return Err(Error::Dimension {
+                what: format!("{}: replay widths", crate::sac::learner(self.policy.name())),
+                expected: o + g + a,
+                got: m.obs_dim + m.goal_dim + m.act_dim,
+            });
+        }
+        self.replay = replay;
+        self.rng = rng;
+        Ok(())
+    }
+
     /// Loads a file written by [`TaskLearner::save`] ([`low_level::load`]).
     ///
     /// # Errors

@@ -39,7 +39,7 @@ pub mod task;
 #[cfg(test)]
 mod test_support;
 
-pub use agent::{Agent, AgentConfig, AgentState, Cycle, SubgoalGap};
+pub use agent::{Agent, AgentConfig, AgentState, Cycle, Implementations, SubgoalGap};
 pub use env::{EnvSpec, Environment};
 pub use episode::{Rollout, RolloutParts, Surprise};
 pub use error::{Error, Result};

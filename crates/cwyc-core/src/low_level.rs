@@ -89,6 +89,15 @@ pub trait GoalLearner: Send + Sync + std::fmt::Debug {
     /// I/O errors.
     fn save(&self, path: &Path, replay: &ReplayBuffer, rng: &Rng) -> Result<()>;
 
+    /// Replaces the learned values by those of a file this kind of learner wrote with
+    /// [`save`](Self::save) for a learner of the same name and widths, and returns the replay
+    /// buffer and stream saved with them.
+    ///
+    /// # Errors
+    /// [`Error::Checkpoint`] for a file of another kind, name or width, or a corrupt one; the
+    /// learner is unchanged then.
+    fn restore(&mut self, path: &Path) -> Result<(ReplayBuffer, Rng)>;
+
     /// The learner as [`Any`], for a caller that needs its concrete type (tests, benchmarks).
     fn as_any(&self) -> &dyn Any;
 }
@@ -130,6 +139,30 @@ impl GoalLearner for Sac {
 
     fn save(&self, path: &Path, replay: &ReplayBuffer, rng: &Rng) -> Result<()> {
         crate::sac::checkpoint::save(path, self, Some(replay), Some(rng))
+    }
+
+    fn restore(&mut self, path: &Path) -> Result<(ReplayBuffer, Rng)> {
+        let bad = |reason: String| Error::Checkpoint {
+            path: path.display().to_string(),
+            reason,
+        };
+        let l = crate::sac::checkpoint::load(path)?;
+        let (Some(replay), Some(rng)) = (l.replay, l.rng) else {
+            return Err(bad(
+                "a learner-only checkpoint has no replay buffer or RNG".into()
+            ));
+        };
+        if l.sac.name() != Sac::name(self) || l.sac.dims() != Sac::dims(self) {
+            return Err(bad(format!(
+                "holds learner `{}` {:?}, not `{}` {:?}",
+                l.sac.name(),
+                l.sac.dims(),
+                Sac::name(self),
+                Sac::dims(self)
+            )));
+        }
+        *self = l.sac;
+        Ok((replay, rng))
     }
 
     fn as_any(&self) -> &dyn Any {

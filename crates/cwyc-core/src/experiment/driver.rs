@@ -354,6 +354,7 @@ struct Start<W> {
 fn prepare<W: World>(
     config: Option<&ExperimentConfig<W>>,
     opts: &TrainOptions,
+    install: world::Install<'_>,
 ) -> Result<Start<W>> {
     let dir = &opts.run_dir;
     let checkpoints = checkpoint::list(dir)?;
@@ -427,14 +428,14 @@ fn prepare<W: World>(
     if !resuming {
         // The agent is built for the world before anything is written, so a world that
         // cannot be made, or an agent that does not fit it, leaves no directory behind.
-        world::build(&config)?;
+        world::build_with(&config, install)?;
     }
     let mut warnings = Vec::new();
     let mut resumed = None;
     if resuming {
         let mut failures: Vec<(PathBuf, Error)> = Vec::new();
         for (_, ckpt) in checkpoints.iter().rev() {
-            match checkpoint::load(ckpt, &config) {
+            match checkpoint::load_with(ckpt, &config, install) {
                 Ok((agent, progress)) => {
                     for (bad, e) in &failures {
                         warnings.push(format!(
@@ -512,12 +513,30 @@ pub fn train_with<W: World>(
     should_stop: &mut dyn FnMut() -> bool,
     on_event: &mut dyn FnMut(Event<'_>),
 ) -> Result<Summary> {
+    train_custom(config, opts, &world::no_install, should_stop, on_event)
+}
+
+/// [`train_with`] with components of your own ([`world::Install`]): `install` runs on every
+/// agent the session builds, before a checkpoint is restored into it, so a run of your own
+/// selector, planner, goal proposal, surprise rule or learners trains, checkpoints and resumes
+/// like a built-in one (resume with the same `install`; other implementations than the
+/// checkpoint's are refused, naming both).
+///
+/// # Errors
+/// As [`train`]; `install`'s error.
+pub fn train_custom<W: World>(
+    config: Option<&ExperimentConfig<W>>,
+    opts: &TrainOptions,
+    install: world::Install<'_>,
+    should_stop: &mut dyn FnMut() -> bool,
+    on_event: &mut dyn FnMut(Event<'_>),
+) -> Result<Summary> {
     let dir = &opts.run_dir;
     // Nothing is written before every check has passed, so a rejected command leaves the run
     // directory as it was (a directory that does not exist is created only then). The checks
     // run again once this process holds the directory's lock, as its only writer.
     if !dir.exists() {
-        prepare(config, opts)?;
+        prepare(config, opts, install)?;
         std::fs::create_dir_all(dir).map_err(Error::io(dir))?;
     }
     let mut lock = RunLock::acquire(dir)?;
@@ -525,7 +544,7 @@ pub fn train_with<W: World>(
         config,
         resumed,
         warnings,
-    } = prepare(config, opts)?;
+    } = prepare(config, opts, install)?;
     let log_path = dir.join("log.mcap");
     let resuming = resumed.is_some();
     let latest = resumed.as_ref().map(|r| r.0.clone());
@@ -540,7 +559,7 @@ pub fn train_with<W: World>(
             (agent, progress, log)
         }
         None => {
-            let agent = world::build(&config)?;
+            let agent = world::build_with(&config, install)?;
             let k = agent.tasks().len();
             let log =
                 RunLog::create::<W::Frame>(&log_path, config.run.flush_every, W::FRAME_TOPIC)?;

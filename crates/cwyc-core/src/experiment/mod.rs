@@ -25,9 +25,9 @@ pub mod world;
 
 pub use driver::{
     CycleStatus, Event, Resume, Summary, TrainOptions, read_run_config, run_world_kind, train,
-    train_with,
+    train_custom, train_with,
 };
 pub use failure::{Error, Result};
 pub use policy::PolicyKind;
 pub use settings::{ConfigLayers, ExperimentConfig, PRESETS, RunConfig};
-pub use world::{SubgoalProbes, World};
+pub use world::{Install, SubgoalProbes, World};

@@ -24,7 +24,7 @@ use serde::{Deserialize, Serialize};
 use crate::experiment::failure::{Error, Result};
 use crate::experiment::settings::ExperimentConfig;
 use crate::experiment::world::{self, World};
-use crate::{Agent, AgentState, TaskLearner};
+use crate::{Agent, AgentState};
 
 const MAGIC: &[u8; 8] = b"CWYC-RUN";
 /// Version of `state.bin`; bump on any change of [`RunState`] or the component states.
@@ -221,6 +221,21 @@ pub fn read_state(dir: &Path) -> Result<RunState> {
 /// As [`read_state`]; [`Error::Checkpoint`] if the checkpoint belongs to another config or a
 /// learner file is bad; the components' state checks.
 pub fn load<W: World>(dir: &Path, config: &ExperimentConfig<W>) -> Result<(Agent, Progress)> {
+    load_with(dir, config, &world::no_install)
+}
+
+/// [`load`] into an agent with `install`'s components ([`world::Install`]): the agent is
+/// built for `config`, `install` runs, then every learner restores its file
+/// ([`crate::TaskLearner::restore`]) and the components the checkpoint's state.
+///
+/// # Errors
+/// As [`load`]; [`Error::Config`] (key `checkpoint`) if the checkpoint was written by other
+/// implementations than those installed.
+pub fn load_with<W: World>(
+    dir: &Path,
+    config: &ExperimentConfig<W>,
+    install: world::Install<'_>,
+) -> Result<(Agent, Progress)> {
     let state = read_state(dir)?;
     let saved = ExperimentConfig::<W>::from_toml_str(&state.config, "checkpoint config")?;
     if !saved.same_run_as(config) {
@@ -229,17 +244,21 @@ pub fn load<W: World>(dir: &Path, config: &ExperimentConfig<W>) -> Result<(Agent
             reason: "written by a run with another config".into(),
         });
     }
-    let spec = world::checked_spec(config)?;
-    let k = spec.tasks.len();
-    let mut learners = Vec::with_capacity(k);
-    for i in 0..k {
+    let mut agent = world::build_with(config, install)?;
+    let k = agent.tasks().len();
+    for (i, learner) in agent.learners.iter_mut().enumerate() {
         let path = dir.join(format!("learner-{i}.bin"));
-        learners.push(TaskLearner::load(&path).map_err(|e| Error::Checkpoint {
+        learner.restore(&path).map_err(|e| Error::Checkpoint {
             path: path.clone(),
             reason: e.to_string(),
-        })?);
+        })?;
     }
-    let agent = world::restore(config, &spec, state.agent, learners)?;
+    agent.restore(state.agent).map_err(|e| match e {
+        crate::Error::State { component, reason } if component == "agent" => {
+            Error::config("checkpoint", reason)
+        }
+        e => e.into(),
+    })?;
     if state.progress.best.len() != k {
         return Err(Error::Checkpoint {
             path: dir.to_path_buf(),

@@ -98,6 +98,29 @@ pub trait World:
     }
 }
 
+/// Components of your own, installed into every agent the driver builds for a run (a new
+/// run's, and a resumed run's before its checkpoint is restored into them): replace
+/// `agent.selector`, `agent.planner`, `agent.goals` (`GoalProposal::from_impl`), the forward
+/// model's surprise rule (`set_surprise_rule`) or the task learners
+/// (`TaskLearner::new_boxed`). Checkpoints name the implementations
+/// ([`crate::Implementations`]), so resuming with other ones is a clear error.
+pub type Install<'a> = &'a dyn Fn(&mut Agent) -> crate::Result<()>;
+
+/// Installs nothing: the components the config names.
+pub fn no_install(_: &mut Agent) -> crate::Result<()> {
+    Ok(())
+}
+
+/// [`build`], then `install`.
+///
+/// # Errors
+/// As [`build`]; `install`'s error.
+pub fn build_with<W: World>(config: &ExperimentConfig<W>, install: Install<'_>) -> Result<Agent> {
+    let mut agent = build(config)?;
+    install(&mut agent)?;
+    Ok(agent)
+}
+
 /// A fresh agent for the world and agent of `config`, seeded with `config.seed`. The world is
 /// made once first, so a world that cannot be made fails here, before anything is written.
 ///

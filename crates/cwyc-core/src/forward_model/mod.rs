@@ -495,6 +495,11 @@ impl ForwardModel {
         self.rule = rule;
     }
 
+    /// The installed surprise rule's name ([`SurpriseRule::name`]).
+    pub fn surprise_rule_name(&self) -> &str {
+        self.rule.name()
+    }
+
     /// The surprise mask of a rollout (`T × K`) under the model's rule ([`SurpriseRule`]),
     /// before the model has trained on it.
     ///

@@ -155,6 +155,13 @@ pub fn build(config: &SurpriseConfig) -> Result<Box<dyn SurpriseRule>> {
 
 /// A surprise rule: which steps of a rollout surprised the forward model, per goal space.
 pub trait SurpriseRule: std::fmt::Debug + Send + Sync {
+    /// The implementation's name, recorded in checkpoints so that a state is restored only
+    /// into the implementation that wrote it (the built-in ones give their config `kind`; by
+    /// default the type's path).
+    fn name(&self) -> &str {
+        std::any::type_name::<Self>()
+    }
+
     /// The surprise mask `T × K` of rollout `r` (checked against the model's widths) under
     /// `model`, which has not yet trained on it: its prediction errors
     /// ([`ForwardModel::errors`]), its number of updates, its error statistics.
@@ -188,6 +195,14 @@ pub struct DerivativeSurprise {
 }
 
 impl SurpriseRule for DerivativeSurprise {
+    fn name(&self) -> &str {
+        if self.robust {
+            "robust_derivative"
+        } else {
+            "derivative"
+        }
+    }
+
     fn surprise(&self, model: &ForwardModel, r: &Rollout) -> Result<Surprise> {
         let (t, k) = (r.len(), model.goal_spaces().len());
         let mut mask = Surprise::none(t, k);
@@ -222,6 +237,10 @@ pub struct RunningErrorSurprise {
 }
 
 impl SurpriseRule for RunningErrorSurprise {
+    fn name(&self) -> &str {
+        "running_error"
+    }
+
     fn surprise(&self, model: &ForwardModel, r: &Rollout) -> Result<Surprise> {
         let (t, k) = (r.len(), model.goal_spaces().len());
         let mut mask = Surprise::none(t, k);
@@ -254,6 +273,10 @@ impl SurpriseRule for RunningErrorSurprise {
 pub struct NoSurprise;
 
 impl SurpriseRule for NoSurprise {
+    fn name(&self) -> &str {
+        "off"
+    }
+
     fn surprise(&self, model: &ForwardModel, r: &Rollout) -> Result<Surprise> {
         Ok(Surprise::none(r.len(), model.goal_spaces().len()))
     }

@@ -37,6 +37,10 @@ impl CraftedGoals {
 }
 
 impl GoalProposer for CraftedGoals {
+    fn name(&self) -> &str {
+        "crafted"
+    }
+
     fn obs_dim(&self) -> usize {
         self.obs_dim
     }

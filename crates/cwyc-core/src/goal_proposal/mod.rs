@@ -116,6 +116,13 @@ pub struct NetworkLoss {
 /// the environment) and every task index is below the number of goal spaces. It also checks
 /// every rollout before [`GoalProposer::observe`].
 pub trait GoalProposer: Send + Sync {
+    /// The implementation's name, recorded in checkpoints so that a state is restored only
+    /// into the implementation that wrote it (the built-in ones give their config `kind`; by
+    /// default the type's path).
+    fn name(&self) -> &str {
+        std::any::type_name::<Self>()
+    }
+
     /// Observation width.
     fn obs_dim(&self) -> usize;
 
@@ -371,6 +378,11 @@ impl GoalProposal {
     /// The implementation.
     pub fn inner(&self) -> &dyn GoalProposer {
         self.inner.as_ref()
+    }
+
+    /// The implementation's name ([`GoalProposer::name`]).
+    pub fn name(&self) -> &str {
+        self.inner.name()
     }
 
     fn check(&self, chain: &[usize], pos: usize, obs: &[f32]) -> Result<()> {

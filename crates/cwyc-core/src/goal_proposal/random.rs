@@ -75,6 +75,10 @@ impl RandomGoals {
 }
 
 impl GoalProposer for RandomGoals {
+    fn name(&self) -> &str {
+        "random"
+    }
+
     fn obs_dim(&self) -> usize {
         self.obs_dim
     }

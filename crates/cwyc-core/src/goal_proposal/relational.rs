@@ -1047,6 +1047,10 @@ impl RelationalGoals {
 }
 
 impl GoalProposer for RelationalGoals {
+    fn name(&self) -> &str {
+        "learned"
+    }
+
     fn obs_dim(&self) -> usize {
         self.obs_dim
     }

@@ -94,6 +94,10 @@ impl CraftedPlanner {
 }
 
 impl TaskPlanner for CraftedPlanner {
+    fn name(&self) -> &str {
+        "crafted"
+    }
+
     fn n_tasks(&self) -> usize {
         self.pred.len()
     }

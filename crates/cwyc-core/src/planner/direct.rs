@@ -33,6 +33,10 @@ impl DirectPlanner {
 }
 
 impl TaskPlanner for DirectPlanner {
+    fn name(&self) -> &str {
+        "direct"
+    }
+
     fn n_tasks(&self) -> usize {
         self.n_tasks
     }

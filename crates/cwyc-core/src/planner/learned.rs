@@ -495,6 +495,10 @@ impl LearnedPlanner {
 }
 
 impl TaskPlanner for LearnedPlanner {
+    fn name(&self) -> &str {
+        "learned"
+    }
+
     fn n_tasks(&self) -> usize {
         self.n_tasks
     }

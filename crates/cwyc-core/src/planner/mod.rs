@@ -102,6 +102,13 @@ pub fn build(
 /// A task planner: the chain of subtasks to run before a final task, learned (or not) from
 /// the rollouts.
 pub trait TaskPlanner: std::fmt::Debug + Send + Sync {
+    /// The implementation's name, recorded in checkpoints so that a state is restored only
+    /// into the implementation that wrote it (the built-in ones give their config `kind`; by
+    /// default the type's path).
+    fn name(&self) -> &str {
+        std::any::type_name::<Self>()
+    }
+
     /// Number of tasks.
     fn n_tasks(&self) -> usize;
 

@@ -63,6 +63,10 @@ impl RandomPlanner {
 }
 
 impl TaskPlanner for RandomPlanner {
+    fn name(&self) -> &str {
+        "random"
+    }
+
     fn n_tasks(&self) -> usize {
         self.n_tasks
     }

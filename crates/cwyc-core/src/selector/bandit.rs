@@ -168,6 +168,10 @@ impl LearningProgressBandit {
 }
 
 impl TaskSelector for LearningProgressBandit {
+    fn name(&self) -> &str {
+        "bandit"
+    }
+
     fn n_tasks(&self) -> usize {
         self.q.len()
     }

@@ -122,6 +122,13 @@ impl SelectorObservation<'_> {
 /// A task selector Π: a distribution over the final task of the next rollout that learns
 /// from the outcome of each rollout.
 pub trait TaskSelector: std::fmt::Debug + Send + Sync {
+    /// The implementation's name, recorded in checkpoints so that a state is restored only
+    /// into the implementation that wrote it (the built-in ones give their config `kind`; by
+    /// default the type's path).
+    fn name(&self) -> &str {
+        std::any::type_name::<Self>()
+    }
+
     /// Number of tasks.
     fn n_tasks(&self) -> usize;
 

@@ -32,6 +32,10 @@ impl UniformSelector {
 }
 
 impl TaskSelector for UniformSelector {
+    fn name(&self) -> &str {
+        "uniform"
+    }
+
     fn n_tasks(&self) -> usize {
         self.n_tasks
     }
