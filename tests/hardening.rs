@@ -201,6 +201,32 @@ fn rejected_commands_leave_the_run_directory_byte_identical() {
     let e = train(Some(&bad), &opts(&missing, Resume::Auto), &mut || false).unwrap_err();
     assert!(e.to_string().contains("rollouts"), "{e}");
     assert!(!missing.exists());
+    // Nor one whose arena cannot be built: no start arrangement can be sampled (the agent is
+    // built for the world before the directory is made).
+    let crowded = tiny(1500, &["env.spawn.min_separation=100"]);
+    let nested = missing.join("a").join("b");
+    let e = train(Some(&crowded), &opts(&nested, Resume::Auto), &mut || false).unwrap_err();
+    assert!(e.to_string().to_lowercase().contains("spawn"), "{e}");
+    assert!(
+        !missing.exists(),
+        "a rejected command created {}",
+        nested.display()
+    );
+
+    // A `.lock` that is not a file (it records the holder) is refused before the log is
+    // rewritten.
+    let lock = dir.path().join(".lock");
+    if lock.is_file() {
+        std::fs::remove_file(&lock).unwrap();
+    }
+    std::fs::create_dir(&lock).unwrap();
+    expect_rejected(
+        "a .lock directory",
+        Some(&longer),
+        Resume::Auto,
+        "is not a file",
+    );
+    std::fs::remove_dir(&lock).unwrap();
 
     // The untouched run still resumes with the larger budget.
     let s = train(Some(&longer), &opts(dir.path(), Resume::Auto), &mut || {

@@ -38,10 +38,22 @@ impl RunLock {
     /// Takes the lock of the existing directory `run_dir` without waiting.
     ///
     /// # Errors
-    /// [`Error::RunDir`] naming the holder if another process holds it; [`Error::Io`] if the
-    /// lock file cannot be opened.
+    /// [`Error::RunDir`] naming the holder if another process holds it, or if `.lock` exists
+    /// and is not a file; [`Error::Io`] if the directory cannot be opened.
     pub fn acquire(run_dir: &Path) -> Result<Self> {
         let path = run_dir.join(LOCK_FILE);
+        // The holder's record is written once the session has committed to its run (after the
+        // log may have been rewritten), so a `.lock` that cannot be written is refused now,
+        // before anything is.
+        if path.exists() && !path.is_file() {
+            return Err(Error::RunDir {
+                path: run_dir.to_path_buf(),
+                reason: format!(
+                    "{} is not a file (it records the lock's holder); remove it",
+                    path.display()
+                ),
+            });
+        }
         let dir = File::open(run_dir).map_err(Error::io(run_dir))?;
         match dir.try_lock() {
             Ok(()) => Ok(Self { _dir: dir, path }),
