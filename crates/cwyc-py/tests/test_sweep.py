@@ -247,3 +247,37 @@ def test_one_trial_of_a_slurm_array_runs_without_ray_and_a_signal_exits_3(tmp_pa
     summary = cwyc.read_summary(run_dir)
     assert not summary["finished"]
     assert _newest_cycle(run_dir) == summary["cycles"], "the stop wrote no checkpoint"
+
+
+def test_a_sweep_of_your_own_environment_names_it_by_factory(tmp_path):
+    spec = {
+        "name": "own",
+        "presets": ["cwyc"],
+        "seeds": [3],
+        "steps": 300,
+        "env": "test_own_env:PointMass",
+        "world": {"goal_spaces": {"reach": ["agent.x", "agent.y"], "push": ["box.x", "box.y"]},
+                  "coordinate_names": ["agent.x", "agent.y", "box.x", "box.y"],
+                  "delta": 0.15, "hold_steps": 2, "episode_len": 25},
+        "overrides": {"agent.rollouts": 2, "agent.goal_margin": 0.05, "agent.sac.hidden": [16],
+                      "agent.sac.train_iterations": 4, "agent.forward_model.iterations": 2},
+    }
+    (trial,) = sweep.expand(spec)
+    assert trial.world["delta"] == 0.15 and sweep.Trial.from_dict(trial.to_dict()) == trial
+    summary = sweep.run_trial(trial, tmp_path / "sweep", threads=1)
+    assert summary["world"] == "python" and summary["env_steps"] >= 300
+    config = (tmp_path / "sweep" / "runs" / trial.name / "config.toml").read_text()
+    assert 'factory = "test_own_env:PointMass"' in config
+    # Run again (a requeued trial): it resumes, it does not start over.
+    again = sweep.run_trial(trial, tmp_path / "sweep", threads=1)
+    assert again["cycles"] == summary["cycles"]
+    for change, message in [
+        ({"env": "no_such_module_here:Env"}, "cannot import"),
+        ({"world": {**spec["world"], "colour": "red"}}, "unknown key 'colour'"),
+        ({"overrides": {"env.episode_len": 10}}, "comes from the environment"),
+        ({"env": None}, "world: only with your own environment"),
+    ]:
+        bad = {**spec, **change}
+        bad = {k: v for k, v in bad.items() if v is not None}
+        with pytest.raises(cwyc.ConfigError, match=message):
+            sweep.expand(bad)

@@ -65,7 +65,8 @@ SPEC_FIELDS = {
     "presets": "agent presets, a list (required)",
     "seeds": "a count n (seeds 0..n-1) or a list of seeds (default 1)",
     "steps": "the step budget of every trial (default: the preset's)",
-    "env": "the arena preset (default: tool-use)",
+    "env": "the arena preset (default: tool-use), or the 'module:callable' factory of your own Gymnasium environment",
+    "world": "with a 'module:callable' env: cwyc.train's goal_spaces, delta, hold_steps, coordinate_names, episode_len",
     "threads": "CPUs per trial, also its training threads (default 2)",
     "report_every": "cycles between reports to Tune (default 10)",
     "max_failures": "retries of a failed trial (default 0)",
@@ -93,13 +94,16 @@ class Trial:
     overrides: dict[str, Any]
     #: The grid or sampled keys of this trial's variant only.
     variant: dict[str, Any] = field(default_factory=dict)
+    #: With your own environment (``env = "module:callable"``): the layout arguments of
+    #: :func:`cwyc.train` (``goal_spaces``, ``delta``, ...); ``None`` on the arena.
+    world: Optional[dict[str, Any]] = None
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
 
     @staticmethod
     def from_dict(d: Mapping[str, Any]) -> "Trial":
-        return Trial(**{k: d[k] for k in Trial.__dataclass_fields__})
+        return Trial(**{k: d[k] for k in Trial.__dataclass_fields__ if k in d})
 
 
 @dataclass(frozen=True)
@@ -287,6 +291,26 @@ def _expand(data: Mapping[str, Any], default_name: str) -> Spec:
     env = data.get("env")
     if env is not None:
         env = _args.string(env, "env")
+    world = data.get("world")
+    own_world = env is not None and ":" in env
+    if world is not None and not own_world:
+        raise ConfigError("world: only with your own environment (env = 'module:callable')")
+    if own_world:
+        world = dict(_args.mapping(world if world is not None else {}, "world"))
+        allowed = ("goal_spaces", "delta", "hold_steps", "coordinate_names", "episode_len")
+        bad = [k for k in world if k not in allowed]
+        if bad:
+            raise ConfigError(f"world: unknown key {bad[0]!r} (known: {', '.join(allowed)})")
+        # The factory is imported and one environment made now, so a spec that cannot run
+        # fails before any trial starts.
+        from .training import _make_world
+
+        _make_world(
+            env, None,
+            goal_spaces=world.get("goal_spaces"), delta=world.get("delta"),
+            hold_steps=world.get("hold_steps", 1), coordinate_names=world.get("coordinate_names"),
+            episode_len=world.get("episode_len"),
+        )
     threads = _args.integer(data.get("threads", 2), "threads", *_args.bounds("threads"))
     report_every = _args.integer(data.get("report_every", 10), "report_every", 1, 2**64 - 1)
     max_failures = _args.integer(data.get("max_failures", 0), "max_failures", 0, 1000)
@@ -311,10 +335,21 @@ def _expand(data: Mapping[str, Any], default_name: str) -> Spec:
                 tname = _safe(f"{preset}-{label}-seed{seed}" if label else f"{preset}-seed{seed}")
                 overrides = {**shared, **variant}
                 t = Trial(index=len(trials), name=tname, group=group, preset=preset, seed=seed,
-                          steps=steps, env=env, overrides=overrides, variant=dict(variant))
+                          steps=steps, env=env, overrides=overrides, variant=dict(variant),
+                          world=world if own_world else None)
                 try:
                     override_sets(overrides)
-                    resolve_config(preset, env=env, overrides=overrides, seed=seed, steps=steps)
+                    if own_world:
+                        # The agent's keys are checked when the trial starts (its config is
+                        # resolved on the environment's description).
+                        env_keys = [k for k in overrides if k.startswith("env.")]
+                        if env_keys:
+                            raise ConfigError(
+                                f"{env_keys[0]}: the description of your own environment comes "
+                                "from the environment itself")
+                    else:
+                        resolve_config(preset, env=env, overrides=overrides, seed=seed,
+                                       steps=steps)
                 except ConfigError as e:
                     raise ConfigError(f"trial {tname}: {e}") from None
                 trials.append(t)
@@ -402,7 +437,8 @@ def run_trial(trial: Trial, out: PathLike, *, threads: int = 2, report_every: in
     run_dir = os.path.join(_args.path(out, "out"), "runs", trial.name)
     return train(trial.preset, steps=trial.steps, seed=trial.seed, run_dir=run_dir,
                  env=trial.env, overrides=trial.overrides, resume="auto", threads=threads,
-                 progress=progress, callback=report, report_every=report_every)
+                 progress=progress, callback=report, report_every=report_every,
+                 **(trial.world or {}))
 
 
 def _tune_trainable(config: dict[str, Any]) -> None:
