@@ -3,7 +3,7 @@
 //!
 //! One cycle ([`Agent::cycle`]) is [`Agent::collect`] (N rollouts on threads; acting reads the
 //! learners, never writes them, `crate::rollout`) followed by [`Agent::learn`] (every component
-//! ingests the rollouts in worker order, then trains, `crate::learn`). Each rollout's
+//! ingests the rollouts in worker order, then trains, `crate::learning_phase`). Each rollout's
 //! randomness comes from a stream derived from `(seed, cycle, worker)`, and each learner owns
 //! its stream, so a cycle's outcome does not depend on the number of threads or their
 //! scheduling.
@@ -32,8 +32,7 @@ use crate::error::{Error, Result};
 use crate::forward_model::{ForwardModel, ForwardModelConfig, ForwardModelState};
 use crate::goal_proposal::{GoalBounds, GoalProposal, GoalProposalConfig};
 use crate::history::{History, HistoryConfig};
-use crate::learn::LearnReport;
-use crate::learners::TaskLearner;
+use crate::learning_phase::LearnReport;
 use crate::low_level::{self, LearnerConfig};
 use crate::planner::{self, PlannerConfig, TaskPlanner};
 use crate::relabel::{RelabelConfig, Reward};
@@ -43,6 +42,7 @@ use crate::rollout::{FrameSchedule, Recorded, RolloutJob, RolloutSpec};
 use crate::sac::SacConfig;
 use crate::selector::{self, SelectorConfig, TaskSelector};
 use crate::task::TaskSpec;
+use crate::task_learner::TaskLearner;
 
 /// The agent of Fig. 2 and Algorithm 1: its components' settings and the loop's own.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]

@@ -27,11 +27,11 @@
 
 use crate::agent::Agent;
 use crate::env::Environment;
-use crate::episode::{Rollout, RolloutParts};
 use crate::error::{Error, Result};
-use crate::learners::TaskLearner;
 use crate::rng::Rng;
+use crate::rollout_record::{Rollout, RolloutParts};
 use crate::task::SuccessTracker;
+use crate::task_learner::TaskLearner;
 
 /// What to run in one rollout.
 #[derive(Clone, Debug, Default)]

@@ -1,7 +1,7 @@
 //! Shared fixtures of the unit tests: the tool-use arena's observation layout and goal spaces,
 //! written out here so `cwyc-core`'s tests do not depend on `cwyc-env`.
 
-use crate::episode::{Rollout, RolloutParts, Surprise};
+use crate::rollout_record::{Rollout, RolloutParts, Surprise};
 use crate::task::GoalSpace;
 
 /// The tool-use arena's 16 coordinate names (`cwyc env info --preset tool-use`).

@@ -41,11 +41,11 @@ use candle_core::Device;
 use serde::{Deserialize, Serialize};
 
 use crate::dense::{MlpStep, Params};
-use crate::episode::{Rollout, Surprise};
 use crate::error::{Error, Result};
 use crate::nn::{self, Activation, Mlp};
 use crate::optim::{Adam, AdamConfig, AdamState};
 use crate::rng::Rng;
+use crate::rollout_record::{Rollout, Surprise};
 use crate::task::GoalSpace;
 
 const COMPONENT: &str = "forward_model";
@@ -704,7 +704,7 @@ fn check_finite(x: &[f32]) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::episode::RolloutParts;
+    use crate::rollout_record::RolloutParts;
     use crate::test_support::{goal_spaces, locomotion_rollout};
 
     /// A synthetic arena rollout: the agent moves by `0.3·a` with random actions (turning back

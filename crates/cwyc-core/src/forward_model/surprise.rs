@@ -27,8 +27,8 @@
 use serde::{Deserialize, Serialize};
 
 use super::{ForwardModel, STD_FLOOR, check_finite};
-use crate::episode::{Rollout, Surprise};
 use crate::error::{Error, Result};
+use crate::rollout_record::{Rollout, Surprise};
 
 /// How surprise is computed.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]

@@ -40,9 +40,9 @@ pub use relational::{
     PairCoordinates, RelationalGoals, Replacement, RowBuffer, SwitchingState,
 };
 
-use crate::episode::Rollout;
 use crate::error::{Error, Result};
 use crate::rng::Rng;
+use crate::rollout_record::Rollout;
 use crate::task::GoalSpace;
 
 /// Which goal proposal to use.

@@ -4,9 +4,9 @@
 use serde::{Deserialize, Serialize};
 
 use super::{GoalProposer, NetworkLoss};
-use crate::episode::Rollout;
 use crate::error::{Error, Result};
 use crate::rng::Rng;
+use crate::rollout_record::Rollout;
 use crate::task::GoalSpace;
 
 /// Settings of the random goal proposal (ablation).

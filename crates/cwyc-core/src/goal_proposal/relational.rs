@@ -42,11 +42,11 @@ use nalgebra::{DMatrix, DVector};
 use serde::{Deserialize, Serialize};
 
 use super::{GoalProposer, NetworkLoss};
-use crate::episode::Rollout;
 use crate::error::{Error, Result};
 use crate::nn;
 use crate::optim::{Adam, AdamConfig, AdamState};
 use crate::rng::Rng;
+use crate::rollout_record::Rollout;
 use crate::task::GoalSpace;
 
 #[cfg(test)]

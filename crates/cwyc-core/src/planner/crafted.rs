@@ -4,9 +4,9 @@
 use serde::{Deserialize, Serialize};
 
 use super::{START, TaskPlanner, col, empty_state, restore_empty};
-use crate::episode::Rollout;
 use crate::error::{Error, Result};
 use crate::rng::Rng;
+use crate::rollout_record::Rollout;
 
 /// The hand-crafted graph of the upper baseline (Suppl. F, Fig. S2).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]

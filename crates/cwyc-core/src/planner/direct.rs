@@ -4,9 +4,9 @@
 use serde::{Deserialize, Serialize};
 
 use super::{TaskPlanner, empty_state, no_tasks, restore_empty};
-use crate::episode::Rollout;
 use crate::error::Result;
 use crate::rng::Rng;
+use crate::rollout_record::Rollout;
 
 /// The direct planner has no settings; the empty struct rejects stray keys.
 #[derive(Clone, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]

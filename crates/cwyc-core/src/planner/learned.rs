@@ -96,9 +96,9 @@ use std::collections::VecDeque;
 use serde::{Deserialize, Serialize};
 
 use super::{TaskPlanner, bad_state, candidates, col};
-use crate::episode::Rollout;
 use crate::error::{Error, Result};
 use crate::rng::Rng;
+use crate::rollout_record::Rollout;
 
 /// What `T_{i,j}` measures.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -620,7 +620,7 @@ impl TaskPlanner for LearnedPlanner {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::episode::RolloutParts;
+    use crate::rollout_record::RolloutParts;
     use crate::test_support::{chain_parts, with_surprise};
 
     const NAMES: [&str; 5] = ["locomotion", "tool", "heavy", "unreliable", "random"];

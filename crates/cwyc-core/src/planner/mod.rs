@@ -31,9 +31,9 @@ pub use learned::{
 };
 pub use random::{RandomPlanner, RandomPlannerConfig};
 
-use crate::episode::Rollout;
 use crate::error::{Error, Result};
 use crate::rng::Rng;
+use crate::rollout_record::Rollout;
 
 /// The name of the start `S` in crafted edges.
 pub const START: &str = "start";

@@ -4,9 +4,9 @@
 use serde::{Deserialize, Serialize};
 
 use super::{Repeats, TaskPlanner, candidates, empty_state, no_tasks, restore_empty};
-use crate::episode::Rollout;
 use crate::error::{Error, Result};
 use crate::rng::Rng;
+use crate::rollout_record::Rollout;
 
 /// Settings of the random planner (ablation).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]

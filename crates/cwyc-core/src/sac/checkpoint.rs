@@ -308,7 +308,7 @@ fn restore(
 
 impl Sac {
     /// Saves the learner alone (networks, targets, optimizer moments, counters, `log α`); see
-    /// [`crate::learners::TaskLearner::save`] to include the replay buffer and RNG.
+    /// [`crate::task_learner::TaskLearner::save`] to include the replay buffer and RNG.
     ///
     /// # Errors
     /// As [`save`].

@@ -32,7 +32,7 @@
 //! are plain tensors. The candle graph of the same losses (`sac/reference.rs`, compiled for the
 //! tests) is the readable spec: the hand-written gradients are checked against its autograd. Several learners are
 //! trained in parallel with one OS thread per chunk of learners
-//! ([`crate::learners::train_parallel`]); the step itself is single-threaded and does not read
+//! ([`crate::task_learner::train_parallel`]); the step itself is single-threaded and does not read
 //! `RAYON_NUM_THREADS`, but acting goes through candle, whose intra-op threads should be off
 //! (`RAYON_NUM_THREADS=1`), see `docs/sac.md`.
 

@@ -1,8 +1,8 @@
 use super::reference::hcat;
 use super::*;
-use crate::learners::TaskLearner;
 use crate::nn::export_vars;
 use crate::replay::{ReplayBuffer, Transition};
+use crate::task_learner::TaskLearner;
 use candle_core::Var;
 
 fn tiny_config() -> SacConfig {

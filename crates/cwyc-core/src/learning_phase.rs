@@ -12,11 +12,11 @@ use std::time::Instant;
 use crate::agent::Agent;
 use crate::error::Result;
 use crate::goal_proposal::NetworkLoss;
-use crate::learners::train_parallel_with;
 use crate::replay::Transition;
 use crate::rollout::Recorded;
 use crate::sac::SacLosses;
 use crate::selector::SelectorObservation;
+use crate::task_learner::train_parallel_with;
 
 /// What one call of [`Agent::learn`] did.
 #[derive(Clone, Debug, Default)]
