@@ -196,7 +196,125 @@ struct Session<'a, W> {
 /// How many states per network [`NetWeights::subgoal_error`] averages over.
 const SUBGOAL_PROBES: usize = 32;
 
-impl<W: World> Session<'_, W> {
+impl<'a, W: World> Session<'a, W> {
+    /// The session's log and what it measures G on (only learned networks are measured; the
+    /// fixed kinds need no probes).
+    fn new(
+        config: &'a ExperimentConfig<W>,
+        agent: &Agent,
+        log: RunLog,
+        spec: &crate::EnvSpec,
+    ) -> Result<Self> {
+        Ok(Self {
+            config,
+            names: agent.task_names(),
+            log,
+            frame_ns: spec.step_ns(),
+            probes: if agent.goals.pairs().is_empty() {
+                SubgoalProbes::default()
+            } else {
+                SubgoalProbes::new(config, SUBGOAL_PROBES)?
+            },
+        })
+    }
+
+    /// `/meta`, once at the start of a new run's log.
+    fn write_meta(&mut self, agent: &Agent, spec: &crate::EnvSpec) -> Result<()> {
+        let config = self.config;
+        let meta = RunMeta {
+            version: env!("CARGO_PKG_VERSION").into(),
+            preset: config.preset.clone(),
+            world: config.world.clone(),
+            env_preset: config.env_preset.clone(),
+            seed: config.seed,
+            tasks: self.names.clone(),
+            coordinates: spec.coordinates.clone(),
+            pairs: agent.goals.pairs().iter().map(|&(k, l)| [k, l]).collect(),
+            max_competence: config.env.max_competence(),
+            half_size: config.env.half_size(),
+            config: config.to_toml_string()?,
+        };
+        self.log.write(Topic::Meta, 0, &meta)?;
+        self.log.flush()
+    }
+
+    /// One training cycle (Algorithm 1) with its log messages, the counters advanced; the
+    /// status reports no checkpoint (the caller writes one when it is due).
+    fn run_cycle(
+        &mut self,
+        agent: &mut Agent,
+        envs: &mut [W::Env],
+        progress: &mut Progress,
+        threads: usize,
+        clock: &Clock,
+    ) -> Result<CycleStatus> {
+        let config = self.config;
+        let cycle_start = Instant::now();
+        let c = progress.cycle;
+        let scene = config.run.scene_every > 0 && c.is_multiple_of(config.run.scene_every);
+        let t0 = self.time(progress.env_steps) + 1;
+        let frames = (scene && W::FRAME_TOPIC.is_some()).then_some(crate::FrameSchedule {
+            every: config.run.scene_stride,
+            start_ns: t0,
+        });
+        let cycle = agent.cycle(envs, c, frames, threads)?;
+        let steps = cycle.steps();
+        let crate::Cycle {
+            rollouts,
+            rollout_s,
+            learn: report,
+        } = cycle;
+        progress.cycle += 1;
+        progress.env_steps += steps;
+        let sr = agent.history.competences();
+        for (b, &x) in progress.best.iter_mut().zip(&sr) {
+            *b = b.max(x);
+        }
+        let overall = sr.iter().sum::<f64>() / sr.len() as f64;
+        progress.best_overall = progress.best_overall.max(overall);
+        self.log_cycle(agent, progress, &rollouts, &report)?;
+        let cycle_s = cycle_start.elapsed().as_secs_f64();
+        progress.wall_time_s = clock.wall_before + clock.start.elapsed().as_secs_f64();
+        let timing = Timing {
+            cycle: progress.cycle,
+            env_steps: progress.env_steps,
+            wall_time_s: progress.wall_time_s,
+            cycle_s,
+            rollout_s,
+            learn_s: report.learn_s,
+            sac_s: report.sac_s,
+            forward_model_s: report.forward_model_s,
+            goal_proposal_s: report.goal_proposal_s,
+            steps_per_s: steps as f64 / cycle_s.max(1e-9),
+        };
+        self.log
+            .write(Topic::Timing, self.time(progress.env_steps), &timing)?;
+        self.log.flush()?;
+        Ok(CycleStatus {
+            cycle: progress.cycle,
+            env_steps: progress.env_steps,
+            steps_budget: config.steps,
+            wall_time_s: progress.wall_time_s,
+            competence: map_of(&self.names, &sr),
+            overall,
+            best_overall: progress.best_overall,
+            checkpoint: None,
+            timing,
+        })
+    }
+
+    /// A checkpoint of `agent` and `progress` (which records the log's length first).
+    fn save(&self, dir: &Path, agent: &Agent, progress: &mut Progress) -> Result<PathBuf> {
+        progress.log_messages = self.log.written();
+        checkpoint::save(
+            dir,
+            self.config,
+            agent,
+            progress,
+            self.config.run.keep_checkpoints,
+        )
+    }
+
     fn time(&self, env_steps: u64) -> u64 {
         env_steps * self.frame_ns
     }
@@ -545,10 +663,90 @@ pub fn train_custom<W: World>(
         resumed,
         warnings,
     } = prepare(config, opts, install)?;
+    let resumed_from = resumed.as_ref().map(|r| r.0.clone());
+    let (mut agent, mut progress, log) = open_run(dir, &config, install, resumed)?;
+    lock.record_holder()?;
+    write_atomic(
+        &dir.join("config.toml"),
+        config.to_toml_string()?.as_bytes(),
+    )?;
+    let mut envs: Vec<W::Env> = (0..config.agent.rollouts)
+        .map(|_| config.env.make())
+        .collect::<Result<_>>()?;
+    let spec = envs[0].spec().clone();
+    let mut s = Session::new(&config, &agent, log, &spec)?;
+    if resumed_from.is_none() {
+        s.write_meta(&agent, &spec)?;
+    }
+    let threads = opts.threads.max(1);
+    on_event(Event::Start {
+        cycle: progress.cycle,
+        env_steps: progress.env_steps,
+        steps_budget: config.steps,
+        resumed_from: resumed_from.as_deref(),
+        warnings: &warnings,
+    });
+    let clock = Clock {
+        start: Instant::now(),
+        wall_before: progress.wall_time_s,
+    };
+    let mut cycles_this_session = 0u64;
+    let mut last_checkpoint: Option<PathBuf> = resumed_from;
+    // The cycle of the newest checkpoint on disk (the resumed one, or none for a new run).
+    let mut saved_at = last_checkpoint.as_ref().map(|_| progress.cycle);
+    let interrupted = loop {
+        if progress.env_steps >= config.steps {
+            break false;
+        }
+        if opts.max_cycles.is_some_and(|m| cycles_this_session >= m) || should_stop() {
+            break true;
+        }
+        let status = s.run_cycle(&mut agent, &mut envs, &mut progress, threads, &clock)?;
+        cycles_this_session += 1;
+        let mut saved = None;
+        if progress.cycle % config.run.checkpoint_every == 0 {
+            let path = s.save(dir, &agent, &mut progress)?;
+            saved = Some(path.clone());
+            last_checkpoint = Some(path);
+            saved_at = Some(progress.cycle);
+        }
+        on_event(Event::Cycle(&CycleStatus {
+            checkpoint: saved,
+            ..status
+        }));
+    };
+    if saved_at != Some(progress.cycle) {
+        last_checkpoint = Some(s.save(dir, &agent, &mut progress)?);
+    }
+    s.log.finish()?;
+    let summary = summary_of(
+        &config,
+        &agent,
+        &progress,
+        !interrupted,
+        last_checkpoint,
+        warnings,
+    );
+    let text = serde_json::to_string_pretty(&summary).expect("invariant: summary serialises");
+    write_atomic(&dir.join("summary.json"), text.as_bytes())?;
+    if interrupted && opts.max_cycles.is_none_or(|m| cycles_this_session < m) {
+        return Err(Error::Interrupted {
+            cycle: progress.cycle,
+        });
+    }
+    Ok(summary)
+}
+
+/// The agent, counters and log a session starts from: the resumed checkpoint's, with the log
+/// cut back to the messages written up to it, or a fresh agent with a new log.
+fn open_run<W: World>(
+    dir: &Path,
+    config: &ExperimentConfig<W>,
+    install: world::Install<'_>,
+    resumed: Option<(PathBuf, Agent, Progress)>,
+) -> Result<(Agent, Progress, RunLog)> {
     let log_path = dir.join("log.mcap");
-    let resuming = resumed.is_some();
-    let latest = resumed.as_ref().map(|r| r.0.clone());
-    let (mut agent, mut progress, log) = match resumed {
+    Ok(match resumed {
         Some((_, agent, progress)) => {
             let log = RunLog::resume::<W::Frame>(
                 &log_path,
@@ -559,7 +757,7 @@ pub fn train_custom<W: World>(
             (agent, progress, log)
         }
         None => {
-            let agent = world::build_with(&config, install)?;
+            let agent = world::build_with(config, install)?;
             let k = agent.tasks().len();
             let log =
                 RunLog::create::<W::Frame>(&log_path, config.run.flush_every, W::FRAME_TOPIC)?;
@@ -569,140 +767,29 @@ pub fn train_custom<W: World>(
             };
             (agent, progress, log)
         }
-    };
-    lock.record_holder()?;
-    write_atomic(
-        &dir.join("config.toml"),
-        config.to_toml_string()?.as_bytes(),
-    )?;
-    let names = agent.task_names();
-    let mut envs: Vec<W::Env> = (0..config.agent.rollouts)
-        .map(|_| config.env.make())
-        .collect::<Result<_>>()?;
-    let spec = envs[0].spec().clone();
-    let frame_ns = spec.step_ns();
-    let mut s: Session<'_, W> = Session {
-        config: &config,
-        names: names.clone(),
-        log,
-        frame_ns,
-        // Only learned networks are measured; the fixed kinds need no probes.
-        probes: if agent.goals.pairs().is_empty() {
-            SubgoalProbes::default()
-        } else {
-            SubgoalProbes::new(&config, SUBGOAL_PROBES)?
-        },
-    };
-    if !resuming {
-        let meta = RunMeta {
-            version: env!("CARGO_PKG_VERSION").into(),
-            preset: config.preset.clone(),
-            world: config.world.clone(),
-            env_preset: config.env_preset.clone(),
-            seed: config.seed,
-            tasks: names.clone(),
-            coordinates: spec.coordinates.clone(),
-            pairs: agent.goals.pairs().iter().map(|&(k, l)| [k, l]).collect(),
-            max_competence: config.env.max_competence(),
-            half_size: config.env.half_size(),
-            config: config.to_toml_string()?,
-        };
-        s.log.write(Topic::Meta, 0, &meta)?;
-        s.log.flush()?;
-    }
+    })
+}
 
-    let threads = opts.threads.max(1);
-    on_event(Event::Start {
-        cycle: progress.cycle,
-        env_steps: progress.env_steps,
-        steps_budget: config.steps,
-        resumed_from: latest.as_deref().filter(|_| resuming),
-        warnings: &warnings,
-    });
-    let session_start = Instant::now();
-    let wall_before = progress.wall_time_s;
-    let mut cycles_this_session = 0u64;
-    let mut last_checkpoint: Option<PathBuf> = latest.clone().filter(|_| resuming);
-    // The cycle of the newest checkpoint on disk (the resumed one, or none for a new run).
-    let mut saved_at = last_checkpoint.as_ref().map(|_| progress.cycle);
-    let save = |agent: &Agent, progress: &mut Progress, log: &RunLog| -> Result<PathBuf> {
-        progress.log_messages = log.written();
-        checkpoint::save(dir, &config, agent, progress, config.run.keep_checkpoints)
-    };
-    let interrupted = loop {
-        if progress.env_steps >= config.steps {
-            break false;
-        }
-        if opts.max_cycles.is_some_and(|m| cycles_this_session >= m) || should_stop() {
-            break true;
-        }
-        let cycle_start = Instant::now();
-        let c = progress.cycle;
-        let scene = config.run.scene_every > 0 && c % config.run.scene_every == 0;
-        let t0 = s.time(progress.env_steps) + 1;
-        let frames = (scene && W::FRAME_TOPIC.is_some()).then_some(crate::FrameSchedule {
-            every: config.run.scene_stride,
-            start_ns: t0,
-        });
-        let cycle = agent.cycle(&mut envs, c, frames, threads)?;
-        let steps = cycle.steps();
-        let crate::Cycle {
-            rollouts,
-            rollout_s,
-            learn: report,
-        } = cycle;
-        progress.cycle += 1;
-        progress.env_steps += steps;
-        let sr = agent.history.competences();
-        for (b, &x) in progress.best.iter_mut().zip(&sr) {
-            *b = b.max(x);
-        }
-        let overall = sr.iter().sum::<f64>() / sr.len() as f64;
-        progress.best_overall = progress.best_overall.max(overall);
-        s.log_cycle(&agent, &progress, &rollouts, &report)?;
-        let cycle_s = cycle_start.elapsed().as_secs_f64();
-        progress.wall_time_s = wall_before + session_start.elapsed().as_secs_f64();
-        let timing = Timing {
-            cycle: progress.cycle,
-            env_steps: progress.env_steps,
-            wall_time_s: progress.wall_time_s,
-            cycle_s,
-            rollout_s,
-            learn_s: report.learn_s,
-            sac_s: report.sac_s,
-            forward_model_s: report.forward_model_s,
-            goal_proposal_s: report.goal_proposal_s,
-            steps_per_s: steps as f64 / cycle_s.max(1e-9),
-        };
-        s.log
-            .write(Topic::Timing, s.time(progress.env_steps), &timing)?;
-        s.log.flush()?;
-        cycles_this_session += 1;
-        let mut saved = None;
-        if progress.cycle % config.run.checkpoint_every == 0 {
-            let path = save(&agent, &mut progress, &s.log)?;
-            saved = Some(path.clone());
-            last_checkpoint = Some(path);
-            saved_at = Some(progress.cycle);
-        }
-        on_event(Event::Cycle(&CycleStatus {
-            cycle: progress.cycle,
-            env_steps: progress.env_steps,
-            steps_budget: config.steps,
-            wall_time_s: progress.wall_time_s,
-            competence: map_of(&names, &sr),
-            overall,
-            best_overall: progress.best_overall,
-            checkpoint: saved,
-            timing,
-        }));
-    };
-    if saved_at != Some(progress.cycle) {
-        last_checkpoint = Some(save(&agent, &mut progress, &s.log)?);
-    }
-    s.log.finish()?;
+/// Wall-clock time over the sessions of a run.
+struct Clock {
+    /// When this session's first cycle started.
+    start: Instant,
+    /// Seconds of the sessions before this one.
+    wall_before: f64,
+}
+
+/// `summary.json` of a session that ends with `progress`.
+fn summary_of<W: World>(
+    config: &ExperimentConfig<W>,
+    agent: &Agent,
+    progress: &Progress,
+    finished: bool,
+    checkpoint: Option<PathBuf>,
+    warnings: Vec<String>,
+) -> Summary {
+    let names = agent.task_names();
     let sr = agent.history.competences();
-    let summary = Summary {
+    Summary {
         version: env!("CARGO_PKG_VERSION").into(),
         preset: config.preset.clone(),
         world: config.world.clone(),
@@ -711,7 +798,7 @@ pub fn train_custom<W: World>(
         cycles: progress.cycle,
         env_steps: progress.env_steps,
         steps_budget: config.steps,
-        finished: !interrupted,
+        finished,
         wall_time_s: progress.wall_time_s,
         steps_per_s: progress.env_steps as f64 / progress.wall_time_s.max(1e-9),
         final_competence: map_of(&names, &sr),
@@ -719,15 +806,7 @@ pub fn train_custom<W: World>(
         final_overall: sr.iter().sum::<f64>() / sr.len() as f64,
         best_overall: progress.best_overall,
         max_competence: config.env.max_competence(),
-        checkpoint: last_checkpoint,
+        checkpoint,
         warnings,
-    };
-    let text = serde_json::to_string_pretty(&summary).expect("invariant: summary serialises");
-    write_atomic(&dir.join("summary.json"), text.as_bytes())?;
-    if interrupted && opts.max_cycles.is_none_or(|m| cycles_this_session < m) {
-        return Err(Error::Interrupted {
-            cycle: progress.cycle,
-        });
     }
-    Ok(summary)
 }
