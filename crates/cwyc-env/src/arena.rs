@@ -46,7 +46,7 @@ use cwyc_core::env::{EnvSpec, Environment};
 use cwyc_core::rng::{Rng, tag};
 use cwyc_core::task::{GoalSpace, TaskSpec};
 
-use crate::config::{ArenaConfig, ObjectKind};
+use crate::config::{ArenaConfig, ObjectConfig, ObjectKind, PhysicsConfig};
 use crate::error::{ArenaError, Result};
 
 /// Dimension of the action `(F_x, F_y)` (Eq. S11).
@@ -381,53 +381,37 @@ impl Arena {
     /// # Errors
     /// [`ArenaError::Spawn`] if rejection sampling fails (only for very crowded configs).
     pub fn reset(&mut self, seed: u64) -> Result<&[f32]> {
+        // Every random draw of the start comes from one stream, always in this order: the
+        // agent's start, the sampled object positions, the unreliable objects'
+        // responsiveness, the goals.
         let mut rng = Rng::derive(seed, &[tag("arena/reset")]);
+        let start = self.sample_agent_start(&mut rng);
+        let positions = self.sample_object_positions(&mut rng)?;
+        let responsive = self.draw_responsiveness(&mut rng);
+        let goals = self.sample_goals(&mut rng, &positions)?;
+
+        // A fresh rapier world, filled always in this order: walls, agent, objects.
+        let phys = &self.config.physics;
+        let mut world = World::new(phys.dt, phys.substeps);
+        self.insert_walls(&mut world);
+        let agent = self.insert_agent(&mut world, start);
+        let objects = self.insert_objects(&mut world, &positions, &responsive);
+
+        self.begin_episode(seed, world, agent, objects, goals);
+        Ok(&self.obs)
+    }
+
+    /// The agent's start: uniform in the square of half extent `agent.start_half_extent`.
+    fn sample_agent_start(&self, rng: &mut Rng) -> Vector {
+        let s = self.config.agent.start_half_extent;
+        Vector::new(rng.uniform_range(-s, s), rng.uniform_range(-s, s))
+    }
+
+    /// Every object's start position, in config order: fixed positions as given, the others
+    /// by rejection sampling on the spawn ring, at least `spawn.min_separation` from every
+    /// fixed object and every object sampled before.
+    fn sample_object_positions(&self, rng: &mut Rng) -> Result<Vec<Vector>> {
         let cfg = &self.config;
-        let mut world = World::new(cfg.physics.dt, cfg.physics.substeps);
-        let phys = &cfg.physics;
-
-        // Walls: one fixed body with four cuboids, inner faces at ±half_size.
-        let (e, th) = (cfg.half_size, cfg.wall_thickness);
-        let walls = world.bodies.insert(RigidBodyBuilder::fixed());
-        for (x, y, hx, hy) in [
-            (0.0, e + th / 2.0, e + th, th / 2.0),
-            (0.0, -e - th / 2.0, e + th, th / 2.0),
-            (e + th / 2.0, 0.0, th / 2.0, e + th),
-            (-e - th / 2.0, 0.0, th / 2.0, e + th),
-        ] {
-            world.colliders.insert_with_parent(
-                ColliderBuilder::cuboid(hx, hy)
-                    .translation(Vector::new(x, y))
-                    .friction(phys.contact_friction)
-                    .restitution(phys.restitution)
-                    .collision_groups(groups(Role::Wall)),
-                walls,
-                &mut world.bodies,
-            );
-        }
-
-        // Agent.
-        let s = cfg.agent.start_half_extent;
-        let start = Vector::new(rng.uniform_range(-s, s), rng.uniform_range(-s, s));
-        let agent = world.bodies.insert(
-            RigidBodyBuilder::dynamic()
-                .translation(start)
-                .lock_rotations()
-                .can_sleep(false)
-                .ccd_enabled(true)
-                .linear_damping(phys.linear_damping),
-        );
-        world.colliders.insert_with_parent(
-            ColliderBuilder::ball(cfg.agent.radius)
-                .mass(cfg.agent.mass)
-                .friction(phys.contact_friction)
-                .restitution(phys.restitution)
-                .collision_groups(groups(Role::Agent)),
-            agent,
-            &mut world.bodies,
-        );
-
-        // Objects: positions first (rejection sampling on the ring), then bodies in order.
         let mut placed: Vec<(Vector, f32)> = Vec::with_capacity(cfg.objects.len());
         for o in cfg.objects.iter().filter(|o| o.position.is_some()) {
             let [x, y] = o.position.expect("filtered");
@@ -439,7 +423,7 @@ impl Arena {
                 Some([x, y]) => Vector::new(x, y),
                 None => {
                     let p = sample_ring(
-                        &mut rng,
+                        rng,
                         cfg.spawn.min_radius,
                         cfg.spawn.max_radius,
                         MAX_SPAWN_ATTEMPTS,
@@ -459,38 +443,109 @@ impl Arena {
             };
             positions.push(p);
         }
+        Ok(positions)
+    }
+
+    /// Whether each object responds this episode, in config order: an unreliable object is
+    /// responsive with probability `p_responsive` (one draw each), every other object always.
+    fn draw_responsiveness(&self, rng: &mut Rng) -> Vec<bool> {
+        self.config
+            .objects
+            .iter()
+            .map(|o| o.kind != ObjectKind::Unreliable || rng.bernoulli(o.responsive_probability()))
+            .collect()
+    }
+
+    /// One goal per task, in task order, as `[x0, y0, x1, y1, …]`: rejection sampling on the
+    /// goal ring, away from every object and from earlier goals (`docs/original.md` §4).
+    fn sample_goals(&self, rng: &mut Rng, positions: &[Vector]) -> Result<Vec<f32>> {
+        let cfg = &self.config;
+        let mut goals = Vec::with_capacity(2 * self.spec.tasks.len());
+        let mut taken: Vec<Vector> = Vec::with_capacity(self.spec.tasks.len());
+        for task in &self.spec.tasks {
+            let g = sample_ring(
+                rng,
+                cfg.goals.min_radius,
+                cfg.goals.max_radius,
+                MAX_SPAWN_ATTEMPTS,
+                |p| {
+                    positions
+                        .iter()
+                        .chain(&taken)
+                        .all(|q| (p - *q).length() >= cfg.goals.min_separation)
+                },
+            )
+            .ok_or_else(|| ArenaError::Spawn {
+                what: format!("the goal of task `{}`", task.name),
+                attempts: MAX_SPAWN_ATTEMPTS,
+            })?;
+            taken.push(g);
+            goals.extend_from_slice(&[g.x, g.y]);
+        }
+        Ok(goals)
+    }
+
+    /// Walls: one fixed body with four cuboids, inner faces at ±half_size.
+    fn insert_walls(&self, world: &mut World) {
+        let cfg = &self.config;
+        let phys = &cfg.physics;
+        let (e, th) = (cfg.half_size, cfg.wall_thickness);
+        let walls = world.bodies.insert(RigidBodyBuilder::fixed());
+        for (x, y, hx, hy) in [
+            (0.0, e + th / 2.0, e + th, th / 2.0),
+            (0.0, -e - th / 2.0, e + th, th / 2.0),
+            (e + th / 2.0, 0.0, th / 2.0, e + th),
+            (-e - th / 2.0, 0.0, th / 2.0, e + th),
+        ] {
+            world.colliders.insert_with_parent(
+                ColliderBuilder::cuboid(hx, hy)
+                    .translation(Vector::new(x, y))
+                    .friction(phys.contact_friction)
+                    .restitution(phys.restitution)
+                    .collision_groups(groups(Role::Wall)),
+                walls,
+                &mut world.bodies,
+            );
+        }
+    }
+
+    /// The agent: a dynamic ball at `start`, its body and then its collider.
+    fn insert_agent(&self, world: &mut World, start: Vector) -> RigidBodyHandle {
+        let cfg = &self.config;
+        let phys = &cfg.physics;
+        let agent = world.bodies.insert(
+            RigidBodyBuilder::dynamic()
+                .translation(start)
+                .lock_rotations()
+                .can_sleep(false)
+                .ccd_enabled(true)
+                .linear_damping(phys.linear_damping),
+        );
+        world.colliders.insert_with_parent(
+            ColliderBuilder::ball(cfg.agent.radius)
+                .mass(cfg.agent.mass)
+                .friction(phys.contact_friction)
+                .restitution(phys.restitution)
+                .collision_groups(groups(Role::Agent)),
+            agent,
+            &mut world.bodies,
+        );
+        agent
+    }
+
+    /// The objects in config order, each its body and then its collider, with their
+    /// per-episode state (nothing held).
+    fn insert_objects(
+        &self,
+        world: &mut World,
+        positions: &[Vector],
+        responsive: &[bool],
+    ) -> Vec<Object> {
+        let cfg = &self.config;
+        let phys = &cfg.physics;
         let mut objects = Vec::with_capacity(cfg.objects.len());
-        for (o, &p) in cfg.objects.iter().zip(&positions) {
-            let responsive =
-                o.kind != ObjectKind::Unreliable || rng.bernoulli(o.responsive_probability());
-            let (builder, role) = match o.kind {
-                ObjectKind::Static => (RigidBodyBuilder::fixed(), Role::Object),
-                ObjectKind::Tool => (
-                    RigidBodyBuilder::dynamic().linear_damping(phys.linear_damping),
-                    Role::Object,
-                ),
-                ObjectKind::Heavy => (
-                    RigidBodyBuilder::dynamic()
-                        .lock_translations()
-                        .linear_damping(phys.linear_damping),
-                    Role::Object,
-                ),
-                ObjectKind::Unreliable if responsive => (
-                    RigidBodyBuilder::dynamic().linear_damping(phys.linear_damping),
-                    Role::Object,
-                ),
-                ObjectKind::Unreliable => (
-                    RigidBodyBuilder::dynamic().lock_translations(),
-                    Role::Object,
-                ),
-                ObjectKind::Random => {
-                    let damping = o.walk_or_default().damping / o.mass;
-                    (
-                        RigidBodyBuilder::dynamic().linear_damping(damping),
-                        Role::Random,
-                    )
-                }
-            };
+        for ((o, &p), &responsive) in cfg.objects.iter().zip(positions).zip(responsive) {
+            let (builder, role) = object_body(o, responsive, phys);
             let body = world
                 .bodies
                 .insert(builder.translation(p).lock_rotations().can_sleep(false));
@@ -517,32 +572,18 @@ impl Arena {
                 held_steps: 0,
             });
         }
+        objects
+    }
 
-        // Goals: one per task, away from every object and from earlier goals
-        // (`docs/original.md` §4).
-        let mut goals = Vec::with_capacity(2 * self.spec.tasks.len());
-        let mut taken: Vec<Vector> = Vec::with_capacity(self.spec.tasks.len());
-        for task in &self.spec.tasks {
-            let g = sample_ring(
-                &mut rng,
-                cfg.goals.min_radius,
-                cfg.goals.max_radius,
-                MAX_SPAWN_ATTEMPTS,
-                |p| {
-                    positions
-                        .iter()
-                        .chain(&taken)
-                        .all(|q| (p - *q).length() >= cfg.goals.min_separation)
-                },
-            )
-            .ok_or_else(|| ArenaError::Spawn {
-                what: format!("the goal of task `{}`", task.name),
-                attempts: MAX_SPAWN_ATTEMPTS,
-            })?;
-            taken.push(g);
-            goals.extend_from_slice(&[g.x, g.y]);
-        }
-
+    /// Installs a freshly built episode and writes its first observation.
+    fn begin_episode(
+        &mut self,
+        seed: u64,
+        world: World,
+        agent: RigidBodyHandle,
+        objects: Vec<Object>,
+        goals: Vec<f32>,
+    ) {
         self.world = world;
         self.agent = agent;
         self.objects = objects;
@@ -551,7 +592,6 @@ impl Arena {
         self.seed = seed;
         self.t = 0;
         self.write_obs();
-        Ok(&self.obs)
     }
 
     /// Checks an action without changing anything.
@@ -753,6 +793,44 @@ fn ground_friction(v: Vector, f: Vector, m: f32, mu_g: f32, dt: f32) -> Vector {
         -v_free * (m / dt)
     } else {
         -v_free * (mu_g * m / speed)
+    }
+}
+
+/// The rigid body of an object of the given kind (before its translation) and its collision
+/// role: static objects are fixed; heavy and unresponsive unreliable objects are locked in
+/// place; random objects are damped by their walk; the rest move freely.
+fn object_body(
+    o: &ObjectConfig,
+    responsive: bool,
+    phys: &PhysicsConfig,
+) -> (RigidBodyBuilder, Role) {
+    match o.kind {
+        ObjectKind::Static => (RigidBodyBuilder::fixed(), Role::Object),
+        ObjectKind::Tool => (
+            RigidBodyBuilder::dynamic().linear_damping(phys.linear_damping),
+            Role::Object,
+        ),
+        ObjectKind::Heavy => (
+            RigidBodyBuilder::dynamic()
+                .lock_translations()
+                .linear_damping(phys.linear_damping),
+            Role::Object,
+        ),
+        ObjectKind::Unreliable if responsive => (
+            RigidBodyBuilder::dynamic().linear_damping(phys.linear_damping),
+            Role::Object,
+        ),
+        ObjectKind::Unreliable => (
+            RigidBodyBuilder::dynamic().lock_translations(),
+            Role::Object,
+        ),
+        ObjectKind::Random => {
+            let damping = o.walk_or_default().damping / o.mass;
+            (
+                RigidBodyBuilder::dynamic().linear_damping(damping),
+                Role::Random,
+            )
+        }
     }
 }
 

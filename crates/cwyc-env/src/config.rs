@@ -395,62 +395,43 @@ impl ArenaConfig {
 
     /// Checks every value and their consistency.
     ///
+    /// The checks run in a fixed order (the arena's own scalars, physics, agent, tasks, each
+    /// object in turn, the spawn and goal rings, then whether objects can be placed without
+    /// overlapping), and the first failing one is reported.
+    ///
     /// # Errors
     /// [`ArenaError::Config`] naming the first problem found: non-positive sizes or masses,
     /// a probability outside `[0, 1]`, duplicate or reserved names, a `heavy` whose `needs`
     /// is missing or not a tool, kind-specific keys on the wrong kind, spawn or goal rings
     /// that do not fit inside the walls, fixed positions that overlap or leave the arena.
     pub fn validate(&self) -> Result<()> {
-        let err = |field: &str, reason: String| {
-            Err(ArenaError::Config {
-                field: field.to_string(),
-                reason,
-            })
-        };
-        let positive = |field: &str, v: f32| -> Result<()> {
-            if v.is_finite() && v > 0.0 {
-                Ok(())
-            } else {
-                err(field, format!("must be a positive number, got {v}"))
-            }
-        };
-        let non_negative = |field: &str, v: f32| -> Result<()> {
-            if v.is_finite() && v >= 0.0 {
-                Ok(())
-            } else {
-                err(field, format!("must be a non-negative number, got {v}"))
-            }
-        };
+        self.validate_scalars()?;
+        validate_physics(&self.physics)?;
+        self.validate_agent()?;
+        self.validate_tasks()?;
+        let mut names: Vec<&str> = vec!["agent", "locomotion"];
+        for o in &self.objects {
+            self.validate_object(o, &mut names)?;
+        }
+        let max_half = self.max_half_size();
+        validate_ring("spawn", &self.spawn, max_half, self.half_size)?;
+        validate_ring("goals", &self.goals, max_half, self.half_size)?;
+        self.validate_spawn_room(max_half)?;
+        self.validate_fixed_positions()
+    }
+
+    /// The arena's own scalars: size, wall thickness and episode length.
+    fn validate_scalars(&self) -> Result<()> {
         positive("half_size", self.half_size)?;
         positive("wall_thickness", self.wall_thickness)?;
         if self.episode_len == 0 {
             return err("episode_len", "must be at least 1".into());
         }
-        let p = &self.physics;
-        positive("physics.dt", p.dt)?;
-        if p.substeps == 0 || p.substeps > 100 {
-            return err(
-                "physics.substeps",
-                format!("must be in 1..=100, got {}", p.substeps),
-            );
-        }
-        non_negative("physics.gravity", p.gravity)?;
-        non_negative("physics.ground_friction", p.ground_friction)?;
-        non_negative("physics.linear_damping", p.linear_damping)?;
-        non_negative("physics.contact_friction", p.contact_friction)?;
-        if !(0.0..=1.0).contains(&p.restitution) {
-            return err(
-                "physics.restitution",
-                format!("must be in [0, 1], got {}", p.restitution),
-            );
-        }
-        non_negative("physics.touch_distance", p.touch_distance)?;
-        if !(p.held_mass_fraction > 0.0 && p.held_mass_fraction <= 1.0) {
-            return err(
-                "physics.held_mass_fraction",
-                format!("must be in (0, 1], got {}", p.held_mass_fraction),
-            );
-        }
+        Ok(())
+    }
+
+    /// The agent's ball, and that its start square lies inside the walls.
+    fn validate_agent(&self) -> Result<()> {
         let a = &self.agent;
         positive("agent.radius", a.radius)?;
         positive("agent.mass", a.mass)?;
@@ -465,6 +446,11 @@ impl ArenaConfig {
                 ),
             );
         }
+        Ok(())
+    }
+
+    /// The task rules: the success radius, and a hold time that fits in an episode.
+    fn validate_tasks(&self) -> Result<()> {
         positive("tasks.delta", self.tasks.delta)?;
         if self.tasks.hold_steps == 0 || self.tasks.hold_steps as usize > self.episode_len {
             return err(
@@ -475,118 +461,112 @@ impl ArenaConfig {
                 ),
             );
         }
-        let mut names: Vec<&str> = vec!["agent", "locomotion"];
-        let max_half = self
-            .objects
+        Ok(())
+    }
+
+    /// One object on its own: its name (not reserved, not taken by an earlier object in
+    /// `names`, to which it is then added), size and mass, the keys its kind allows, what a
+    /// heavy object needs, its random walk and its fixed position.
+    fn validate_object<'a>(&self, o: &'a ObjectConfig, names: &mut Vec<&'a str>) -> Result<()> {
+        let f = |k: &str| format!("objects.{}.{k}", o.name);
+        if o.name.is_empty()
+            || !o
+                .name
+                .chars()
+                .all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-')
+        {
+            return err(
+                "objects.name",
+                format!(
+                    "`{}` must be non-empty ASCII letters, digits, `_` or `-`",
+                    o.name
+                ),
+            );
+        }
+        if names.contains(&o.name.as_str()) {
+            return err(
+                &f("name"),
+                format!("`{}` is used twice or reserved", o.name),
+            );
+        }
+        names.push(&o.name);
+        positive(&f("half_size"), o.half_size)?;
+        positive(&f("mass"), o.mass)?;
+        let only = |key: &str, kind: ObjectKind| -> Result<()> {
+            err(
+                &f(key),
+                format!(
+                    "only applies to kind = \"{}\", not \"{}\"",
+                    kind.as_str(),
+                    o.kind.as_str()
+                ),
+            )
+        };
+        if o.needs.is_some() && o.kind != ObjectKind::Heavy {
+            only("needs", ObjectKind::Heavy)?;
+        }
+        if o.p_responsive.is_some() && o.kind != ObjectKind::Unreliable {
+            only("p_responsive", ObjectKind::Unreliable)?;
+        }
+        if o.walk.is_some() && o.kind != ObjectKind::Random {
+            only("walk", ObjectKind::Random)?;
+        }
+        if let Some(pr) = o.p_responsive
+            && !(0.0..=1.0).contains(&pr)
+        {
+            return err(
+                &f("p_responsive"),
+                format!("is a probability and must be in [0, 1], got {pr}"),
+            );
+        }
+        if o.kind == ObjectKind::Heavy {
+            let Some(needs) = &o.needs else {
+                return err(
+                    &f("needs"),
+                    "a heavy object must name the object it needs".into(),
+                );
+            };
+            match self.objects.iter().find(|x| &x.name == needs) {
+                Some(x) if x.kind == ObjectKind::Tool => {}
+                Some(x) => {
+                    return err(
+                        &f("needs"),
+                        format!("`{needs}` is a {} object, not a tool", x.kind.as_str()),
+                    );
+                }
+                None => return err(&f("needs"), format!("no object called `{needs}`")),
+            }
+        }
+        if let Some(w) = &o.walk {
+            non_negative(&f("walk.kick"), w.kick)?;
+            non_negative(&f("walk.stiffness"), w.stiffness)?;
+            non_negative(&f("walk.damping"), w.damping)?;
+        }
+        if let Some([x, y]) = o.position {
+            let lim = self.half_size - o.half_size;
+            if !(x.is_finite() && y.is_finite()) || x.abs() > lim || y.abs() > lim {
+                return err(
+                    &f("position"),
+                    format!("[{x}, {y}] puts the object outside the arena (|x|, |y| ≤ {lim})"),
+                );
+            }
+        }
+        Ok(())
+    }
+
+    /// The largest half size of any body: every object's and the agent's radius.
+    fn max_half_size(&self) -> f32 {
+        self.objects
             .iter()
             .map(|o| o.half_size)
             .fold(0.0f32, f32::max)
-            .max(a.radius);
-        for o in &self.objects {
-            let f = |k: &str| format!("objects.{}.{k}", o.name);
-            if o.name.is_empty()
-                || !o
-                    .name
-                    .chars()
-                    .all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-')
-            {
-                return err(
-                    "objects.name",
-                    format!(
-                        "`{}` must be non-empty ASCII letters, digits, `_` or `-`",
-                        o.name
-                    ),
-                );
-            }
-            if names.contains(&o.name.as_str()) {
-                return err(
-                    &f("name"),
-                    format!("`{}` is used twice or reserved", o.name),
-                );
-            }
-            names.push(&o.name);
-            positive(&f("half_size"), o.half_size)?;
-            positive(&f("mass"), o.mass)?;
-            let only = |key: &str, kind: ObjectKind| -> Result<()> {
-                err(
-                    &f(key),
-                    format!(
-                        "only applies to kind = \"{}\", not \"{}\"",
-                        kind.as_str(),
-                        o.kind.as_str()
-                    ),
-                )
-            };
-            if o.needs.is_some() && o.kind != ObjectKind::Heavy {
-                only("needs", ObjectKind::Heavy)?;
-            }
-            if o.p_responsive.is_some() && o.kind != ObjectKind::Unreliable {
-                only("p_responsive", ObjectKind::Unreliable)?;
-            }
-            if o.walk.is_some() && o.kind != ObjectKind::Random {
-                only("walk", ObjectKind::Random)?;
-            }
-            if let Some(pr) = o.p_responsive
-                && !(0.0..=1.0).contains(&pr)
-            {
-                return err(
-                    &f("p_responsive"),
-                    format!("is a probability and must be in [0, 1], got {pr}"),
-                );
-            }
-            if o.kind == ObjectKind::Heavy {
-                let Some(needs) = &o.needs else {
-                    return err(
-                        &f("needs"),
-                        "a heavy object must name the object it needs".into(),
-                    );
-                };
-                match self.objects.iter().find(|x| &x.name == needs) {
-                    Some(x) if x.kind == ObjectKind::Tool => {}
-                    Some(x) => {
-                        return err(
-                            &f("needs"),
-                            format!("`{needs}` is a {} object, not a tool", x.kind.as_str()),
-                        );
-                    }
-                    None => return err(&f("needs"), format!("no object called `{needs}`")),
-                }
-            }
-            if let Some(w) = &o.walk {
-                non_negative(&f("walk.kick"), w.kick)?;
-                non_negative(&f("walk.stiffness"), w.stiffness)?;
-                non_negative(&f("walk.damping"), w.damping)?;
-            }
-            if let Some([x, y]) = o.position {
-                let lim = self.half_size - o.half_size;
-                if !(x.is_finite() && y.is_finite()) || x.abs() > lim || y.abs() > lim {
-                    return err(
-                        &f("position"),
-                        format!("[{x}, {y}] puts the object outside the arena (|x|, |y| ≤ {lim})"),
-                    );
-                }
-            }
-        }
-        for (ring, label) in [(&self.spawn, "spawn"), (&self.goals, "goals")] {
-            non_negative(&format!("{label}.min_radius"), ring.min_radius)?;
-            positive(&format!("{label}.max_radius"), ring.max_radius)?;
-            non_negative(&format!("{label}.min_separation"), ring.min_separation)?;
-            if ring.min_radius > ring.max_radius {
-                return err(
-                    &format!("{label}.min_radius"),
-                    format!("{} exceeds max_radius {}", ring.min_radius, ring.max_radius),
-                );
-            }
-            if ring.max_radius + max_half > self.half_size {
-                return err(
-                    &format!("{label}.max_radius"),
-                    format!(
-                        "{} plus the largest half size {max_half} reaches past the walls at {}",
-                        ring.max_radius, self.half_size
-                    ),
-                );
-            }
-        }
+            .max(self.agent.radius)
+    }
+
+    /// Whether sampled objects have room: the spawn ring must keep them off the agent's start
+    /// square and `spawn.min_separation` must keep them off each other.
+    fn validate_spawn_room(&self, max_half: f32) -> Result<()> {
+        let a = &self.agent;
         // Objects must not overlap each other or the agent's start square.
         let start_reach = a.start_half_extent * std::f32::consts::SQRT_2 + a.radius;
         if self.spawn.min_radius < start_reach + max_half
@@ -611,6 +591,13 @@ impl ArenaConfig {
                 ),
             );
         }
+        Ok(())
+    }
+
+    /// Objects at fixed positions, in order: each must stay off the agent's start square and
+    /// off every earlier fixed object.
+    fn validate_fixed_positions(&self) -> Result<()> {
+        let a = &self.agent;
         let fixed: Vec<(&ObjectConfig, [f32; 2])> = self
             .objects
             .iter()
@@ -637,6 +624,86 @@ impl ArenaConfig {
         }
         Ok(())
     }
+}
+
+/// The error of a failed check: `field` is the config key, `reason` what is wrong with it.
+fn err(field: &str, reason: String) -> Result<()> {
+    Err(ArenaError::Config {
+        field: field.to_string(),
+        reason,
+    })
+}
+
+/// Checks that `v` is finite and `> 0`.
+fn positive(field: &str, v: f32) -> Result<()> {
+    if v.is_finite() && v > 0.0 {
+        Ok(())
+    } else {
+        err(field, format!("must be a positive number, got {v}"))
+    }
+}
+
+/// Checks that `v` is finite and `≥ 0`.
+fn non_negative(field: &str, v: f32) -> Result<()> {
+    if v.is_finite() && v >= 0.0 {
+        Ok(())
+    } else {
+        err(field, format!("must be a non-negative number, got {v}"))
+    }
+}
+
+/// The physics table: step length, solver substeps, friction, restitution, touch distance
+/// and the share of a held object's mass that the agent carries.
+fn validate_physics(p: &PhysicsConfig) -> Result<()> {
+    positive("physics.dt", p.dt)?;
+    if p.substeps == 0 || p.substeps > 100 {
+        return err(
+            "physics.substeps",
+            format!("must be in 1..=100, got {}", p.substeps),
+        );
+    }
+    non_negative("physics.gravity", p.gravity)?;
+    non_negative("physics.ground_friction", p.ground_friction)?;
+    non_negative("physics.linear_damping", p.linear_damping)?;
+    non_negative("physics.contact_friction", p.contact_friction)?;
+    if !(0.0..=1.0).contains(&p.restitution) {
+        return err(
+            "physics.restitution",
+            format!("must be in [0, 1], got {}", p.restitution),
+        );
+    }
+    non_negative("physics.touch_distance", p.touch_distance)?;
+    if !(p.held_mass_fraction > 0.0 && p.held_mass_fraction <= 1.0) {
+        return err(
+            "physics.held_mass_fraction",
+            format!("must be in (0, 1], got {}", p.held_mass_fraction),
+        );
+    }
+    Ok(())
+}
+
+/// A spawn or goal ring (`label` is `spawn` or `goals`): its radii and separation, and that
+/// a body of half size `max_half` on its outer edge stays inside walls at `half_size`.
+fn validate_ring(label: &str, ring: &RingConfig, max_half: f32, half_size: f32) -> Result<()> {
+    non_negative(&format!("{label}.min_radius"), ring.min_radius)?;
+    positive(&format!("{label}.max_radius"), ring.max_radius)?;
+    non_negative(&format!("{label}.min_separation"), ring.min_separation)?;
+    if ring.min_radius > ring.max_radius {
+        return err(
+            &format!("{label}.min_radius"),
+            format!("{} exceeds max_radius {}", ring.min_radius, ring.max_radius),
+        );
+    }
+    if ring.max_radius + max_half > half_size {
+        return err(
+            &format!("{label}.max_radius"),
+            format!(
+                "{} plus the largest half size {max_half} reaches past the walls at {}",
+                ring.max_radius, half_size
+            ),
+        );
+    }
+    Ok(())
 }
 
 #[cfg(test)]
