@@ -64,8 +64,8 @@ fn topics(s: &[(String, u64, serde_json::Value)]) -> Vec<&str> {
 
 #[test]
 fn every_preset_trains_on_both_arenas() {
-    for preset in cwyc_core::experiment::PRESETS {
-        for (env, _) in cwyc_env::PRESETS {
+    for preset in cwyc_core::experiment::AGENT_PRESETS {
+        for (env, _) in cwyc_env::ARENA_PRESETS {
             let dir = tempfile::tempdir().unwrap();
             let c = tiny(preset.name, env, 600);
             let s = train(Some(&c), &opts(dir.path(), 2), &mut || false)

@@ -6,7 +6,7 @@ use anyhow::{Context, Result, bail};
 use cwyc_core::Rng;
 use cwyc_env::render::{render, save_gif, save_png};
 use cwyc_env::scripted::scripted_action;
-use cwyc_env::{Arena, ArenaConfig, PRESETS};
+use cwyc_env::{ARENA_PRESETS, Arena, ArenaConfig};
 
 /// Which arena to use: a preset, or a TOML file.
 #[derive(clap::Args, Debug, Clone)]
@@ -89,7 +89,7 @@ pub fn run(cmd: EnvCommand) -> Result<()> {
     match cmd {
         EnvCommand::Info { arena, list, toml } => {
             if list {
-                for (name, about) in PRESETS {
+                for (name, about) in ARENA_PRESETS {
                     outln!("{name:<12} {about}")?;
                 }
                 return Ok(());

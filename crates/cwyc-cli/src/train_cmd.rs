@@ -6,8 +6,8 @@ use std::sync::atomic::{AtomicBool, Ordering};
 
 use anyhow::{Context, Result, bail};
 use cwyc_core::experiment::{
-    ConfigLayers, Error, PRESETS, PolicyKind, Resume, TrainOptions, eval, task_graph as graph,
-    train_with,
+    AGENT_PRESETS, ConfigLayers, Error, PolicyKind, Resume, TrainOptions, eval,
+    task_graph as graph, train_with,
 };
 use cwyc_env::analysis::{reachability, surprise_check};
 use cwyc_env::{ArenaConfig, ArenaExperiment};
@@ -471,11 +471,11 @@ pub fn run_config(args: ConfigArgs) -> Result<()> {
 /// Runs `cwyc presets`.
 pub fn run_presets() -> Result<()> {
     outln!("agent presets (--preset):")?;
-    for p in PRESETS {
+    for p in AGENT_PRESETS {
         outln!("  {:<15} {}", p.name, p.description())?;
     }
     outln!("arena presets (--env):")?;
-    for (name, what) in cwyc_env::PRESETS {
+    for (name, what) in cwyc_env::ARENA_PRESETS {
         outln!("  {name:<15} {what}")?;
     }
     Ok(())

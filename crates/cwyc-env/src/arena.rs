@@ -270,7 +270,7 @@ impl Arena {
         Ok(arena)
     }
 
-    /// Builds an arena from a preset name (see [`crate::config::PRESETS`]).
+    /// Builds an arena from a preset name (see [`crate::config::ARENA_PRESETS`]).
     ///
     /// # Errors
     /// As [`ArenaConfig::preset`] and [`Arena::new`].

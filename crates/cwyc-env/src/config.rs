@@ -13,7 +13,7 @@ use serde::{Deserialize, Serialize};
 use crate::error::{ArenaError, Result};
 
 /// Names of the built-in presets, with a one-line description each.
-pub const PRESETS: &[(&str, &str)] = &[
+pub const ARENA_PRESETS: &[(&str, &str)] = &[
     (
         "tool-use",
         "Sec. 3.1: tool, heavy object (needs the tool), 50% object, random object; 5 tasks",
@@ -356,17 +356,21 @@ impl ArenaConfig {
         cfg
     }
 
-    /// A built-in preset by name (see [`PRESETS`]).
+    /// A built-in preset by name (see [`ARENA_PRESETS`]).
     ///
     /// # Errors
-    /// [`ArenaError::UnknownPreset`] for a name not in [`PRESETS`].
+    /// [`ArenaError::UnknownPreset`] for a name not in [`ARENA_PRESETS`].
     pub fn preset(name: &str) -> Result<Self> {
         match name {
             "tool-use" => Ok(Self::tool_use()),
             "distractor" => Ok(Self::distractor()),
             _ => Err(ArenaError::UnknownPreset {
                 name: name.to_string(),
-                known: PRESETS.iter().map(|p| p.0).collect::<Vec<_>>().join(", "),
+                known: ARENA_PRESETS
+                    .iter()
+                    .map(|p| p.0)
+                    .collect::<Vec<_>>()
+                    .join(", "),
             }),
         }
     }
@@ -719,7 +723,7 @@ mod tests {
         assert!(text.contains("held_mass_fraction = 0.01"), "{text}");
         let partial: PhysicsConfig = toml::from_str("pull_steps = 4").unwrap();
         assert_eq!(partial.held_mass_fraction, 0.01);
-        for (name, _) in PRESETS {
+        for (name, _) in ARENA_PRESETS {
             let cfg = ArenaConfig::preset(name).unwrap();
             assert_eq!(cfg.physics.held_mass_fraction, 0.01, "{name}");
         }
@@ -727,7 +731,7 @@ mod tests {
 
     #[test]
     fn presets_are_valid_and_round_trip_through_toml() {
-        for (name, _) in PRESETS {
+        for (name, _) in ARENA_PRESETS {
             let cfg = ArenaConfig::preset(name).unwrap();
             cfg.validate().unwrap();
             let text = cfg.to_toml_string();

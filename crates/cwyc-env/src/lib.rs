@@ -34,6 +34,6 @@ pub mod scripted;
 pub mod world;
 
 pub use arena::{ACTION_DIM, Arena, env_spec};
-pub use config::{ArenaConfig, ObjectConfig, ObjectKind, PRESETS};
+pub use config::{ARENA_PRESETS, ArenaConfig, ObjectConfig, ObjectKind};
 pub use error::{ArenaError, Result};
 pub use world::{ArenaExperiment, Recorded, arena_error, max_competence};

@@ -1,6 +1,6 @@
 //! The arena as a world of the experiment driver ([`cwyc_core::experiment::World`]): its
 //! description is [`ArenaConfig`] (the `env` table of a run's `config.toml`), its presets
-//! [`crate::PRESETS`], its frames Foxglove scenes on `/arena`, its ground-truth controller
+//! [`crate::ARENA_PRESETS`], its frames Foxglove scenes on `/arena`, its ground-truth controller
 //! [`Scripted`].
 //!
 //! A run on the arena is [`ArenaExperiment`]: `cwyc train`, `cwyc eval` and `cwyc.train(env=
@@ -52,7 +52,10 @@ impl World for ArenaConfig {
     }
 
     fn preset_names() -> Vec<String> {
-        crate::PRESETS.iter().map(|p| p.0.to_string()).collect()
+        crate::ARENA_PRESETS
+            .iter()
+            .map(|p| p.0.to_string())
+            .collect()
     }
 
     fn validate(&self) -> experiment::Result<()> {

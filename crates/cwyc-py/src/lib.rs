@@ -20,7 +20,7 @@ use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyString};
 
 use cwyc_env::render::render;
-use cwyc_env::{Arena, ArenaConfig, ArenaError, PRESETS};
+use cwyc_env::{ARENA_PRESETS, Arena, ArenaConfig, ArenaError};
 
 pyo3::create_exception!(
     _cwyc,
@@ -410,7 +410,7 @@ fn task_index(a: &Arena, task: &Bound<'_, PyAny>) -> PyResult<usize> {
 /// The built-in arena presets with a one-line description each.
 #[pyfunction]
 fn arena_presets() -> Vec<(String, String)> {
-    PRESETS
+    ARENA_PRESETS
         .iter()
         .map(|(n, d)| (n.to_string(), d.to_string()))
         .collect()

@@ -15,7 +15,7 @@ use pyo3::prelude::*;
 
 use cwyc_core::GoalProposalConfig;
 use cwyc_core::experiment::{
-    ConfigLayers, CycleStatus, Error, Event, ExperimentConfig, PRESETS, Resume, TrainOptions,
+    AGENT_PRESETS, ConfigLayers, CycleStatus, Error, Event, ExperimentConfig, Resume, TrainOptions,
     World, eval,
 };
 use cwyc_core::record::{McapLog, RecordError, for_each_raw};
@@ -191,7 +191,7 @@ pub(crate) fn resolve_config(
 /// The agent presets with a one-line description each.
 #[pyfunction]
 pub(crate) fn presets() -> Vec<(String, String)> {
-    PRESETS
+    AGENT_PRESETS
         .iter()
         .map(|p| (p.name.to_string(), p.description().to_string()))
         .collect()

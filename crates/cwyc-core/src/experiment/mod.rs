@@ -29,5 +29,5 @@ pub use driver::{
 };
 pub use failure::{Error, Result};
 pub use policy::PolicyKind;
-pub use settings::{ConfigLayers, ExperimentConfig, PRESETS, RunConfig};
+pub use settings::{AGENT_PRESETS, ConfigLayers, ExperimentConfig, RunConfig};
 pub use world::{Install, SubgoalProbes, World};

@@ -155,7 +155,7 @@ macro_rules! preset {
 }
 
 /// The agent presets (paper Sec. 3.2 and the ablations of Fig. S3), in `cwyc presets` order.
-pub const PRESETS: &[Preset] = &[
+pub const AGENT_PRESETS: &[Preset] = &[
     preset!("cwyc"),
     preset!("sac"),
     preset!("crafted"),
@@ -170,12 +170,12 @@ pub const PRESETS: &[Preset] = &[
 /// # Errors
 /// [`Error::UnknownPreset`].
 pub fn preset(name: &str) -> Result<&'static Preset> {
-    PRESETS
+    AGENT_PRESETS
         .iter()
         .find(|p| p.name == name)
         .ok_or_else(|| Error::UnknownPreset {
             name: name.into(),
-            known: PRESETS
+            known: AGENT_PRESETS
                 .iter()
                 .map(|p| p.name)
                 .collect::<Vec<_>>()

@@ -1,7 +1,7 @@
 //! The arena as the experiment driver's world: the agent built for it, its rollouts, and
 //! config layering on its presets.
 
-use cwyc_core::experiment::settings::{AgentConfig, PRESETS};
+use cwyc_core::experiment::settings::{AGENT_PRESETS, AgentConfig};
 use cwyc_core::experiment::world::build;
 use cwyc_core::experiment::{ConfigLayers, Error};
 use cwyc_core::{Agent, GoalProposalConfig, PlannerConfig, RolloutSpec, SelectorConfig};
@@ -277,9 +277,9 @@ mod layers {
 
     #[test]
     fn every_preset_resolves_on_every_arena() {
-        for p in PRESETS {
+        for p in AGENT_PRESETS {
             assert!(!p.description().is_empty(), "{} has no description", p.name);
-            for (env, _) in crate::PRESETS {
+            for (env, _) in crate::ARENA_PRESETS {
                 let c = ConfigLayers {
                     env_preset: Some(env.to_string()),
                     ..layers(p.name, &[])
