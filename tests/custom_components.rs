@@ -6,17 +6,17 @@
 use std::path::Path;
 
 use cwyc_core::experiment::run_checkpoint::{self, read_state};
-use cwyc_core::experiment::run_log::REPRODUCIBLE_TOPICS;
 use cwyc_core::experiment::{ConfigLayers, Resume, TrainOptions, train_custom, train_with};
 use cwyc_core::forward_model::ForwardModel;
 use cwyc_core::goal_proposal::NetworkLoss;
-use cwyc_core::record::read_messages;
 use cwyc_core::selector::SelectorObservation;
 use cwyc_core::{
     Agent, Batch, GoalLearner, GoalProposal, GoalProposer, GoalSpace, LearnerLosses, ReplayBuffer,
     Rng, Rollout, Sac, Surprise, SurpriseRule, TaskLearner, TaskPlanner, TaskSelector,
 };
 use cwyc_env::{ArenaConfig, ArenaExperiment};
+
+use crate::training::stream;
 
 fn counter(state: &serde_json::Value, what: &str) -> cwyc_core::Result<u64> {
     state["count"]
@@ -292,15 +292,6 @@ fn opts(dir: &Path, resume: Resume, threads: usize, max_cycles: Option<u64>) -> 
         threads,
         max_cycles,
     }
-}
-
-fn stream(dir: &Path) -> Vec<(String, u64, serde_json::Value)> {
-    let (msgs, complete) = read_messages(&dir.join("log.mcap")).unwrap();
-    assert!(complete);
-    msgs.into_iter()
-        .filter(|m| REPRODUCIBLE_TOPICS.contains(&m.topic.as_str()))
-        .map(|m| (m.topic, m.log_time, m.json))
-        .collect()
 }
 
 #[test]

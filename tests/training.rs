@@ -46,7 +46,7 @@ fn opts(dir: &Path, threads: usize) -> TrainOptions {
 }
 
 /// The log's reproducible messages as `(topic, log_time, json)`.
-fn stream(dir: &Path) -> Vec<(String, u64, serde_json::Value)> {
+pub(crate) fn stream(dir: &Path) -> Vec<(String, u64, serde_json::Value)> {
     let (msgs, complete) = read_messages(&dir.join("log.mcap")).unwrap();
     assert!(complete, "a finished run's log has its summary");
     msgs.into_iter()

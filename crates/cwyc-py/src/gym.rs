@@ -355,16 +355,7 @@ pub(crate) fn train_world(
     callback: Option<Py<PyAny>>,
     report_every: u64,
 ) -> PyResult<(String, String)> {
-    let resume = match resume {
-        "never" => Resume::Never,
-        "auto" => Resume::Auto,
-        "required" => Resume::Required,
-        other => {
-            return Err(ConfigError::new_err(format!(
-                "resume must be \"never\", \"auto\" or \"required\", got {other:?}"
-            )));
-        }
-    };
+    let resume = crate::training::resume_named(resume)?;
     if report_every == 0 {
         return Err(ConfigError::new_err(
             "report_every must be an integer >= 1, got 0",

@@ -60,7 +60,12 @@ fn record_err(err: RecordError) -> PyErr {
 }
 
 fn parse_resume(resume: &Bound<'_, PyAny>) -> PyResult<Resume> {
-    match args::string(resume, "resume")?.as_str() {
+    resume_named(&args::string(resume, "resume")?)
+}
+
+/// `never`, `auto` or `required` as a [`Resume`].
+pub(crate) fn resume_named(resume: &str) -> PyResult<Resume> {
+    match resume {
         "never" => Ok(Resume::Never),
         "auto" => Ok(Resume::Auto),
         "required" => Ok(Resume::Required),

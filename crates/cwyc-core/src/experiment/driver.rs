@@ -461,8 +461,15 @@ impl<'a, W: World> Session<'a, W> {
 /// What [`prepare`] found: the config to run and, when resuming, the checkpoint loaded.
 struct Start<W> {
     config: ExperimentConfig<W>,
-    resumed: Option<(PathBuf, Agent, Progress)>,
+    begin: Begin,
     warnings: Vec<String>,
+}
+
+/// Where a session starts: a new run's agent (built while checking, before anything is
+/// written) or a checkpoint's.
+enum Begin {
+    New(Agent),
+    Resume(PathBuf, Agent, Progress),
 }
 
 /// Every check of [`train`] before anything is written: whether the directory may be
@@ -543,11 +550,6 @@ fn prepare<W: World>(
         }
     };
     config.validate()?;
-    if !resuming {
-        // The agent is built for the world before anything is written, so a world that
-        // cannot be made, or an agent that does not fit it, leaves no directory behind.
-        world::build_with(&config, install)?;
-    }
     let mut warnings = Vec::new();
     let mut resumed = None;
     if resuming {
@@ -588,9 +590,15 @@ fn prepare<W: World>(
             });
         }
     }
+    let begin = match resumed {
+        Some((ckpt, agent, progress)) => Begin::Resume(ckpt, agent, progress),
+        // The agent is built for the world before anything is written, so a world that cannot
+        // be made, or an agent that does not fit it, leaves no directory behind.
+        None => Begin::New(world::build_with(&config, install)?),
+    };
     Ok(Start {
         config,
-        resumed,
+        begin,
         warnings,
     })
 }
@@ -660,11 +668,14 @@ pub fn train_custom<W: World>(
     let mut lock = RunLock::acquire(dir)?;
     let Start {
         config,
-        resumed,
+        begin,
         warnings,
     } = prepare(config, opts, install)?;
-    let resumed_from = resumed.as_ref().map(|r| r.0.clone());
-    let (mut agent, mut progress, log) = open_run(dir, &config, install, resumed)?;
+    let resumed_from = match &begin {
+        Begin::Resume(ckpt, ..) => Some(ckpt.clone()),
+        Begin::New(_) => None,
+    };
+    let (mut agent, mut progress, log) = open_run(dir, &config, begin)?;
     lock.record_holder()?;
     write_atomic(
         &dir.join("config.toml"),
@@ -738,16 +749,15 @@ pub fn train_custom<W: World>(
 }
 
 /// The agent, counters and log a session starts from: the resumed checkpoint's, with the log
-/// cut back to the messages written up to it, or a fresh agent with a new log.
+/// cut back to the messages written up to it, or the fresh agent with a new log.
 fn open_run<W: World>(
     dir: &Path,
     config: &ExperimentConfig<W>,
-    install: world::Install<'_>,
-    resumed: Option<(PathBuf, Agent, Progress)>,
+    begin: Begin,
 ) -> Result<(Agent, Progress, RunLog)> {
     let log_path = dir.join("log.mcap");
-    Ok(match resumed {
-        Some((_, agent, progress)) => {
+    Ok(match begin {
+        Begin::Resume(_, agent, progress) => {
             let log = RunLog::resume::<W::Frame>(
                 &log_path,
                 config.run.flush_every,
@@ -756,8 +766,7 @@ fn open_run<W: World>(
             )?;
             (agent, progress, log)
         }
-        None => {
-            let agent = world::build_with(config, install)?;
+        Begin::New(agent) => {
             let k = agent.tasks().len();
             let log =
                 RunLog::create::<W::Frame>(&log_path, config.run.flush_every, W::FRAME_TOPIC)?;

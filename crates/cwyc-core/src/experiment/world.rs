@@ -8,7 +8,8 @@
 //! hold a point-mass world; the Python wheel describes a Gymnasium environment by its
 //! importable factory and the layout read from its spaces.
 //!
-//! The agent is built and restored for a world here ([`build`], [`restore`]), and the states on
+//! The agent is built for a world here ([`build`], [`build_with`]; checkpoints restore into it,
+//! [`crate::experiment::run_checkpoint::load_with`]), and the states on
 //! which G's subgoals are measured ([`SubgoalProbes`]) are drawn from it.
 
 use std::collections::BTreeMap;
@@ -19,11 +20,9 @@ use serde::Serialize;
 use serde::de::DeserializeOwned;
 
 use crate::rng::{derive_seed, tag};
-use crate::{
-    Agent, AgentState, Controller, EnvSpec, Environment, Rng, RolloutSpec, TaskLearner, planner,
-};
+use crate::{Agent, Controller, EnvSpec, Environment, Rng, RolloutSpec, planner};
 
-use crate::experiment::failure::{Error, Result};
+use crate::experiment::failure::Result;
 use crate::experiment::settings::ExperimentConfig;
 
 /// A world the experiment driver can train on: its description (this type, stored in
@@ -61,13 +60,13 @@ pub trait World:
     /// Checks the description (sizes that allocate are bounded).
     ///
     /// # Errors
-    /// [`Error::Config`] naming the key under `env`.
+    /// [`crate::experiment::Error::Config`] naming the key under `env`.
     fn validate(&self) -> Result<()>;
 
     /// A fresh environment.
     ///
     /// # Errors
-    /// The world's own errors (as [`crate::Error::Environment`] inside [`Error::Core`]).
+    /// The world's own errors (as [`crate::Error::Environment`] inside [`crate::experiment::Error::Core`]).
     fn make(&self) -> Result<Self::Env>;
 
     /// The world's facts. By default those of a freshly made environment; a world whose
@@ -137,26 +136,6 @@ pub fn build<W: World>(config: &ExperimentConfig<W>) -> Result<Agent> {
 /// The world's errors.
 pub fn checked_spec<W: World>(config: &ExperimentConfig<W>) -> Result<EnvSpec> {
     config.env.spec()
-}
-
-/// The agent of `config` on a world of facts `spec` ([`checked_spec`]) with the state of a
-/// checkpoint ([`Agent::from_state`]).
-///
-/// # Errors
-/// [`Error::Config`] (key `checkpoint`) if the state does not fit the config (task count,
-/// learner names), [`Error::Core`] if a component's state is invalid.
-pub fn restore<W: World>(
-    config: &ExperimentConfig<W>,
-    spec: &EnvSpec,
-    state: AgentState,
-    learners: Vec<TaskLearner>,
-) -> Result<Agent> {
-    Agent::from_state(&config.agent, spec, config.seed, state, learners).map_err(|e| match e {
-        crate::Error::State { component, reason } if component == "agent" => {
-            Error::config("checkpoint", reason)
-        }
-        e => e.into(),
-    })
 }
 
 /// The observations on which [`Agent::subgoal_gap`] measures G, per network `(current,
