@@ -6,7 +6,7 @@
 //! proposal is addressed by `(current, next)` to avoid both conventions.
 //!
 //! The seam is the trait [`GoalProposer`]; its implementations live in their own files:
-//! - [`RelationalGoals`] (`relational.rs`, kind `learned`): the relational networks of
+//! - [`RelationalGoals`] (`relational/`, kind `learned`): the relational networks of
 //!   Eq. S8 trained from Eq. S9's labels with the rules of Suppl. E, and the analytic argmax of
 //!   Eq. S10 (CWYC);
 //! - [`CraftedGoals`] (`crafted.rs`): the next task's current coordinates (the upper

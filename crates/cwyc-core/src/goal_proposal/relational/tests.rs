@@ -1,6 +1,7 @@
 //! Tests of the relational goal-proposal networks (and of the checks and clamping of
 //! [`GoalProposal`] around every kind).
 
+use super::train::least_positive;
 use super::*;
 use crate::goal_proposal::{
     CraftedGoalConfig, GoalBounds, GoalProposal, GoalProposalConfig, GoalProposer,
