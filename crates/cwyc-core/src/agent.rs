@@ -280,7 +280,8 @@ impl Agent {
                 action_dim,
                 spaces.clone(),
                 &mut stream(seed, "init/forward_model", 0),
-            )?,
+            )?
+            .with_goal_scales(&tasks.iter().map(|t| t.delta).collect::<Vec<_>>())?,
             selector: selector::build(&a.selector, tasks.len())?,
             planner: planner::build(&a.planner, &names, env.episode_len)?,
             goals: GoalProposal::new(

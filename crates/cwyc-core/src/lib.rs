@@ -42,7 +42,9 @@ mod test_support;
 pub use agent::{Agent, AgentConfig, AgentState, Cycle, Implementations, SubgoalGap};
 pub use env::{EnvSpec, Environment};
 pub use error::{Error, Result};
-pub use forward_model::{ForwardModel, ForwardModelConfig, SurpriseConfig, SurpriseRule};
+pub use forward_model::{
+    ForwardModel, ForwardModelConfig, ShortRollouts, SurpriseConfig, SurpriseRule,
+};
 pub use goal_proposal::{GoalBounds, GoalProposal, GoalProposalConfig, GoalProposer};
 pub use history::{
     Denominator, FiniteDifferenceConfig, History, HistoryConfig, ProgressConfig, ProgressFrom,

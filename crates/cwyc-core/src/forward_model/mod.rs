@@ -54,8 +54,8 @@ pub use state::ForwardModelState;
 pub use stats::RunningStats;
 use stats::STD_FLOOR;
 pub use surprise::{
-    DerivativeSurprise, NoSurprise, RunningErrorSurprise, SurpriseConfig, SurpriseRule,
-    derivative_surprise, robust_derivative_surprise,
+    DerivativeSurprise, NoSurprise, RunningErrorSurprise, ShortRollouts, SurpriseConfig,
+    SurpriseRule, derivative_surprise, robust_derivative_surprise,
 };
 
 use candle_core::Device;
@@ -95,6 +95,10 @@ pub struct ForwardModel {
     step: MlpStep,
     /// The surprise rule ([`ForwardModelConfig::surprise`] or one set by the program).
     rule: Box<dyn SurpriseRule>,
+    /// Each goal space's length scale (its task's δ; 1 unless set,
+    /// [`ForwardModel::with_goal_scales`]): the derivative rules' `min_jump` is in units of
+    /// its square.
+    goal_scales: Vec<f64>,
 }
 
 impl ForwardModel {
@@ -120,6 +124,7 @@ impl ForwardModel {
                 reason: format!("a coordinate lies outside the observation of {obs_dim}"),
             });
         }
+        let goal_spaces_len = goal_spaces.len();
         let dev = Device::Cpu;
         let mlp = Mlp::init(
             obs_dim + act_dim,
@@ -154,7 +159,37 @@ impl ForwardModel {
             updates: 0,
             step,
             rule: surprise::build(&config.surprise)?,
+            goal_scales: vec![1.0; goal_spaces_len],
         })
+    }
+
+    /// The same model with each goal space's length scale set (the agent gives its tasks'
+    /// δ): the derivative rules read `min_jump` in units of `scale²`, so the floor is a jump
+    /// of the error worth `√min_jump · δ` (0.1 δ by default) in every world
+    /// (`docs/components.md`, "Scales").
+    ///
+    /// # Errors
+    /// [`Error::Config`] naming `forward_model.goal_scales` unless there is one positive,
+    /// finite scale per goal space.
+    pub fn with_goal_scales(mut self, scales: &[f32]) -> Result<Self> {
+        if scales.len() != self.goal_spaces.len()
+            || !scales.iter().all(|s| s.is_finite() && *s > 0.0)
+        {
+            return Err(Error::Config {
+                field: "forward_model.goal_scales".into(),
+                reason: format!(
+                    "need one positive scale for each of the {} goal spaces, got {scales:?}",
+                    self.goal_spaces.len()
+                ),
+            });
+        }
+        self.goal_scales = scales.iter().map(|&s| f64::from(s)).collect();
+        Ok(self)
+    }
+
+    /// Each goal space's length scale ([`ForwardModel::with_goal_scales`]).
+    pub fn goal_scales(&self) -> &[f64] {
+        &self.goal_scales
     }
 
     fn row(&self) -> usize {

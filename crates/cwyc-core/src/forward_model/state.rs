@@ -76,6 +76,7 @@ impl ForwardModel {
             self.goal_spaces.clone(),
             &mut Rng::seed_from_u64(0),
         )?;
+        m.goal_scales = self.goal_scales.clone();
         let bad = |reason: String| Error::State {
             component: COMPONENT.into(),
             reason,

@@ -38,12 +38,14 @@ pub enum SurpriseConfig {
     Derivative {
         /// Width of the confidence interval in σ. Paper: 5.
         sigmas: f64,
-        /// Smallest `|ė_i(t)|` (squared goal-space units) that can count as a surprise; ours,
-        /// not the paper's (which is 0). With a well-trained model the per-rollout `ė` of a
+        /// Smallest `|ė_i(t)|` that can count as a surprise, in units of `δ_i²` (the squared
+        /// success radius of the goal space's task, [`ForwardModel::goal_scales`]); ours, not
+        /// the paper's (which is 0). With a well-trained model the per-rollout `ė` of a
         /// smoothly moving coordinate is heavy-tailed (a difference of squared small errors),
         /// so `|ė| > μ + 5σ` alone fired 1–2 times per 400 smooth steps in our test at error
-        /// jumps of ~0.003; a contact moves an object by far more than 0.1 (`ė ≥ 0.01`).
-        /// Default 0.01.
+        /// jumps of ~0.003 m² (arena, δ = 1 m); a contact moves an object by far more than
+        /// 0.1 δ (`ė ≥ 0.01 δ²`). Default 0.01: 0.01 m² in the arena as before, 0.000225 in a
+        /// world of δ = 0.15 (`docs/components.md`, "Scales").
         min_jump: f64,
         /// No surprise before this many [`ForwardModel::update`] calls (training cycles);
         /// ours, after the original's burn-in (49 rollouts per worker, about 10 cycles), not
@@ -56,6 +58,17 @@ pub enum SurpriseConfig {
         /// (`docs/results.md`).
         #[serde(default)]
         burn_in_updates: u64,
+        /// How a rollout too short for the Gaussian is judged. `μ, σ` come from the same
+        /// `n` derivatives as a contact's pair `±X`, so `σ ≥ X √(2/n)` and `X > sigmas · σ`
+        /// needs `n > 2 · sigmas²` (50 at the paper's 5): below that the rule cannot flag a
+        /// contact at all. `robust` (ours, the default) judges those rollouts with the median
+        /// and MAD of [`SurpriseConfig::RobustDerivative`] (also for stored configs without
+        /// the key); `gaussian` keeps S13–S14 as written. No arena rollout of any of our
+        /// runs was that short (the shortest of 24 runs' ≈ 1.2·10⁵ had 65 steps), so the arena
+        /// is unchanged; in the point-mass world (25-step episodes) recall went from 0 to
+        /// ≥ 0.9 (`docs/components.md`, "Scales").
+        #[serde(default)]
+        short_rollouts: ShortRollouts,
     },
     /// Eqs. S13–S14 with robust statistics (ours): `|ė_i(t) − med| > max(sigmas · 1.4826 ·
     /// MAD, min_jump)` with the median and median absolute deviation of this rollout's `ė_i`,
@@ -89,8 +102,21 @@ impl Default for SurpriseConfig {
             sigmas: 5.0,
             min_jump: 0.01,
             burn_in_updates: 0,
+            short_rollouts: ShortRollouts::default(),
         }
     }
+}
+
+/// How the derivative rule judges a rollout with at most `2 · sigmas²` derivatives
+/// ([`SurpriseConfig::Derivative`]'s `short_rollouts`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ShortRollouts {
+    /// The median and MAD ([`robust_derivative_surprise`]); ours, default.
+    #[default]
+    Robust,
+    /// The Gaussian of S13–S14 as written (which cannot flag a contact's pair there).
+    Gaussian,
 }
 
 impl SurpriseConfig {
@@ -126,11 +152,13 @@ pub fn build(config: &SurpriseConfig) -> Result<Box<dyn SurpriseRule>> {
             sigmas,
             min_jump,
             burn_in_updates,
+            short_rollouts,
         } => Box::new(DerivativeSurprise {
             sigmas,
             min_jump,
             burn_in_updates,
             robust: false,
+            short_rollouts,
         }),
         SurpriseConfig::RobustDerivative {
             sigmas,
@@ -141,6 +169,7 @@ pub fn build(config: &SurpriseConfig) -> Result<Box<dyn SurpriseRule>> {
             min_jump,
             burn_in_updates,
             robust: true,
+            short_rollouts: ShortRollouts::Robust,
         }),
         SurpriseConfig::RunningError {
             sigmas,
@@ -186,12 +215,15 @@ pub trait SurpriseRule: std::fmt::Debug + Send + Sync {
 pub struct DerivativeSurprise {
     /// Width of the interval in σ (paper 5).
     pub sigmas: f64,
-    /// Smallest `|ė|` that can count (ours; paper 0).
+    /// Smallest `|ė|` that can count, in units of the goal space's scale² (its task's δ²,
+    /// [`ForwardModel::goal_scales`]; ours; paper 0).
     pub min_jump: f64,
     /// No surprise before this many model updates (ours; paper 0).
     pub burn_in_updates: u64,
     /// Median and MAD instead of mean and standard deviation.
     pub robust: bool,
+    /// With `robust` off: how a rollout of at most `2 · sigmas²` derivatives is judged.
+    pub short_rollouts: ShortRollouts,
 }
 
 impl SurpriseRule for DerivativeSurprise {
@@ -213,10 +245,15 @@ impl SurpriseRule for DerivativeSurprise {
         check_finite(&e)?;
         for i in 0..k {
             let series: Vec<f64> = (0..t).map(|s| f64::from(e[s * k + i])).collect();
-            let fired = if self.robust {
-                robust_derivative_surprise(&series, self.sigmas, self.min_jump)
+            // `min_jump` is in units of the goal space's scale² (its task's δ²).
+            let scale = model.goal_scales().get(i).copied().unwrap_or(1.0);
+            let min_jump = self.min_jump * scale * scale;
+            // `t` errors give `t − 1` derivatives; the Gaussian needs more than 2·sigmas².
+            let short = (t.saturating_sub(1) as f64) <= 2.0 * self.sigmas * self.sigmas;
+            let fired = if self.robust || (short && self.short_rollouts == ShortRollouts::Robust) {
+                robust_derivative_surprise(&series, self.sigmas, min_jump)
             } else {
-                derivative_surprise(&series, self.sigmas, self.min_jump)
+                derivative_surprise(&series, self.sigmas, min_jump)
             };
             for s in fired {
                 mask.set(s, i, true);
@@ -371,6 +408,7 @@ mod tests {
             sigmas: -1.0,
             min_jump: 0.0,
             burn_in_updates: 0,
+            short_rollouts: ShortRollouts::Gaussian,
         };
         assert!(fm.set_surprise_config(bad).is_err());
         assert_eq!(fm.surprise(&r).unwrap().count(0), 10);

@@ -106,6 +106,7 @@ fn derivative_burn_in_silences_the_first_updates_only() {
         sigmas: 5.0,
         min_jump: 0.01,
         burn_in_updates: 3,
+        short_rollouts: super::ShortRollouts::Robust,
     });
     let bump = rollout(400, &mut rng, Some(200));
     // Two updates so far: the contact is not flagged yet.
@@ -270,4 +271,65 @@ fn corrupt_state_and_malformed_rollouts_are_errors() {
         assert!(matches!(fm.errors(&bad), Err(Error::Dimension { .. })));
         assert!(matches!(fm.surprise(&bad), Err(Error::Dimension { .. })));
     }
+}
+
+/// A 30-step rollout with the tool's jump at step 15: S13–S14's Gaussian cannot flag it
+/// (29 derivatives ≤ 2 · 5²), the default judges the short rollout by the median and MAD and
+/// flags it in the tool's space only; smooth short rollouts stay quiet.
+#[test]
+fn a_contact_in_a_short_rollout_fires_with_the_default_only() {
+    let gaussian = SurpriseConfig::Derivative {
+        sigmas: 5.0,
+        min_jump: 0.01,
+        burn_in_updates: 0,
+        short_rollouts: super::ShortRollouts::Gaussian,
+    };
+    let (mut fm, mut rng) = trained(SurpriseConfig::default());
+    for _ in 0..3 {
+        let bump = rollout(30, &mut rng, Some(15));
+        let m = fm.surprise(&bump).unwrap();
+        assert!(
+            m.get(15, 1),
+            "default: the short rollout's contact did not fire"
+        );
+        assert!((0..30).all(|t| !m.get(t, 1) || (15..=16).contains(&t)));
+        assert_eq!(
+            (0..5)
+                .filter(|&k| k != 1)
+                .map(|k| m.count(k))
+                .sum::<usize>(),
+            0
+        );
+        let smooth = rollout(30, &mut rng, None);
+        let quiet = fm.surprise(&smooth).unwrap();
+        assert_eq!(
+            (0..5).map(|k| quiet.count(k)).sum::<usize>(),
+            0,
+            "smooth fired"
+        );
+        fm.set_surprise_config(gaussian.clone()).unwrap();
+        assert_eq!(
+            fm.surprise(&bump).unwrap().count(1),
+            0,
+            "the Gaussian fired"
+        );
+        fm.set_surprise_config(SurpriseConfig::default()).unwrap();
+    }
+}
+
+/// The floor is in units of each task's δ²: the tool's jump by (2, −1) (a squared error of
+/// ≈ 5) fires with δ = 1 (floor 0.01) and not with δ = 30 (floor 9). The scales survive a
+/// restore and must match the goal spaces.
+#[test]
+fn the_floor_scales_with_each_tasks_delta() {
+    let (fm, mut rng) = trained(SurpriseConfig::default());
+    let bump = rollout(400, &mut rng, Some(200));
+    assert!(fm.surprise(&bump).unwrap().get(200, 1));
+    let mut wide = fm.with_goal_scales(&[30.0; 5]).unwrap();
+    assert_eq!(wide.surprise(&bump).unwrap().count(1), 0);
+    let state = wide.state().unwrap();
+    wide.restore(state).unwrap();
+    assert_eq!(wide.goal_scales(), &[30.0; 5]);
+    assert_eq!(wide.surprise(&bump).unwrap().count(1), 0);
+    assert!(wide.with_goal_scales(&[1.0; 4]).is_err());
 }

@@ -1,0 +1,209 @@
+//! The hierarchy on worlds other than the arena (`tests/worlds`): surprise on the enabling
+//! event, B's true edge, G's subgoals, hand-overs and competence.
+
+mod worlds;
+
+use cwyc_core::{Agent, AgentConfig};
+use worlds::{PointMass, StickyKey, SurpriseScore, TestWorld};
+
+fn small() -> AgentConfig {
+    let mut c = AgentConfig {
+        rollouts: 4,
+        ..AgentConfig::default()
+    };
+    c.sac.hidden = vec![64, 64];
+    c.sac.train_iterations = 40;
+    c.sac.batch_size = 128;
+    c
+}
+
+/// Knobs of the ignored diagnostics only: `SURPRISE=gaussian|robust|running`, `MIN_JUMP`,
+/// `BURN_IN`, `SMALL_FM` (a 32-wide forward model with 20 updates per cycle); `DUMP` prints the
+/// flagged steps of the last 8 cycles' rollouts (positions and distance of the first two objects).
+fn knobs(mut c: AgentConfig) -> AgentConfig {
+    if std::env::var("SMALL_FM").is_ok() {
+        c.forward_model.iterations = 20;
+        c.forward_model.hidden = vec![32];
+        if let cwyc_core::GoalProposalConfig::Learned(g) = &mut c.goal_proposal {
+            g.iterations = 10;
+        }
+    }
+    if let Ok(kind) = std::env::var("SURPRISE") {
+        let min_jump = std::env::var("MIN_JUMP").map_or(0.01, |v| v.parse().unwrap());
+        c.forward_model.surprise = match kind.as_str() {
+            "running" => cwyc_core::SurpriseConfig::RunningError {
+                sigmas: 5.0,
+                burn_in_updates: std::env::var("BURN_IN").map_or(49, |v| v.parse().unwrap()),
+            },
+            "robust" => cwyc_core::SurpriseConfig::RobustDerivative {
+                sigmas: 5.0,
+                min_jump,
+                burn_in_updates: 0,
+            },
+            "gaussian" => cwyc_core::SurpriseConfig::Derivative {
+                sigmas: 5.0,
+                min_jump,
+                burn_in_updates: 0,
+                short_rollouts: cwyc_core::ShortRollouts::Gaussian,
+            },
+            _ => cwyc_core::SurpriseConfig::default(),
+        };
+    }
+    c
+}
+
+/// The hierarchy's signals over the last `every` cycles of a run.
+#[derive(Debug, Default)]
+struct Window {
+    surprise: SurpriseScore,
+    /// `B(enabled, enabler)`.
+    b_edge: f64,
+    /// G's subgoals for `enabler → enabled` within the enabler's δ of the ideal one.
+    g_within_delta: f64,
+    /// Rollouts with the enabled task as final task, and how many of them ran the enabler
+    /// first and handed over.
+    finals: usize,
+    handed: usize,
+    competence: Vec<f64>,
+}
+
+/// Trains and prints the diagnostics every `every` cycles; returns the last window's.
+fn diagnose<W: TestWorld>(config: &AgentConfig, seed: u64, cycles: u64, every: u64) -> Window {
+    let mut last = Window::default();
+    let env = W::make();
+    let mut agent = Agent::new(config, env.spec(), seed).unwrap();
+    let mut envs: Vec<W> = (0..config.rollouts).map(|_| W::make()).collect();
+    let (mut steps, mut score) = (0u64, SurpriseScore::default());
+    let (mut finals, mut handed, mut enabler_first) = (0usize, 0usize, 0usize);
+    let mut probes = Vec::new();
+    for c in 0..cycles {
+        let cycle = agent.cycle(&mut envs, c, None, 2).unwrap();
+        steps += cycle.steps();
+        for rec in &cycle.rollouts {
+            let r = &rec.rollout;
+            score.add::<W>(r, 2);
+            if std::env::var("DUMP").is_ok() && c + 8 >= cycles {
+                let ev = W::events(r);
+                let flags: Vec<usize> = (0..r.len())
+                    .filter(|&t| r.surprise().get(t, W::ENABLED))
+                    .collect();
+                eprintln!(
+                    "rollout chain {:?} len {} events {ev:?} flags {flags:?}",
+                    r.chain(),
+                    r.len()
+                );
+                for &t in &flags {
+                    let (o, p) = (r.obs(t), r.obs(t + 1));
+                    let d = ((o[0] - o[2]).powi(2) + (o[1] - o[3]).powi(2)).sqrt();
+                    eprintln!(
+                        "  t {t}: agent {:?} key {:?} -> key {:?} dist {d:.2} active {}",
+                        &o[0..2],
+                        &o[2..4],
+                        &p[2..4],
+                        r.active()[t]
+                    );
+                }
+            }
+            if r.final_task() == W::ENABLED {
+                finals += 1;
+                let chain = r.chain();
+                if chain.len() >= 2 && chain[chain.len() - 2] == W::ENABLER {
+                    enabler_first += 1;
+                    if r.solved_at()[chain.len() - 2].is_some() {
+                        handed += 1;
+                    }
+                }
+            }
+            if probes.len() < 200 {
+                probes.push(r.obs(0).to_vec());
+            }
+        }
+        if (c + 1) % every == 0 {
+            let b = agent.planner.b_row(W::ENABLED);
+            let gap = agent
+                .subgoal_gap(W::ENABLER, W::ENABLED, &probes)
+                .unwrap()
+                .map(|g| (g.mean_distance, g.within_delta));
+            eprintln!(
+                "cycle {:4} steps {:7} comp {:?} | surprise ev {} rec {:?} flags {} prec {:?} after {} | \
+                 B[{}] {:?} | final {} via-enabler {} handed {} | G gap {:?}",
+                c + 1,
+                steps,
+                agent
+                    .history
+                    .competences()
+                    .iter()
+                    .map(|v| (v * 100.0).round() / 100.0)
+                    .collect::<Vec<_>>(),
+                score.events,
+                score.recall().map(|v| (v * 100.0).round() / 100.0),
+                score.flags,
+                score.precision().map(|v| (v * 100.0).round() / 100.0),
+                score.flags_after,
+                W::ENABLED,
+                b.iter()
+                    .map(|v| (v * 100.0).round() / 100.0)
+                    .collect::<Vec<_>>(),
+                finals,
+                enabler_first,
+                handed,
+                gap,
+            );
+            last = Window {
+                surprise: score,
+                b_edge: b[1 + W::ENABLER],
+                g_within_delta: gap.map_or(0.0, |g| g.1),
+                finals,
+                handed,
+                competence: agent.history.competences().to_vec(),
+            };
+            score = SurpriseScore::default();
+            (finals, handed, enabler_first) = (0, 0, 0);
+        }
+    }
+    last
+}
+
+/// With the default surprise rule (short rollouts judged by the median and MAD, the floor in
+/// units of δ²) the forward model flags the agent touching the box, and B and G learn the
+/// `reach → push` relation from it. With S13–S14's Gaussian on these 25-step episodes recall
+/// was 0.00–0.06 over the same 400 cycles (`docs/components.md`, "Scales"). The push task
+/// itself is not learned yet at this budget (the open issue on the hierarchy on other worlds).
+#[test]
+fn surprise_b_and_g_find_the_push_relation_in_the_point_mass_world() {
+    let mut c = small();
+    c.goal_margin = 0.05;
+    let w = diagnose::<PointMass>(&c, 0, 400, 100);
+    let (recall, precision) = (
+        w.surprise.recall().unwrap(),
+        w.surprise.precision().unwrap(),
+    );
+    eprintln!("{w:?}");
+    assert!(w.competence[0] >= 0.8, "reach {:?}", w.competence);
+    assert!(recall >= 0.7, "recall {recall}");
+    assert!(precision >= 0.6, "precision {precision}");
+    assert!(w.b_edge >= 0.5, "B(push, reach) {}", w.b_edge);
+    assert!(w.g_within_delta >= 0.8, "G within δ {}", w.g_within_delta);
+    assert!(
+        w.handed * 2 >= w.finals,
+        "{} of {} push attempts handed over",
+        w.handed,
+        w.finals
+    );
+}
+
+#[test]
+#[ignore = "diagnostic: prints the hierarchy's signals over training"]
+fn diagnose_point_mass() {
+    let cycles = std::env::var("CYCLES").map_or(400, |v| v.parse().unwrap());
+    let mut c = knobs(small());
+    c.goal_margin = 0.05;
+    diagnose::<PointMass>(&c, 0, cycles, 25);
+}
+
+#[test]
+#[ignore = "diagnostic: prints the hierarchy's signals over training"]
+fn diagnose_sticky_key() {
+    let cycles = std::env::var("CYCLES").map_or(400, |v| v.parse().unwrap());
+    diagnose::<StickyKey>(&knobs(small()), 0, cycles, 25);
+}

@@ -1,0 +1,273 @@
+//! Small worlds of different scales for the hierarchy tests, each with a task that needs
+//! another one first and ground-truth events of that need (`events`), for surprise recall and
+//! precision against the world's own rules rather than the forward model.
+//!
+//! - [`PointMass`]: `[−1, 1]²`, a point agent (0.15 per step) and a box it pushes while it
+//!   is within 0.15 of it; 25-step episodes, δ 0.15. Tasks `reach`, `push`. Event: the step a
+//!   contact starts (the box moves and did not move the step before).
+//! - [`StickyKey`]: `[0, 20]²`, an agent (1.5 per step) and a key that sticks to it for the
+//!   rest of the episode once the agent comes within 1.5 of it; 40-step episodes, δ 1.0. Tasks
+//!   `agent`, `key`. Event: the step the key attaches.
+
+#![allow(dead_code)]
+
+use cwyc_core::env::{EnvSpec, Environment};
+use cwyc_core::rng::tag;
+use cwyc_core::{GoalSpace, Rng, Rollout, TaskSpec};
+
+fn spec(
+    coordinates: &[&str],
+    lo: f32,
+    hi: f32,
+    tasks: &[(&str, [&str; 2])],
+    delta: f32,
+    episode_len: usize,
+) -> EnvSpec {
+    let coordinates: Vec<String> = coordinates.iter().map(|s| s.to_string()).collect();
+    let tasks = tasks
+        .iter()
+        .map(|(name, dims)| TaskSpec {
+            name: (*name).into(),
+            goal_space: GoalSpace::resolve(dims, &coordinates).unwrap(),
+            delta,
+            hold_steps: 2,
+        })
+        .collect();
+    EnvSpec {
+        bounds: vec![[lo, hi]; coordinates.len()],
+        coordinates,
+        tasks,
+        action_dim: 2,
+        episode_len,
+        step_seconds: 0.1,
+    }
+}
+
+/// A world of these tests: an environment plus its ground-truth enabling events.
+pub trait TestWorld: Environment<Frame = ()> + Send {
+    /// A fresh world.
+    fn make() -> Self;
+    /// The task whose objects move only after another task acted (push, key).
+    const ENABLED: usize;
+    /// The task that enables it (reach, agent).
+    const ENABLER: usize;
+    /// The steps `t` (transitions `o_t → o_{t+1}`) of `rollout` at which the enabling
+    /// interaction happens, from the world's rules.
+    fn events(rollout: &Rollout) -> Vec<usize>;
+}
+
+/// See the module docs.
+pub struct PointMass {
+    spec: EnvSpec,
+    obs: [f32; 4],
+    goals: [f32; 4],
+}
+
+impl PointMass {
+    pub const EDGE: f32 = 1.0;
+    pub const SPEED: f32 = 0.15;
+    pub const CONTACT: f32 = 0.15;
+}
+
+impl TestWorld for PointMass {
+    const ENABLED: usize = 1;
+    const ENABLER: usize = 0;
+
+    fn make() -> Self {
+        Self {
+            spec: spec(
+                &["agent.x", "agent.y", "box.x", "box.y"],
+                -Self::EDGE,
+                Self::EDGE,
+                &[
+                    ("reach", ["agent.x", "agent.y"]),
+                    ("push", ["box.x", "box.y"]),
+                ],
+                0.15,
+                25,
+            ),
+            obs: [0.0; 4],
+            goals: [0.0; 4],
+        }
+    }
+
+    fn events(r: &Rollout) -> Vec<usize> {
+        let moved = |t: usize| r.obs(t)[2..4] != r.obs(t + 1)[2..4];
+        (0..r.len())
+            .filter(|&t| moved(t) && (t == 0 || !moved(t - 1)))
+            .collect()
+    }
+}
+
+impl Environment for PointMass {
+    type Frame = ();
+
+    fn spec(&self) -> &EnvSpec {
+        &self.spec
+    }
+
+    fn reset(&mut self, seed: u64) -> cwyc_core::Result<&[f32]> {
+        let mut rng = Rng::derive(seed, &[tag("point-mass/reset")]);
+        for v in self.obs.iter_mut().chain(self.goals.iter_mut()) {
+            *v = rng.uniform_range(-0.8, 0.8);
+        }
+        Ok(&self.obs)
+    }
+
+    fn step(&mut self, action: &[f32]) -> cwyc_core::Result<&[f32]> {
+        let clamp = |v: f32| v.clamp(-Self::EDGE, Self::EDGE);
+        let (ax, ay) = (
+            clamp(self.obs[0] + Self::SPEED * action[0].clamp(-1.0, 1.0)),
+            clamp(self.obs[1] + Self::SPEED * action[1].clamp(-1.0, 1.0)),
+        );
+        let touching =
+            ((ax - self.obs[2]).powi(2) + (ay - self.obs[3]).powi(2)).sqrt() <= Self::CONTACT;
+        if touching {
+            self.obs[2] = clamp(self.obs[2] + (ax - self.obs[0]));
+            self.obs[3] = clamp(self.obs[3] + (ay - self.obs[1]));
+        }
+        self.obs[0] = ax;
+        self.obs[1] = ay;
+        Ok(&self.obs)
+    }
+
+    fn goal(&self, task: usize) -> &[f32] {
+        &self.goals[2 * task..2 * task + 2]
+    }
+
+    fn frame(&self, _: u64) {}
+}
+
+/// See the module docs. Observation `(agent.x, agent.y, key.x, key.y)`.
+pub struct StickyKey {
+    spec: EnvSpec,
+    obs: [f32; 4],
+    goals: [f32; 4],
+    held: bool,
+}
+
+impl StickyKey {
+    pub const SIZE: f32 = 20.0;
+    pub const SPEED: f32 = 1.5;
+    pub const CONTACT: f32 = 1.5;
+}
+
+impl TestWorld for StickyKey {
+    const ENABLED: usize = 1;
+    const ENABLER: usize = 0;
+
+    fn make() -> Self {
+        Self {
+            spec: spec(
+                &["agent.x", "agent.y", "key.x", "key.y"],
+                0.0,
+                Self::SIZE,
+                &[
+                    ("agent", ["agent.x", "agent.y"]),
+                    ("key", ["key.x", "key.y"]),
+                ],
+                1.0,
+                40,
+            ),
+            obs: [0.0; 4],
+            goals: [0.0; 4],
+            held: false,
+        }
+    }
+
+    fn events(r: &Rollout) -> Vec<usize> {
+        // The key rests until it attaches, then moves with the agent: its first move.
+        (0..r.len())
+            .find(|&t| r.obs(t)[2..4] != r.obs(t + 1)[2..4])
+            .into_iter()
+            .collect()
+    }
+}
+
+impl Environment for StickyKey {
+    type Frame = ();
+
+    fn spec(&self) -> &EnvSpec {
+        &self.spec
+    }
+
+    fn reset(&mut self, seed: u64) -> cwyc_core::Result<&[f32]> {
+        let mut rng = Rng::derive(seed, &[tag("sticky-key/reset")]);
+        for v in self.obs.iter_mut().chain(self.goals.iter_mut()) {
+            *v = rng.uniform_range(2.0, Self::SIZE - 2.0);
+        }
+        self.held = false;
+        Ok(&self.obs)
+    }
+
+    fn step(&mut self, action: &[f32]) -> cwyc_core::Result<&[f32]> {
+        let clamp = |v: f32| v.clamp(0.0, Self::SIZE);
+        let (ax, ay) = (
+            clamp(self.obs[0] + Self::SPEED * action[0].clamp(-1.0, 1.0)),
+            clamp(self.obs[1] + Self::SPEED * action[1].clamp(-1.0, 1.0)),
+        );
+        let (dx, dy) = (ax - self.obs[0], ay - self.obs[1]);
+        self.obs[0] = ax;
+        self.obs[1] = ay;
+        if !self.held
+            && ((ax - self.obs[2]).powi(2) + (ay - self.obs[3]).powi(2)).sqrt() <= Self::CONTACT
+        {
+            self.held = true;
+        }
+        if self.held {
+            // Attached: the key keeps its offset to the agent from the moment it stuck, and
+            // moves with it from this step on.
+            self.obs[2] = clamp(self.obs[2] + dx);
+            self.obs[3] = clamp(self.obs[3] + dy);
+        }
+        Ok(&self.obs)
+    }
+
+    fn goal(&self, task: usize) -> &[f32] {
+        &self.goals[2 * task..2 * task + 2]
+    }
+
+    fn frame(&self, _: u64) {}
+}
+
+/// Surprise against the ground truth over some rollouts, for the enabled task.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct SurpriseScore {
+    pub events: usize,
+    pub events_flagged: usize,
+    pub flags: usize,
+    pub flags_near_event: usize,
+    /// Flags more than the window after the rollout's first event (a carried object).
+    pub flags_after: usize,
+}
+
+impl SurpriseScore {
+    pub fn add<W: TestWorld>(&mut self, r: &Rollout, window: usize) {
+        let events = W::events(r);
+        let s = r.surprise();
+        let near = |t: usize, e: usize| t.abs_diff(e) <= window;
+        for &e in &events {
+            self.events += 1;
+            let lo = e.saturating_sub(window);
+            let hi = (e + window + 1).min(r.len());
+            self.events_flagged += usize::from(s.any_in(W::ENABLED, lo..hi));
+        }
+        for t in 0..r.len() {
+            if s.get(t, W::ENABLED) {
+                self.flags += 1;
+                let near_one = events.iter().any(|&e| near(t, e));
+                self.flags_near_event += usize::from(near_one);
+                self.flags_after +=
+                    usize::from(!near_one && events.first().is_some_and(|&e| t > e + window));
+            }
+        }
+    }
+
+    pub fn recall(&self) -> Option<f64> {
+        (self.events > 0).then(|| self.events_flagged as f64 / self.events as f64)
+    }
+
+    pub fn precision(&self) -> Option<f64> {
+        (self.flags > 0).then(|| self.flags_near_event as f64 / self.flags as f64)
+    }
+}
