@@ -51,6 +51,7 @@ fn surprise_flags_pickups_and_attachments_and_nothing_else() {
         agent,
         progress: Progress::default(),
         checkpoint: "test".into(),
+        warnings: Vec::new(),
     };
     let scripted = check(&mut loaded, 20, Play::Scripted, 3, None).unwrap();
     let random = check(&mut loaded, 20, Play::Random, 3, None).unwrap();

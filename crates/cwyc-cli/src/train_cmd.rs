@@ -180,6 +180,17 @@ fn with_flags(e: Error) -> anyhow::Error {
     }
 }
 
+/// The newest usable checkpoint of run directory `dir`, for the analysis commands: what was
+/// skipped (a newer checkpoint that cannot be used, a stray `cycle-N` file) is printed as a
+/// warning on stderr, naming the checkpoint used instead.
+fn load_run(dir: &std::path::Path) -> Result<eval::Loaded<ArenaConfig>> {
+    let loaded = eval::load_latest::<ArenaConfig>(dir)?;
+    for w in &loaded.warnings {
+        eprintln!("warning: {w}");
+    }
+    Ok(loaded)
+}
+
 /// `cwyc eval`.
 #[derive(clap::Args, Debug)]
 pub struct EvalArgs {
@@ -227,7 +238,7 @@ pub fn run_eval(args: EvalArgs) -> Result<()> {
                     "--run-dir evaluates the run's own config; drop --preset/--env/--config/--set/--seed/--steps"
                 );
             }
-            eval::evaluate(&eval::load_latest::<ArenaConfig>(dir)?, &opts)?
+            eval::evaluate(&load_run(dir)?, &opts)?
         }
         None => {
             if policy == PolicyKind::Learned {
@@ -326,7 +337,7 @@ pub fn run_surprise(args: SurpriseArgs) -> Result<()> {
         .as_deref()
         .map(surprise_check::surprise_rule)
         .transpose()?;
-    let mut loaded = eval::load_latest::<ArenaConfig>(&args.run_dir)?;
+    let mut loaded = load_run(&args.run_dir)?;
     let r = surprise_check::check(&mut loaded, args.episodes, play, args.window, rule)?;
     if args.json {
         outln!("{}", serde_json::to_string_pretty(&r)?)?;
@@ -393,7 +404,7 @@ pub struct ReachabilityArgs {
 /// Runs `cwyc reachability`.
 pub fn run_reachability(args: ReachabilityArgs) -> Result<()> {
     let png = heat_map_path(&args.out)?;
-    let loaded = eval::load_latest::<ArenaConfig>(&args.run_dir)?;
+    let loaded = load_run(&args.run_dir)?;
     let threads = threads(args.threads)?;
     let map = reachability::reachability(&loaded, &args.task, args.grid, args.starts, threads)?;
     let text = serde_json::to_string_pretty(&map)?;
@@ -453,7 +464,7 @@ pub struct GraphArgs {
 
 /// Runs `cwyc graph`.
 pub fn run_graph(args: GraphArgs) -> Result<()> {
-    let loaded = eval::load_latest::<ArenaConfig>(&args.run_dir)?;
+    let loaded = load_run(&args.run_dir)?;
     let g = graph::Graph::of(&loaded.agent);
     match args.format {
         GraphFormat::Dot => out!("{}", g.to_dot())?,

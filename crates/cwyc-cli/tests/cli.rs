@@ -112,6 +112,32 @@ fn a_killed_run_resumes_and_the_analysis_commands_work() {
         &["already holds a run", "--resume auto", "--run-dir"],
     );
     assert_eq!(newest_checkpoint(&dir), Some(before));
+    // Damage in the killed run's log (its header's length) is named as damage, by the reader
+    // and by resume, and is not read as a log cut short; a log cut short is named as such.
+    // Both refusals leave the log as it was.
+    let log = dir.join("log.mcap");
+    let good = std::fs::read(&log).unwrap();
+    let mut flipped = good.clone();
+    flipped[12] ^= 0x10;
+    let resume_auto = train_args(d, &["--steps", "1000000", "--resume", "auto"]);
+    for (bytes, want) in [
+        (&flipped[..], "not a killed writer's cut-off tail"),
+        (
+            &good[..200],
+            "cut off where its writer stopped; no damage found",
+        ),
+    ] {
+        std::fs::write(&log, bytes).unwrap();
+        if bytes.len() == good.len() {
+            let e = cwyc_core::record::read_messages(&log)
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains(want), "{e}");
+        }
+        fails(&resume_auto, &[want]);
+        assert_eq!(std::fs::read(&log).unwrap(), bytes);
+    }
+    std::fs::write(&log, &good).unwrap();
     // `--resume auto` with the same command line continues from the newest checkpoint.
     let out = ok(&train_args(
         d,
@@ -226,12 +252,37 @@ fn a_killed_run_resumes_and_the_analysis_commands_work() {
     assert_eq!(map["success"].as_array().unwrap().len(), 2);
     assert!(out.with_extension("png").metadata().unwrap().len() > 0);
 
-    // A corrupt checkpoint is named, not loaded.
-    let newest = dir.join(format!("checkpoints/cycle-{:08}", before + 1));
-    let state = newest.join("state.bin");
-    let bytes = std::fs::read(&state).unwrap();
-    std::fs::write(&state, &bytes[..bytes.len() - 1]).unwrap();
-    fails(&["eval", "--run-dir", d], &["state.bin", "truncated"]);
+    // A corrupt checkpoint is named, not loaded: the analyses fall back to the older one as
+    // resume does, saying so, and fail naming both when neither can be used.
+    let checkpoints: Vec<_> = (before..=before + 1)
+        .map(|c| dir.join(format!("checkpoints/cycle-{c:08}/state.bin")))
+        .collect();
+    let cut = |state: &Path| {
+        let bytes = std::fs::read(state).unwrap();
+        std::fs::write(state, &bytes[..bytes.len() - 1]).unwrap();
+    };
+    cut(&checkpoints[1]);
+    let out = cwyc(&["eval", "--run-dir", d, "--episodes", "1"]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    let older = format!(
+        "using the older {}",
+        dir.join(format!("checkpoints/cycle-{before:08}")).display()
+    );
+    assert!(
+        err.contains("warning: checkpoint") && err.contains("truncated") && err.contains(&older),
+        "{err}"
+    );
+    cut(&checkpoints[0]);
+    fails(
+        &["eval", "--run-dir", d],
+        &[
+            "no usable checkpoint",
+            "state.bin",
+            "truncated",
+            "the older ones",
+        ],
+    );
     fails(
         &[
             "reachability",
@@ -810,4 +861,87 @@ fn bench_counts_are_bounded() {
         "--json",
     ]);
     assert!(out.contains("\"envs\":1024"), "{out}");
+}
+
+/// The `cycle-*` entries of `dir/checkpoints` that are directories, by cycle.
+fn checkpoint_dirs(dir: &Path) -> Vec<u64> {
+    let mut v: Vec<u64> = std::fs::read_dir(dir.join("checkpoints"))
+        .unwrap()
+        .filter_map(|e| e.ok())
+        .filter(|e| e.path().is_dir())
+        .filter_map(|e| {
+            e.file_name()
+                .to_str()?
+                .strip_prefix("cycle-")?
+                .parse::<u64>()
+                .ok()
+        })
+        .collect();
+    v.sort_unstable();
+    v
+}
+
+/// A file named like the newest checkpoint (`echo hi > D/checkpoints/cycle-00000009`) is no
+/// checkpoint: every analysis command uses the newest real one and says what it skipped,
+/// resume does the same, pruning keeps `run.keep_checkpoints` real checkpoints, a checkpoint
+/// of a stray's cycle replaces it and a stray older than every checkpoint kept is pruned.
+#[test]
+fn a_junk_newest_checkpoint_is_skipped_by_every_command_and_never_counted() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("run");
+    let d = dir.to_str().unwrap();
+    ok(&train_args(d, &["--steps", "400"]));
+    assert_eq!(checkpoint_dirs(&dir), [1, 2]);
+    let ckpts = dir.join("checkpoints");
+    for n in [0, 5, 9] {
+        std::fs::write(ckpts.join(format!("cycle-{n:08}")), "hi\n").unwrap();
+    }
+    let skipped = "cycle-00000009 is not a checkpoint (not a directory); skipped";
+    let reach = tmp.path().join("reach.json");
+    let reach = reach.to_str().unwrap();
+    for args in [
+        &["eval", "--run-dir", d, "--episodes", "1"][..],
+        &["graph", "--run-dir", d],
+        &["surprise", "--run-dir", d, "--episodes", "1"],
+        &[
+            "reachability",
+            "--run-dir",
+            d,
+            "--grid",
+            "1",
+            "--starts",
+            "1",
+            "--out",
+            reach,
+        ],
+    ] {
+        let out = cwyc(args);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(out.status.success(), "cwyc {args:?} failed: {err}");
+        assert!(err.contains(skipped), "cwyc {args:?}: {err}");
+        assert!(err.contains("cycle-00000005 is not a checkpoint"), "{err}");
+        assert!(
+            !err.contains("cycle-00000000"),
+            "a stray older than the one used: {err}"
+        );
+    }
+    let stdout = ok(&["eval", "--run-dir", d, "--episodes", "1"]);
+    assert!(stdout.contains("cycle-00000002"), "{stdout}");
+
+    let out = cwyc(&train_args(d, &["--steps", "1000", "--resume", "auto"]));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "resume failed: {err}");
+    assert!(err.contains(skipped), "{err}");
+    // Two real checkpoints kept (the stray of cycle 9 does not count), cycle 5's stray replaced
+    // by the checkpoint of cycle 5, cycle 0's pruned with the checkpoints older than those kept.
+    assert_eq!(checkpoint_dirs(&dir), [4, 5]);
+    assert!(ckpts.join("cycle-00000009").is_file());
+    assert!(!ckpts.join("cycle-00000000").exists());
+    let summary: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(dir.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(summary["cycles"], 5);
+    assert!(
+        summary["warnings"].to_string().contains(skipped),
+        "{summary}"
+    );
 }

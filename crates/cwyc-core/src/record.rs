@@ -299,8 +299,179 @@ pub fn for_each_raw(
     let corrupt = |message, reason| corrupt(path, message, reason);
     if finished {
         check_data_section_crc(&bytes).map_err(|reason| corrupt(0, reason))?;
+        return read_stream(path, &bytes, true, &mut f);
     }
-    read_stream(path, &bytes, finished, &mut f)
+    // An unfinished log: only its last record may be cut off (a killed writer's tail). Every
+    // record before it is read whole, so running out of bytes inside one of those is damage.
+    match find_tail(&bytes) {
+        Ok(tail) => read_stream(path, &bytes[..tail], false, &mut f),
+        Err(Damage { at, reason }) => {
+            // How many messages come before the damage (for the error only; none is returned).
+            let mut before = 0u64;
+            let _ = read_stream(path, &bytes[..at], false, &mut |_, _, _, _| {
+                before += 1;
+                true
+            });
+            Err(corrupt(
+                before,
+                format!("{reason} (damage, not a killed writer's cut-off tail)"),
+            ))
+        }
+    }
+}
+
+/// Damage found by [`find_tail`]: the record at byte `at` and what is wrong with it.
+struct Damage {
+    at: usize,
+    reason: String,
+}
+
+/// MCAP record opcodes ([`find_tail`] checks the fields of these when they are cut off).
+mod op {
+    pub const HEADER: u8 = 0x01;
+    pub const FOOTER: u8 = 0x02;
+    pub const SCHEMA: u8 = 0x03;
+    pub const CHANNEL: u8 = 0x04;
+    pub const CHUNK: u8 = 0x06;
+    pub const MESSAGE_INDEX: u8 = 0x07;
+    pub const DATA_END: u8 = 0x0F;
+}
+
+/// Where the cut-off tail of an unfinished log starts: the offset of the record that runs
+/// past the end of the file, or the file's length when it ends between records. Walks the
+/// top-level records (opcode, length) from the start. A record of an unknown opcode, or a
+/// cut-off record whose own fields (as far as they are in the file) disagree with its length,
+/// is damage: a killed writer's last record is one it was writing whole (or the placeholder
+/// of the chunk it had begun, length `u64::MAX`), never one with a wrong length.
+fn find_tail(bytes: &[u8]) -> std::result::Result<usize, Damage> {
+    let mut at = mcap::MAGIC.len();
+    let mut previous = None;
+    while at < bytes.len() {
+        let opcode = bytes[at];
+        if previous == Some(op::FOOTER) && mcap::MAGIC.starts_with(&bytes[at..]) {
+            return Ok(at); // cut inside the closing magic
+        }
+        previous = Some(opcode);
+        if !(op::HEADER..=op::DATA_END).contains(&opcode) {
+            return Err(Damage {
+                at,
+                reason: format!("a record of unknown opcode {opcode:#04x} at byte {at}"),
+            });
+        }
+        if at == mcap::MAGIC.len() && opcode != op::HEADER {
+            return Err(Damage {
+                at,
+                reason: format!(
+                    "the first record (byte {at}) is not a header (opcode {opcode:#04x})"
+                ),
+            });
+        }
+        let Some(len) = bytes.get(at + 1..at + 9) else {
+            return Ok(at); // cut inside the record's opcode and length
+        };
+        let len = u64::from_le_bytes(len.try_into().expect("invariant: 8 bytes"));
+        let body = at + 9;
+        match u64::try_from(bytes.len() - body)
+            .ok()
+            .filter(|&present| len <= present)
+        {
+            Some(_) => {
+                at = body + usize::try_from(len).expect("invariant: within the file");
+            }
+            None => {
+                return cut_record_fits(opcode, len, &bytes[body..])
+                    .map(|()| at)
+                    .map_err(|reason| Damage {
+                        at,
+                        reason: format!("the record at byte {at} (opcode {opcode:#04x}) {reason}"),
+                    });
+            }
+        }
+    }
+    Ok(at)
+}
+
+/// Whether a record of `opcode` whose length field says `len` but of which only `body` is in
+/// the file can be a cut-off record: its fields, as far as they are present, must add up to
+/// `len` (a chunk still being written has the placeholder length `u64::MAX` and placeholder
+/// sizes and CRC). Records whose fields do not determine their length pass.
+fn cut_record_fits(opcode: u8, len: u64, body: &[u8]) -> std::result::Result<(), String> {
+    let mut f = Fields { body, pos: 0 };
+    let implied = match opcode {
+        op::HEADER => f.prefixed().and_then(|()| f.prefixed()).map(|()| f.pos),
+        op::SCHEMA => f
+            .skip(2)
+            .and_then(|()| f.prefixed())
+            .and_then(|()| f.prefixed())
+            .and_then(|()| f.prefixed())
+            .map(|()| f.pos),
+        op::CHANNEL => f
+            .skip(4)
+            .and_then(|()| f.prefixed())
+            .and_then(|()| f.prefixed())
+            .and_then(|()| f.prefixed())
+            .map(|()| f.pos),
+        op::MESSAGE_INDEX => f.skip(2).and_then(|()| f.prefixed()).map(|()| f.pos),
+        op::CHUNK => {
+            const PLACEHOLDER: u64 = u64::MAX;
+            let fixed = f.skip(16).and_then(|()| f.u64()).zip(f.u32());
+            let compressed = f.prefixed().and_then(|()| f.u64());
+            if len == PLACEHOLDER {
+                // A chunk begun but not finished: its sizes and CRC are placeholders too.
+                let placeholder = fixed
+                    .is_none_or(|(size, crc)| size == PLACEHOLDER && crc == u32::MAX)
+                    && compressed.is_none_or(|c| c == PLACEHOLDER);
+                return if placeholder {
+                    Ok(())
+                } else {
+                    Err("is an unfinished chunk whose sizes are not placeholders".into())
+                };
+            }
+            compressed.map(|c| f.pos.saturating_add(c))
+        }
+        _ => None,
+    };
+    match implied {
+        Some(n) if n != len => Err(format!(
+            "runs past the end of the file: its length says {len} bytes, its fields {n}"
+        )),
+        _ => Ok(()),
+    }
+}
+
+/// A reader of a record's fields that knows their offsets even where the bytes are missing.
+struct Fields<'a> {
+    body: &'a [u8],
+    /// The offset of the next field in the record's body.
+    pos: u64,
+}
+
+impl Fields<'_> {
+    fn bytes<const N: usize>(&mut self) -> Option<[u8; N]> {
+        let at = usize::try_from(self.pos).ok()?;
+        let b = self.body.get(at..at.checked_add(N)?)?.try_into().ok()?;
+        self.pos += N as u64;
+        Some(b)
+    }
+
+    fn u32(&mut self) -> Option<u32> {
+        self.bytes::<4>().map(u32::from_le_bytes)
+    }
+
+    fn u64(&mut self) -> Option<u64> {
+        self.bytes::<8>().map(u64::from_le_bytes)
+    }
+
+    fn skip(&mut self, n: u64) -> Option<()> {
+        self.pos = self.pos.checked_add(n)?;
+        Some(())
+    }
+
+    /// A string, byte array or map: a `u32` length, then that many bytes (not needed here).
+    fn prefixed(&mut self) -> Option<()> {
+        let n = self.u32()?;
+        self.skip(u64::from(n))
+    }
 }
 
 /// A [`RecordError::Corrupt`] whose topic is not known.
@@ -356,10 +527,8 @@ fn read_stream(
                     return Ok(false);
                 }
             }
-            // The tail a killed writer left: a record cut off at the end of the file.
-            Err(mcap::McapError::UnexpectedEof | mcap::McapError::UnexpectedEoc) if !finished => {
-                return Ok(false);
-            }
+            // Every record given is whole (a killed writer's cut-off tail is not given:
+            // [`find_tail`]), so running out of bytes in one is damage too.
             Err(e) => return Err(corrupt(read, e.to_string())),
         }
     }
@@ -597,12 +766,49 @@ mod tests {
         (path, msgs)
     }
 
+    /// A killed writer's log whose last chunk was begun and partly written to the file (the
+    /// messages since the last flush outgrew the file buffer): 8 messages flushed, 6 more in
+    /// the unfinished chunk.
+    fn killed_mid_chunk(name: &str) -> (PathBuf, Vec<LoggedMessage>) {
+        let path = tmp(name);
+        let mut log = McapLog::create(&path, 1000).unwrap();
+        let c = log.channel::<Note>("/note", "cwyc.Note").unwrap();
+        for i in 0..14 {
+            let pad = if i < 8 { 0 } else { 1500 };
+            log.write(
+                c,
+                i,
+                &Note {
+                    text: format!("{i}{}", "x".repeat(pad)),
+                },
+            )
+            .unwrap();
+            if i == 7 {
+                log.flush().unwrap();
+            }
+        }
+        std::mem::forget(log);
+        let (msgs, complete) = read_messages(&path).unwrap();
+        assert_eq!((msgs.len(), complete), (8, false));
+        let bytes = std::fs::read(&path).unwrap();
+        assert!(
+            find_tail(&bytes).is_ok_and(|t| t < bytes.len()),
+            "the file ends inside a chunk"
+        );
+        (path, msgs)
+    }
+
     /// Every single flipped byte of a finished or a killed writer's log is either reported or
-    /// leaves the messages read unchanged: damage is never read as data.
+    /// leaves the messages read unchanged: damage is never read as data, and never as a
+    /// shorter log (a killed writer's log reads as all its flushed messages or is an error).
     #[test]
     fn a_flipped_byte_is_an_error_or_changes_nothing() {
-        for finish in [true, false] {
-            let (path, good) = small_log(&format!("flip-{finish}"), finish);
+        let logs = [
+            small_log("flip-finished", true),
+            small_log("flip-killed", false),
+            killed_mid_chunk("flip-mid-chunk"),
+        ];
+        for (path, good) in logs {
             let bytes = std::fs::read(&path).unwrap();
             let (mut errors, mut same) = (0, 0);
             for at in 0..bytes.len() {
@@ -611,23 +817,41 @@ mod tests {
                 std::fs::write(&path, &b).unwrap();
                 match read_messages(&path) {
                     Err(_) => errors += 1,
-                    // A killed writer's log may also lose its damaged tail.
                     Ok((msgs, _)) => {
-                        let n = if finish { good.len() } else { msgs.len() };
-                        assert_eq!(
-                            msgs[..],
-                            good[..n],
-                            "byte {at} of {} changed the data",
-                            b.len()
-                        );
+                        assert_eq!(msgs, good, "byte {at} of {} changed the data", b.len());
                         same += 1;
                     }
                 }
             }
             assert!(
-                errors > bytes.len() / 2,
-                "{errors} errors, {same} unchanged"
+                errors > bytes.len() / 20,
+                "{}: {errors} errors, {same} unchanged",
+                path.display()
             );
+        }
+    }
+
+    /// Damage in a killed writer's log (the header's length, a chunk's opcode or length, a
+    /// record the writer never writes) is an error saying so, not a short log.
+    #[test]
+    fn damage_in_a_killed_writers_log_is_not_read_as_its_cut_off_tail() {
+        let (path, _) = small_log("killed-damage", false);
+        let bytes = std::fs::read(&path).unwrap();
+        for at in [12, 9, 8] {
+            let mut b = bytes.clone();
+            b[at] ^= 0x10;
+            std::fs::write(&path, &b).unwrap();
+            let e = read_messages(&path).unwrap_err().to_string();
+            assert!(
+                e.contains("corrupt") && e.contains("not a killed writer's cut-off tail"),
+                "byte {at}: {e}"
+            );
+        }
+        // A cut anywhere is still a short log.
+        for len in [9, 12, 40, bytes.len() - 1] {
+            std::fs::write(&path, &bytes[..len]).unwrap();
+            let (_, complete) = read_messages(&path).unwrap();
+            assert!(!complete);
         }
     }
 

@@ -434,6 +434,8 @@ pub(crate) fn evaluate_world(
             policy: experiment::PolicyKind::Learned,
         };
         let report = eval::evaluate(&loaded, &opts).map_err(experiment_err)?;
-        Ok(serde_json::to_string(&report).expect("invariant: the report serialises"))
+        let json = serde_json::to_string(&report).expect("invariant: the report serialises");
+        Ok((json, loaded.warnings))
     })
+    .and_then(|(json, warnings)| crate::training::warn_all(py, &warnings).map(|()| json))
 }

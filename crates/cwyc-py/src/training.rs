@@ -225,6 +225,15 @@ fn c_string(text: &str) -> std::ffi::CString {
     std::ffi::CString::new(text.replace('\0', " ")).expect("invariant: no interior NUL")
 }
 
+/// Raises each of `warnings` (what an analysis skipped to reach a usable checkpoint,
+/// [`eval::Loaded::warnings`]) as a `RuntimeWarning`.
+pub(crate) fn warn_all(py: Python<'_>, warnings: &[String]) -> PyResult<()> {
+    for w in warnings {
+        PyErr::warn(py, &py.get_type::<PyRuntimeWarning>(), &c_string(w), 1)?;
+    }
+    Ok(())
+}
+
 /// Trains (or resumes) a run with the GIL released; returns `(run_dir, summary JSON)`.
 ///
 /// What the session warns about (a newest checkpoint that could not be used) is raised as a
@@ -542,8 +551,10 @@ pub(crate) fn evaluate(
             policy,
         };
         let report = eval::evaluate(&loaded, &opts).map_err(experiment_err)?;
-        Ok(serde_json::to_string(&report).expect("invariant: the report serialises"))
+        let json = serde_json::to_string(&report).expect("invariant: the report serialises");
+        Ok((json, loaded.warnings))
     })
+    .and_then(|(json, warnings)| warn_all(py, &warnings).map(|()| json))
 }
 
 /// The reachability map of `task` from the run's newest checkpoint (paper Fig. 4b), as the
@@ -566,8 +577,10 @@ pub(crate) fn reachability_map(
         let loaded = eval::load_latest::<ArenaConfig>(&run_dir).map_err(experiment_err)?;
         let map = reachability::reachability(&loaded, &task, grid, starts, threads)
             .map_err(experiment_err)?;
-        Ok(serde_json::to_string(&map).expect("invariant: the map serialises"))
+        let json = serde_json::to_string(&map).expect("invariant: the map serialises");
+        Ok((json, loaded.warnings))
     })
+    .and_then(|(json, warnings)| warn_all(py, &warnings).map(|()| json))
 }
 
 /// `G_{current→next}(s)` over the arena (paper Fig. 5) from the run's newest checkpoint, as
@@ -604,6 +617,7 @@ pub(crate) fn goal_value_map(
             .unwrap_or_default();
         let mut json = serde_json::to_value(&map).expect("invariant: the map serialises");
         json["varied"] = serde_json::json!(varied);
-        Ok(json.to_string())
+        Ok((json.to_string(), loaded.warnings))
     })
+    .and_then(|(json, warnings)| warn_all(py, &warnings).map(|()| json))
 }

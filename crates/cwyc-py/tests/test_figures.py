@@ -147,3 +147,24 @@ def test_folders_without_a_log_are_skipped(tiny_run, tmp_path):
     assert len(runs) == 1
     with pytest.raises(FileNotFoundError):
         figures.load_runs([str(tmp_path / "figures")])
+
+
+def test_a_junk_newest_checkpoint_is_skipped_with_a_warning(tiny_run, tmp_path):
+    # `echo hi > D/checkpoints/cycle-99999999`: no checkpoint; every analysis uses the newest
+    # real one and says what it skipped (as resume does).
+    import shutil
+    import warnings
+
+    run_dir = tmp_path / "run"
+    shutil.copytree(tiny_run[0], run_dir)
+    (run_dir / "checkpoints" / "cycle-99999999").write_text("hi\n")
+    skipped = r"cycle-99999999 is not a checkpoint \(not a directory\); skipped"
+    with pytest.warns(RuntimeWarning, match=skipped):
+        report = cwyc.evaluate(run_dir, episodes=1)
+    assert report["env_steps"] == tiny_run[1]["env_steps"]
+    with pytest.warns(RuntimeWarning, match=skipped):
+        cwyc.reachability(run_dir, "heavy", grid=2, starts=1)
+    # Without one, no warning.
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        cwyc.evaluate(tiny_run[0], episodes=1)

@@ -249,3 +249,20 @@ def test_a_meta_message_with_bad_tasks_is_a_log_error(tiny_run, tmp_path):
     _copy(src, dst, ["/meta", "/competence"], {0: b'{"tasks": [1, 2]}'})
     with pytest.raises(cwyc.LogError, match=r"message #0 \(topic /meta"):
         cwyc.read_log(dst)
+
+
+def test_damage_in_a_killed_writers_log_is_a_log_error_not_a_short_log(tiny_run, tmp_path):
+    # A flipped byte 12 (the header's length) of a log without its summary used to read as an
+    # empty log cut short (0 messages, complete=False, no error).
+    src, dst = tiny_run[0] / "log.mcap", tmp_path / "killed.mcap"
+    _copy(src, dst, ["/meta", "/competence"], finish=False)
+    good = dst.read_bytes()
+    assert len(cwyc.read_log(dst)["competence"]) > 0
+    damaged = bytearray(good)
+    damaged[12] ^= 0x10
+    dst.write_bytes(bytes(damaged))
+    with pytest.raises(cwyc.LogError, match="not a killed writer's cut-off tail"):
+        cwyc.read_log(dst)
+    # A cut, the normal end of a killed writer's log, is no error.
+    dst.write_bytes(good[: len(good) - 5])
+    assert cwyc.read_log(dst).complete is False

@@ -492,10 +492,10 @@ fn prepare<W: World>(
         (Resume::Never, false) => return Err(Error::RunExists { path: dir.clone() }),
         (Resume::Never, true) if started => return Err(Error::RunExists { path: dir.clone() }),
         (Resume::Required, true) => {
-            return Err(Error::RunDir {
-                path: dir.clone(),
-                reason: "has no checkpoint to resume from".into(),
-            });
+            return Err(checkpoint::no_checkpoint(
+                dir,
+                "has no checkpoint to resume from",
+            ));
         }
         (_, empty) => !empty,
     };
@@ -553,42 +553,10 @@ fn prepare<W: World>(
     let mut warnings = Vec::new();
     let mut resumed = None;
     if resuming {
-        let mut failures: Vec<(PathBuf, Error)> = Vec::new();
-        for (_, ckpt) in checkpoints.iter().rev() {
-            match checkpoint::load_with(ckpt, &config, install) {
-                Ok((agent, progress)) => {
-                    for (bad, e) in &failures {
-                        warnings.push(format!(
-                            "checkpoint {} cannot be used ({e}); resuming from the older {}",
-                            bad.display(),
-                            ckpt.display()
-                        ));
-                    }
-                    resumed = Some((ckpt.clone(), agent, progress));
-                    break;
-                }
-                Err(e) => failures.push((ckpt.clone(), e)),
-            }
-        }
-        if resumed.is_none() {
-            let mut failures = failures.into_iter();
-            let (_, newest) = failures
-                .next()
-                .expect("invariant: resuming has checkpoints");
-            let older: Vec<String> = failures
-                .map(|(p, e)| format!("{}: {e}", p.display()))
-                .collect();
-            if older.is_empty() {
-                return Err(newest);
-            }
-            return Err(Error::RunDir {
-                path: dir.clone(),
-                reason: format!(
-                    "no usable checkpoint: {newest}; the older ones: {}",
-                    older.join("; ")
-                ),
-            });
-        }
+        let usable = checkpoint::load_newest(dir, &config, install)?
+            .expect("invariant: resuming has checkpoints");
+        warnings = usable.warnings;
+        resumed = Some((usable.dir, usable.agent, usable.progress));
     }
     let begin = match resumed {
         Some((ckpt, agent, progress)) => Begin::Resume(ckpt, agent, progress),

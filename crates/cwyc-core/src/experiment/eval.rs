@@ -35,12 +35,18 @@ pub struct Loaded<W> {
     pub progress: checkpoint::Progress,
     /// The checkpoint directory.
     pub checkpoint: PathBuf,
+    /// The newer entries of `checkpoints/` that could not be used and were skipped for
+    /// [`Loaded::checkpoint`], each naming itself and why (empty when the newest was used).
+    pub warnings: Vec<String>,
 }
 
-/// Loads the newest checkpoint of `run_dir`.
+/// Loads the newest usable checkpoint of `run_dir`: as resume does, a newer one that cannot be
+/// used (corrupt, another config's, or no checkpoint at all, such as a file named
+/// `cycle-N`) is skipped, and [`Loaded::warnings`] names it and the one used.
 ///
 /// # Errors
-/// [`Error::RunDir`] if the directory has no config or checkpoint; [`Error::Checkpoint`].
+/// [`Error::RunDir`] if the directory has no config or checkpoint or none is usable;
+/// [`Error::Checkpoint`] if its only checkpoint cannot be used.
 pub fn load_latest<W: World>(run_dir: &Path) -> Result<Loaded<W>> {
     load_latest_with(run_dir, Ok)
 }
@@ -59,7 +65,11 @@ pub fn load_latest_with<W: World>(
     if !run_dir.is_dir() {
         return Err(Error::RunDir {
             path: run_dir.to_path_buf(),
-            reason: "does not exist".into(),
+            reason: if run_dir.exists() {
+                "is not a directory".into()
+            } else {
+                "does not exist".into()
+            },
         });
     }
     let stored: ExperimentConfig<W> = read_run_config(run_dir)?;
@@ -70,18 +80,17 @@ pub fn load_latest_with<W: World>(
             reason: "holds a run of another world or config (config.toml)".into(),
         });
     }
-    let Some(dir) = checkpoint::latest(run_dir)? else {
-        return Err(Error::RunDir {
-            path: run_dir.to_path_buf(),
-            reason: "has no checkpoint".into(),
-        });
+    let Some(usable) =
+        checkpoint::load_newest(run_dir, &config, &crate::experiment::world::no_install)?
+    else {
+        return Err(checkpoint::no_checkpoint(run_dir, "has no checkpoint"));
     };
-    let (agent, progress) = checkpoint::load(&dir, &config)?;
     Ok(Loaded {
         config,
-        agent,
-        progress,
-        checkpoint: dir,
+        agent: usable.agent,
+        progress: usable.progress,
+        checkpoint: usable.dir,
+        warnings: usable.warnings,
     })
 }
 

@@ -67,16 +67,58 @@ pub struct RunState {
     pub agent: AgentState,
 }
 
-/// The checkpoint directories of `run_dir`, oldest first.
+/// The checkpoint directories of `run_dir`, oldest first: the `cycle-N` entries of
+/// `checkpoints/` that are directories holding a `state.bin` file. Anything else of that name
+/// (a file, an empty directory) is no checkpoint ([`strays`]): it is never loaded and never
+/// counted when old checkpoints are pruned.
 ///
 /// # Errors
 /// [`Error::Io`] if the directory cannot be listed.
 pub fn list(run_dir: &Path) -> Result<Vec<(u64, PathBuf)>> {
-    let dir = run_dir.join("checkpoints");
-    if !dir.exists() {
-        return Ok(Vec::new());
+    Ok(scan(run_dir)?.0)
+}
+
+/// The `cycle-N` entries of `run_dir/checkpoints/` that are not checkpoints (not a directory,
+/// or one without a `state.bin` file), oldest first, each with what it is.
+///
+/// # Errors
+/// [`Error::Io`] if the directory cannot be listed.
+pub fn strays(run_dir: &Path) -> Result<Vec<(u64, PathBuf, &'static str)>> {
+    Ok(scan(run_dir)?.1)
+}
+
+/// A stray's warning ([`strays`]): `what` it is and that it is skipped.
+pub(crate) fn stray_warning(path: &Path, what: &str) -> String {
+    format!("{} is not a checkpoint ({what}); skipped", path.display())
+}
+
+/// [`Error::RunDir`] for a run without a checkpoint: `reason`, followed by the strays that
+/// are no checkpoints, if any ([`strays`]).
+pub(crate) fn no_checkpoint(run_dir: &Path, reason: &str) -> Error {
+    let strays: Vec<String> = strays(run_dir)
+        .unwrap_or_default()
+        .iter()
+        .map(|(_, p, what)| format!("{} is not a checkpoint ({what})", p.display()))
+        .collect();
+    Error::RunDir {
+        path: run_dir.to_path_buf(),
+        reason: if strays.is_empty() {
+            reason.to_string()
+        } else {
+            format!("{reason}: {}", strays.join(", "))
+        },
     }
-    let mut out = Vec::new();
+}
+
+type Scan = (Vec<(u64, PathBuf)>, Vec<(u64, PathBuf, &'static str)>);
+
+/// [`list`] and [`strays`] in one listing.
+fn scan(run_dir: &Path) -> Result<Scan> {
+    let dir = run_dir.join("checkpoints");
+    if !dir.is_dir() {
+        return Ok((Vec::new(), Vec::new()));
+    }
+    let (mut real, mut stray) = (Vec::new(), Vec::new());
     for entry in fs::read_dir(&dir).map_err(Error::io(&dir))? {
         let entry = entry.map_err(Error::io(&dir))?;
         let name = entry.file_name();
@@ -87,10 +129,18 @@ pub fn list(run_dir: &Path) -> Result<Vec<(u64, PathBuf)>> {
         else {
             continue;
         };
-        out.push((n, entry.path()));
+        let path = entry.path();
+        if !path.is_dir() {
+            stray.push((n, path, "not a directory"));
+        } else if !path.join("state.bin").is_file() {
+            stray.push((n, path, "a directory without state.bin"));
+        } else {
+            real.push((n, path));
+        }
     }
-    out.sort();
-    Ok(out)
+    real.sort();
+    stray.sort();
+    Ok((real, stray))
 }
 
 /// The newest checkpoint of `run_dir`, if any.
@@ -99,6 +149,77 @@ pub fn list(run_dir: &Path) -> Result<Vec<(u64, PathBuf)>> {
 /// As [`list`].
 pub fn latest(run_dir: &Path) -> Result<Option<PathBuf>> {
     Ok(list(run_dir)?.pop().map(|(_, p)| p))
+}
+
+/// The newest usable checkpoint of a run, loaded ([`load_newest`]).
+pub struct Usable {
+    /// The checkpoint directory.
+    pub dir: PathBuf,
+    /// The agent restored from it.
+    pub agent: Agent,
+    /// Its counters.
+    pub progress: Progress,
+    /// The newer entries skipped, each naming itself and why (a stray that is no checkpoint,
+    /// a corrupt checkpoint, one of another config), and the one used instead.
+    pub warnings: Vec<String>,
+}
+
+/// Loads the newest checkpoint of `run_dir` that can be used for `config`, skipping newer
+/// ones that cannot (corrupt, foreign, or no checkpoint at all: [`strays`]), each with a
+/// warning naming it and the one used instead. `Ok(None)` if the run has no checkpoint.
+///
+/// # Errors
+/// The newest checkpoint's error when it is the only one; [`Error::RunDir`] listing every
+/// checkpoint and why when none is usable; [`Error::Io`] if the directory cannot be listed.
+pub fn load_newest<W: World>(
+    run_dir: &Path,
+    config: &ExperimentConfig<W>,
+    install: world::Install<'_>,
+) -> Result<Option<Usable>> {
+    let (checkpoints, strays) = scan(run_dir)?;
+    let mut failures: Vec<(PathBuf, Error)> = Vec::new();
+    for (n, dir) in checkpoints.iter().rev() {
+        match load_with(dir, config, install) {
+            Ok((agent, progress)) => {
+                let mut warnings: Vec<String> = strays
+                    .iter()
+                    .filter(|(s, ..)| s > n)
+                    .map(|(_, p, what)| stray_warning(p, what))
+                    .collect();
+                for (bad, e) in &failures {
+                    warnings.push(format!(
+                        "checkpoint {} cannot be used ({e}); using the older {}",
+                        bad.display(),
+                        dir.display()
+                    ));
+                }
+                return Ok(Some(Usable {
+                    dir: dir.clone(),
+                    agent,
+                    progress,
+                    warnings,
+                }));
+            }
+            Err(e) => failures.push((dir.clone(), e)),
+        }
+    }
+    let mut failures = failures.into_iter();
+    let Some((_, newest)) = failures.next() else {
+        return Ok(None);
+    };
+    let older: Vec<String> = failures
+        .map(|(p, e)| format!("{}: {e}", p.display()))
+        .collect();
+    if older.is_empty() {
+        return Err(newest);
+    }
+    Err(Error::RunDir {
+        path: run_dir.to_path_buf(),
+        reason: format!(
+            "no usable checkpoint: {newest}; the older ones: {}",
+            older.join("; ")
+        ),
+    })
 }
 
 fn write_synced(path: &Path, bytes: &[u8]) -> Result<()> {
@@ -128,14 +249,24 @@ pub fn save<W: World>(
         let _ = fs::remove_dir_all(&tmp);
         return Err(e);
     }
-    if dst.exists() {
+    if dst.symlink_metadata().is_ok() {
         discard(&root, &dst)?;
     }
     fs::rename(&tmp, &dst).map_err(Error::io(&dst))?;
     sync_dir(&root);
-    let all = list(run_dir)?;
-    for (_, old) in all.iter().take(all.len().saturating_sub(keep.max(1))) {
+    // Only checkpoints count towards `keep`; a stray older than the oldest one kept goes
+    // with the checkpoints pruned (one newer stays until a checkpoint of its cycle replaces
+    // it, and is skipped with a warning until then).
+    let (all, strays) = scan(run_dir)?;
+    let pruned = all.len().saturating_sub(keep.max(1));
+    let oldest_kept = all.get(pruned).map_or(u64::MAX, |(n, _)| *n);
+    for (_, old) in all.iter().take(pruned) {
         discard(&root, old)?;
+    }
+    for (n, old, _) in &strays {
+        if *n < oldest_kept {
+            discard(&root, old)?;
+        }
     }
     Ok(dst)
 }
@@ -175,12 +306,22 @@ fn discard(root: &Path, dir: &Path) -> Result<()> {
         .file_name()
         .map_or_else(String::new, |n| n.to_string_lossy().into_owned());
     let gone = root.join(format!(".old-{name}"));
-    if gone.exists() {
-        fs::remove_dir_all(&gone).map_err(Error::io(&gone))?;
+    if gone.symlink_metadata().is_ok() {
+        remove(&gone)?;
     }
     fs::rename(dir, &gone).map_err(Error::io(dir))?;
     sync_dir(root);
-    fs::remove_dir_all(&gone).map_err(Error::io(&gone))
+    remove(&gone)
+}
+
+/// Removes `path`, a directory with its contents or anything else (a stray file or link).
+fn remove(path: &Path) -> Result<()> {
+    let is_dir = path.symlink_metadata().is_ok_and(|m| m.is_dir());
+    if is_dir {
+        fs::remove_dir_all(path).map_err(Error::io(path))
+    } else {
+        fs::remove_file(path).map_err(Error::io(path))
+    }
 }
 
 /// Deletes what an interrupted [`save`] left: `.tmp-*` (an unfinished checkpoint) and `.old-*`
@@ -191,8 +332,7 @@ fn remove_leftovers(root: &Path) -> Result<()> {
         let name = entry.file_name();
         let name = name.to_string_lossy();
         if name.starts_with(".tmp-") || name.starts_with(".old-") {
-            let p = entry.path();
-            fs::remove_dir_all(&p).map_err(Error::io(&p))?;
+            remove(&entry.path())?;
         }
     }
     Ok(())

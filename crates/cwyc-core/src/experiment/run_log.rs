@@ -303,7 +303,9 @@ impl RunLog {
     /// one clean stream whatever the interrupted session wrote after that checkpoint.
     ///
     /// # Errors
-    /// [`crate::experiment::Error::RunDir`] if the old log holds fewer than `keep` readable messages;
+    /// [`crate::experiment::Error::RunDir`] if the old log ends (cut off) before `keep` messages;
+    /// [`crate::experiment::Error::Record`] ([`crate::record::RecordError::Corrupt`]) for damage
+    /// before them;
     /// [`crate::experiment::Error::Record`] / [`crate::experiment::Error::Io`] if the new log cannot be written.
     pub fn resume<F: Serialize + JsonSchema>(
         path: &Path,
@@ -355,7 +357,8 @@ impl RunLog {
             return Err(Error::RunDir {
                 path: path.to_path_buf(),
                 reason: format!(
-                    "the log holds {} readable messages, the checkpoint expects at least {keep}",
+                    "the log ends after {} messages (cut off where its writer stopped; no damage \
+                     found), the checkpoint expects at least {keep}",
                     log.written
                 ),
             });
