@@ -945,3 +945,49 @@ fn a_junk_newest_checkpoint_is_skipped_by_every_command_and_never_counted() {
         "{summary}"
     );
 }
+
+/// The documented seed range is 0 to 2⁶⁴ − 1 and a budget any `u64`: values above 2⁶³ − 1
+/// (beyond TOML's integers) are accepted, written to `config.toml` as decimal strings, and a
+/// run with them trains and resumes.
+#[test]
+fn seeds_and_budgets_above_i64_max_are_accepted_and_resume() {
+    let out = ok(&[
+        "config",
+        "--seed",
+        "18446744073709551615",
+        "--steps",
+        "9223372036854775808",
+    ]);
+    assert!(out.contains("\nseed = \"18446744073709551615\"\n"), "{out}");
+    assert!(out.contains("\nsteps = \"9223372036854775808\"\n"), "{out}");
+    let out = ok(&["config", "--set", "seed=9223372036854775807"]);
+    assert!(out.contains("\nseed = 9223372036854775807\n"), "{out}");
+    fails(
+        &["config", "--set", "seed=-1"],
+        &["seed", "[0, 18446744073709551615]"],
+    );
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("run");
+    let d = dir.to_str().unwrap();
+    let first: serde_json::Value = serde_json::from_str(&ok(&train_args(
+        d,
+        &["--seed", "18446744073709551615", "--steps", "200"],
+    )))
+    .unwrap();
+    assert_eq!(first["seed"].as_u64(), Some(u64::MAX));
+    let text = std::fs::read_to_string(dir.join("config.toml")).unwrap();
+    assert!(text.contains("seed = \"18446744073709551615\""), "{text}");
+    let resumed: serde_json::Value = serde_json::from_str(&ok(&train_args(
+        d,
+        &[
+            "--seed",
+            "18446744073709551615",
+            "--steps",
+            "400",
+            "--resume",
+            "auto",
+        ],
+    )))
+    .unwrap();
+    assert_eq!(resumed["cycles"], 2);
+}

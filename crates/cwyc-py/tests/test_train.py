@@ -226,3 +226,19 @@ def test_bad_callback_arguments_are_config_errors(tmp_path, kw, name):
     with pytest.raises(cwyc.ConfigError, match=name):
         tiny_train(tmp_path / "r", **kw)
     assert not (tmp_path / "r").exists()
+
+
+@pytest.mark.parametrize("seed", [2**63, 2**64 - 1])
+def test_every_documented_seed_trains_and_resumes(tmp_path, seed):
+    # cwyc.LIMITS["seed"] is [0, 2**64 - 1]; TOML integers end at 2**63 - 1, so config.toml
+    # holds larger seeds as decimal strings.
+    assert cwyc.LIMITS["seed"] == (0, 2**64 - 1)
+    text = cwyc.resolve_config(seed=seed, steps=2**64 - 1)
+    assert f'\nseed = "{seed}"\n' in text and f'\nsteps = "{2**64 - 1}"\n' in text
+    run_dir = tmp_path / "run"
+    summary = tiny_train(run_dir, seed=seed, steps=400)
+    assert summary["seed"] == seed
+    again = tiny_train(run_dir, seed=seed, steps=800, resume="auto")
+    assert again["seed"] == seed and again["cycles"] == summary["cycles"] + 1
+    with pytest.raises(cwyc.ConfigError, match="seed"):
+        cwyc.resolve_config(seed=2**64)

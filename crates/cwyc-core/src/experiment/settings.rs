@@ -41,11 +41,14 @@ pub struct ExperimentConfig<W> {
     /// The world preset the `env` table started from (the arena's `tool-use`); selected like
     /// `preset`.
     pub env_preset: String,
-    /// The one seed every random stream is derived from.
-    #[serde(default)]
+    /// The one seed every random stream is derived from: any of 0 to 2⁶⁴ − 1. TOML integers
+    /// are 64-bit signed, so `config.toml` holds one above 2⁶³ − 1 as a decimal string
+    /// (`seed = "18446744073709551615"`, [`wide_u64`]); either form is read.
+    #[serde(default, with = "wide_u64")]
     pub seed: u64,
-    /// Budget in environment steps (the sum of rollout lengths; paper Fig. 3: 10⁷).
-    #[serde(default = "default_steps")]
+    /// Budget in environment steps (the sum of rollout lengths; paper Fig. 3: 10⁷); written
+    /// like `seed`.
+    #[serde(default = "default_steps", with = "wide_u64")]
     pub steps: u64,
     /// The world's description ([`World`]).
     pub env: W,
@@ -59,6 +62,67 @@ pub struct ExperimentConfig<W> {
 
 fn arena_kind() -> String {
     "arena".into()
+}
+
+/// The TOML form of a `u64` config value (`seed`, `steps`): every one round-trips although
+/// TOML integers are 64-bit signed. A value up to 2⁶³ − 1 is written as an integer (so every
+/// config written before reads and writes the same), a larger one as its decimal string; an
+/// integer or a decimal string is read, anything else (a negative number, a float, a string
+/// that is no number in range) is an error stating the range.
+pub mod wide_u64 {
+    use serde::{Deserializer, Serializer, de};
+
+    /// Writes `v` as an integer when TOML can hold it, else as a decimal string.
+    ///
+    /// # Errors
+    /// The serializer's.
+    #[allow(clippy::trivially_copy_pass_by_ref)] // serde's `with` passes a reference
+    pub fn serialize<S: Serializer>(v: &u64, s: S) -> Result<S::Ok, S::Error> {
+        if i64::try_from(*v).is_ok() {
+            s.serialize_u64(*v)
+        } else {
+            s.serialize_str(&v.to_string())
+        }
+    }
+
+    /// Reads an integer in [0, 2⁶⁴ − 1] or its decimal string.
+    ///
+    /// # Errors
+    /// A message stating the range.
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<u64, D::Error> {
+        d.deserialize_any(Visitor)
+    }
+
+    struct Visitor;
+
+    const RANGE: &str = "an integer in [0, 18446744073709551615] (or its decimal string)";
+
+    impl de::Visitor<'_> for Visitor {
+        type Value = u64;
+
+        fn expecting(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+            f.write_str(RANGE)
+        }
+
+        fn visit_u64<E: de::Error>(self, v: u64) -> Result<u64, E> {
+            Ok(v)
+        }
+
+        fn visit_i64<E: de::Error>(self, v: i64) -> Result<u64, E> {
+            u64::try_from(v).map_err(|_| E::custom(format!("must be {RANGE}, got {v}")))
+        }
+
+        fn visit_str<E: de::Error>(self, v: &str) -> Result<u64, E> {
+            let digits = v.trim();
+            if !digits.is_empty()
+                && digits.bytes().all(|b| b.is_ascii_digit())
+                && let Ok(n) = digits.parse()
+            {
+                return Ok(n);
+            }
+            Err(E::custom(format!("must be {RANGE}, got {v:?}")))
+        }
+    }
 }
 
 fn default_steps() -> u64 {

@@ -380,6 +380,61 @@ mod layers {
         assert!(e.to_string().contains("agent.sac"), "{e}");
     }
 
+    /// Every `u64` seed and budget (documented range 0 to 2⁶⁴ − 1) is accepted and round-trips
+    /// through `config.toml` (an integer up to 2⁶³ − 1, a decimal string above); a config
+    /// written as before still reads; what is out of range is an error stating the range.
+    #[test]
+    fn every_u64_seed_and_budget_round_trips_through_config_toml() {
+        for v in [
+            1,
+            i64::MAX as u64,
+            i64::MAX as u64 + 1,
+            u64::MAX - 1,
+            u64::MAX,
+        ] {
+            for sets in [
+                [format!("seed={v}"), format!("steps={v}")],
+                [format!("seed=\"{v}\""), format!("steps=\"{v}\"")],
+            ] {
+                let sets: Vec<&str> = sets.iter().map(String::as_str).collect();
+                let c = layers("cwyc", &sets).resolve::<ArenaConfig>().unwrap();
+                assert_eq!((c.seed, c.steps), (v, v));
+                let text = c.to_toml_string().unwrap();
+                let integer = format!("\nseed = {v}\n");
+                let string = format!("\nseed = \"{v}\"\n");
+                let wide = i64::try_from(v).is_err();
+                assert!(
+                    text.contains(if wide { &string } else { &integer }),
+                    "{v}: {text}"
+                );
+                let back = ExperimentConfig::from_toml_str(&text, "config.toml").unwrap();
+                assert_eq!(back, c);
+            }
+        }
+        // A config.toml of before (integers) reads as it did and is written the same.
+        let c = ExperimentConfig::default();
+        let text = c.to_toml_string().unwrap();
+        assert!(text.contains("\nseed = 0\n") && text.contains("\nsteps = 10000000\n"));
+        assert_eq!(ExperimentConfig::from_toml_str(&text, "x").unwrap(), c);
+        for bad in [
+            "-1",
+            "18446744073709551616",
+            "\"18446744073709551616\"",
+            "1.5",
+            "\"-3\"",
+            "\"\"",
+        ] {
+            let e = layers("cwyc", &[&format!("seed={bad}")])
+                .resolve::<ArenaConfig>()
+                .unwrap_err()
+                .to_string();
+            assert!(
+                e.contains("seed") && e.contains("18446744073709551615"),
+                "{bad}: {e}"
+            );
+        }
+    }
+
     #[test]
     fn same_run_ignores_budget_only() {
         let a = ExperimentConfig::default();
