@@ -112,10 +112,17 @@ pub fn run_train(args: TrainArgs) -> Result<()> {
         Some("auto") => (None, Resume::Auto),
         Some(dir) => (Some(PathBuf::from(dir)), Resume::Required),
     };
-    let config = if resume == Resume::Required && !args.config.given() {
-        None
-    } else {
-        Some(args.config.resolve()?)
+    let config = match &run_dir {
+        Some(_) if !args.config.given() => None,
+        // `--resume DIR` with config options: they apply over the run's own config (its
+        // `config.toml` as the `--config` layer), not over the defaults, so `--steps` extends
+        // a run of any seed.
+        Some(dir) if args.config.config.is_none() && dir.join("config.toml").is_file() => {
+            let mut layers = args.config.clone();
+            layers.config = Some(dir.join("config.toml"));
+            Some(layers.resolve()?)
+        }
+        _ => Some(args.config.resolve()?),
     };
     let run_dir = match (run_dir, args.run_dir, &config) {
         (Some(a), Some(b), _) if a != b => {

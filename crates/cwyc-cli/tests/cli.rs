@@ -991,3 +991,64 @@ fn seeds_and_budgets_above_i64_max_are_accepted_and_resume() {
     .unwrap();
     assert_eq!(resumed["cycles"], 2);
 }
+
+/// `--resume DIR` with config options applies them over the run's own config (a run of seed
+/// 7 is extended by `--steps`), a refusal names the keys that differ, a file given as a run
+/// directory is said to be no directory, and the config's bounds are stated readably.
+#[test]
+fn resume_takes_the_runs_config_and_refusals_say_what_is_wrong() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("run");
+    let d = dir.to_str().unwrap();
+    ok(&train_args(d, &["--seed", "7", "--steps", "200"]));
+    let out: serde_json::Value =
+        serde_json::from_str(&ok(&["train", "--resume", d, "--steps", "400", "--no-bar"])).unwrap();
+    assert_eq!(
+        (out["seed"].as_u64(), out["cycles"].as_u64()),
+        (Some(7), Some(2))
+    );
+    fails(
+        &train_args(d, &["--seed", "3", "--steps", "600", "--resume", "auto"]),
+        &["another config", "seed: 3 given, 7 in the run"],
+    );
+    let file = tmp.path().join("a-file");
+    std::fs::write(&file, "x").unwrap();
+    let f = file.to_str().unwrap();
+    for args in [
+        &train_args(f, &["--steps", "200"])[..],
+        &["train", "--resume", f],
+        &["eval", "--run-dir", f],
+        &["graph", "--run-dir", f],
+    ] {
+        fails(args, &[f, "is not a directory"]);
+    }
+    assert_eq!(std::fs::read(&file).unwrap(), b"x");
+    for (set, want) in [
+        (
+            "agent.selector.alpha=nan",
+            "must be a number in (0, 1], got NaN",
+        ),
+        (
+            "agent.goal_proposal.batch_size=1000000000000",
+            "agent.goal_proposal.batch_size",
+        ),
+        (
+            "env.half_size=1e30",
+            "half_size: must be at most 1000, got 1e30",
+        ),
+        (
+            "env.physics.gravity=1e30",
+            "physics.gravity: must be at most 1000",
+        ),
+        (
+            "env.physics.substeps=101",
+            "physics.substeps: must be in 1..=100",
+        ),
+    ] {
+        let out = cwyc(&["config", "--set", set]);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success(), "{set} accepted");
+        assert!(err.contains(want) && err.len() < 200, "{set}: {err}");
+    }
+    ok(&["config", "--set", "env.physics.substeps=100"]);
+}

@@ -427,6 +427,7 @@ impl ArenaConfig {
     /// The arena's own scalars: size, wall thickness and episode length.
     fn validate_scalars(&self) -> Result<()> {
         positive("half_size", self.half_size)?;
+        at_most("half_size", self.half_size, MAX_HALF_SIZE)?;
         positive("wall_thickness", self.wall_thickness)?;
         if self.episode_len == 0 {
             return err("episode_len", "must be at least 1".into());
@@ -643,7 +644,36 @@ fn positive(field: &str, v: f32) -> Result<()> {
     if v.is_finite() && v > 0.0 {
         Ok(())
     } else {
-        err(field, format!("must be a positive number, got {v}"))
+        err(
+            field,
+            format!("must be a positive number, got {}", readable(v)),
+        )
+    }
+}
+
+/// The most solver substeps per env step (`physics.substeps`).
+pub const MAX_SUBSTEPS: usize = 100;
+/// The largest arena (`half_size`, in the units of positions: 100 times the default's), so
+/// that positions keep the precision of `f32` physics.
+pub const MAX_HALF_SIZE: f32 = 1000.0;
+/// The strongest gravity (`physics.gravity`, m/s²: about 100 g).
+pub const MAX_GRAVITY: f32 = 1000.0;
+
+/// Checks that `v` is at most `max`.
+fn at_most(field: &str, v: f32, max: f32) -> Result<()> {
+    if v <= max {
+        Ok(())
+    } else {
+        err(field, format!("must be at most {max}, got {}", readable(v)))
+    }
+}
+
+/// `v` as people write it: `1e30`, not thirty-one digits (`f32`'s `Display` writes every digit).
+fn readable(v: f32) -> String {
+    if v.is_finite() && v != 0.0 && !(1e-4..1e6).contains(&v.abs()) {
+        format!("{v:e}")
+    } else {
+        format!("{v}")
     }
 }
 
@@ -652,7 +682,10 @@ fn non_negative(field: &str, v: f32) -> Result<()> {
     if v.is_finite() && v >= 0.0 {
         Ok(())
     } else {
-        err(field, format!("must be a non-negative number, got {v}"))
+        err(
+            field,
+            format!("must be a non-negative number, got {}", readable(v)),
+        )
     }
 }
 
@@ -660,13 +693,14 @@ fn non_negative(field: &str, v: f32) -> Result<()> {
 /// and the share of a held object's mass that the agent carries.
 fn validate_physics(p: &PhysicsConfig) -> Result<()> {
     positive("physics.dt", p.dt)?;
-    if p.substeps == 0 || p.substeps > 100 {
+    if p.substeps == 0 || p.substeps > MAX_SUBSTEPS {
         return err(
             "physics.substeps",
-            format!("must be in 1..=100, got {}", p.substeps),
+            format!("must be in 1..={MAX_SUBSTEPS}, got {}", p.substeps),
         );
     }
     non_negative("physics.gravity", p.gravity)?;
+    at_most("physics.gravity", p.gravity, MAX_GRAVITY)?;
     non_negative("physics.ground_friction", p.ground_friction)?;
     non_negative("physics.linear_damping", p.linear_damping)?;
     non_negative("physics.contact_friction", p.contact_friction)?;

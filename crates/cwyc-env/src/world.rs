@@ -61,16 +61,13 @@ impl World for ArenaConfig {
     fn validate(&self) -> experiment::Result<()> {
         ArenaConfig::validate(self).map_err(|e| experiment::Error::config("env", e.to_string()))?;
         // Sizes that allocate: bounded so that a typo is an error, not an aborted process.
-        for (key, v, max) in [
-            ("env.episode_len", self.episode_len, 100_000),
-            ("env.physics.substeps", self.physics.substeps, 1000),
-        ] {
-            if v > max {
-                return Err(experiment::Error::config(
-                    key,
-                    format!("must be at most {max}, got {v}"),
-                ));
-            }
+        // (`physics.substeps` is bounded by `ArenaConfig::validate`, `MAX_SUBSTEPS`.)
+        let max = experiment::settings::limits::EPISODE_LEN;
+        if self.episode_len > max {
+            return Err(experiment::Error::config(
+                "env.episode_len",
+                format!("must be at most {max}, got {}", self.episode_len),
+            ));
         }
         Ok(())
     }

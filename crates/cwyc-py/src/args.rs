@@ -32,17 +32,19 @@ pub(crate) const STARTS: Bounds = (1, 1000);
 pub(crate) const VALUE_GRID: Bounds = (1, 1000);
 /// Seeds (of the arena's episodes and of runs): any unsigned 64-bit integer.
 pub(crate) const SEED: Bounds = (0, u64::MAX);
-/// `agent.rollouts` of a training config: arenas and episode buffers per cycle.
-pub(crate) const ROLLOUTS: Bounds = (1, 1024);
-/// `env.episode_len` of a training config: steps preallocated per rollout.
-pub(crate) const EPISODE_LEN: Bounds = (1, 100_000);
-/// Width of a hidden layer (`agent.sac.hidden`, `agent.forward_model.hidden`).
-pub(crate) const HIDDEN_WIDTH: Bounds = (1, 4096);
-/// Number of hidden layers.
-pub(crate) const HIDDEN_LAYERS: Bounds = (0, 16);
-/// Mini-batch sizes (`agent.sac.batch_size`, `agent.forward_model.batch_size`,
-/// `agent.goal_proposal.batch_size`).
-pub(crate) const BATCH_SIZE: Bounds = (1, 65_536);
+/// The config's own bounds (`cwyc_core::experiment::settings::limits`, the one place they
+/// are defined and checked, by the config's validation), as `cwyc.LIMITS` shows them.
+mod config_limits {
+    use super::Bounds;
+    use cwyc_core::experiment::settings::limits;
+
+    pub(crate) const ROLLOUTS: Bounds = (1, limits::ROLLOUTS as u64);
+    pub(crate) const EPISODE_LEN: Bounds = (1, limits::EPISODE_LEN as u64);
+    pub(crate) const HIDDEN_WIDTH: Bounds = (1, limits::HIDDEN_WIDTH as u64);
+    pub(crate) const HIDDEN_LAYERS: Bounds = (0, limits::HIDDEN_LAYERS as u64);
+    pub(crate) const BATCH_SIZE: Bounds = (1, limits::BATCH_SIZE as u64);
+}
+pub(crate) use config_limits::{BATCH_SIZE, EPISODE_LEN, HIDDEN_LAYERS, HIDDEN_WIDTH, ROLLOUTS};
 
 /// Every bound by name, as the module attribute `cwyc._cwyc.LIMITS` (the Python side checks
 /// its own arguments against the same numbers).
@@ -170,6 +172,7 @@ pub(crate) fn boolean(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<bool> {
 /// finite value (the arena clips forces to [-1, 1]); NaN and infinities stay so the arena
 /// rejects them naming the component.
 pub(crate) fn real_array(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<(Vec<usize>, Vec<f32>)> {
+    refuse_masked(obj, name)?;
     if let Ok(a) = obj.extract::<PyReadonlyArrayDyn<'_, f32>>() {
         return Ok((a.shape().to_vec(), a.as_array().iter().copied().collect()));
     }
@@ -217,6 +220,32 @@ pub(crate) fn real_array(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<(Vec<us
         })
         .collect();
     Ok((shape, out))
+}
+
+/// A NumPy masked array is refused: its mask would be ignored (its data, masked entries
+/// included, would be used), so an `ActionError` says so instead.
+pub(crate) fn refuse_masked(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<()> {
+    // Only an ndarray subclass can be one (a plain list or array is not: no import then).
+    if obj
+        .get_type()
+        .name()
+        .is_ok_and(|n| n.to_cow().is_ok_and(|n| n == "ndarray"))
+    {
+        return Ok(());
+    }
+    let masked = obj
+        .py()
+        .import("numpy.ma")
+        .and_then(|ma| ma.call_method1("isMaskedArray", (obj,)))
+        .and_then(|r| r.is_truthy())
+        .unwrap_or(false);
+    if masked {
+        return Err(ActionError::new_err(format!(
+            "{name} is a masked array: its mask would be ignored; give the values to use \
+             (e.g. {name}.filled(0))"
+        )));
+    }
+    Ok(())
 }
 
 /// A shape as Python writes it: `(2,)`, `(4, 2)`.

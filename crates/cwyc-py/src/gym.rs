@@ -156,10 +156,11 @@ impl World for PythonWorld {
     }
 
     fn validate(&self) -> experiment::Result<()> {
-        if self.episode_len > 10_000_000 {
+        let max = experiment::settings::limits::EPISODE_LEN;
+        if self.episode_len > max {
             return Err(experiment::Error::config(
                 "env.episode_len",
-                format!("must be at most 10000000, got {}", self.episode_len),
+                format!("must be at most {max}, got {}", self.episode_len),
             ));
         }
         self.env_spec().map(drop)

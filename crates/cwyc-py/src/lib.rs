@@ -42,6 +42,12 @@ pyo3::create_exception!(
 );
 pyo3::create_exception!(
     _cwyc,
+    ResetNeeded,
+    CwycError,
+    "A step before the first reset, or after the episode ended (terminated or truncated)."
+);
+pyo3::create_exception!(
+    _cwyc,
     SpawnError,
     CwycError,
     "No start arrangement or goal could be sampled."
@@ -112,6 +118,8 @@ const DEFAULT_PRESET: &str = "tool-use";
 #[pyclass(name = "Arena", module = "cwyc._cwyc")]
 pub struct PyArena {
     inner: Mutex<Arena>,
+    /// Whether `reset` has been called: a step before it is refused ([`ResetNeeded`]).
+    started: std::sync::atomic::AtomicBool,
 }
 
 impl PyArena {
@@ -129,6 +137,7 @@ impl PyArena {
         let cfg = load_config(preset, config)?;
         Ok(Self {
             inner: Mutex::new(Arena::new(cfg).map_err(to_py)?),
+            started: std::sync::atomic::AtomicBool::new(false),
         })
     }
 
@@ -140,8 +149,12 @@ impl PyArena {
         seed: &Bound<'py, PyAny>,
     ) -> PyResult<Bound<'py, PyArray1<f32>>> {
         let seed = args::int_in(seed, "seed", args::SEED)?;
-        self.with(|a| a.reset(seed).map(|o| PyArray1::from_slice(py, o)))
-            .map_err(to_py)
+        let obs = self
+            .with(|a| a.reset(seed).map(|o| PyArray1::from_slice(py, o)))
+            .map_err(to_py)?;
+        self.started
+            .store(true, std::sync::atomic::Ordering::Relaxed);
+        Ok(obs)
     }
 
     /// Applies the force `(F_x, F_y)` (clipped to [-1, 1]) for one step; returns the
@@ -151,6 +164,11 @@ impl PyArena {
         py: Python<'py>,
         action: &Bound<'py, PyAny>,
     ) -> PyResult<Bound<'py, PyArray1<f32>>> {
+        if !self.started.load(std::sync::atomic::Ordering::Relaxed) {
+            return Err(ResetNeeded::new_err(
+                "step before reset: call reset(seed) to start an episode first",
+            ));
+        }
         let (shape, action) = args::real_array(action, "action")?;
         if shape.len() != 1 {
             return Err(ActionError::new_err(format!(
@@ -214,6 +232,30 @@ impl PyArena {
     #[getter]
     fn task_names(&self) -> Vec<String> {
         self.with(|a| a.tasks().iter().map(|t| t.name.clone()).collect())
+    }
+
+    /// Core's success rule (`cwyc_core::SuccessTracker`: "reached, then held") over a
+    /// trajectory of task `task` (an index) towards `goal`: `observations[0]` is the state the
+    /// task starts from, row `t + 1` the state after step `t`; returns, per step, whether the
+    /// task is solved then. For testing that the Gymnasium envs follow the same rule.
+    fn _success_trace(
+        &self,
+        task: usize,
+        observations: numpy::PyReadonlyArray2<'_, f32>,
+        goal: Vec<f32>,
+    ) -> PyResult<Vec<bool>> {
+        let spec = self.with(|a| a.tasks().get(task).cloned());
+        let spec = spec.ok_or_else(|| ConfigError::new_err(format!("no task {task}")))?;
+        let obs = observations.as_array();
+        let rows: Vec<Vec<f32>> = obs.rows().into_iter().map(|r| r.to_vec()).collect();
+        let Some((first, rest)) = rows.split_first() else {
+            return Ok(Vec::new());
+        };
+        let mut tracker = cwyc_core::SuccessTracker::begin(&spec, first, &goal);
+        Ok(rest
+            .iter()
+            .map(|o| tracker.update(&spec, o, &goal))
+            .collect())
     }
 
     /// Per task: name, goal coordinate indices and names, precision δ.
@@ -428,6 +470,7 @@ fn _cwyc(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("ConfigError", py.get_type::<ConfigError>())?;
     m.add("ActionError", py.get_type::<ActionError>())?;
     m.add("SpawnError", py.get_type::<SpawnError>())?;
+    m.add("ResetNeeded", py.get_type::<ResetNeeded>())?;
     m.add("CheckpointError", py.get_type::<CheckpointError>())?;
     m.add("RunDirError", py.get_type::<RunDirError>())?;
     m.add("TrainingError", py.get_type::<TrainingError>())?;

@@ -13,7 +13,6 @@ use std::time::Instant;
 use pyo3::exceptions::{PyFileNotFoundError, PyKeyboardInterrupt, PyRuntimeWarning};
 use pyo3::prelude::*;
 
-use cwyc_core::GoalProposalConfig;
 use cwyc_core::experiment::{
     AGENT_PRESETS, ConfigLayers, CycleStatus, Error, Event, ExperimentConfig, Resume, TrainOptions,
     World, eval,
@@ -22,7 +21,7 @@ use cwyc_core::record::{McapLog, RecordError, for_each_raw};
 use cwyc_env::ArenaConfig;
 use cwyc_env::analysis::{goal_map, reachability};
 
-use crate::args::{self, Bounds};
+use crate::args;
 use crate::{CheckpointError, ConfigError, CwycError, LogError, RunDirError, TrainingError, to_py};
 
 /// Maps a training-side error onto the Python exception hierarchy.
@@ -112,53 +111,21 @@ pub(crate) fn layers(
     })
 }
 
-/// Checks the sizes and counts of a resolved config that allocate memory up front (arenas,
-/// episode buffers, network layers, batches) against the wheel's bounds: the config's own
-/// validation accepts any `usize` there, and a typo such as `agent.rollouts = 1000000` would
-/// abort the process on a failed allocation instead of raising.
-pub(crate) fn check_config_sizes<W>(cfg: &ExperimentConfig<W>, episode_len: usize) -> PyResult<()> {
-    let check = |key: &str, value: usize, (lo, hi): Bounds| {
-        let v = value as u64;
-        if v < lo || v > hi {
-            return Err(ConfigError::new_err(format!(
-                "{key} must be in [{lo}, {hi}] (the wheel's bound), got {value}"
-            )));
-        }
-        Ok(())
-    };
-    let hidden = |key: &str, widths: &[usize]| {
-        check(
-            &format!("{key} (layers)"),
-            widths.len(),
-            args::HIDDEN_LAYERS,
-        )?;
-        widths
-            .iter()
-            .try_for_each(|&w| check(key, w, args::HIDDEN_WIDTH))
-    };
-    check("agent.rollouts", cfg.agent.rollouts, args::ROLLOUTS)?;
-    check("env.episode_len", episode_len, args::EPISODE_LEN)?;
-    hidden("agent.sac.hidden", &cfg.agent.sac.hidden)?;
-    check(
-        "agent.sac.batch_size",
-        cfg.agent.sac.batch_size,
-        args::BATCH_SIZE,
-    )?;
-    hidden(
-        "agent.forward_model.hidden",
-        &cfg.agent.forward_model.hidden,
-    )?;
-    check(
-        "agent.forward_model.batch_size",
-        cfg.agent.forward_model.batch_size,
-        args::BATCH_SIZE,
-    )?;
-    if let GoalProposalConfig::Learned(g) = &cfg.agent.goal_proposal {
-        check(
-            "agent.goal_proposal.batch_size",
-            g.batch_size,
-            args::BATCH_SIZE,
-        )?;
+/// The sizes of a resolved config that allocate up front (environments, episode buffers,
+/// network layers, batches) are bounded by the config's own validation
+/// (`cwyc_core::experiment::settings::limits`, which `cwyc.LIMITS` shows), which every resolved
+/// config has passed; this only checks the world's episode length, which a Python world's
+/// description does not hold until its spaces are read.
+pub(crate) fn check_config_sizes<W>(
+    _cfg: &ExperimentConfig<W>,
+    episode_len: usize,
+) -> PyResult<()> {
+    let (lo, hi) = args::EPISODE_LEN;
+    let v = episode_len as u64;
+    if v < lo || v > hi {
+        return Err(ConfigError::new_err(format!(
+            "env.episode_len must be in [{lo}, {hi}], got {episode_len}"
+        )));
     }
     Ok(())
 }

@@ -290,11 +290,17 @@ def test_analysis_sizes_are_bounded(tmp_path):
     ("agent.sac.hidden", [8] * 40),
     ("agent.sac.batch_size", 10**9),
     ("agent.forward_model.hidden", [10**6]),
+    ("agent.goal_proposal.batch_size", 10**12),
+    ("env.half_size", 1e30),
+    ("env.physics.gravity", 1e30),
 ])
 def test_config_sizes_that_would_abort_are_bounded(tmp_path, key, value):
-    with pytest.raises(cwyc.ConfigError, match=key.replace(".", r"\.")):
+    # The arena's own checks name the key within its table (`env: … half_size: …`), readably.
+    want = key.removeprefix("env.").replace(".", r"\.")
+    with pytest.raises(cwyc.ConfigError, match=want) as e:
         cwyc.resolve_config(overrides={key: value})
-    with pytest.raises(cwyc.ConfigError, match=key.replace(".", r"\.")):
+    assert len(str(e.value)) < 200, e.value
+    with pytest.raises(cwyc.ConfigError, match=want):
         cwyc.train(steps=10, run_dir=tmp_path / "r", overrides={key: value})
     assert not (tmp_path / "r").exists()
 
@@ -308,3 +314,17 @@ def test_figures_arguments(tmp_path):
         make_figures([tmp_path], tmp_path / "out", top=0)
     with pytest.raises(cwyc.ConfigError, match="run_dirs"):
         make_figures([], tmp_path / "out")
+
+
+def test_deep_or_self_containing_overrides_are_config_errors():
+    deep = inner = {}
+    for _ in range(2000):
+        inner["a"] = {}
+        inner = inner["a"]
+    inner["lr"] = 1e-3
+    with pytest.raises(cwyc.ConfigError, match="nested deeper than"):
+        cwyc.resolve_config(overrides={"agent": deep})
+    loop = {}
+    loop["x"] = loop
+    with pytest.raises(cwyc.ConfigError, match="contains itself"):
+        cwyc.resolve_config(overrides={"agent": loop})

@@ -261,3 +261,98 @@ def test_vector_env_reset_mask_resets_only_the_masked_envs():
     _assert_same_info(i1, i2)
     assert list(i1["_goal"]) == [False, True, False]
     assert ours._t.tolist() == [1, 0, 1]
+
+
+# -- hardening (#37): core's success rule, the episode's order, bad goals and keywords ----
+def _config(**values):
+    """The default arena's TOML with top-level or [tasks] keys replaced."""
+    import re
+
+    text = cwyc.Arena().config_toml()
+    for k, v in values.items():
+        text, n = re.subn(rf"(?m)^{k} = .*$", f"{k} = {v}", text)
+        assert n >= 1, k
+    return text
+
+
+def _states_and_success(env, policy, seed):
+    """The states of one episode (the reset state first) and ``info["is_success"]`` per step."""
+    obs, _ = env.reset(seed=seed)
+    states, success = [obs[env.state_slice].copy()], []
+    for t in range(env.max_steps):
+        obs, _, terminated, truncated, info = env.step(policy(obs, t))
+        states.append(obs[env.state_slice].copy())
+        success.append(info["is_success"])
+        if terminated or truncated:
+            break
+    return np.array(states, dtype=np.float32), success
+
+
+def test_success_is_cores_rule_reached_then_held():
+    # δ = 100 covers the whole arena: the goal is within δ from the start and never out of
+    # reach, so core's rule ("reached, then held": cwyc_core::SuccessTracker) never counts a
+    # step and the episode runs to its time limit. A streak of 5 steps within δ was success.
+    env = cwyc.ToolUseEnv("locomotion", config=_config(delta="100.0", episode_len=30))
+    states, success = _states_and_success(env, lambda o, t: np.zeros(2, np.float32), 1)
+    assert len(success) == 30 and not any(success)
+    assert env._arena._success_trace(env.task_index, states, env.goal) == success
+    vec = cwyc.ToolUseVectorEnv(3, "locomotion", config=_config(delta="100.0", episode_len=30))
+    vec.reset(seed=0)
+    for _ in range(29):
+        _, _, terminated, truncated, _ = vec.step(np.zeros((3, 2), np.float32))
+        assert not terminated.any() and not truncated.any()
+    # Equal to core's rule step by step on episodes that reach, leave and reach again.
+    for delta, seed in [("1.0", 2), ("3.0", 4), ("6.0", 5)]:
+        env = cwyc.ToolUseEnv("locomotion", config=_config(delta=delta, episode_len=300))
+
+        def policy(obs, t, env=env):
+            target = env.goal if (t // 40) % 2 == 0 else -env.goal
+            return np.clip(0.5 * (target - obs[:2]) - 1.5 * obs[10:12], -1, 1).astype(np.float32)
+
+        states, success = _states_and_success(env, policy, seed)
+        assert env._arena._success_trace(env.task_index, states, env.goal) == success, delta
+
+
+def test_a_step_before_reset_or_after_the_episode_ended_is_reset_needed():
+    with pytest.raises(cwyc.ResetNeeded, match="reset"):
+        cwyc.Arena().step([0.0, 0.0])
+    for cls in (cwyc.ToolUseEnv, cwyc.ToolUseGoalEnv):
+        env = cls("locomotion", config=_config(episode_len=6))
+        with pytest.raises(cwyc.ResetNeeded, match="before reset"):
+            env.step(np.zeros(2, np.float32))
+        env.reset(seed=0)
+        for _ in range(6):
+            *_, truncated, _ = env.step(np.zeros(2, np.float32))
+        assert truncated
+        with pytest.raises(cwyc.ResetNeeded, match="ended"):
+            env.step(np.zeros(2, np.float32))
+        env.reset(seed=1)
+        env.step(np.zeros(2, np.float32))
+    assert issubclass(cwyc.ResetNeeded, cwyc.CwycError)
+
+
+def test_nan_goals_masked_arrays_and_unknown_keywords_are_cwyc_errors():
+    env = cwyc.ToolUseGoalEnv("tool")
+    env.reset(seed=0)
+    g = np.zeros(2, np.float32)
+    for bad in (np.array([np.nan, 0.0], np.float32), np.array([0.0, np.inf], np.float32)):
+        with pytest.raises(cwyc.ActionError, match="desired_goal must be finite"):
+            env.compute_reward(g, bad, {})
+        with pytest.raises(cwyc.ActionError, match="achieved_goal must be finite"):
+            env.compute_reward(np.stack([g, bad]), np.stack([g, g]), {})
+    masked = np.ma.masked_array([0.5, 0.5], mask=[True, False])
+    with pytest.raises(cwyc.ActionError, match="masked"):
+        env.step(masked)
+    with pytest.raises(cwyc.ActionError, match="masked"):
+        env.compute_reward(masked, g, {})
+    arena = cwyc.Arena()
+    arena.reset(0)
+    with pytest.raises(cwyc.ActionError, match="masked"):
+        arena.step(masked.astype(np.float32))
+    for make in (
+        lambda: gymnasium.make("cwyc/ToolUse-v0", colour="red"),
+        lambda: cwyc.ToolUseGoalEnv(tsak="tool"),
+        lambda: cwyc.ToolUseVectorEnv(2, colour="red"),
+    ):
+        with pytest.raises(cwyc.ConfigError, match="unknown argument"):
+            make()

@@ -266,3 +266,17 @@ def test_damage_in_a_killed_writers_log_is_a_log_error_not_a_short_log(tiny_run,
     # A cut, the normal end of a killed writer's log, is no error.
     dst.write_bytes(good[: len(good) - 5])
     assert cwyc.read_log(dst).complete is False
+
+
+@pytest.mark.parametrize("topic, payload, want", [
+    ("/competence", b'{"cycle": 1, "env_steps": 2, "overall": "high", "per_task": {}}', "overall must be a number"),
+    ("/competence", b'{"cycle": "1", "env_steps": 2, "overall": 0.5, "per_task": {}}', "cycle must be an integer"),
+    ("/competence", b'{"cycle": 1, "env_steps": 2, "overall": 0.5, "per_task": {"tool": [1]}}', "per_task.tool must be a number"),
+])
+def test_a_record_of_the_wrong_type_is_a_log_error(tiny_run, tmp_path, topic, payload, want):
+    src, dst = tiny_run[0] / "log.mcap", tmp_path / "typed.mcap"
+    written = _copy(src, dst, ["/meta", topic])
+    i = _first(written, topic, skip=1)
+    _copy(src, dst, ["/meta", topic], {i: payload})
+    with pytest.raises(cwyc.LogError, match=rf"message #{i} \(topic {topic}.*{want}"):
+        cwyc.read_log(dst)

@@ -482,6 +482,12 @@ fn prepare<W: World>(
     install: world::Install<'_>,
 ) -> Result<Start<W>> {
     let dir = &opts.run_dir;
+    if dir.exists() && !dir.is_dir() {
+        return Err(Error::RunDir {
+            path: dir.clone(),
+            reason: "is not a directory".into(),
+        });
+    }
     let checkpoints = checkpoint::list(dir)?;
     // A run that has started but not yet written its first checkpoint (its `config.toml` is
     // written once the session holds the directory and has created the log) is a run too: a
@@ -507,12 +513,15 @@ fn prepare<W: World>(
         // directory of another run, or one whose config cannot be read, is refused.
         match read_run_config::<W>(dir) {
             Ok(s) if config.is_none_or(|c| s.same_run_as(c)) => Some(s),
-            Ok(_) => {
+            Ok(s) => {
+                let given = config.expect("invariant: a config differs only if given");
                 return Err(Error::RunDir {
                     path: dir.clone(),
-                    reason: "holds another run that has no checkpoint yet (config.toml); \
-                             choose another directory"
-                        .into(),
+                    reason: format!(
+                        "holds another run that has no checkpoint yet (config.toml: {}); \
+                         choose another directory",
+                        given.differences(&s, 5).join("; ")
+                    ),
                 });
             }
             Err(e) => {
@@ -533,9 +542,11 @@ fn prepare<W: World>(
             if !s.same_run_as(c) {
                 return Err(Error::RunDir {
                     path: dir.clone(),
-                    reason: "holds a run with another config (config.toml); only `steps` and \
-                             `run.*` may change on resume"
-                        .into(),
+                    reason: format!(
+                        "holds a run with another config (config.toml: {}); only `steps` and \
+                         `run.*` may change on resume",
+                        c.differences(s, 5).join("; ")
+                    ),
                 });
             }
             c.clone()

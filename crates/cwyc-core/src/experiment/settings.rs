@@ -154,6 +154,29 @@ impl<W: World + Default> Default for ExperimentConfig<W> {
     }
 }
 
+/// The bounds of every config size that allocates up front (episode buffers, environments,
+/// network layers, batches, buffers), checked by [`ExperimentConfig::validate`] (and, for a
+/// world's `episode_len`, by each [`World::validate`]): the one place they are defined; the
+/// wheel's `cwyc.LIMITS` reads them from here. A typo such as `agent.rollouts = 1000000` is an
+/// error stating the bound, not a process aborted on a failed allocation.
+pub mod limits {
+    /// `agent.rollouts`: environments and episode buffers per cycle.
+    pub const ROLLOUTS: usize = 1024;
+    /// `env.episode_len`: steps preallocated per rollout.
+    pub const EPISODE_LEN: usize = 100_000;
+    /// Mini-batch sizes (`agent.sac.batch_size`, `agent.forward_model.batch_size`,
+    /// `agent.goal_proposal.batch_size`).
+    pub const BATCH_SIZE: usize = 65_536;
+    /// Replay buffers (`agent.sac.buffer_size`, `agent.forward_model.capacity`).
+    pub const BUFFER: usize = 100_000_000;
+    /// `agent.history.window`.
+    pub const HISTORY_WINDOW: usize = 1_000_000;
+    /// Width of a hidden layer (`agent.sac.hidden`, `agent.forward_model.hidden`).
+    pub const HIDDEN_WIDTH: usize = 4096;
+    /// Number of hidden layers.
+    pub const HIDDEN_LAYERS: usize = 16;
+}
+
 /// The agent of Fig. 2 and Algorithm 1 (defined in `cwyc-core`, which builds the agent).
 pub use crate::AgentConfig;
 
@@ -435,21 +458,34 @@ impl<W: World> ExperimentConfig<W> {
             return Err(Error::config("agent.rollouts", "must be at least 1"));
         }
         // Sizes that allocate: bounded so that a typo is an error, not an aborted process.
-        let sizes: [(&str, usize, usize); 6] = [
-            ("agent.rollouts", a.rollouts, 1024),
-            ("agent.sac.batch_size", a.sac.batch_size, 65_536),
-            ("agent.sac.buffer_size", a.sac.buffer_size, 100_000_000),
+        let goal_batch = match &a.goal_proposal {
+            crate::GoalProposalConfig::Learned(g) => g.batch_size,
+            _ => 0,
+        };
+        let sizes: [(&str, usize, usize); 7] = [
+            ("agent.rollouts", a.rollouts, limits::ROLLOUTS),
+            ("agent.sac.batch_size", a.sac.batch_size, limits::BATCH_SIZE),
+            ("agent.sac.buffer_size", a.sac.buffer_size, limits::BUFFER),
             (
                 "agent.forward_model.batch_size",
                 a.forward_model.batch_size,
-                65_536,
+                limits::BATCH_SIZE,
             ),
             (
                 "agent.forward_model.capacity",
                 a.forward_model.capacity,
-                100_000_000,
+                limits::BUFFER,
             ),
-            ("agent.history.window", a.history.window, 1_000_000),
+            (
+                "agent.goal_proposal.batch_size",
+                goal_batch,
+                limits::BATCH_SIZE,
+            ),
+            (
+                "agent.history.window",
+                a.history.window,
+                limits::HISTORY_WINDOW,
+            ),
         ];
         for (key, v, max) in sizes {
             if v > max {
@@ -463,10 +499,16 @@ impl<W: World> ExperimentConfig<W> {
             ("agent.sac.hidden", &a.sac.hidden),
             ("agent.forward_model.hidden", &a.forward_model.hidden),
         ] {
-            if hidden.len() > 16 || hidden.iter().any(|&h| h > 4096) {
+            if hidden.len() > limits::HIDDEN_LAYERS
+                || hidden.iter().any(|&h| h > limits::HIDDEN_WIDTH)
+            {
                 return Err(Error::config(
                     key,
-                    format!("at most 16 layers of at most 4096 units, got {hidden:?}"),
+                    format!(
+                        "at most {} layers of at most {} units, got {hidden:?}",
+                        limits::HIDDEN_LAYERS,
+                        limits::HIDDEN_WIDTH
+                    ),
                 ));
             }
         }
@@ -492,6 +534,61 @@ impl<W: World> ExperimentConfig<W> {
             }
         }
         Ok(())
+    }
+
+    /// The keys in which `self` (a config given) describes another run than `other` (a run's
+    /// own, [`same_run_as`]), each as `key: A given, B in the run` (at most `max`, then `…`),
+    /// for an error that says what differs.
+    ///
+    /// [`same_run_as`]: Self::same_run_as
+    pub fn differences(&self, other: &Self, max: usize) -> Vec<String> {
+        fn flat(prefix: &str, v: &toml::Value, out: &mut Vec<(String, String)>) {
+            match v {
+                toml::Value::Table(t) => {
+                    for (k, v) in t {
+                        let key = if prefix.is_empty() {
+                            k.clone()
+                        } else {
+                            format!("{prefix}.{k}")
+                        };
+                        flat(&key, v, out);
+                    }
+                }
+                v => out.push((prefix.to_string(), v.to_string())),
+            }
+        }
+        let values = |c: &Self| {
+            let mut c = c.clone();
+            c.steps = 0;
+            c.run = RunConfig::default();
+            let mut out = Vec::new();
+            if let Ok(v) = toml::Value::try_from(&c) {
+                flat("", &v, &mut out);
+            }
+            out.into_iter()
+                .collect::<std::collections::BTreeMap<_, _>>()
+        };
+        let (a, b) = (values(self), values(other));
+        let mut keys: Vec<&String> = a.keys().chain(b.keys()).collect();
+        keys.sort();
+        keys.dedup();
+        let none = "(absent)".to_string();
+        let mut out: Vec<String> = keys
+            .into_iter()
+            .filter(|k| a.get(*k) != b.get(*k))
+            .map(|k| {
+                format!(
+                    "{k}: {} given, {} in the run",
+                    a.get(k).unwrap_or(&none),
+                    b.get(k).unwrap_or(&none)
+                )
+            })
+            .collect();
+        if out.len() > max {
+            out.truncate(max);
+            out.push("…".into());
+        }
+        out
     }
 
     /// Whether `other` describes the same run (everything but the step budget equal): a run

@@ -108,21 +108,39 @@ impl BanditConfig {
     /// # Errors
     /// [`Error::Config`] naming the field.
     pub fn validate(&self) -> Result<()> {
-        let check = |field: &str, v: f64, lo: f64, hi: f64| {
-            if v.is_finite() && v >= lo && v <= hi {
+        // `range` as people write it: `(0, 1]`, `[0, 1]`, `[0, ∞)` (not 0.000…0222 for
+        // `f64::MIN_POSITIVE` or 309 digits for `f64::MAX`).
+        let check = |field: &str, v: f64, ok: fn(f64) -> bool, range: &str| {
+            if v.is_finite() && ok(v) {
                 Ok(())
             } else {
                 Err(Error::Config {
                     field: format!("selector.{field}"),
-                    reason: format!("must be in [{lo}, {hi}], got {v}"),
+                    reason: format!("must be a number in {range}, got {v}"),
                 })
             }
         };
-        check("alpha", self.alpha, f64::MIN_POSITIVE, 1.0)?;
-        check("surprise_weight", self.surprise_weight, 0.0, f64::MAX)?;
-        check("epsilon", self.epsilon, 0.0, 1.0)?;
-        check("additive_floor", self.additive_floor, 0.0, f64::MAX)?;
-        check("zero_below", self.zero_below, 0.0, f64::MAX)
+        check("alpha", self.alpha, |v| v > 0.0 && v <= 1.0, "(0, 1]")?;
+        let non_negative = |v: f64| v >= 0.0;
+        check(
+            "surprise_weight",
+            self.surprise_weight,
+            non_negative,
+            "[0, ∞)",
+        )?;
+        check(
+            "epsilon",
+            self.epsilon,
+            |v| (0.0..=1.0).contains(&v),
+            "[0, 1]",
+        )?;
+        check(
+            "additive_floor",
+            self.additive_floor,
+            non_negative,
+            "[0, ∞)",
+        )?;
+        check("zero_below", self.zero_below, non_negative, "[0, ∞)")
     }
 }
 

@@ -222,6 +222,18 @@ mod tests {
         });
         let err = build(&bad, 3).unwrap_err().to_string();
         assert!(err.contains("selector.alpha"), "{err}");
+        // The range is printed as people write it (not f64::MIN_POSITIVE's 300-odd digits).
+        for alpha in [f64::NAN, 0.0, -1.0, f64::INFINITY] {
+            let bad = SelectorConfig::Bandit(BanditConfig {
+                alpha,
+                ..BanditConfig::default()
+            });
+            let err = build(&bad, 3).unwrap_err().to_string();
+            assert!(
+                err.contains("selector.alpha") && err.contains("(0, 1]") && err.len() < 120,
+                "{err}"
+            );
+        }
     }
 
     #[test]

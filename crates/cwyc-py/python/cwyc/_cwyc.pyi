@@ -73,6 +73,9 @@ class TrainingError(CwycError):
 class LogError(CwycError):
     """A run log (log.mcap) could not be read or written."""
 
+class ResetNeeded(CwycError):
+    """A step before the first reset, or after the episode ended (terminated or truncated)."""
+
 def train_world(
     make_adapter: Callable[[], object],
     description: str,

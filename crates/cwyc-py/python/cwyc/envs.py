@@ -12,11 +12,12 @@
 
 Reward is the paper's dense ``-‖s_m − g‖`` (Suppl. A.1) in the task's goal space, success is
 ``‖s_m − g‖ ≤ δ`` held for ``hold_steps`` (default 5) consecutive steps (Eq. S2 with the
-original's hold); an episode terminates at success and is truncated after the arena's
-``episode_len`` (T_T = 1600) steps. The goal is the one the arena draws at reset for that task;
-it is never within δ at reset (goals lie at least 2 from every object and on a ring of radius
-≥ 3.5 while the agent starts within √2 of the centre), so the training loop's rule that a goal
-must first be out of reach before steps within δ count holds here by construction.
+original's hold) counted as the training loop counts it (``cwyc_core::SuccessTracker``,
+"reached, then held"): steps within δ count only once the goal has been out of reach in the
+episode, the state at reset included (the arena's presets never draw a goal within δ at reset,
+but an arena of one's own may). An episode terminates at success and is truncated after the
+arena's ``episode_len`` (T_T = 1600) steps; a step after either, or before the first reset,
+raises :class:`ResetNeeded`.
 """
 
 from __future__ import annotations
@@ -31,7 +32,7 @@ from gymnasium.utils import seeding
 from gymnasium.vector.utils import batch_space
 
 from . import _args
-from ._cwyc import ActionError, Arena, ConfigError, VecArena
+from ._cwyc import ActionError, Arena, ConfigError, ResetNeeded, VecArena
 
 #: Bound used for velocity coordinates in the observation space (m/s). The agent's top speed
 #: under full thrust is about 6 m/s.
@@ -66,7 +67,23 @@ def _distance(achieved: np.ndarray, goal: np.ndarray) -> np.ndarray:
     return np.sqrt(np.sum(d * d, axis=-1, dtype=np.float32))
 
 
+def _refuse_masked(value: Any, name: str) -> None:
+    """A masked array's mask would be ignored (its data used as is): refused."""
+    if np.ma.isMaskedArray(value):
+        raise ActionError(f"{name} is a masked array: its mask would be ignored; give the values to use (e.g. .filled(0))")
+
+
+def _success_step(within: Any, armed: Any, streak: Any) -> tuple[Any, Any]:
+    """One step of core's success rule (``cwyc_core::SuccessTracker::update``), for one env
+    or elementwise for arrays: out of reach arms the tracker and resets the streak; within δ
+    counts only once armed. Returns ``(armed, streak)``."""
+    armed = np.logical_or(armed, np.logical_not(within))
+    streak = np.where(within, np.where(armed, streak + 1, streak), 0)
+    return armed, streak
+
+
 def _check_action(action: Any) -> np.ndarray:
+    _refuse_masked(action, "action")
     try:
         a = np.asarray(action)
     except Exception as e:  # ragged lists, objects whose __array__ fails
@@ -85,6 +102,13 @@ def _check_seed(seed: Any, name: str = "seed") -> Optional[int]:
 
 def _check_options(options: Any) -> Mapping:
     return _args.mapping(options, "options")
+
+
+def _refuse_unknown(cls: str, unknown: Mapping[str, Any], known: Sequence[str]) -> None:
+    """Keywords an env does not take (``gymnasium.make("cwyc/ToolUse-v0", colour=1)``) are a
+    :class:`ConfigError` naming them, not Python's ``TypeError``."""
+    if unknown:
+        raise ConfigError(f"{cls}: unknown argument(s) {', '.join(sorted(unknown))} (known: {', '.join(known)})")
 
 
 def _task_index(task: Any, names: Sequence[str]) -> int:
@@ -125,7 +149,9 @@ class ToolUseEnv(gym.Env):
         config: Optional[str] = None,
         render_mode: Optional[str] = None,
         render_size: int = 320,
+        **unknown: Any,
     ) -> None:
+        _refuse_unknown(type(self).__name__, unknown, ("task", "preset", "config", "render_mode", "render_size"))
         if render_mode is not None:
             _args.string(render_mode, "render_mode", tuple(self.metadata["render_modes"]))
         lo, hi = _args.bounds("render_size")
@@ -163,7 +189,9 @@ class ToolUseEnv(gym.Env):
         self.render_mode = render_mode
         self._goal = np.zeros(len(self.goal_indices), dtype=np.float32)
         self._streak = 0
+        self._armed = False
         self._t = 0
+        self._needs_reset = True
 
     # -- Gymnasium API ---------------------------------------------------------------------
     def reset(self, *, seed: Optional[int] = None, options: Optional[dict] = None):
@@ -175,16 +203,25 @@ class ToolUseEnv(gym.Env):
         obs = self._arena.reset(episode_seed)
         self._goal = self._arena.goal(self.task_index)
         self._streak = 0
+        self._armed = not self._distance(obs) <= self.delta
         self._t = 0
+        self._needs_reset = False
         return self._observe(obs), self._info(obs)
 
     def step(self, action):
+        if self._needs_reset:
+            raise ResetNeeded(
+                "step before reset: call reset() first" if self._t == 0 else
+                f"the episode has ended (terminated or truncated after {self._t} steps): call reset() to start the next"
+            )
         obs = self._arena.step(_check_action(action))
         self._t += 1
         distance = self._distance(obs)
-        self._streak = self._streak + 1 if distance <= self.delta else 0
+        armed, streak = _success_step(distance <= self.delta, self._armed, self._streak)
+        self._armed, self._streak = bool(armed), int(streak)
         terminated = self._streak >= self.hold_steps
         truncated = (not terminated) and self._t >= self.max_steps
+        self._needs_reset = terminated or truncated
         return self._observe(obs), float(-distance), terminated, truncated, self._info(obs, distance)
 
     def render(self):
@@ -234,7 +271,10 @@ class ToolUseGoalEnv(ToolUseEnv):
         return {"observation": obs, "achieved_goal": obs[self.goal_indices].copy(), "desired_goal": self._goal.copy()}
 
     def compute_reward(self, achieved_goal, desired_goal, info) -> np.ndarray:
-        """``-‖achieved − desired‖`` over the last axis, for single goals or batches."""
+        """``-‖achieved − desired‖`` over the last axis, for single goals or batches; a goal
+        that is not finite (NaN, ±inf) or a masked array raises :class:`ActionError`."""
+        _refuse_masked(achieved_goal, "achieved_goal")
+        _refuse_masked(desired_goal, "desired_goal")
         try:
             a = np.asarray(achieved_goal, dtype=np.float32)
             d = np.asarray(desired_goal, dtype=np.float32)
@@ -242,6 +282,9 @@ class ToolUseGoalEnv(ToolUseEnv):
             raise ActionError(f"achieved and desired goals must be arrays of real numbers: {e}") from None
         if a.shape != d.shape or a.shape[-1:] != (len(self.goal_indices),):
             raise ActionError(f"achieved and desired goals must have equal shapes (..., {len(self.goal_indices)}), got {a.shape} and {d.shape}")
+        for name, v in (("achieved_goal", a), ("desired_goal", d)):
+            if not np.isfinite(v).all():
+                raise ActionError(f"{name} must be finite, got {v.ravel()[~np.isfinite(v.ravel())][0]} in it")
         return -_distance(a, d)
 
     def compute_terminated(self, achieved_goal, desired_goal, info) -> np.ndarray:
@@ -278,7 +321,8 @@ class ToolUseVectorEnv(gym.vector.VectorEnv):
 
     metadata = {"autoreset_mode": gym.vector.AutoresetMode.NEXT_STEP}
 
-    def __init__(self, num_envs: int, task: Union[str, int] = "heavy", preset: str = "tool-use", config: Optional[str] = None) -> None:
+    def __init__(self, num_envs: int, task: Union[str, int] = "heavy", preset: str = "tool-use", config: Optional[str] = None, **unknown: Any) -> None:
+        _refuse_unknown(type(self).__name__, unknown, ("num_envs", "task", "preset", "config"))
         lo, hi = _args.bounds("num_envs")
         self.num_envs = _args.integer(num_envs, "num_envs", lo, hi)
         probe = ToolUseEnv(task, preset, config)
@@ -297,6 +341,7 @@ class ToolUseVectorEnv(gym.vector.VectorEnv):
         self._rngs: list[Optional[np.random.Generator]] = [None] * self.num_envs
         self._goals = np.zeros((self.num_envs, len(self.goal_indices)), dtype=np.float32)
         self._streak = np.zeros(self.num_envs, dtype=np.int64)
+        self._armed = np.zeros(self.num_envs, dtype=bool)
         self._t = np.zeros(self.num_envs, dtype=np.int64)
         self._needs_reset = np.zeros(self.num_envs, dtype=bool)
 
@@ -356,13 +401,14 @@ class ToolUseVectorEnv(gym.vector.VectorEnv):
         self._needs_reset[mask] = False
         state = self._arenas.observations()
         distance = _distance(state[:, self.goal_indices], self._goals)
+        self._armed = np.where(mask, ~(distance <= self.delta), self._armed)
         return self._observe(state), self._info(distance, np.zeros(self.num_envs, dtype=bool), mask)
 
     def step(self, actions):
         state = self._arenas.step(actions)
         self._t += 1
         distance = _distance(state[:, self.goal_indices], self._goals)
-        self._streak = np.where(distance <= self.delta, self._streak + 1, 0)
+        self._armed, self._streak = _success_step(distance <= self.delta, self._armed, self._streak)
         terminated = self._streak >= self.hold_steps
         truncated = (~terminated) & (self._t >= self.max_steps)
         reward = (-distance).astype(np.float64)
@@ -374,6 +420,7 @@ class ToolUseVectorEnv(gym.vector.VectorEnv):
             self._goals = self._arenas.goals(self.task_index)
             state = self._arenas.observations()
             distance = np.where(restarted, _distance(state[:, self.goal_indices], self._goals), distance)
+            self._armed = np.where(restarted, ~(distance <= self.delta), self._armed)
             reward[restarted] = 0.0
             terminated[restarted] = False
             truncated[restarted] = False

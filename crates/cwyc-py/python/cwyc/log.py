@@ -99,41 +99,90 @@ def _flat(prefix: str, d: dict[str, Any], out: dict[str, Any]) -> None:
             out[key] = v
 
 
+# -- the types of the topics' fields (a CRC-valid record of the wrong type is a LogError) --
+_KINDS = {
+    "int": ("an integer", lambda v: isinstance(v, int) and not isinstance(v, bool)),
+    # A number; NaN and infinities are written as null.
+    "num": ("a number or null", lambda v: v is None or (isinstance(v, (int, float)) and not isinstance(v, bool))),
+    "opt_int": ("an integer or null", lambda v: v is None or (isinstance(v, int) and not isinstance(v, bool))),
+    "str": ("a string", lambda v: isinstance(v, str)),
+    "bool": ("a bool", lambda v: isinstance(v, bool)),
+}
+
+
+def _want(v: Any, kind: str, what: str) -> Any:
+    name, ok = _KINDS[kind]
+    if not ok(v):
+        raise TypeError(f"{what} must be {name}, got {_args.describe(v)}")
+    return v
+
+
+def _list_of(v: Any, kind: str, what: str) -> list:
+    if not isinstance(v, list):
+        raise TypeError(f"{what} must be a list, got {_args.describe(v)}")
+    for i, x in enumerate(v):
+        _want(x, kind, f"{what}[{i}]")
+    return v
+
+
+def _map_of(v: Any, kind: str, what: str) -> dict:
+    if not isinstance(v, dict):
+        raise TypeError(f"{what} must be an object, got {_args.describe(v)}")
+    for k, x in v.items():
+        _want(x, kind, f"{what}.{k}")
+    return v
+
+
+def _counters(m: dict[str, Any]) -> dict[str, Any]:
+    return {"cycle": _want(m["cycle"], "int", "cycle"), "env_steps": _want(m["env_steps"], "int", "env_steps")}
+
+
 def _competence(t: int, m: dict[str, Any]) -> dict[str, Any]:
-    row = {"log_time": t, "cycle": m["cycle"], "env_steps": m["env_steps"]}
-    row["overall"] = m["overall"]
-    row.update(m["per_task"])
+    row = {"log_time": t, **_counters(m)}
+    row["overall"] = _want(m["overall"], "num", "overall")
+    row.update(_map_of(m["per_task"], "num", "per_task"))
     return row
 
 
 def _generic(t: int, m: dict[str, Any]) -> dict[str, Any]:
     row: dict[str, Any] = {"log_time": t}
     _flat("", m, row)
+    # /allocation, /losses, /timing hold numbers only (null for NaN).
+    for k, v in row.items():
+        _want(v, "num", k)
     return row
 
 
 def _planner(t: int, m: dict[str, Any]) -> dict[str, Any]:
-    row = {"log_time": t, "cycle": m["cycle"], "env_steps": m["env_steps"]}
-    cols = m["columns"]
+    row = {"log_time": t, **_counters(m)}
+    cols = _list_of(m["columns"], "str", "columns")
+    if not isinstance(m["rows"], dict):
+        raise TypeError(f"rows must be an object, got {_args.describe(m['rows'])}")
     for task, values in m["rows"].items():
-        for c, v in zip(cols, values):
+        for c, v in zip(cols, _list_of(values, "num", f"rows.{task}")):
             row[f"{task}<-{c}"] = v
     return row
 
 
 def _rollout(t: int, m: dict[str, Any]) -> dict[str, Any]:
+    _counters(m)
+    for k, kind in (("worker", "int"), ("final_task", "str"), ("success", "bool"), ("steps", "int")):
+        _want(m[k], kind, k)
     row = {"log_time": t}
     row.update(m)
-    row["chain"] = tuple(m["chain"])
-    row["solved_at"] = tuple(m["solved_at"])
+    row["chain"] = tuple(_list_of(m["chain"], "str", "chain"))
+    row["solved_at"] = tuple(_list_of(m["solved_at"], "opt_int", "solved_at"))
     return row
 
 
 def _surprise(t: int, m: dict[str, Any]) -> dict[str, Any]:
+    _counters(m)
+    _want(m["worker"], "int", "worker")
+    _want(m["task"], "str", "task")
     row = {"log_time": t}
     row.update(m)
-    row["steps"] = tuple(m["steps"])
-    row["active"] = tuple(m["active"])
+    row["steps"] = tuple(_list_of(m["steps"], "int", "steps"))
+    row["active"] = tuple(_list_of(m["active"], "str", "active"))
     row["count"] = len(m["steps"])
     return row
 
@@ -143,6 +192,18 @@ def _float_or_nan(v: Any) -> float:
 
 
 def _weights(t: int, m: dict[str, Any]) -> list[dict[str, Any]]:
+    _counters(m)
+    if not isinstance(m["networks"], list):
+        raise TypeError(f"networks must be a list, got {_args.describe(m['networks'])}")
+    for i, n in enumerate(m["networks"]):
+        if not isinstance(n, dict):
+            raise TypeError(f"networks[{i}] must be an object, got {_args.describe(n)}")
+        _want(n["current"], "str", f"networks[{i}].current")
+        _want(n["next"], "str", f"networks[{i}].next")
+        _want(n["positives"], "int", f"networks[{i}].positives")
+        _list_of(n["min_abs"], "num", f"networks[{i}].min_abs")
+        for k in ("subgoal_error", "subgoal_within"):
+            _want(n.get(k), "num", f"networks[{i}].{k}")
     return [
         {
             "log_time": t,

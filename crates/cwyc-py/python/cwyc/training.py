@@ -85,6 +85,11 @@ def _toml_key(key: Any) -> str:
     return json.dumps(key)
 
 
+#: The deepest nesting of tables :func:`override_sets` flattens (the config's own tables are
+#: at most a few levels deep).
+_MAX_OVERRIDE_DEPTH = 64
+
+
 def override_sets(overrides: Optional[Mapping[str, Any]]) -> list[str]:
     """``{"agent.sac": {"lr": 1e-3}, "steps": 10}`` → ``["agent.sac.lr=0.001", "steps=10"]``.
 
@@ -94,20 +99,33 @@ def override_sets(overrides: Optional[Mapping[str, Any]]) -> list[str]:
     sets: list[str] = []
 
     def walk(prefix: str, value: Any) -> None:
-        if isinstance(value, Mapping) and value:
-            for k, v in value.items():
-                if not isinstance(k, str) or not k:
+        # Depth first with an explicit stack (in the dicts' order): a dict nested thousands
+        # deep, or one that contains itself, is a ConfigError, not a RecursionError.
+        stack = [iter([(prefix, value)])]
+        while stack:
+            item = next(stack[-1], None)
+            if item is None:
+                stack.pop()
+                continue
+            path, v = item
+            if isinstance(v, Mapping) and v:
+                if len(stack) > _MAX_OVERRIDE_DEPTH:
                     raise ConfigError(
-                        f"overrides: keys must be non-empty strings, got {_args.describe(k)} in {prefix!r}"
+                        f"overrides: {path[:80]}…: nested deeper than {_MAX_OVERRIDE_DEPTH} tables (or contains itself)"
                     )
-                walk(f"{prefix}.{k}", v)
-        else:
+                for k in v:
+                    if not isinstance(k, str) or not k:
+                        raise ConfigError(
+                            f"overrides: keys must be non-empty strings, got {_args.describe(k)} in {path!r}"
+                        )
+                stack.append(iter([(f"{path}.{k}", x) for k, x in v.items()]))
+                continue
             try:
-                sets.append(f"{prefix}={toml_literal(value)}")
+                sets.append(f"{path}={toml_literal(v)}")
             except ConfigError as e:
-                raise ConfigError(f"overrides: {prefix}: {e}") from None
+                raise ConfigError(f"overrides: {path}: {e}") from None
             except RecursionError:
-                raise ConfigError(f"overrides: {prefix}: the value is nested too deeply (or contains itself)") from None
+                raise ConfigError(f"overrides: {path}: the value is nested too deeply (or contains itself)") from None
 
     for key, value in _args.mapping(overrides, "overrides").items():
         if not isinstance(key, str) or not key:
