@@ -446,3 +446,39 @@ mod layers {
         assert!(!a.same_run_as(&b));
     }
 }
+
+/// `docs/reliability.md` states the bounds the code enforces (the substeps' bound was
+/// documented as 1000 while the arena refused more than 100).
+#[test]
+fn the_documented_bounds_are_the_enforced_ones() {
+    use cwyc_core::experiment::settings::limits;
+    let doc = include_str!("../../../../docs/reliability.md").replace('\n', " ");
+    let doc = doc.split_whitespace().collect::<Vec<_>>().join(" ");
+    for stated in [
+        format!("`env.physics.substeps` ≤ {}", crate::config::MAX_SUBSTEPS),
+        format!("`env.half_size` ≤ {}", crate::config::MAX_HALF_SIZE),
+        format!("`env.physics.gravity` ≤ {}", crate::config::MAX_GRAVITY),
+        format!("`agent.rollouts` ≤ {}", limits::ROLLOUTS),
+        format!(
+            "network widths ≤ {} in ≤ {} layers",
+            limits::HIDDEN_WIDTH,
+            limits::HIDDEN_LAYERS
+        ),
+    ] {
+        // The number whole (`≤ 100` is not `≤ 1000`).
+        let whole = doc
+            .match_indices(&stated)
+            .any(|(at, _)| !doc[at + stated.len()..].starts_with(|c: char| c.is_ascii_digit()));
+        assert!(whole, "docs/reliability.md does not state {stated}");
+    }
+    let mut c = ExperimentConfig::default();
+    c.env.physics.substeps = crate::config::MAX_SUBSTEPS;
+    c.validate().unwrap();
+    c.env.physics.substeps += 1;
+    assert!(
+        c.validate()
+            .unwrap_err()
+            .to_string()
+            .contains("physics.substeps")
+    );
+}
