@@ -20,7 +20,29 @@ fn small() -> AgentConfig {
 /// Knobs of the ignored diagnostics only: `SURPRISE=gaussian|robust|running`, `MIN_JUMP`,
 /// `BURN_IN`, `SMALL_FM` (a 32-wide forward model with 20 updates per cycle); `DUMP` prints the
 /// flagged steps of the last 8 cycles' rollouts (positions and distance of the first two objects).
-fn knobs(mut c: AgentConfig) -> AgentConfig {
+fn knobs(mut c: AgentConfig, names: [&str; 2]) -> AgentConfig {
+    if std::env::var("CRAFTED").is_ok() {
+        // The upper baseline: the true graph and the ideal subgoals, so only the low level
+        // learns.
+        c.planner = cwyc_core::PlannerConfig::Crafted(cwyc_core::planner::CraftedPlannerConfig {
+            edges: vec![
+                ["start".into(), names[0].into()],
+                [names[0].into(), names[1].into()],
+            ],
+        });
+        c.goal_proposal = cwyc_core::GoalProposalConfig::Crafted(Default::default());
+    }
+    if let Ok(v) = std::env::var("REWARD_SCALE") {
+        c.sac.reward_scale = v.parse().unwrap();
+    }
+    if let Ok(v) = std::env::var("SAC_ITERS") {
+        c.sac.train_iterations = v.parse().unwrap();
+    }
+    if let Ok(v) = std::env::var("ALPHA") {
+        c.sac.entropy = cwyc_core::sac::Entropy::Fixed {
+            alpha: v.parse().unwrap(),
+        };
+    }
     if std::env::var("SMALL_FM").is_ok() {
         c.forward_model.iterations = 20;
         c.forward_model.hidden = vec![32];
@@ -75,6 +97,7 @@ fn diagnose<W: TestWorld>(config: &AgentConfig, seed: u64, cycles: u64, every: u
     let mut envs: Vec<W> = (0..config.rollouts).map(|_| W::make()).collect();
     let (mut steps, mut score) = (0u64, SurpriseScore::default());
     let (mut finals, mut handed, mut enabler_first) = (0usize, 0usize, 0usize);
+    let mut progress = 0.0f64;
     let mut probes = Vec::new();
     for c in 0..cycles {
         let cycle = agent.cycle(&mut envs, c, None, 2).unwrap();
@@ -109,8 +132,21 @@ fn diagnose<W: TestWorld>(config: &AgentConfig, seed: u64, cycles: u64, every: u
                 let chain = r.chain();
                 if chain.len() >= 2 && chain[chain.len() - 2] == W::ENABLER {
                     enabler_first += 1;
-                    if r.solved_at()[chain.len() - 2].is_some() {
+                    if let Some(t) = r.solved_at()[chain.len() - 2] {
                         handed += 1;
+                        // How far the enabled task's goal space got towards its goal after
+                        // the hand-over: distance at the hand-over minus at the end.
+                        let g = &agent.tasks()[W::ENABLED].goal_space;
+                        let goal = r.goal(r.len() - 1).to_vec();
+                        let dist = |o: &[f32]| {
+                            g.achieved(o)
+                                .iter()
+                                .zip(&goal)
+                                .map(|(a, b)| (a - b) * (a - b))
+                                .sum::<f32>()
+                                .sqrt()
+                        };
+                        progress += f64::from(dist(r.obs(t + 1)) - dist(r.obs(r.len())));
                     }
                 }
             }
@@ -126,7 +162,7 @@ fn diagnose<W: TestWorld>(config: &AgentConfig, seed: u64, cycles: u64, every: u
                 .map(|g| (g.mean_distance, g.within_delta));
             eprintln!(
                 "cycle {:4} steps {:7} comp {:?} | surprise ev {} rec {:?} flags {} prec {:?} after {} | \
-                 B[{}] {:?} | final {} via-enabler {} handed {} | G gap {:?}",
+                 B[{}] {:?} | final {} via-enabler {} handed {} progress {:.3} | G gap {:?}",
                 c + 1,
                 steps,
                 agent
@@ -147,6 +183,7 @@ fn diagnose<W: TestWorld>(config: &AgentConfig, seed: u64, cycles: u64, every: u
                 finals,
                 enabler_first,
                 handed,
+                progress / handed.max(1) as f64,
                 gap,
             );
             last = Window {
@@ -158,7 +195,7 @@ fn diagnose<W: TestWorld>(config: &AgentConfig, seed: u64, cycles: u64, every: u
                 competence: agent.history.competences().to_vec(),
             };
             score = SurpriseScore::default();
-            (finals, handed, enabler_first) = (0, 0, 0);
+            (finals, handed, enabler_first, progress) = (0, 0, 0, 0.0);
         }
     }
     last
@@ -192,11 +229,37 @@ fn surprise_b_and_g_find_the_push_relation_in_the_point_mass_world() {
     );
 }
 
+/// The sticky-key world (`[0, 20]²`, δ 1, 40-step episodes): the whole hierarchy forms with
+/// the defaults. Measured over cycles 301–400 (seed 0): recall 0.78–0.92, precision 0.78–0.91,
+/// B(key ← agent) 0.84–0.87, G within δ of the key 1.00, every key attempt after the agent
+/// handed over; the key task itself reached 0.9 at cycle 300 and then held 0.4–0.6 (open).
+#[test]
+fn the_hierarchy_forms_in_the_sticky_key_world() {
+    let w = diagnose::<StickyKey>(&small(), 0, 400, 100);
+    let (recall, precision) = (
+        w.surprise.recall().unwrap(),
+        w.surprise.precision().unwrap(),
+    );
+    eprintln!("{w:?}");
+    assert!(w.competence[0] >= 0.8, "agent {:?}", w.competence);
+    assert!(recall >= 0.7, "recall {recall}");
+    assert!(precision >= 0.7, "precision {precision}");
+    assert!(w.b_edge >= 0.7, "B(key, agent) {}", w.b_edge);
+    assert!(w.g_within_delta >= 0.8, "G within δ {}", w.g_within_delta);
+    assert!(
+        w.handed * 4 >= w.finals * 3,
+        "{} of {} key attempts handed over",
+        w.handed,
+        w.finals
+    );
+    assert!(w.competence[1] >= 0.25, "key {:?}", w.competence);
+}
+
 #[test]
 #[ignore = "diagnostic: prints the hierarchy's signals over training"]
 fn diagnose_point_mass() {
     let cycles = std::env::var("CYCLES").map_or(400, |v| v.parse().unwrap());
-    let mut c = knobs(small());
+    let mut c = knobs(small(), ["reach", "push"]);
     c.goal_margin = 0.05;
     diagnose::<PointMass>(&c, 0, cycles, 25);
 }
@@ -205,5 +268,5 @@ fn diagnose_point_mass() {
 #[ignore = "diagnostic: prints the hierarchy's signals over training"]
 fn diagnose_sticky_key() {
     let cycles = std::env::var("CYCLES").map_or(400, |v| v.parse().unwrap());
-    diagnose::<StickyKey>(&knobs(small()), 0, cycles, 25);
+    diagnose::<StickyKey>(&knobs(small(), ["agent", "key"]), 0, cycles, 25);
 }

@@ -5,9 +5,9 @@
 //! - [`PointMass`]: `[−1, 1]²`, a point agent (0.15 per step) and a box it pushes while it
 //!   is within 0.15 of it; 25-step episodes, δ 0.15. Tasks `reach`, `push`. Event: the step a
 //!   contact starts (the box moves and did not move the step before).
-//! - [`StickyKey`]: `[0, 20]²`, an agent (1.5 per step) and a key that sticks to it for the
-//!   rest of the episode once the agent comes within 1.5 of it; 40-step episodes, δ 1.0. Tasks
-//!   `agent`, `key`. Event: the step the key attaches.
+//! - [`StickyKey`]: `[0, 20]²`, an agent (1.5 per step) and a key that sticks to it (sits on
+//!   it) for the rest of the episode once the agent comes within 1.5 of it; 40-step episodes,
+//!   δ 1.0. Tasks `agent`, `key`. Event: the step the key attaches.
 
 #![allow(dead_code)]
 
@@ -66,7 +66,14 @@ pub struct PointMass {
 impl PointMass {
     pub const EDGE: f32 = 1.0;
     pub const SPEED: f32 = 0.15;
+    /// As core's `point_mass.rs`. The box follows only moves shorter than the contact
+    /// distance less the agent's offset, which the low level has not learned yet: even the
+    /// crafted baseline (true graph, ideal subgoals) left the box where it was (mean
+    /// box-to-goal gain after the hand-over 0.00 ± 0.05 over 8·10⁴ steps; with contact 0.3
+    /// and 50-step episodes push reached 0.14–0.26).
     pub const CONTACT: f32 = 0.15;
+    /// As core's `point_mass.rs`.
+    pub const EPISODE: usize = 25;
 }
 
 impl TestWorld for PointMass {
@@ -84,7 +91,7 @@ impl TestWorld for PointMass {
                     ("push", ["box.x", "box.y"]),
                 ],
                 0.15,
-                25,
+                Self::EPISODE,
             ),
             obs: [0.0; 4],
             goals: [0.0; 4],
@@ -206,7 +213,6 @@ impl Environment for StickyKey {
             clamp(self.obs[0] + Self::SPEED * action[0].clamp(-1.0, 1.0)),
             clamp(self.obs[1] + Self::SPEED * action[1].clamp(-1.0, 1.0)),
         );
-        let (dx, dy) = (ax - self.obs[0], ay - self.obs[1]);
         self.obs[0] = ax;
         self.obs[1] = ay;
         if !self.held
@@ -215,10 +221,11 @@ impl Environment for StickyKey {
             self.held = true;
         }
         if self.held {
-            // Attached: the key keeps its offset to the agent from the moment it stuck, and
-            // moves with it from this step on.
-            self.obs[2] = clamp(self.obs[2] + dx);
-            self.obs[3] = clamp(self.obs[3] + dy);
+            // Stuck: the key sits on the agent from the step it is touched on, so whether it
+            // is held can be read from the state (distance 0; a loose key is never within
+            // the contact distance after a step).
+            self.obs[2] = ax;
+            self.obs[3] = ay;
         }
         Ok(&self.obs)
     }
