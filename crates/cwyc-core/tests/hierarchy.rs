@@ -17,7 +17,7 @@ fn small() -> AgentConfig {
     c
 }
 
-/// Knobs of the ignored diagnostics only: `SURPRISE=gaussian|robust|running`, `MIN_JUMP`,
+/// Knobs of the ignored diagnostics only (also `SEED`, `CYCLES`): `SURPRISE=gaussian|robust|running`, `MIN_JUMP`,
 /// `BURN_IN`, `SMALL_FM` (a 32-wide forward model with 20 updates per cycle); `DUMP` prints the
 /// flagged steps of the last 8 cycles' rollouts (positions and distance of the first two objects).
 fn knobs(mut c: AgentConfig, names: [&str; 2]) -> AgentConfig {
@@ -261,12 +261,14 @@ fn diagnose_point_mass() {
     let cycles = std::env::var("CYCLES").map_or(400, |v| v.parse().unwrap());
     let mut c = knobs(small(), ["reach", "push"]);
     c.goal_margin = 0.05;
-    diagnose::<PointMass>(&c, 0, cycles, 25);
+    let seed = std::env::var("SEED").map_or(0, |v| v.parse().unwrap());
+    diagnose::<PointMass>(&c, seed, cycles, 25);
 }
 
 #[test]
 #[ignore = "diagnostic: prints the hierarchy's signals over training"]
 fn diagnose_sticky_key() {
     let cycles = std::env::var("CYCLES").map_or(400, |v| v.parse().unwrap());
-    diagnose::<StickyKey>(&knobs(small(), ["agent", "key"]), 0, cycles, 25);
+    let seed = std::env::var("SEED").map_or(0, |v| v.parse().unwrap());
+    diagnose::<StickyKey>(&knobs(small(), ["agent", "key"]), seed, cycles, 25);
 }
