@@ -69,8 +69,8 @@ impl PointMass {
     /// As core's `point_mass.rs`. The box follows only moves shorter than the contact
     /// distance less the agent's offset, which the low level has not learned yet: even the
     /// crafted baseline (true graph, ideal subgoals) left the box where it was (mean
-    /// box-to-goal gain after the hand-over 0.00 ± 0.05 over 8·10⁴ steps; with contact 0.3
-    /// and 50-step episodes push reached 0.14–0.26).
+    /// box-to-goal gain after the hand-over −0.004 ± 0.023 over 7.6·10⁴ steps of 50-step
+    /// episodes; with contact 0.3 push reached up to 0.34).
     pub const CONTACT: f32 = 0.15;
     /// As core's `point_mass.rs`.
     pub const EPISODE: usize = 25;
