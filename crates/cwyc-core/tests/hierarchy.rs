@@ -17,20 +17,25 @@ fn small() -> AgentConfig {
     c
 }
 
-/// Knobs of the ignored diagnostics only (also `SEED`, `CYCLES`): `SURPRISE=gaussian|robust|running`, `MIN_JUMP`,
-/// `BURN_IN`, `SMALL_FM` (a 32-wide forward model with 20 updates per cycle); `DUMP_FINAL` the enabled
-/// task's final-task rollouts of the last 8 cycles, `DUMP` the
-/// flagged steps of the last 8 cycles' rollouts (positions and distance of the first two objects).
+/// Knobs of the ignored diagnostics only (also `SEED`, `CYCLES`):
+/// `SURPRISE=gaussian|robust|running`, `MIN_JUMP`, `BURN_IN`; `CRAFTED` (the true graph and
+/// the ideal subgoals), `CRAFTED_B`, `CRAFTED_G` (one of them); `REWARD_SCALE`, `SAC_ITERS`,
+/// `ALPHA`; `SMALL_FM` (a 32-wide forward model with 20 updates per cycle); `DUMP_FINAL` prints
+/// the enabled task's final-task rollouts of the last 8 cycles, `DUMP` the flagged steps of the
+/// last 8 cycles' rollouts (positions and distance of the first two objects).
 fn knobs(mut c: AgentConfig, names: [&str; 2]) -> AgentConfig {
-    if std::env::var("CRAFTED").is_ok() {
-        // The upper baseline: the true graph and the ideal subgoals, so only the low level
-        // learns.
+    let crafted = std::env::var("CRAFTED").is_ok();
+    if crafted || std::env::var("CRAFTED_B").is_ok() {
+        // The upper baseline: the true graph and (below) the ideal subgoals, so only the low
+        // level learns; `CRAFTED_B` / `CRAFTED_G` give one of the two.
         c.planner = cwyc_core::PlannerConfig::Crafted(cwyc_core::planner::CraftedPlannerConfig {
             edges: vec![
                 ["start".into(), names[0].into()],
                 [names[0].into(), names[1].into()],
             ],
         });
+    }
+    if crafted || std::env::var("CRAFTED_G").is_ok() {
         c.goal_proposal = cwyc_core::GoalProposalConfig::Crafted(Default::default());
     }
     if let Ok(v) = std::env::var("REWARD_SCALE") {
