@@ -2,27 +2,19 @@
 //! against the public [`Environment`] trait only, trains through the same cycle
 //! ([`Agent::cycle`]) the `cwyc` program runs on the arena.
 
+mod worlds;
+
 use cwyc_core::env::{EnvSpec, Environment};
-use cwyc_core::rng::tag;
 use cwyc_core::{
-    ActRequest, Agent, AgentConfig, Controller, Error, FrameSchedule, GoalSpace, Rng, RolloutJob,
-    RolloutSpec, TaskSpec,
+    ActRequest, Agent, AgentConfig, Controller, Error, FrameSchedule, Rng, RolloutJob, RolloutSpec,
 };
+use worlds::TestWorld;
 
-/// Half the side of the square world.
-const EDGE: f32 = 1.0;
-/// Distance moved per step at full action.
-const SPEED: f32 = 0.15;
-/// The agent pushes the box when it comes this close to it.
-const CONTACT: f32 = 0.15;
-
-/// A point agent in `[−1, 1]²` and a box it pushes along when it touches it. Observation
-/// `(agent.x, agent.y, box.x, box.y)`; tasks `reach` (the agent's position) and `push` (the
-/// box's). Rewards and success are the agent's business (core's tasks), as in the arena.
+/// The point-mass world of `tests/worlds` (a point agent in `[−1, 1]²` and a box it pushes
+/// along when it touches it; tasks `reach` and `push`), with faults to inject for the error
+/// paths. Rewards and success are the agent's business (core's tasks), as in the arena.
 struct PointMass {
-    spec: EnvSpec,
-    obs: Vec<f32>,
-    goals: Vec<f32>,
+    world: worlds::PointMass,
     /// Fails every step after this many (to test error paths); `usize::MAX` = never.
     fail_after: usize,
     steps: usize,
@@ -37,31 +29,8 @@ struct PointMassError(String);
 
 impl PointMass {
     fn new() -> Self {
-        let coordinates: Vec<String> = ["agent.x", "agent.y", "box.x", "box.y"]
-            .iter()
-            .map(|s| s.to_string())
-            .collect();
-        let task = |name: &str, x: &str, y: &str| TaskSpec {
-            name: name.into(),
-            goal_space: GoalSpace::resolve(&[x, y], &coordinates).unwrap(),
-            delta: 0.15,
-            hold_steps: 2,
-        };
-        let tasks = vec![
-            task("reach", "agent.x", "agent.y"),
-            task("push", "box.x", "box.y"),
-        ];
         Self {
-            spec: EnvSpec {
-                bounds: vec![[-EDGE, EDGE]; 4],
-                coordinates,
-                tasks,
-                action_dim: 2,
-                episode_len: 25,
-                step_seconds: 0.1,
-            },
-            obs: vec![0.0; 4],
-            goals: vec![0.0; 4],
+            world: worlds::PointMass::make(),
             fail_after: usize::MAX,
             steps: 0,
             short_reset: false,
@@ -74,16 +43,13 @@ impl Environment for PointMass {
     type Frame = [f32; 4];
 
     fn spec(&self) -> &EnvSpec {
-        &self.spec
+        self.world.spec()
     }
 
     fn reset(&mut self, seed: u64) -> cwyc_core::Result<&[f32]> {
-        let mut rng = Rng::derive(seed, &[tag("point-mass/reset")]);
-        for v in self.obs.iter_mut().chain(self.goals.iter_mut()) {
-            *v = rng.uniform_range(-0.8, 0.8);
-        }
         self.steps = 0;
-        Ok(&self.obs[..4 - usize::from(self.short_reset)])
+        let obs = self.world.reset(seed)?;
+        Ok(&obs[..4 - usize::from(self.short_reset)])
     }
 
     fn step(&mut self, action: &[f32]) -> cwyc_core::Result<&[f32]> {
@@ -96,28 +62,16 @@ impl Environment for PointMass {
             return Err(Error::environment(PointMassError("worn out".into())));
         }
         self.steps += 1;
-        let (dx, dy) = (
-            SPEED * action[0].clamp(-1.0, 1.0),
-            SPEED * action[1].clamp(-1.0, 1.0),
-        );
-        let clamp = |v: f32| v.clamp(-EDGE, EDGE);
-        let (ax, ay) = (clamp(self.obs[0] + dx), clamp(self.obs[1] + dy));
-        let touching = ((ax - self.obs[2]).powi(2) + (ay - self.obs[3]).powi(2)).sqrt() <= CONTACT;
-        if touching {
-            self.obs[2] = clamp(self.obs[2] + (ax - self.obs[0]));
-            self.obs[3] = clamp(self.obs[3] + (ay - self.obs[1]));
-        }
-        self.obs[0] = ax;
-        self.obs[1] = ay;
-        Ok(&self.obs)
+        self.world.step(action)
     }
 
     fn goal(&self, task: usize) -> &[f32] {
-        &self.goals[2 * task..2 * task + 2 - usize::from(self.short_goal)]
+        let g = self.world.goal(task);
+        &g[..2 - usize::from(self.short_goal)]
     }
 
-    fn frame(&self, _log_time_ns: u64) -> [f32; 4] {
-        [self.obs[0], self.obs[1], self.obs[2], self.obs[3]]
+    fn frame(&self, log_time_ns: u64) -> [f32; 4] {
+        self.world.frame(log_time_ns)
     }
 }
 
@@ -296,7 +250,7 @@ fn the_environments_errors_and_misuse_reach_the_caller() {
     );
     // An environment of another layout than the agent was built for.
     let mut other = PointMass::new();
-    other.spec.tasks.pop();
+    other.world.spec.tasks.pop();
     let e = agent
         .rollout(&mut other, 0, &RolloutSpec::default(), &mut rng)
         .unwrap_err();
@@ -319,7 +273,7 @@ fn the_environments_errors_and_misuse_reach_the_caller() {
 #[test]
 fn an_inconsistent_environment_is_refused_when_the_agent_is_built() {
     let check = |edit: &dyn Fn(&mut EnvSpec), want: &str| {
-        let mut spec = PointMass::new().spec;
+        let mut spec = PointMass::new().world.spec;
         edit(&mut spec);
         let e = Agent::new(&config(), &spec, 0).err().expect("refused");
         assert!(e.to_string().contains(want), "{e} (wanted `{want}`)");
@@ -354,7 +308,7 @@ fn an_inconsistent_environment_is_refused_when_the_agent_is_built() {
     assert!(e.to_string().contains("`agent.x`"), "{e}");
     // A narrow coordinate no goal lives in (a flag in [0, 1]) is fine with the default margin,
     // and left free; goal coordinates are shrunk by the margin.
-    let mut spec = PointMass::new().spec;
+    let mut spec = PointMass::new().world.spec;
     spec.coordinates.push("flag".into());
     spec.bounds.push([0.0, 1.0]);
     let mut c = config();
@@ -415,7 +369,7 @@ mod through_the_driver {
 
         fn make(&self) -> cwyc_core::experiment::Result<PointMass> {
             let mut env = PointMass::new();
-            env.spec.episode_len = self.episode_len;
+            env.world.spec.episode_len = self.episode_len;
             Ok(env)
         }
 

@@ -44,7 +44,7 @@ fn spec(
 }
 
 /// A world of these tests: an environment plus its ground-truth enabling events.
-pub trait TestWorld: Environment<Frame = ()> + Send {
+pub trait TestWorld: Environment + Send {
     /// A fresh world.
     fn make() -> Self;
     /// The task whose objects move only after another task acted (push, key).
@@ -58,7 +58,8 @@ pub trait TestWorld: Environment<Frame = ()> + Send {
 
 /// See the module docs.
 pub struct PointMass {
-    spec: EnvSpec,
+    /// Public so that a test can break the layout.
+    pub spec: EnvSpec,
     obs: [f32; 4],
     goals: [f32; 4],
 }
@@ -107,7 +108,8 @@ impl TestWorld for PointMass {
 }
 
 impl Environment for PointMass {
-    type Frame = ();
+    /// The observation.
+    type Frame = [f32; 4];
 
     fn spec(&self) -> &EnvSpec {
         &self.spec
@@ -142,7 +144,9 @@ impl Environment for PointMass {
         &self.goals[2 * task..2 * task + 2]
     }
 
-    fn frame(&self, _: u64) {}
+    fn frame(&self, _: u64) -> [f32; 4] {
+        self.obs
+    }
 }
 
 /// See the module docs. Observation `(agent.x, agent.y, key.x, key.y)`.
