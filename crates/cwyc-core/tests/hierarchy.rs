@@ -274,9 +274,11 @@ fn surprise_b_and_g_find_the_push_relation_in_the_point_mass_world() {
 }
 
 /// The sticky-key world (`[0, 20]²`, δ 1, 40-step episodes): the whole hierarchy forms with
-/// the defaults and the key task is learned. Seed 0: B(key ← agent) 0.93 and surprise recall
-/// 0.92 / precision 0.92 by cycle 300; the key reached 0.94 at cycle 225, fell to 0.26 and
-/// passed 0.8 for good at cycle 800 (6.5·10⁴ env steps; 0.8–0.98 through cycle 1200).
+/// the defaults and the key task is learned. Seed 0 stops at the first window end with key ≥ 0.8:
+/// cycle 300 (2.5·10⁴ env steps, key 0.90), where cycles 201–300 give recall 0.94, precision
+/// 0.79, B(key ← agent) 0.93, G within δ 1.00, 316 of 321 key attempts handed over. It does
+/// not check that the key holds: in the 1200-cycle diagnostic it dips to 0.26 after this and
+/// holds ≥ 0.8 only from cycle 800 (6.5·10⁴ steps; `docs/results.md`).
 #[test]
 fn the_hierarchy_forms_and_the_key_is_learned_in_the_sticky_key_world() {
     let w = diagnose::<StickyKey>(&small(), 0, 1200, 100, Some(0.8));
