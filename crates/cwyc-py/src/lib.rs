@@ -418,6 +418,33 @@ impl PyVecArena {
         Self::gather(py, &arenas, self.obs_dim)
     }
 
+    /// An RGB frame of arena `i`, shape `(size, size, 3)`, dtype uint8 (as `Arena.render`).
+    #[pyo3(signature = (i, size = None, highlight = None))]
+    fn render_one<'py>(
+        &self,
+        py: Python<'py>,
+        i: &Bound<'py, PyAny>,
+        size: Option<&Bound<'py, PyAny>>,
+        highlight: Option<&Bound<'py, PyAny>>,
+    ) -> PyResult<Bound<'py, PyArray3<u8>>> {
+        let arenas = self.inner.lock().unwrap_or_else(|e| e.into_inner());
+        let n = arenas.len();
+        let i = args::usize_in(i, "i", (0, n as u64 - 1))?;
+        let size = match size {
+            Some(s) => args::int_in(s, "size", args::RENDER_SIZE)?,
+            None => 320,
+        };
+        let size = u32::try_from(size).expect("invariant: within RENDER_SIZE");
+        let tasks = arenas[i].tasks().len();
+        let highlight =
+            args::opt_usize_in(highlight, "highlight", (0, tasks.saturating_sub(1) as u64))?;
+        let frame = render(&arenas[i], size, highlight).map_err(to_py)?;
+        let arr =
+            Array3::from_shape_vec((frame.height as usize, frame.width as usize, 3), frame.rgb)
+                .map_err(|e| CwycError::new_err(e.to_string()))?;
+        Ok(arr.into_pyarray(py))
+    }
+
     /// The goals of task `task` (index or name) in every arena, `(n, goal_dim)`.
     fn goals<'py>(
         &self,

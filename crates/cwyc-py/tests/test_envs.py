@@ -356,3 +356,85 @@ def test_nan_goals_masked_arrays_and_unknown_keywords_are_cwyc_errors():
     ):
         with pytest.raises(cwyc.ConfigError, match="unknown argument"):
             make()
+
+
+# -- Gymnasium conventions (issue 38, item 3) -------------------------------------------------
+
+
+def test_registered_with_the_episode_length_so_time_limit_tools_see_it():
+    """``max_episode_steps`` is the arena's T_T: ``make`` adds a ``TimeLimit`` and
+    ``spec.max_episode_steps`` (what SB3's HER and other TimeLimit-based tools read) is set."""
+    for env_id in ("cwyc/ToolUse-v0", "cwyc/ToolUseGoal-v0"):
+        assert gymnasium.spec(env_id).max_episode_steps == cwyc.Arena().episode_len == cwyc.EPISODE_LEN == 1600
+        env = gymnasium.make(env_id)
+        assert env.spec.max_episode_steps == 1600
+        assert isinstance(env, gymnasium.wrappers.TimeLimit) or any(
+            isinstance(w, gymnasium.wrappers.TimeLimit) for w in _wrappers(env)
+        )
+
+
+def _wrappers(env):
+    while isinstance(env, gymnasium.Wrapper):
+        yield env
+        env = env.env
+
+
+def _idle_until_done(env, seed):
+    env.reset(seed=seed)
+    steps = 0
+    while True:
+        _, _, terminated, truncated, _ = env.step(np.zeros(2, dtype=np.float32))
+        steps += 1
+        if terminated or truncated:
+            return steps, terminated, truncated
+
+
+def test_episode_len_is_a_keyword_of_make():
+    env = gymnasium.make("cwyc/ToolUse-v0", task="heavy", episode_len=7)
+    assert env.unwrapped.max_steps == 7
+    assert _idle_until_done(env, 3) == (7, False, True)
+    goal_env = gymnasium.make("cwyc/ToolUseGoal-v0", task="heavy", episode_len=5)
+    assert _idle_until_done(goal_env, 3) == (5, False, True)
+    for bad in (0, 1.5, True, "7", 10**6):
+        with pytest.raises(cwyc.ConfigError, match="episode_len"):
+            cwyc.ToolUseEnv("heavy", episode_len=bad)
+
+
+def test_make_vec_gives_the_rust_vector_env():
+    venv = gymnasium.make_vec("cwyc/ToolUse-v0", 16, vectorization_mode="vector_entry_point", task="tool")
+    assert isinstance(venv, cwyc.ToolUseVectorEnv) and venv.num_envs == 16 and venv.task == "tool"
+    assert venv.max_steps == 1600
+    # The default mode of this id is the vector entry point too.
+    assert isinstance(gymnasium.make_vec("cwyc/ToolUse-v0", 2), cwyc.ToolUseVectorEnv)
+    # make_vec's keywords reach it: episode_len, and max_episode_steps as a TimeLimit would.
+    short = gymnasium.make_vec("cwyc/ToolUse-v0", 2, vectorization_mode="vector_entry_point", episode_len=9)
+    assert short.max_steps == 9
+    limited = gymnasium.make_vec("cwyc/ToolUse-v0", 2, vectorization_mode="vector_entry_point", max_episode_steps=4)
+    assert limited.max_steps == 4
+    obs, _ = limited.reset(seed=0)
+    for _ in range(4):
+        *_, truncated, _ = limited.step(np.zeros((2, 2), dtype=np.float32))
+    assert truncated.all()
+    # Its episodes are SyncVectorEnv's over make(), which make_vec's "sync" mode builds.
+    sync = gymnasium.make_vec("cwyc/ToolUse-v0", 3, vectorization_mode="sync", task="tool")
+    ours = gymnasium.make_vec("cwyc/ToolUse-v0", 3, task="tool")
+    np.testing.assert_array_equal(ours.reset(seed=5)[0], sync.reset(seed=5)[0])
+    actions = np.random.default_rng(0).uniform(-1, 1, size=(3, 2)).astype(np.float32)
+    np.testing.assert_array_equal(ours.step(actions)[0], sync.step(actions)[0])
+
+
+def test_vector_env_has_render_mode():
+    venv = gymnasium.make_vec("cwyc/ToolUse-v0", 3, task="heavy", render_mode="rgb_array", render_size=64)
+    assert venv.render_mode == "rgb_array" and "rgb_array" in venv.metadata["render_modes"]
+    venv.reset(seed=2)
+    frames = venv.render()
+    assert isinstance(frames, tuple) and len(frames) == 3
+    for i, frame in enumerate(frames):
+        single = cwyc.ToolUseEnv("heavy", render_mode="rgb_array", render_size=64)
+        single.reset(seed=2 + i)
+        assert frame.shape == (64, 64, 3) and frame.dtype == np.uint8
+        np.testing.assert_array_equal(frame, single.render())
+    assert frames[0].tobytes() != frames[1].tobytes()
+    assert cwyc.ToolUseVectorEnv(2).render_mode is None and cwyc.ToolUseVectorEnv(2).render() is None
+    with pytest.raises(cwyc.ConfigError, match="render_mode"):
+        cwyc.ToolUseVectorEnv(2, render_mode="human")

@@ -47,9 +47,19 @@ from .training import (  # noqa: E402
     train,
 )
 
+#: ``max_episode_steps`` of the registered envs: the arena presets' episode length T_T.
+EPISODE_LEN = Arena().episode_len
+
 if "cwyc/ToolUse-v0" not in _gym.registry:
-    _gym.register(id="cwyc/ToolUse-v0", entry_point="cwyc.envs:ToolUseEnv")
-    _gym.register(id="cwyc/ToolUseGoal-v0", entry_point="cwyc.envs:ToolUseGoalEnv")
+    # max_episode_steps: TimeLimit-based tools (SB3's HER, ``spec.max_episode_steps``) see the
+    # episode length; vector_entry_point: ``gymnasium.make_vec`` gives the Rust vector env.
+    _gym.register(
+        id="cwyc/ToolUse-v0",
+        entry_point="cwyc.envs:ToolUseEnv",
+        vector_entry_point="cwyc.envs:ToolUseVectorEnv",
+        max_episode_steps=EPISODE_LEN,
+    )
+    _gym.register(id="cwyc/ToolUseGoal-v0", entry_point="cwyc.envs:ToolUseGoalEnv", max_episode_steps=EPISODE_LEN)
 
 __all__ = [
     "Arena",
@@ -58,6 +68,7 @@ __all__ = [
     "ToolUseGoalEnv",
     "ToolUseVectorEnv",
     "arena_presets",
+    "EPISODE_LEN",
     "train",
     "resolve_config",
     "presets",

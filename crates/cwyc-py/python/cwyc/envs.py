@@ -134,6 +134,11 @@ class ToolUseEnv(gym.Env):
         config: an arena description in TOML; replaces ``preset``.
         render_mode: ``None`` or ``"rgb_array"``.
         render_size: frame size in pixels, in ``cwyc.LIMITS["render_size"]`` ([16, 4096]).
+        episode_len: steps after which an episode is truncated, in
+            ``cwyc.LIMITS["episode_len"]``; default the arena's (T_T = 1600 in the presets).
+            ``gymnasium.make`` wraps the env in a ``TimeLimit`` of the registered
+            ``max_episode_steps`` (1600): for a longer ``episode_len`` give
+            ``max_episode_steps`` to ``make`` too.
 
     Raises:
         ConfigError: an argument of the wrong type or out of range (the message names it), an
@@ -149,9 +154,12 @@ class ToolUseEnv(gym.Env):
         config: Optional[str] = None,
         render_mode: Optional[str] = None,
         render_size: int = 320,
+        episode_len: Optional[int] = None,
         **unknown: Any,
     ) -> None:
-        _refuse_unknown(type(self).__name__, unknown, ("task", "preset", "config", "render_mode", "render_size"))
+        _refuse_unknown(
+            type(self).__name__, unknown, ("task", "preset", "config", "render_mode", "render_size", "episode_len")
+        )
         if render_mode is not None:
             _args.string(render_mode, "render_mode", tuple(self.metadata["render_modes"]))
         lo, hi = _args.bounds("render_size")
@@ -176,7 +184,11 @@ class ToolUseEnv(gym.Env):
         #: ``obs[state_slice]`` is the arena state, ``obs[goal_slice]`` the goal.
         self.state_slice = slice(0, n)
         self.goal_slice = slice(n, n + len(self.goal_names))
-        self.max_steps = self._arena.episode_len
+        #: Steps after which an episode is truncated (``episode_len``, default the arena's).
+        self.max_steps = (
+            self._arena.episode_len if episode_len is None
+            else _args.integer(episode_len, "episode_len", *_args.bounds("episode_len"))
+        )
         low, high = _observation_bounds(self.state_names, self._arena.half_size)
         self.state_space = spaces.Box(low, high, dtype=np.float32)
         self.goal_space = spaces.Box(low[self.goal_indices], high[self.goal_indices], dtype=np.float32)
@@ -314,23 +326,53 @@ class ToolUseVectorEnv(gym.vector.VectorEnv):
 
     Observations are ``[s, g]`` per sub-env, as :class:`ToolUseEnv`'s.
 
+    ``gymnasium.make_vec("cwyc/ToolUse-v0", n)`` (``vectorization_mode="vector_entry_point"``,
+    the default for this id) returns this class; its keywords are passed on.
+
     Args:
         num_envs: the number of arenas, in ``cwyc.LIMITS["num_envs"]`` ([1, 4096]).
-        task, preset, config: as :class:`ToolUseEnv`.
+        task, preset, config, render_mode, render_size, episode_len: as :class:`ToolUseEnv`;
+            with ``render_mode="rgb_array"``, :meth:`render` returns one frame per sub-env.
+        max_episode_steps: a time limit on top of ``episode_len`` (sub-envs are truncated
+            after the smaller of the two), as ``gymnasium.make``'s ``TimeLimit`` on each
+            :class:`ToolUseEnv`; ``gymnasium.make_vec`` passes the registered one (1600).
     """
 
-    metadata = {"autoreset_mode": gym.vector.AutoresetMode.NEXT_STEP}
+    metadata = {
+        "autoreset_mode": gym.vector.AutoresetMode.NEXT_STEP,
+        "render_modes": ["rgb_array"],
+        "render_fps": 20,
+    }
 
-    def __init__(self, num_envs: int, task: Union[str, int] = "heavy", preset: str = "tool-use", config: Optional[str] = None, **unknown: Any) -> None:
-        _refuse_unknown(type(self).__name__, unknown, ("num_envs", "task", "preset", "config"))
+    def __init__(
+        self,
+        num_envs: int,
+        task: Union[str, int] = "heavy",
+        preset: str = "tool-use",
+        config: Optional[str] = None,
+        render_mode: Optional[str] = None,
+        render_size: int = 320,
+        episode_len: Optional[int] = None,
+        max_episode_steps: Optional[int] = None,
+        **unknown: Any,
+    ) -> None:
+        _refuse_unknown(
+            type(self).__name__,
+            unknown,
+            ("num_envs", "task", "preset", "config", "render_mode", "render_size", "episode_len", "max_episode_steps"),
+        )
         lo, hi = _args.bounds("num_envs")
         self.num_envs = _args.integer(num_envs, "num_envs", lo, hi)
-        probe = ToolUseEnv(task, preset, config)
+        probe = ToolUseEnv(task, preset, config, render_mode=render_mode, render_size=render_size, episode_len=episode_len)
+        limit = _args.optional_integer(max_episode_steps, "max_episode_steps", 1)
         self._arenas = VecArena(self.num_envs, preset, config)
+        self.render_mode, self.render_size = probe.render_mode, probe.render_size
         self.task_index = probe.task_index
         self.task = probe.task
         self.goal_indices = probe.goal_indices
-        self.delta, self.hold_steps, self.max_steps = probe.delta, probe.hold_steps, probe.max_steps
+        self.delta, self.hold_steps = probe.delta, probe.hold_steps
+        #: Steps after which a sub-env's episode is truncated.
+        self.max_steps = probe.max_steps if limit is None else min(probe.max_steps, limit)
         self.state_names, self.goal_names = probe.state_names, probe.goal_names
         self.observation_names = self.coordinate_names = probe.observation_names
         self.state_slice, self.goal_slice = probe.state_slice, probe.goal_slice
@@ -344,6 +386,13 @@ class ToolUseVectorEnv(gym.vector.VectorEnv):
         self._armed = np.zeros(self.num_envs, dtype=bool)
         self._t = np.zeros(self.num_envs, dtype=np.int64)
         self._needs_reset = np.zeros(self.num_envs, dtype=bool)
+
+    def render(self) -> Optional[tuple[np.ndarray, ...]]:
+        """One ``(render_size, render_size, 3)`` uint8 frame per sub-env (the task's goal drawn
+        bold) with ``render_mode="rgb_array"``, as ``SyncVectorEnv.render``; else ``None``."""
+        if self.render_mode == "rgb_array":
+            return tuple(self._arenas.render_one(i, self.render_size, self.task_index) for i in range(self.num_envs))
+        return None
 
     def _seeds(self, seed: Any) -> list[Optional[int]]:
         if seed is None or isinstance(seed, (int, np.integer)) and not isinstance(seed, (bool, np.bool_)):
