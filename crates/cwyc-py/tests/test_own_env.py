@@ -230,3 +230,50 @@ def test_errors_name_what_is_wrong(tmp_path):
             action_space = gym.spaces.Box(-np.inf, np.inf, (2,), np.float32)
 
         train(100, d, env=Unbounded)
+
+
+# -- own worlds, friendlier (issue 38, item 4) ------------------------------------------------
+
+
+def test_a_gymnasium_id_trains_resumes_and_evaluates(tmp_path):
+    """``env="Pendulum-v1"`` is made with ``gymnasium.make``; ``episode_len`` comes from its
+    ``TimeLimit`` (200); resume and evaluate re-make it from the id in ``config.toml``."""
+    d = tmp_path / "pendulum"
+    kw = dict(goal_spaces={"upright": ["cos", "sin"]}, coordinate_names=["cos", "sin", "thetadot"], delta=0.2)
+    first = cwyc.train(env="Pendulum-v1", steps=800, seed=1, overrides=SMALL, threads=2, run_dir=d, **kw)
+    assert first["world"] == "python" and first["finished"] and first["env_steps"] >= 800
+    config = (d / "config.toml").read_text()
+    assert 'factory = "Pendulum-v1"' in config and "episode_len = 200" in config
+    assert list(first["planner"]) == ["upright"] and list(first["planner"]["upright"]) == ["start", "upright"]
+    resumed = cwyc.train(run_dir=d, resume="auto", steps=1600)
+    assert resumed["env_steps"] >= 1600 and resumed["cycles"] > first["cycles"]
+    report = cwyc.evaluate(d, episodes=2)
+    assert set(report["tasks"]) == {"upright"} and report["env_steps"] == resumed["env_steps"]
+    # An id is not an arena preset for the arena's functions, and an unknown name says what env takes.
+    with pytest.raises(cwyc.ConfigError, match="Gymnasium id"):
+        cwyc.resolve_config(env="Pendulum-v1")
+    with pytest.raises(cwyc.ConfigError, match="nor a registered Gymnasium id"):
+        cwyc.train(env="Pendulum-v9", steps=10, run_dir=tmp_path / "x")
+
+
+def test_episode_len_is_read_from_a_time_limit_wrapper(tmp_path):
+    """An instance wrapped in ``TimeLimit`` by hand has no spec: its limit is the episode length."""
+    env = gym.wrappers.TimeLimit(PointMass(), max_episode_steps=25)
+    assert env.spec is None
+    args = dict(goal_spaces=GOALS, coordinate_names=NAMES, delta=0.15, steps=100, seed=3, overrides=SMALL, threads=1)
+    cwyc.train(env=env, run_dir=tmp_path / "wrapped", **args)
+    assert "episode_len = 25" in (tmp_path / "wrapped" / "config.toml").read_text()
+    # Without a limit anywhere, episode_len is still required, and the message says where it looks.
+    with pytest.raises(cwyc.ConfigError, match="TimeLimit"):
+        cwyc.train(env=PointMass(), run_dir=tmp_path / "bare", **args)
+
+
+def test_the_summary_names_the_planners_table_on_your_own_env(tmp_path):
+    from cwyc.log import planner_matrix
+
+    result = train(200, tmp_path / "run")
+    planner = result["planner"]
+    assert list(planner) == ["reach", "push"]
+    assert all(list(row) == ["start", "reach", "push"] for row in planner.values())
+    log = cwyc.read_log(tmp_path / "run")
+    assert planner == planner_matrix(log["planner"]).to_dict(orient="index")

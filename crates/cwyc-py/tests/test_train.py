@@ -26,10 +26,25 @@ def test_tiny_run_finishes_and_writes_its_run_directory(tiny_run):
     for name in ["config.toml", "log.mcap", "summary.json", "checkpoints"]:
         assert (run_dir / name).exists(), name
     on_disk = cwyc.read_summary(run_dir)
-    assert on_disk == {k: v for k, v in summary.items() if k != "run_dir"}
+    assert on_disk == {k: v for k, v in summary.items() if k not in ("run_dir", "planner")}
     assert set(summary["final_competence"]) == set(cwyc.Arena().task_names)
     assert 0.0 <= summary["final_overall"] <= 1.0
     assert summary["max_competence"] == pytest.approx(0.7)
+
+
+def test_the_summary_returns_the_planner_as_a_named_task_by_predecessor_table(tiny_run, tiny_log):
+    """``summary["planner"]`` is B of the last cycle, ``{task: {predecessor: B}}``, the rows and
+    columns named as in ``cwyc.log.planner_matrix`` (not the log's raw lists)."""
+    from cwyc.log import planner_matrix
+
+    planner = tiny_run[1]["planner"]
+    tasks = cwyc.Arena().task_names
+    assert list(planner) == tasks
+    for task, row in planner.items():
+        assert list(row) == ["start", *tasks], task
+        assert all(isinstance(v, float) for v in row.values())
+        assert sum(row.values()) == pytest.approx(1.0, abs=1e-6), row
+    assert planner == planner_matrix(tiny_log["planner"]).to_dict(orient="index")
 
 
 def test_overrides_reach_the_stored_config(tiny_run):

@@ -169,9 +169,74 @@ def _names(preset: Any, env: Any) -> tuple[Optional[str], Optional[str]]:
             raise ConfigError(f"preset: unknown agent preset {preset!r} (known: {', '.join(known)})")
     if env is not None:
         known = [n for n, _ in _cwyc.arena_presets()]
+        if _is_gym_id(env):
+            raise ConfigError(f"env: {env!r} is a Gymnasium id: only train() takes one (this function is the arena's)")
         if env not in known:
-            raise ConfigError(f"env: unknown arena preset {env!r} (known: {', '.join(known)})")
+            raise ConfigError(
+                f"env: {env!r} is neither an arena preset (known: {', '.join(known)}) nor a registered "
+                "Gymnasium id (gymnasium.registry), nor a 'module:callable' factory"
+            )
     return preset, env
+
+
+def _is_gym_id(env: Any) -> bool:
+    """Whether ``env`` is the id of a registered Gymnasium environment (``"Pendulum-v1"``)
+    rather than an arena preset or a ``module:callable`` name."""
+    if not isinstance(env, str) or ":" in env or env in {n for n, _ in _cwyc.arena_presets()}:
+        return False
+    import gymnasium
+
+    return env in gymnasium.registry
+
+
+def _gym_factory(env_id: str) -> Callable[[], Any]:
+    """A factory of ``gymnasium.make(env_id)`` (with the id's registered wrappers, its
+    ``TimeLimit`` included)."""
+    import gymnasium
+
+    def make() -> Any:
+        return gymnasium.make(env_id)
+
+    return make
+
+
+def _time_limit(env: Any) -> Optional[int]:
+    """The episode length an environment declares: its spec's ``max_episode_steps`` or that of
+    a ``TimeLimit`` wrapper anywhere in its wrapper chain (``None``: neither)."""
+    steps = getattr(getattr(env, "spec", None), "max_episode_steps", None)
+    if steps is not None:
+        return steps
+    import gymnasium
+
+    seen = 0
+    while env is not None and seen < 1000:
+        if isinstance(env, gymnasium.wrappers.TimeLimit):
+            return getattr(env, "_max_episode_steps", None)
+        env = getattr(env, "env", None) if isinstance(env, gymnasium.Wrapper) else None
+        seen += 1
+    return None
+
+
+def _planner_table(run_dir: str) -> Optional[dict[str, dict[str, float]]]:
+    """B of the run's last logged cycle as ``{task: {predecessor: B(task, predecessor)}}``
+    (predecessors ``start``, then the tasks); ``None`` without a logged cycle."""
+    from .log import planner_matrix, read_log
+
+    path = os.path.join(run_dir, "log.mcap")
+    if not os.path.isfile(path):
+        return None
+    frame = read_log(path, topics="planner")["planner"]
+    if frame.empty:
+        return None
+    b = planner_matrix(frame)
+    return {str(t): {str(c): float(b.at[t, c]) for c in b.columns} for t in b.index}
+
+
+def _summary(path: str, text: str) -> dict[str, Any]:
+    summary = json.loads(text)
+    summary["run_dir"] = path
+    summary["planner"] = _planner_table(path)
+    return summary
 
 
 def _threads(threads: Any) -> Optional[int]:
@@ -210,7 +275,8 @@ def train(
         seed: Seed (the preset's default, 0, if ``None``).
         run_dir: Run directory (default ``runs/<preset>-<env>-seed<seed>``); it receives
             ``config.toml``, ``log.mcap``, ``checkpoints/`` and ``summary.json``.
-        env: Arena preset (``"tool-use"`` if ``None``; see :func:`cwyc.arena_presets`).
+        env: Arena preset (``"tool-use"`` if ``None``; see :func:`cwyc.arena_presets`), or
+            your own environment (below), e.g. a registered Gymnasium id (``"Pendulum-v1"``).
         overrides: Config keys to set, dotted paths to values, e.g.
             ``{"agent.sac.hidden": [64, 64], "env.episode_len": 300}``; nested dicts are
             flattened. Applied after ``config`` and before ``seed``/``steps``.
@@ -239,14 +305,16 @@ def train(
             environment, below.
 
     **Your own environment.** ``env`` may instead be a Gymnasium environment, a class or
-    function of no arguments returning a new one, or the ``"module:callable"`` name of such a
-    factory, with 1-d ``Box`` observation and action spaces; the agent then trains on it
+    function of no arguments returning a new one, the ``"module:callable"`` name of such a
+    factory, or the id of a registered Gymnasium environment (``"Pendulum-v1"``, made with
+    ``gymnasium.make``), with 1-d ``Box`` observation and action spaces; the agent then trains on it
     through the same driver as the arena, with the same run directory (``config.toml``,
     ``log.mcap``, ``checkpoints/``, ``summary.json``), lock and exact resume. ``goal_spaces`` names the tasks and their goal
     coordinates (``{"reach": [0, 1], "push": ["box.x", "box.y"]}``, indices or names from
     ``coordinate_names``, default ``x0, x1, …``), ``delta`` their precision δ (a number or task
-    → number), ``hold_steps`` the steps within δ success needs (default 1, the paper's Eq. S2),
-    ``episode_len`` the rollout length ``T_T`` (default the env's ``max_episode_steps``), and
+    → number; required, there is no default), ``hold_steps`` the steps within δ success needs
+    (default 1, the paper's Eq. S2), ``episode_len`` the rollout length ``T_T`` (default the
+    env's ``spec.max_episode_steps``, or the limit of a ``TimeLimit`` wrapper around it), and
     ``steps`` is required. Goals
     of the final task come from the reset's ``info["goals"]`` (task → goal) or are drawn
     uniformly in the observation space's box; rewards are ignored, and an episode that ends
@@ -261,7 +329,11 @@ def train(
     ``docs/environments.md``.
 
     Returns:
-        The summary (as in ``summary.json``) plus ``run_dir``.
+        The summary (as in ``summary.json``) plus ``run_dir`` and ``planner``: the task
+        planner's B of the last cycle as a named task × predecessor table, ``{task:
+        {predecessor: B(task, predecessor)}}`` with predecessors ``start``, then the tasks
+        (``None`` if no cycle was logged), read from the log as
+        :func:`cwyc.log.planner_matrix` reads it.
 
     Every argument is checked before anything is written: ``steps`` (an integer ≥ 1),
     ``seed`` (an integer in [0, 2⁶⁴ − 1]), ``threads`` (``cwyc.LIMITS["threads"]``),
@@ -280,7 +352,7 @@ def train(
     resumed_world = None
     if env is None and run_dir is not None and resume != "never":
         resumed_world = _stored_world(run_dir)
-    if (env is not None and not (isinstance(env, str) and ":" not in env)) or resumed_world is not None:
+    if (env is not None and not (isinstance(env, str) and ":" not in env)) or _is_gym_id(env) or resumed_world is not None:
         return _train_env(
             env,
             stored=resumed_world,
@@ -339,9 +411,7 @@ def train(
         callback=on_cycle,
         report_every=report_every,
     )
-    summary = json.loads(text)
-    summary["run_dir"] = path
-    return summary
+    return _summary(path, text)
 
 
 
@@ -513,9 +583,11 @@ def _describe(
         deltas[task] = float(d)
     hold = _args.integer(hold_steps, "hold_steps", 1, 10_000)
     if episode_len is None:
-        episode_len = getattr(getattr(first, "spec", None), "max_episode_steps", None)
+        episode_len = _time_limit(first)
         if episode_len is None:
-            raise ConfigError("episode_len: required (the environment has no max_episode_steps)")
+            raise ConfigError(
+                "episode_len: required (the environment has no spec.max_episode_steps and no TimeLimit wrapper)"
+            )
     episode_len = _args.integer(episode_len, "episode_len", 1, 10**7)
     description = {
         "coordinates": names,
@@ -559,7 +631,10 @@ def _make_world(env: Any, stored: Optional[dict[str, Any]], **described: Any):
             if described.get(key) is None or (key == "hold_steps" and described[key] == 1):
                 described[key] = value
     name: Optional[str] = None
-    if isinstance(env, str):
+    if _is_gym_id(env):
+        name = env
+        env = _gym_factory(env)
+    elif isinstance(env, str):
         name = env
         env = _import_factory(env)
     if callable(env) and (isinstance(env, type) or not hasattr(env, "step")):
@@ -648,9 +723,7 @@ def _train_env(
         callback=on_cycle,
         report_every=report_every,
     )
-    summary = json.loads(text)
-    summary["run_dir"] = path
-    return summary
+    return _summary(path, text)
 
 
 def resolve_config(
