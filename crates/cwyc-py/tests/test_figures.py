@@ -168,3 +168,81 @@ def test_a_junk_newest_checkpoint_is_skipped_with_a_warning(tiny_run, tmp_path):
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         cwyc.evaluate(tiny_run[0], episodes=1)
+
+
+# -- one vocabulary (issue 38, item 6) --------------------------------------------------------
+
+
+def test_command_line_defaults_out_to_the_run_figures_folder(tiny_run, tmp_path):
+    import shutil
+
+    run_dir = tmp_path / "run"
+    shutil.copytree(tiny_run[0], run_dir)
+    r = subprocess.run([sys.executable, "-m", "cwyc.figures", str(run_dir), "--no-value-map"],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert (run_dir / "figures" / "competence.png").read_bytes().startswith(PNG)
+    assert f"competence: {run_dir / 'figures' / 'competence.png'}" in r.stdout
+    # Several runs have no one folder of their own: --out is asked for.
+    r = subprocess.run([sys.executable, "-m", "cwyc.figures", str(run_dir), str(run_dir)],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "--out is required with several run directories" in r.stderr
+
+
+def _captured(monkeypatch):
+    figs = []
+    monkeypatch.setattr(figures, "_save", lambda fig, path: figs.append(fig) or path)
+    return figs
+
+
+def test_planner_arrows_point_from_the_predecessor_to_the_task_as_cwyc_graphs_dot(tiny_run, monkeypatch):
+    """``cwyc graph`` writes ``"tool" -> "heavy"`` for B(heavy, tool): planner.png's arrow
+    runs the same way, from the predecessor's node to the task's."""
+    import pandas as pd
+    from matplotlib.patches import FancyArrowPatch
+
+    tasks = ["locomotion", "tool", "heavy"]
+    b = pd.DataFrame(
+        [[1.0, 0.0, 0.0, 0.0], [0.1, 0.9, 0.0, 0.0], [0.0, 0.0, 0.8, 0.2]],
+        index=tasks, columns=["start", *tasks],
+    )
+    # Self-loops (B(heavy, heavy) = 0.2) are left out.
+    assert figures.planner_edges(b) == [("start", "locomotion", 1.0), ("start", "tool", 0.1),
+                                        ("locomotion", "tool", 0.9), ("tool", "heavy", 0.8)]
+    figs = _captured(monkeypatch)
+    monkeypatch.setattr(figures, "_mean_b", lambda g: b)
+    groups = figures.group_runs(figures.load_runs([str(tiny_run[0])]))
+    figures.plot_planner(groups, "unused.png")
+    ax = figs[0].axes[0]
+    nodes = {t.get_text(): t.get_position() for t in ax.texts if t.get_text() in ["start", *tasks]}
+    arrows = [p._posA_posB for p in ax.patches if isinstance(p, FancyArrowPatch)]
+    assert len(arrows) == 4
+    assert (nodes["tool"], nodes["heavy"]) in [tuple(map(tuple, a)) for a in arrows]
+    assert (nodes["heavy"], nodes["tool"]) not in [tuple(map(tuple, a)) for a in arrows]
+
+
+def _value_map(proposed, half=5.0):
+    xs = np.linspace(-4.5, 4.5, 10)
+    value = -np.add.outer(xs**2, (xs - 2.5) ** 2).astype(np.float32)  # max at x = 2.5, y = 0.5
+    return {"xs": xs.tolist(), "ys": xs.tolist(), "value": value, "proposed": proposed,
+            "varied": ["tool.x", "tool.y"], "state": [0.0] * 4, "coordinates": ["agent.x", "agent.y", "tool.x", "tool.y"],
+            "positives": 7, "env_steps": 100, "current": "tool", "next": "heavy"}
+
+
+def test_value_map_explains_a_proposed_goal_away_from_the_grid_max(tiny_run, monkeypatch):
+    best = _value_map([0.0, 0.0])
+    r, c = np.unravel_index(int(np.argmax(best["value"])), best["value"].shape)
+    at_max = [best["xs"][c], best["ys"][r]]
+    assert figures.value_map_note(_value_map(at_max), 5.0) is None
+    note = figures.value_map_note(_value_map([-4.0, -4.0]), 5.0)
+    assert note is not None and "grid max" in note and "Eq. S10" in note and "outside" not in note
+    assert "outside the arena" in figures.value_map_note(_value_map([9.0, -4.0]), 5.0)
+    # The figure carries it, in the panel of that network.
+    import cwyc.training
+
+    figs = _captured(monkeypatch)
+    monkeypatch.setattr(cwyc.training, "goal_value_map", lambda *a, **k: _value_map([-4.0, -4.0]))
+    groups = figures.group_runs(figures.load_runs([str(tiny_run[0])]))
+    assert figures.plot_value_map(groups, "unused.png", top=1, grid=10)
+    texts = [t.get_text() for t in figs[0].axes[0].texts]
+    assert note in texts

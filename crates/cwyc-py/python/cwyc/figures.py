@@ -2,6 +2,7 @@
 
 Command line::
 
+    python -m cwyc.figures RUN_DIR                  # into RUN_DIR/figures
     python -m cwyc.figures RUN_DIR [RUN_DIR ...] --out DIR
     python -m cwyc.figures SWEEP_DIR --out DIR
 
@@ -16,7 +17,9 @@ sweep's groups (preset and variant) instead of by preset; trials not started yet
 ``allocation.png``
     Fig. 1c: the task selector's probability per task over env steps (stacked), per preset.
 ``planner.png``
-    Fig. 3b/c: the task graph and the matrix B of the last cycle, per preset (mean over seeds).
+    Fig. 3b/c: the task graph and the matrix B of the last cycle, per preset (mean over seeds);
+    arrows go from the predecessor to the task, in the order a chain runs, as in
+    ``cwyc graph``'s DOT.
 ``weights.png``
     Fig. 4a / S1: ``min(|w¹|, |w²|)`` of the goal-proposal networks with the most positives
     (or those named with ``--network CURRENT->NEXT``), as coordinate × coordinate matrices
@@ -41,7 +44,7 @@ import json
 import os
 import sys
 from dataclasses import dataclass, field
-from typing import Any, Optional, Sequence
+from typing import Any, Mapping, Optional, Sequence
 
 try:
     import tomllib as _toml
@@ -321,32 +324,45 @@ def _mean_b(g: Group) -> Optional[pd.DataFrame]:
     return out
 
 
+def planner_edges(b: pd.DataFrame, threshold: float = 0.05) -> list[tuple[str, str, float]]:
+    """The arrows of ``planner.png``'s task graph: ``(predecessor, task, B(task, predecessor))``
+    for every ``B ≥ threshold`` (self-loops left out). They point from the predecessor to the
+    task, the order in which a chain runs (``start -> tool -> heavy``), as the edges of
+    ``cwyc graph``'s DOT (``"tool" -> "heavy"``)."""
+    edges = []
+    for t in b.index:
+        for c in b.columns:
+            p = float(b.loc[t, c])
+            if c == t or not np.isfinite(p) or p < threshold:
+                continue
+            edges.append((str(c), str(t), p))
+    return edges
+
+
 def _draw_graph(ax, b: pd.DataFrame, colors: dict[str, Any], threshold: float = 0.05) -> None:
     """Nodes on a circle (``start`` on the left, tasks clockwise in task order); an arrow from
-    each task to each predecessor with ``B ≥ threshold``, width and opacity ∝ probability."""
+    each predecessor to its task for every ``B ≥ threshold`` (:func:`planner_edges`), width
+    and opacity ∝ probability."""
     tasks = list(b.index)
     n = len(tasks) + 1
     angles = np.pi - 2 * np.pi * np.arange(n) / n
     pos = {name: (float(np.cos(a)), float(np.sin(a))) for name, a in zip(["start", *tasks], angles)}
-    for t in tasks:
-        for c in b.columns:
-            p = float(b.loc[t, c])
-            if c == t or c not in pos or not np.isfinite(p) or p < threshold:
-                continue
-            # The paper's convention: the arrow points to the preceding task.
-            ax.add_patch(FancyArrowPatch(
-                pos[t], pos[c], arrowstyle="-|>", mutation_scale=14,
-                linewidth=0.4 + 4.0 * p, color="0.15", alpha=0.25 + 0.75 * p,
-                connectionstyle="arc3,rad=0.15", shrinkA=22, shrinkB=22, zorder=2,
-            ))
-            if p >= 0.3:
-                (x0, y0), (x1, y1) = pos[t], pos[c]
-                mx, my = (x0 + x1) / 2, (y0 + y1) / 2
-                # The arc bends to the right of the direction of travel.
-                dx, dy = x1 - x0, y1 - y0
-                ax.text(mx + 0.15 * dy * 0.5, my - 0.15 * dx * 0.5, f"{p:.2f}", fontsize=7,
-                        ha="center", va="center", zorder=5,
-                        bbox=dict(boxstyle="round,pad=0.1", fc="w", ec="none", alpha=0.8))
+    for tail, head, p in planner_edges(b, threshold):
+        if tail not in pos or head not in pos:
+            continue
+        ax.add_patch(FancyArrowPatch(
+            pos[tail], pos[head], arrowstyle="-|>", mutation_scale=14,
+            linewidth=0.4 + 4.0 * p, color="0.15", alpha=0.25 + 0.75 * p,
+            connectionstyle="arc3,rad=0.15", shrinkA=22, shrinkB=22, zorder=2,
+        ))
+        if p >= 0.3:
+            (x0, y0), (x1, y1) = pos[tail], pos[head]
+            mx, my = (x0 + x1) / 2, (y0 + y1) / 2
+            # The arc bends to the right of the direction of travel.
+            dx, dy = x1 - x0, y1 - y0
+            ax.text(mx + 0.15 * dy * 0.5, my - 0.15 * dx * 0.5, f"{p:.2f}", fontsize=7,
+                    ha="center", va="center", zorder=5,
+                    bbox=dict(boxstyle="round,pad=0.1", fc="w", ec="none", alpha=0.8))
     for name, (x, y) in pos.items():
         ax.text(x, y, name, ha="center", va="center", fontsize=8, zorder=4,
                 bbox=dict(boxstyle="round,pad=0.4", fc=colors.get(name, "0.85"), ec="k",
@@ -358,8 +374,8 @@ def _draw_graph(ax, b: pd.DataFrame, colors: dict[str, Any], threshold: float = 
 
 
 def plot_planner(groups: Sequence[Group], path: str) -> Optional[str]:
-    """Fig. 3b/c: task graph (arrows to the preceding task, width ∝ probability, labelled
-    from 0.3) and the matrix B of the last cycle (rows: task, columns: predecessor; self-loops
+    """Fig. 3b/c: task graph (arrows from the predecessor to the task, as ``cwyc graph``'s DOT;
+    width ∝ probability, labelled from 0.3) and the matrix B of the last cycle (rows: task, columns: predecessor; self-loops
     gray)."""
     mats = [(g, _mean_b(g)) for g in groups]
     mats = [(g, b) for g, b in mats if b is not None]
@@ -520,6 +536,31 @@ def _object_positions(state: Sequence[float], coords: Sequence[str]) -> dict[str
     return out
 
 
+def value_map_note(vm: Mapping[str, Any], half: float) -> Optional[str]:
+    """What ``value_map.png`` says in a panel whose proposed goal is not at the lattice's best
+    point (more than one cell away), and why they differ: the proposal is the goal part of
+    G's maximiser over the whole state (Eq. S10: every coordinate free), with exploration
+    noise and not clipped to the arena, while the map varies only the goal coordinates with
+    the rest of ``s`` fixed (``None``: they agree, or G is constant)."""
+    xs, ys, v = np.asarray(vm["xs"]), np.asarray(vm["ys"]), np.asarray(vm["value"])
+    proposed = list(vm.get("proposed") or [])
+    if len(proposed) < 2 or v.size == 0 or float(np.ptp(v)) <= 1e-6 * max(1.0, float(np.abs(v).max())):
+        return None
+    r, c = np.unravel_index(int(np.argmax(v)), v.shape)
+    best = (float(xs[c]), float(ys[r]))
+    cell = max(float(xs[1] - xs[0]) if len(xs) > 1 else 0.0, float(ys[1] - ys[0]) if len(ys) > 1 else 0.0)
+    gap = float(np.hypot(proposed[0] - best[0], proposed[1] - best[1]))
+    if gap <= cell:
+        return None
+    outside = max(abs(proposed[0]), abs(proposed[1])) > half
+    return (
+        f"proposed goal (X) is {gap:.2f} from the grid max (star): the proposal is the goal part\n"
+        "of G's maximiser over the whole state (Eq. S10), with exploration noise, unclipped"
+        + (" (here outside the arena)" if outside else "")
+        + ";\nthe map moves only the goal coordinates, the rest of s fixed"
+    )
+
+
 def plot_value_map(
     groups: Sequence[Group],
     path: str,
@@ -574,7 +615,11 @@ def plot_value_map(
         if len(vm.get("proposed", [])) >= 2:
             ax.scatter([vm["proposed"][0]], [vm["proposed"][1]], marker="X", s=90,
                        color="orange", edgecolor="k", zorder=5, label="proposed goal")
-        ax.legend(fontsize=7, loc="lower right")
+        note = value_map_note(vm, half)
+        if note is not None:
+            ax.text(0.02, 0.02, note, transform=ax.transAxes, ha="left", va="bottom", fontsize=6.5,
+                    zorder=6, bbox=dict(boxstyle="round", fc="w", alpha=0.85))
+        ax.legend(fontsize=7, loc="upper right")
         ax.set_xlim(-half, half)
         ax.set_ylim(-half, half)
         ax.set_aspect("equal")
@@ -677,7 +722,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     )
     ap.add_argument("run_dirs", nargs="+", metavar="RUN_DIR",
                     help="run directories, or sweep directories (with sweep.json)")
-    ap.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    ap.add_argument("--out", metavar="DIR",
+                    help="output folder (default, for one RUN_DIR: RUN_DIR/figures)")
     ap.add_argument("--top", type=int, default=3,
                     help="goal-proposal networks to draw (most positives first)")
     ap.add_argument("--network", action="append", metavar="CURRENT->NEXT",
@@ -687,6 +733,10 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                     help="skip Fig. 5 (it loads each preset's newest checkpoint)")
     ap.add_argument("--value-grid", type=int, default=41, help="points per side of Fig. 5")
     args = ap.parse_args(argv)
+    if args.out is None:
+        if len(args.run_dirs) != 1:
+            ap.error("--out is required with several run directories")
+        args.out = os.path.join(args.run_dirs[0], "figures")
     written = make_figures(args.run_dirs, args.out, top=args.top, networks=args.network,
                            value_map=not args.no_value_map, value_grid=args.value_grid)
     for name, p in written.items():
