@@ -5,8 +5,10 @@
 //! (throughput measurements). The program parses arguments, shows progress, handles signals
 //! and prints; everything it runs is in the libraries.
 //! Errors are printed with their whole cause chain and exit with code 2. A training run stopped
-//! by SIGINT/SIGTERM after writing its checkpoint exits with code 3 (`EXIT_INTERRUPTED`), so a
-//! batch script can tell "stopped cleanly, resume with `--resume auto`" from a failure.
+//! by SIGINT/SIGTERM after writing its checkpoint is no error: it prints what happened and the
+//! exact command that continues it (`cwyc train --run-dir D --resume auto`), without `error:`,
+//! and exits with code 3 (`EXIT_INTERRUPTED`), so a batch script can tell "stopped cleanly"
+//! from a failure.
 //! Everything printed to stdout goes through `out!` / `outln!`, which return a failed write
 //! (a full disk, `/dev/full`) as such an error naming stdout instead of panicking as `print!`
 //! does; a closed pipe still ends the program through SIGPIPE (`default_sigpipe`).
@@ -136,12 +138,19 @@ fn main() -> ExitCode {
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(err) => {
-            eprintln!("error: {}", message(&err));
             let interrupted = matches!(
                 err.downcast_ref::<cwyc_core::experiment::Error>(),
                 Some(cwyc_core::experiment::Error::Interrupted { .. })
             );
-            ExitCode::from(if interrupted { EXIT_INTERRUPTED } else { 2 })
+            if interrupted {
+                // A stop on request is no error: what happened and the command that continues
+                // the run (the outermost context, `train_cmd::with_flags`).
+                eprintln!("{err}");
+                ExitCode::from(EXIT_INTERRUPTED)
+            } else {
+                eprintln!("error: {}", message(&err));
+                ExitCode::from(2)
+            }
         }
     }
 }

@@ -6,8 +6,8 @@ use std::sync::atomic::{AtomicBool, Ordering};
 
 use anyhow::{Context, Result, bail};
 use cwyc_core::experiment::{
-    AGENT_PRESETS, ConfigLayers, Error, PolicyKind, Resume, TrainOptions, eval,
-    task_graph as graph, train_with,
+    AGENT_PRESETS, ConfigLayers, Error, PolicyKind, Resume, TrainOptions, eval, read_run_config,
+    run_checkpoint, task_graph as graph, train_with,
 };
 use cwyc_env::analysis::{reachability, surprise_check};
 use cwyc_env::{ArenaConfig, ArenaExperiment};
@@ -38,15 +38,6 @@ pub struct ConfigArgs {
 }
 
 impl ConfigArgs {
-    fn given(&self) -> bool {
-        self.preset.is_some()
-            || self.env_preset.is_some()
-            || self.config.is_some()
-            || !self.sets.is_empty()
-            || self.seed.is_some()
-            || self.steps.is_some()
-    }
-
     /// The merged, validated config.
     pub fn resolve(&self) -> Result<ArenaExperiment> {
         let file = match &self.config {
@@ -81,9 +72,12 @@ pub struct TrainArgs {
     /// Run directory (default `runs/<preset>-<env>-seed<seed>`).
     #[arg(long)]
     run_dir: Option<PathBuf>,
-    /// `auto`: continue the run in --run-dir if it has a checkpoint, else start; a directory:
-    /// continue that run (with its own config unless config options are given).
-    #[arg(long, value_name = "auto|DIR")]
+    /// `never` (the default: a --run-dir that holds a run is refused), `auto` (continue the
+    /// run in --run-dir if it has a checkpoint, else start it) or `required` (continue it; no
+    /// checkpoint is an error), as Python's `resume=`. Resuming a --run-dir without
+    /// --preset/--env/--config takes the run's own config.toml, with --set/--seed/--steps over
+    /// it. `--resume DIR` is the deprecated spelling of `--run-dir DIR --resume required`.
+    #[arg(long, value_name = "never|auto|required")]
     resume: Option<String>,
     /// Threads for rollouts and learning (results do not depend on it; default: all cores).
     #[arg(long)]
@@ -105,40 +99,94 @@ fn threads(given: Option<usize>) -> Result<usize> {
     }
 }
 
+/// `--resume`'s value: `never`, `auto` or `required` (Python's `resume=`), or the deprecated
+/// `--resume DIR` (`--run-dir DIR --resume required`), with a warning that says so.
+fn parse_resume(value: Option<&str>) -> (Resume, Option<PathBuf>) {
+    match value {
+        None | Some("never") => (Resume::Never, None),
+        Some("auto") => (Resume::Auto, None),
+        Some("required") => (Resume::Required, None),
+        Some(dir) => {
+            eprintln!(
+                "warning: `--resume {dir}` is deprecated: write `--run-dir {dir} --resume required` \
+                 (--resume takes never, auto or required, as Python's resume=)"
+            );
+            (Resume::Required, Some(PathBuf::from(dir)))
+        }
+    }
+}
+
+/// `s` as one shell word (single-quoted unless it is plain).
+fn shell_word(s: &str) -> String {
+    let plain = !s.is_empty()
+        && s.chars()
+            .all(|c| c.is_ascii_alphanumeric() || "_-./+=:,@%".contains(c));
+    if plain {
+        s.to_string()
+    } else {
+        format!("'{}'", s.replace('\'', r"'\''"))
+    }
+}
+
+/// The command that continues the run in `dir` exactly: its own `config.toml` is the config
+/// of a `--resume auto` without config options.
+fn resume_command(dir: &std::path::Path, threads: Option<usize>) -> String {
+    let mut cmd = format!(
+        "cwyc train --run-dir {} --resume auto",
+        shell_word(&dir.display().to_string())
+    );
+    if let Some(t) = threads {
+        cmd.push_str(&format!(" --threads {t}"));
+    }
+    cmd
+}
+
 /// Runs `cwyc train`.
 pub fn run_train(args: TrainArgs) -> Result<()> {
-    let (run_dir, resume) = match args.resume.as_deref() {
-        None => (None, Resume::Never),
-        Some("auto") => (None, Resume::Auto),
-        Some(dir) => (Some(PathBuf::from(dir)), Resume::Required),
-    };
-    let config = match &run_dir {
-        Some(_) if !args.config.given() => None,
-        // `--resume DIR` with config options: they apply over the run's own config (its
-        // `config.toml` as the `--config` layer), not over the defaults, so `--steps` extends
-        // a run of any seed.
-        Some(dir) if args.config.config.is_none() && dir.join("config.toml").is_file() => {
-            let mut layers = args.config.clone();
-            layers.config = Some(dir.join("config.toml"));
-            Some(layers.resolve()?)
-        }
-        _ => Some(args.config.resolve()?),
-    };
-    let run_dir = match (run_dir, args.run_dir, &config) {
-        (Some(a), Some(b), _) if a != b => {
+    let (resume, legacy_dir) = parse_resume(args.resume.as_deref());
+    let given_dir = match (legacy_dir, args.run_dir.clone()) {
+        (Some(a), Some(b)) if a != b => {
             bail!(
                 "--resume {} and --run-dir {} differ",
                 a.display(),
                 b.display()
             )
         }
-        (Some(a), _, _) => a,
-        (None, Some(b), _) => b,
-        (None, None, Some(c)) => {
-            PathBuf::from(format!("runs/{}-{}-seed{}", c.preset, c.env_preset, c.seed))
-        }
-        (None, None, None) => unreachable!("a config is resolved unless a directory is resumed"),
+        (Some(a), _) => Some(a),
+        (None, b) => b,
     };
+    // Resuming a run directory without --preset/--env/--config: the run's own config is the
+    // base layer (its preset, arena and config.toml), so --set/--seed/--steps apply over
+    // what the run used (as in Python's `train(run_dir=…, resume=…)`).
+    let stored = match &given_dir {
+        Some(dir)
+            if resume != Resume::Never
+                && args.config.preset.is_none()
+                && args.config.env_preset.is_none()
+                && args.config.config.is_none()
+                && dir.join("config.toml").is_file() =>
+        {
+            Some(dir)
+        }
+        _ => None,
+    };
+    let config = match stored {
+        Some(dir) => {
+            let run = read_run_config::<ArenaConfig>(dir)?;
+            let mut layers = args.config.clone();
+            layers.preset = Some(run.preset);
+            layers.env_preset = Some(run.env_preset);
+            layers.config = Some(dir.join("config.toml"));
+            layers.resolve()?
+        }
+        None => args.config.resolve()?,
+    };
+    let run_dir = given_dir.unwrap_or_else(|| {
+        PathBuf::from(format!(
+            "runs/{}-{}-seed{}",
+            config.preset, config.env_preset, config.seed
+        ))
+    });
     let stop = Arc::new(AtomicBool::new(false));
     {
         let stop = stop.clone();
@@ -160,13 +208,13 @@ pub fn run_train(args: TrainArgs) -> Result<()> {
     eprintln!("run directory: {}", run_dir.display());
     let mut reporter = Reporter::new(args.no_bar);
     let result = train_with(
-        config.as_ref(),
+        Some(&config),
         &opts,
         &mut || stop.load(Ordering::SeqCst),
         &mut |e| reporter.event(e),
     );
     reporter.finish();
-    let summary = result.map_err(with_flags)?;
+    let summary = result.map_err(|e| with_flags(e, &run_dir, args.threads))?;
     outln!(
         "{}",
         serde_json::to_string_pretty(&summary).context("summary")?
@@ -175,13 +223,18 @@ pub fn run_train(args: TrainArgs) -> Result<()> {
 }
 
 /// The driver's error with the command-line flags that answer it: a fresh start in a directory
-/// that holds a run, and an interrupted run, are continued with `--resume auto`.
-fn with_flags(e: Error) -> anyhow::Error {
+/// that holds a run is continued with `--resume auto`; an interrupted run is no error, and its
+/// message (printed without `error:`, `main`) is the command that continues it.
+fn with_flags(e: Error, run_dir: &std::path::Path, threads: Option<usize>) -> anyhow::Error {
     match &e {
         Error::RunExists { .. } => anyhow::Error::new(e)
             .context("pass --resume auto to continue that run, or choose another --run-dir"),
-        Error::Interrupted { .. } => {
-            anyhow::Error::new(e).context("stopped; continue with --resume auto")
+        Error::Interrupted { cycle } => {
+            let text = format!(
+                "interrupted after cycle {cycle}: checkpoint written; continue the run with\n  {}",
+                resume_command(run_dir, threads)
+            );
+            anyhow::Error::new(e).context(text)
         }
         _ => e.into(),
     }
@@ -198,15 +251,75 @@ fn load_run(dir: &std::path::Path) -> Result<eval::Loaded<ArenaConfig>> {
     Ok(loaded)
 }
 
+/// The config options of `cwyc eval` without `--run-dir` (a fresh agent): those of
+/// [`ConfigArgs`] but `--seed` (eval's own), hidden from `eval --help`, which shows what
+/// evaluating a run accepts (its `after_help` names these).
+#[derive(clap::Args, Debug, Clone, Default)]
+pub struct FreshAgentArgs {
+    /// Agent preset of a fresh agent (without --run-dir).
+    #[arg(long, hide = true)]
+    preset: Option<String>,
+    /// Arena preset of a fresh agent (without --run-dir).
+    #[arg(long = "env", hide = true)]
+    env_preset: Option<String>,
+    /// A TOML file merged over the preset (without --run-dir).
+    #[arg(long, hide = true, value_name = "FILE.toml")]
+    config: Option<PathBuf>,
+    /// Override one config key (without --run-dir; repeatable).
+    #[arg(long = "set", hide = true, value_name = "KEY=VALUE")]
+    sets: Vec<String>,
+    /// Budget in env steps (without --run-dir; has no effect on an evaluation).
+    #[arg(long, hide = true)]
+    steps: Option<u64>,
+}
+
+impl FreshAgentArgs {
+    fn given(&self) -> Option<&'static str> {
+        [
+            (self.preset.is_some(), "--preset"),
+            (self.env_preset.is_some(), "--env"),
+            (self.config.is_some(), "--config"),
+            (!self.sets.is_empty(), "--set"),
+            (self.steps.is_some(), "--steps"),
+        ]
+        .into_iter()
+        .find_map(|(given, name)| given.then_some(name))
+    }
+
+    fn layers(&self, seed: Option<u64>) -> ConfigArgs {
+        ConfigArgs {
+            preset: self.preset.clone(),
+            env_preset: self.env_preset.clone(),
+            config: self.config.clone(),
+            sets: self.sets.clone(),
+            seed,
+            steps: self.steps,
+        }
+    }
+}
+
 /// `cwyc eval`.
 #[derive(clap::Args, Debug)]
+#[command(
+    after_help = "Without --run-dir a fresh agent is evaluated, built from the config \
+options of `cwyc config` (--preset, --env, --config, --set), e.g. \
+`cwyc eval --preset crafted --policy scripted` (tests the chain machinery); --checkpoint needs \
+--run-dir."
+)]
 pub struct EvalArgs {
-    /// Run directory: evaluate its newest checkpoint. Without it, a fresh agent is built from
-    /// the config options (`--preset crafted --policy scripted` tests the chain machinery).
+    /// Run directory: evaluate its newest checkpoint (or --checkpoint).
     #[arg(long)]
     run_dir: Option<PathBuf>,
+    /// The checkpoint to evaluate instead of the newest: a cycle number (`40`), a name in
+    /// RUN_DIR/checkpoints (`cycle-00000040`) or a checkpoint directory's path.
+    #[arg(long, value_name = "CYCLE|NAME|PATH")]
+    checkpoint: Option<String>,
+    /// Seed of the evaluation's start states and action noise (default: the run's seed, so
+    /// every checkpoint of a run is evaluated on the same episodes).
+    #[arg(long)]
+    seed: Option<u64>,
     #[command(flatten)]
-    config: ConfigArgs,
+    fresh: FreshAgentArgs,
     /// Low-level control: `learned` (the SAC learners) or `scripted` (the arena's scripted
     /// controller driven to the chain's subgoals).
     #[arg(long, default_value = "learned")]
@@ -225,6 +338,44 @@ pub struct EvalArgs {
     threads: Option<usize>,
 }
 
+/// The checkpoint directory `--checkpoint` names in run directory `dir`: a cycle number, a
+/// name in `dir/checkpoints`, or a path.
+fn checkpoint_dir(dir: &std::path::Path, given: &str) -> Result<PathBuf> {
+    let candidates = match given.parse::<u64>() {
+        Ok(n) => vec![dir.join("checkpoints").join(format!("cycle-{n:08}"))],
+        Err(_) => vec![PathBuf::from(given), dir.join("checkpoints").join(given)],
+    };
+    match candidates.iter().find(|p| p.is_dir()) {
+        Some(p) => Ok(p.clone()),
+        None => bail!(
+            "--checkpoint {given}: no such checkpoint (give a cycle number, a name in {} or a \
+             checkpoint directory)",
+            dir.join("checkpoints").display()
+        ),
+    }
+}
+
+/// The checkpoint of run directory `dir` that `--checkpoint` names (the newest usable one
+/// without it, [`load_run`]).
+fn load_checkpoint(
+    dir: &std::path::Path,
+    checkpoint: Option<&str>,
+) -> Result<eval::Loaded<ArenaConfig>> {
+    let Some(given) = checkpoint else {
+        return load_run(dir);
+    };
+    let config = read_run_config::<ArenaConfig>(dir)?;
+    let path = checkpoint_dir(dir, given)?;
+    let (agent, progress) = run_checkpoint::load(&path, &config)?;
+    Ok(eval::Loaded {
+        config,
+        agent,
+        progress,
+        checkpoint: path,
+        warnings: Vec::new(),
+    })
+}
+
 /// Runs `cwyc eval`.
 pub fn run_eval(args: EvalArgs) -> Result<()> {
     if args.episodes == 0 {
@@ -240,20 +391,28 @@ pub fn run_eval(args: EvalArgs) -> Result<()> {
     };
     let report = match &args.run_dir {
         Some(dir) => {
-            if args.config.given() {
+            if let Some(flag) = args.fresh.given() {
                 bail!(
-                    "--run-dir evaluates the run's own config; drop --preset/--env/--config/--set/--seed/--steps"
+                    "--run-dir evaluates the run's own config; drop {flag} (the options \
+                     --preset/--env/--config/--set/--steps build a fresh agent, without --run-dir)"
                 );
             }
-            eval::evaluate(&load_run(dir)?, &opts)?
+            let mut loaded = load_checkpoint(dir, args.checkpoint.as_deref())?;
+            if let Some(seed) = args.seed {
+                loaded.config.seed = seed;
+            }
+            eval::evaluate(&loaded, &opts)?
         }
         None => {
+            if args.checkpoint.is_some() {
+                bail!("--checkpoint needs --run-dir (the run whose checkpoint it is)");
+            }
             if policy == PolicyKind::Learned {
                 bail!(
                     "without --run-dir there are no trained policies: give --run-dir DIR or --policy scripted"
                 );
             }
-            let config = args.config.resolve()?;
+            let config = args.fresh.layers(args.seed).resolve()?;
             let agent = cwyc_core::experiment::world::build(&config)?;
             eval::evaluate_agent(&agent, &config, &opts)?
         }

@@ -325,8 +325,11 @@ fn sigterm_and_sigint_checkpoint_and_stop() {
             out.status
         );
         assert!(err.contains("interrupted after cycle"), "{signal}: {err}");
-        // The program names the flag that continues the run; the library does not.
-        assert!(err.contains("--resume auto"), "{signal}: {err}");
+        // A stop on request is no error, and the program prints the exact command that
+        // continues the run (the library does not know it).
+        assert!(!err.contains("error:"), "{signal}: {err}");
+        let command = format!("cwyc train --run-dir {d} --resume auto --threads 2");
+        assert!(err.contains(&command), "{signal}: {err}");
         // `--no-bar`: progress as plain lines from the driver's events.
         assert!(err.contains("cycle 1 | "), "{signal}: {err}");
         let summary: serde_json::Value =
@@ -340,6 +343,12 @@ fn sigterm_and_sigint_checkpoint_and_stop() {
         );
         let (_, complete) = cwyc_core::record::read_messages(&dir.join("log.mcap")).unwrap();
         assert!(complete);
+        // That command, as printed, continues the same run (its config, from config.toml).
+        let words: Vec<&str> = command.split(' ').skip(1).collect();
+        let mut again = words.clone();
+        again.extend(["--no-bar", "--max-cycles", "1"]);
+        let resumed: serde_json::Value = serde_json::from_str(&ok(&again)).unwrap();
+        assert_eq!(resumed["cycles"].as_u64(), Some(cycles + 1), "{signal}");
     }
 }
 
@@ -1051,4 +1060,167 @@ fn resume_takes_the_runs_config_and_refusals_say_what_is_wrong() {
         assert!(err.contains(want) && err.len() < 200, "{set}: {err}");
     }
     ok(&["config", "--set", "env.physics.substeps=100"]);
+}
+
+/// `--resume` takes Python's words, `never`, `auto` and `required`; resuming a `--run-dir`
+/// without --preset/--env/--config takes the run's own config; the old `--resume DIR` still
+/// works, with a warning naming the new spelling.
+#[test]
+fn resume_takes_pythons_vocabulary() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("run");
+    let d = dir.to_str().unwrap();
+    ok(&train_args(d, &["--seed", "7", "--steps", "200"]));
+    fails(
+        &train_args(d, &["--seed", "7", "--steps", "200", "--resume", "never"]),
+        &["already holds a run", "--resume auto"],
+    );
+    let out = cwyc(&[
+        "train",
+        "--run-dir",
+        d,
+        "--resume",
+        "required",
+        "--steps",
+        "400",
+        "--no-bar",
+    ]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    assert!(!err.contains("deprecated"), "{err}");
+    let s: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(
+        (s["seed"].as_u64(), s["cycles"].as_u64()),
+        (Some(7), Some(2))
+    );
+    // `auto` without config options takes the run's config too (seed 7, its TINY sets).
+    let s: serde_json::Value = serde_json::from_str(&ok(&[
+        "train",
+        "--run-dir",
+        d,
+        "--resume",
+        "auto",
+        "--steps",
+        "600",
+        "--no-bar",
+    ]))
+    .unwrap();
+    assert_eq!(
+        (s["seed"].as_u64(), s["cycles"].as_u64()),
+        (Some(7), Some(3))
+    );
+    // The old spelling: same behaviour, and a warning naming the new one.
+    let out = cwyc(&["train", "--resume", d, "--steps", "800", "--no-bar"]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    assert!(
+        err.contains(&format!(
+            "`--resume {d}` is deprecated: write `--run-dir {d} --resume required`"
+        )),
+        "{err}"
+    );
+    let s: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(s["cycles"].as_u64(), Some(4));
+    let empty = tmp.path().join("empty");
+    std::fs::create_dir(&empty).unwrap();
+    fails(
+        &[
+            "train",
+            "--run-dir",
+            empty.to_str().unwrap(),
+            "--resume",
+            "required",
+        ],
+        &["no checkpoint"],
+    );
+    // The help says the words.
+    let help = ok(&["train", "--help"]);
+    assert!(help.contains("--resume <never|auto|required>"), "{help}");
+}
+
+/// `eval --help` lists what evaluating a run accepts (not the config options, which a
+/// `--run-dir` refuses), and `eval` takes `--checkpoint` and `--seed`.
+#[test]
+fn eval_takes_a_checkpoint_and_a_seed_and_its_help_shows_what_a_run_accepts() {
+    let help = ok(&["eval", "--help"]);
+    for shown in [
+        "--run-dir",
+        "--checkpoint",
+        "--seed",
+        "--episodes",
+        "--policy",
+    ] {
+        assert!(help.contains(shown), "{shown} not in {help}");
+    }
+    let options = help
+        .split("\n\n")
+        .find(|p| p.starts_with("Options:"))
+        .unwrap();
+    for hidden in ["--preset", "--env ", "--config", "--set", "--steps"] {
+        assert!(!options.contains(hidden), "{hidden} in {options}");
+    }
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("run");
+    let d = dir.to_str().unwrap();
+    ok(&train_args(
+        d,
+        &[
+            "--seed",
+            "7",
+            "--steps",
+            "400",
+            "--set",
+            "run.keep_checkpoints=5",
+        ],
+    ));
+    let eval = |extra: &[&str]| -> serde_json::Value {
+        let mut args = vec![
+            "eval",
+            "--run-dir",
+            d,
+            "--episodes",
+            "2",
+            "--json",
+            "--threads",
+            "2",
+        ];
+        args.extend_from_slice(extra);
+        serde_json::from_str(&ok(&args)).unwrap()
+    };
+    let newest = eval(&[]);
+    assert!(
+        newest["checkpoint"]
+            .as_str()
+            .unwrap()
+            .ends_with("cycle-00000002")
+    );
+    let first = eval(&["--checkpoint", "1"]);
+    assert!(
+        first["checkpoint"]
+            .as_str()
+            .unwrap()
+            .ends_with("cycle-00000001")
+    );
+    assert!(first["env_steps"].as_u64() < newest["env_steps"].as_u64());
+    let path = dir.join("checkpoints/cycle-00000001");
+    for given in ["cycle-00000001", path.to_str().unwrap()] {
+        assert_eq!(eval(&["--checkpoint", given]), first, "{given}");
+    }
+    // --seed: the run's own seed is the default; another one evaluates other episodes.
+    assert_eq!(eval(&["--seed", "7"]), newest);
+    let other = eval(&["--seed", "8", "--policy", "scripted"]);
+    let mine = eval(&["--policy", "scripted"]);
+    assert_ne!(other["tasks"], mine["tasks"]);
+    fails(
+        &["eval", "--run-dir", d, "--checkpoint", "99"],
+        &["--checkpoint 99", "no such checkpoint"],
+    );
+    fails(
+        &["eval", "--checkpoint", "1", "--policy", "scripted"],
+        &["--checkpoint needs --run-dir"],
+    );
+    fails(
+        &["eval", "--run-dir", d, "--preset", "sac"],
+        &["drop --preset"],
+    );
 }
