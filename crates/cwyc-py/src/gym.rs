@@ -409,10 +409,12 @@ pub(crate) fn run_world(run_dir: PathBuf) -> PyResult<(String, String)> {
     Ok((kind, json))
 }
 
-/// `cwyc.evaluate` on a Python world's run: the newest checkpoint with the environment re-made
-/// by `make_adapter`, as the JSON of `cwyc_core::experiment::eval::EvalReport`.
+/// `cwyc.evaluate` on a Python world's run: the newest checkpoint (or `checkpoint`) with the
+/// environment re-made by `make_adapter`, from start states of the run's seed (or `seed`), as
+/// the JSON of `cwyc_core::experiment::eval::EvalReport`.
 #[pyfunction]
-#[pyo3(signature = (run_dir, make_adapter, episodes = 20, stochastic = false, threads = 1))]
+#[pyo3(signature = (run_dir, make_adapter, episodes = 20, stochastic = false, threads = 1, checkpoint = None, seed = None))]
+#[allow(clippy::too_many_arguments)]
 pub(crate) fn evaluate_world(
     py: Python<'_>,
     run_dir: PathBuf,
@@ -420,14 +422,23 @@ pub(crate) fn evaluate_world(
     episodes: usize,
     stochastic: bool,
     threads: usize,
+    checkpoint: Option<PathBuf>,
+    seed: Option<u64>,
 ) -> PyResult<String> {
     let adapter = Arc::new(make_adapter);
     py.detach(|| {
-        let loaded = eval::load_latest_with(&run_dir, |mut c: ExperimentConfig<PythonWorld>| {
-            c.env.make_adapter = Some(adapter);
-            Ok(c)
-        })
+        let mut loaded = crate::training::load_for_eval(
+            &run_dir,
+            checkpoint.as_deref(),
+            |mut c: ExperimentConfig<PythonWorld>| {
+                c.env.make_adapter = Some(adapter);
+                Ok(c)
+            },
+        )
         .map_err(experiment_err)?;
+        if let Some(seed) = seed {
+            loaded.config.seed = seed;
+        }
         let opts = eval::EvalOptions {
             episodes,
             deterministic: !stochastic,

@@ -484,11 +484,35 @@ pub(crate) fn _write_raw_log(
     }
 }
 
-/// `cwyc eval`: per-task success and chain hand-overs from the run's newest checkpoint, with
-/// the learned or the scripted low-level control, as the JSON of
+/// The checkpoint directory `checkpoint` of the run in `run_dir` (it must be that run's), or
+/// without it the newest usable one (`eval::load_latest_with`); `install` completes the run's
+/// config as there.
+pub(crate) fn load_for_eval<W: World>(
+    run_dir: &Path,
+    checkpoint: Option<&Path>,
+    install: impl FnOnce(ExperimentConfig<W>) -> cwyc_core::experiment::Result<ExperimentConfig<W>>,
+) -> cwyc_core::experiment::Result<eval::Loaded<W>> {
+    let Some(dir) = checkpoint else {
+        return eval::load_latest_with(run_dir, install);
+    };
+    let config = install(cwyc_core::experiment::read_run_config::<W>(run_dir)?)?;
+    let (agent, progress) = cwyc_core::experiment::run_checkpoint::load(dir, &config)?;
+    Ok(eval::Loaded {
+        config,
+        agent,
+        progress,
+        checkpoint: dir.to_path_buf(),
+        warnings: Vec::new(),
+    })
+}
+
+/// `cwyc eval`: per-task success and chain hand-overs from the run's newest checkpoint (or
+/// `checkpoint`, a checkpoint directory of the run), with the learned or the scripted
+/// low-level control, from start states of the run's seed (or `seed`), as the JSON of
 /// `cwyc_core::experiment::eval::EvalReport`.
 #[pyfunction]
-#[pyo3(signature = (run_dir, episodes = None, stochastic = None, threads = None, policy = None))]
+#[pyo3(signature = (run_dir, episodes = None, stochastic = None, threads = None, policy = None, checkpoint = None, seed = None))]
+#[allow(clippy::too_many_arguments)]
 pub(crate) fn evaluate(
     py: Python<'_>,
     run_dir: PathBuf,
@@ -496,6 +520,8 @@ pub(crate) fn evaluate(
     stochastic: Option<&Bound<'_, PyAny>>,
     threads: Option<&Bound<'_, PyAny>>,
     policy: Option<&Bound<'_, PyAny>>,
+    checkpoint: Option<PathBuf>,
+    seed: Option<u64>,
 ) -> PyResult<String> {
     let episodes = args::opt_usize_in(episodes, "episodes", args::EPISODES)?.unwrap_or(20);
     let stochastic = match stochastic {
@@ -510,7 +536,11 @@ pub(crate) fn evaluate(
         .map_err(experiment_err)?;
     let threads = thread_count(threads)?;
     py.detach(|| {
-        let loaded = eval::load_latest::<ArenaConfig>(&run_dir).map_err(experiment_err)?;
+        let mut loaded = load_for_eval::<ArenaConfig>(&run_dir, checkpoint.as_deref(), Ok)
+            .map_err(experiment_err)?;
+        if let Some(seed) = seed {
+            loaded.config.seed = seed;
+        }
         let opts = eval::EvalOptions {
             episodes,
             deterministic: !stochastic,

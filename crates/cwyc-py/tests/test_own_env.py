@@ -249,6 +249,9 @@ def test_a_gymnasium_id_trains_resumes_and_evaluates(tmp_path):
     assert resumed["env_steps"] >= 1600 and resumed["cycles"] > first["cycles"]
     report = cwyc.evaluate(d, episodes=2)
     assert set(report["tasks"]) == {"upright"} and report["env_steps"] == resumed["env_steps"]
+    # An older checkpoint and another seed, on your own environment too.
+    older = cwyc.evaluate(d, episodes=2, checkpoint=first["cycles"], seed=5)
+    assert older["env_steps"] == first["env_steps"] and older["checkpoint"].endswith(f"cycle-{first['cycles']:08d}")
     # An id is not an arena preset for the arena's functions, and an unknown name says what env takes.
     with pytest.raises(cwyc.ConfigError, match="Gymnasium id"):
         cwyc.resolve_config(env="Pendulum-v1")

@@ -257,3 +257,29 @@ def test_every_documented_seed_trains_and_resumes(tmp_path, seed):
     assert again["seed"] == seed and again["cycles"] == summary["cycles"] + 1
     with pytest.raises(cwyc.ConfigError, match="seed"):
         cwyc.resolve_config(seed=2**64)
+
+
+def test_evaluate_takes_a_checkpoint_and_a_seed_as_cwyc_eval(tiny_run):
+    """``evaluate(checkpoint=…, seed=…)``, as ``cwyc eval --checkpoint … --seed …``: another
+    checkpoint of the run (a cycle, a name or a path) and other start states."""
+    run_dir, summary = tiny_run
+    names = sorted(n for n in os.listdir(run_dir / "checkpoints") if n.startswith("cycle-"))
+    assert len(names) >= 2, names
+    newest = cwyc.evaluate(run_dir, episodes=2, threads=2)
+    assert newest["checkpoint"].endswith(names[-1])
+    older = cwyc.evaluate(run_dir, episodes=2, threads=2, checkpoint=int(names[-2].split("-")[1]))
+    assert older["checkpoint"].endswith(names[-2]) and older["env_steps"] < newest["env_steps"]
+    assert cwyc.evaluate(run_dir, episodes=2, threads=2, checkpoint=names[-2]) == older
+    assert cwyc.evaluate(run_dir, episodes=2, threads=2, checkpoint=run_dir / "checkpoints" / names[-2]) == older
+    # The run's seed is the default; another seed meets other episodes.
+    assert cwyc.evaluate(run_dir, episodes=2, threads=2, seed=SEED) == newest
+    scripted = cwyc.evaluate(run_dir, episodes=2, threads=2, policy="scripted")
+    other = cwyc.evaluate(run_dir, episodes=2, threads=2, policy="scripted", seed=SEED + 1)
+    assert other["tasks"] != scripted["tasks"]
+    with pytest.raises(cwyc.RunDirError, match="no checkpoint 99999"):
+        cwyc.evaluate(run_dir, episodes=1, checkpoint=99999)
+    for bad in (True, 1.5, b"x"):
+        with pytest.raises(cwyc.ConfigError, match="checkpoint"):
+            cwyc.evaluate(run_dir, episodes=1, checkpoint=bad)
+    with pytest.raises(cwyc.ConfigError, match="seed"):
+        cwyc.evaluate(run_dir, episodes=1, seed=-1)

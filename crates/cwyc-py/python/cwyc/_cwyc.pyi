@@ -97,6 +97,8 @@ def evaluate_world(
     episodes: int = 20,
     stochastic: bool = False,
     threads: int = 1,
+    checkpoint: str | None = None,
+    seed: int | None = None,
 ) -> str: ...
 def train(
     preset: str | None = None,
@@ -139,8 +141,11 @@ def evaluate(
     stochastic: bool = False,
     threads: int | None = None,
     policy: str = "learned",
+    checkpoint: str | None = None,
+    seed: int | None = None,
 ) -> str:
-    """Per-task success and chain hand-overs from the run's newest checkpoint (JSON)."""
+    """Per-task success and chain hand-overs from the run's newest checkpoint or
+    ``checkpoint`` (JSON), from start states of the run's seed or ``seed``."""
 
 def reachability_map(
     run_dir: str, task: str = "heavy", grid: int = 10, starts: int = 20, threads: int | None = None

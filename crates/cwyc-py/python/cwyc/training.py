@@ -769,8 +769,16 @@ def evaluate(
     threads: Optional[int] = None,
     policy: str = "learned",
     env: Any = None,
+    checkpoint: Union[int, PathLike, None] = None,
+    seed: Optional[int] = None,
 ) -> dict[str, Any]:
     """Per-task success and chain hand-overs from the run's newest checkpoint (``cwyc eval``).
+
+    ``checkpoint`` evaluates another checkpoint of the run: a cycle number (``40``), a name in
+    ``run_dir/checkpoints`` (``"cycle-00000040"``) or a checkpoint directory's path (as
+    ``cwyc eval --checkpoint``). ``seed`` draws the start states and action noise from another
+    seed than the run's (the default, so every checkpoint meets the same episodes; ``cwyc eval
+    --seed``).
 
     Each task is the forced final task of ``episodes`` rollouts (planner and goal proposal as
     learned; with ``policy="learned"`` the SAC policies act by their modes unless
@@ -791,6 +799,8 @@ def evaluate(
     stochastic = _args.boolean(stochastic, "stochastic")
     threads = _threads(threads)
     policy = _args.string(policy, "policy")
+    checkpoint = _checkpoint_dir(run_dir, checkpoint)
+    seed = _args.optional_integer(seed, "seed", 0, _SEED_MAX)
     stored = _stored_world(run_dir) if os.path.isdir(run_dir) else None
     if stored is not None:
         if policy != "learned":
@@ -800,13 +810,33 @@ def evaluate(
         )
         return json.loads(
             _cwyc.evaluate_world(run_dir, make_adapter, episodes=episodes, stochastic=stochastic,
-                                 threads=threads or 1)
+                                 threads=threads or 1, checkpoint=checkpoint, seed=seed)
         )
     if env is not None:
         raise ConfigError("env: only for a run on your own environment")
     return json.loads(
         _cwyc.evaluate(run_dir, episodes=episodes, stochastic=stochastic, threads=threads,
-                       policy=policy)
+                       policy=policy, checkpoint=checkpoint, seed=seed)
+    )
+
+
+def _checkpoint_dir(run_dir: str, checkpoint: Any) -> Optional[str]:
+    """The checkpoint directory ``checkpoint`` names in ``run_dir``: ``None`` (the newest), a
+    cycle number, a name in ``run_dir/checkpoints`` or a path."""
+    if checkpoint is None:
+        return None
+    if isinstance(checkpoint, (int, np.integer)) and not isinstance(checkpoint, (bool, np.bool_)):
+        n = _args.integer(checkpoint, "checkpoint", 0, _SEED_MAX)
+        candidates = [os.path.join(run_dir, "checkpoints", f"cycle-{n:08d}")]
+    else:
+        given = _args.path(checkpoint, "checkpoint (a cycle number, a name or a path)")
+        candidates = [given, os.path.join(run_dir, "checkpoints", given)]
+    for c in candidates:
+        if os.path.isdir(c):
+            return c
+    raise _cwyc.RunDirError(
+        f"checkpoint: no checkpoint {checkpoint!r} in {os.path.join(run_dir, 'checkpoints')} "
+        "(give a cycle number, a name there or a checkpoint directory)"
     )
 
 
