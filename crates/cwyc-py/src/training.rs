@@ -387,7 +387,22 @@ pub(crate) fn run_session<W: World>(
             Ok((run_dir.display().to_string(), text))
         }
         Err(e) => match (*e, pending.take()) {
-            (Error::Interrupted { .. }, Some(p)) => Err(p),
+            (Error::Interrupted { cycle }, Some(p)) => {
+                // Ctrl-C: Python's own KeyboardInterrupt, with a note (Python ≥ 3.11) naming
+                // the call that continues the run, as `cwyc train` prints its command.
+                if p.is_instance_of::<PyKeyboardInterrupt>(py) {
+                    let note = format!(
+                        "interrupted after cycle {cycle}: checkpoint written; continue the run \
+                         with cwyc.train(run_dir={:?}, resume=\"auto\")",
+                        run_dir.display().to_string()
+                    );
+                    let value = p.value(py);
+                    if value.hasattr("add_note")? {
+                        value.call_method1("add_note", (note,))?;
+                    }
+                }
+                Err(p)
+            }
             // Stopping failed (e.g. the checkpoint could not be written): the signal's
             // exception still wins, with the failure as its cause.
             (e, Some(p)) => {

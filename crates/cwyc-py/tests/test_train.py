@@ -153,12 +153,19 @@ def test_ctrl_c_writes_a_checkpoint_then_raises_keyboard_interrupt(tiny_log, tmp
     timer.start()
     started = time.monotonic()
     try:
-        with pytest.raises(KeyboardInterrupt):
+        with pytest.raises(KeyboardInterrupt) as stopped:
             # max_cycles: if the signal is lost, fail after a bounded run instead of hanging.
             tiny_train(run_dir, steps=1_000_000, max_cycles=200)
     finally:
         signal.signal(signal.SIGINT, previous)
     timer.join()
+    # The traceback ends with the call that continues the run (as `cwyc train` prints its
+    # command), in the words of both: resume="auto".
+    import sys
+
+    if sys.version_info >= (3, 11):
+        notes = getattr(stopped.value, "__notes__", [])
+        assert any(f'continue the run with cwyc.train(run_dir="{run_dir}", resume="auto")' in n for n in notes), notes
     assert time.monotonic() - started < 60
     summary = json.loads((run_dir / "summary.json").read_text())
     assert summary["finished"] is False and summary["cycles"] >= 1
