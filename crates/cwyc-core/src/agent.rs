@@ -56,9 +56,13 @@ pub struct AgentConfig {
     /// when the target moves.
     pub resample_goal_every: usize,
     /// Margin kept between a proposed subgoal and the edges of the ranges of the goal
-    /// coordinates ([`EnvSpec::bounds`]; subgoals are clamped to `[lo + margin, hi − margin]`;
-    /// Eq. S10 is unconstrained, `docs/original.md` §15 item 12). A bounded goal coordinate
-    /// must be wider than `2 · margin`.
+    /// coordinates ([`EnvSpec::bounds`]), in units of the precision δ of the coordinate's task
+    /// (the smallest δ where several tasks share it): subgoals are clamped to
+    /// `[lo + margin·δ, hi − margin·δ]` (Eq. S10 is unconstrained, `docs/original.md` §15 item
+    /// 12). The default 0.6 is the original's 0.6 m on the arena, where δ = 1 (an object's
+    /// half size: its centre cannot get closer to a wall); in δ so that it scales with a
+    /// world (`docs/components.md`, "Scales"). A bounded goal coordinate must be wider than
+    /// `2 · margin·δ`.
     pub goal_margin: f32,
     /// Which goal-conditioned learner each task gets (`kind = "sac"`, the paper's;
     /// [`crate::low_level`]).
@@ -205,24 +209,35 @@ fn stream(seed: u64, label: &str, index: u64) -> Rng {
     Rng::derive(seed, &[tag(label), index])
 }
 
-/// Subgoal bounds: every bounded coordinate of a goal space within `[lo + margin,
-/// hi − margin]`; unbounded ones and those no goal lives in free.
+/// Subgoal bounds: every bounded coordinate of a goal space within `[lo + margin·δ,
+/// hi − margin·δ]` (δ the smallest precision of the tasks whose goal space has the
+/// coordinate); unbounded ones and those no goal lives in free.
 fn goal_bounds(env: &EnvSpec, margin: f32) -> Result<GoalBounds> {
-    let in_goal = |d: usize| env.tasks.iter().any(|t| t.goal_space.indices.contains(&d));
-    let free = [f32::NEG_INFINITY, f32::INFINITY];
     let mut lo = Vec::with_capacity(env.bounds.len());
     let mut hi = Vec::with_capacity(env.bounds.len());
     for (d, &[l, h]) in env.bounds.iter().enumerate() {
-        let [l, h] = if in_goal(d) { [l, h] } else { free };
+        let delta = env
+            .tasks
+            .iter()
+            .filter(|t| t.goal_space.indices.contains(&d))
+            .map(|t| t.delta)
+            .reduce(f32::min);
+        let Some(delta) = delta else {
+            lo.push(f32::NEG_INFINITY);
+            hi.push(f32::INFINITY);
+            continue;
+        };
+        let m = margin * delta;
         let (l, h) = (
-            if l.is_finite() { l + margin } else { l },
-            if h.is_finite() { h - margin } else { h },
+            if l.is_finite() { l + m } else { l },
+            if h.is_finite() { h - m } else { h },
         );
         if l > h {
             return Err(Error::Config {
                 field: "agent.goal_margin".into(),
                 reason: format!(
-                    "{margin} leaves no room for goals in coordinate `{}` ([{}, {}])",
+                    "{margin} (·δ {delta} = {m}) leaves no room for goals in coordinate `{}` \
+                     ([{}, {}])",
                     env.coordinates[d], env.bounds[d][0], env.bounds[d][1]
                 ),
             });

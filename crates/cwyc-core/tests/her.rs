@@ -85,7 +85,6 @@ fn config(relabel: RelabelConfig) -> AgentConfig {
         relabel,
         ..AgentConfig::default()
     };
-    c.goal_margin = 0.05;
     c.selector = SelectorConfig::Uniform(Default::default());
     c.planner = PlannerConfig::Direct(Default::default());
     c.goal_proposal = GoalProposalConfig::Crafted(Default::default());

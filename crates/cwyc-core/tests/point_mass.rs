@@ -81,7 +81,6 @@ fn config() -> AgentConfig {
         rollouts: 4,
         ..AgentConfig::default()
     };
-    c.goal_margin = 0.05;
     c.sac.hidden = vec![64, 64];
     c.sac.train_iterations = 40;
     c.sac.batch_size = 128;
@@ -298,9 +297,10 @@ fn an_inconsistent_environment_is_refused_when_the_agent_is_built() {
         &|s| s.tasks[0].goal_space.indices = vec![9, 1],
         "outside an observation of 4",
     );
-    // A margin wider than the world: refused for a goal coordinate, named.
+    // A margin wider than the world: refused for a goal coordinate, named. The margin is in
+    // units of δ (0.15 here): 7·0.15 > 1.
     let mut c = config();
-    c.goal_margin = 1.5;
+    c.goal_margin = 7.0;
     let e = Agent::new(&c, PointMass::new().spec(), 0)
         .err()
         .expect("refused");
@@ -316,7 +316,11 @@ fn an_inconsistent_environment_is_refused_when_the_agent_is_built() {
     let agent = Agent::new(&c, &spec, 0).unwrap();
     let b = agent.goal_bounds();
     assert_eq!(b.range(4), Some([f32::NEG_INFINITY, f32::INFINITY]));
-    assert_eq!(b.range(0), Some([-1.0 + 0.6, 1.0 - 0.6]));
+    let m = 0.6 * spec.tasks[0].delta;
+    assert_eq!(b.range(0), Some([-1.0 + m, 1.0 - m]));
+    // 6.6·0.15 < 1 leaves room; in world units 6.6 would not.
+    c.goal_margin = 6.6;
+    assert!(Agent::new(&c, &spec, 0).is_ok());
 }
 
 /// The point-mass world as a world of the experiment driver: its description is plain data

@@ -1,7 +1,7 @@
 //! `cwyc reachability`: the paper's Fig. 4(b), the success rate of bringing a task's object to
 //! each point of a grid over the arena, from the same random start states for every point.
 //!
-//! Grid points are cell centres of an `N × N` grid over `±(half_size − goal_margin)`; every
+//! Grid points are cell centres of an `N × N` grid over `±(half_size − goal_margin·δ)`; every
 //! point is tried from `starts` start states (episode seeds from the run's `reachability`
 //! stream), with the final task forced and its goal replaced by the point, planner and goal
 //! proposal as learned, policies acting by their modes.
@@ -75,7 +75,8 @@ pub fn reachability(
         ));
     }
     let cfg = &loaded.config;
-    let e = cfg.env.half_size - cfg.agent.goal_margin;
+    // The agent's subgoal bounds: `goal_margin` is in units of δ (`AgentConfig::goal_margin`).
+    let e = cfg.env.half_size - cfg.agent.goal_margin * cfg.env.tasks.delta;
     let coord = |i: usize| -e + (i as f32 + 0.5) * (2.0 * e / grid as f32);
     let xs: Vec<f32> = (0..grid).map(coord).collect();
     let seed = cfg.seed;
