@@ -26,8 +26,9 @@ SMALL = {
 
 
 class PointMass(gym.Env):
-    """A point agent in [-1, 1]² that pushes a box along when it touches it (the world of
-    core's `tests/point_mass.rs`). No reward, no episode end."""
+    """A point agent in [-1, 1]² that pushes a box along when it touches it (the first version of
+    the point-mass world of core's `tests/worlds`: contact judged at the step's end, which core's
+    world now judges at its start). No reward, no episode end."""
 
     observation_space = gym.spaces.Box(-1.0, 1.0, (4,), np.float32)
     action_space = gym.spaces.Box(-2.0, 2.0, (2,), np.float32)
@@ -88,7 +89,7 @@ def test_the_agent_learns_to_reach_in_a_gymnasium_env_with_the_run_tooling(tmp_p
     assert [s["cycle"] for s in seen] == list(range(1, result["cycles"] + 1))
     assert result["world"] == "python" and result["max_competence"] is None
     assert set(result["final_competence"]) == {"reach", "push"}
-    # The reach task is learned (measured: 0.8 after ≈ 2900 steps; in core's Rust twin of this world after ≈ 4100).
+    # The reach task is learned (measured: 0.8 after ≈ 2900 steps; in core's Rust world after ≈ 4200).
     assert result["final_competence"]["reach"] >= 0.8, seen[-1]
     # The same run directory as the arena's: config, log, checkpoints, summary.
     assert sorted(p.name for p in d.iterdir() if not p.name.startswith(".")) == [

@@ -2,9 +2,10 @@
 //! another one first and ground-truth events of that need (`events`), for surprise recall and
 //! precision against the world's own rules rather than the forward model.
 //!
-//! - [`PointMass`]: `[−1, 1]²`, a point agent (0.15 per step) and a box it pushes while it
-//!   is within 0.15 of it; 25-step episodes, δ 0.15. Tasks `reach`, `push`. Event: the step a
-//!   contact starts (the box moves and did not move the step before).
+//! - [`PointMass`]: `[−1, 1]²`, a point agent (0.15 per step) and a box that moves with the
+//!   agent on every step that starts with the agent within 0.15 of it (so, once touched, it
+//!   keeps its offset and follows); 25-step episodes, δ 0.15. Tasks `reach`, `push`. Event:
+//!   the box's first move.
 //! - [`StickyKey`]: `[0, 20]²`, an agent (1.5 per step) and a key that sticks to it (sits on
 //!   it) for the rest of the episode once the agent comes within 1.5 of it; 40-step episodes,
 //!   δ 1.0. Tasks `agent`, `key`. Event: the step the key attaches.
@@ -54,6 +55,10 @@ pub trait TestWorld: Environment + Send {
     /// The steps `t` (transitions `o_t → o_{t+1}`) of `rollout` at which the enabling
     /// interaction happens, from the world's rules.
     fn events(rollout: &Rollout) -> Vec<usize>;
+    /// Puts the agent (coordinates 0–1) at `offset` from the enabled task's object
+    /// (coordinates 2–3), as a hand-over leaves it, before the first step of an episode;
+    /// returns the observation.
+    fn place_agent_at_object(&mut self, offset: [f32; 2]) -> [f32; 4];
 }
 
 /// See the module docs.
@@ -67,14 +72,26 @@ pub struct PointMass {
 impl PointMass {
     pub const EDGE: f32 = 1.0;
     pub const SPEED: f32 = 0.15;
-    /// As core's `point_mass.rs`. The box follows only moves shorter than the contact
-    /// distance less the agent's offset, which the low level has not learned yet: even the
-    /// crafted baseline (true graph, ideal subgoals) left the box where it was (mean
-    /// box-to-goal gain after the hand-over −0.004 ± 0.023 over 7.6·10⁴ steps of 50-step
-    /// episodes; with contact 0.3 push reached up to 0.34).
+    /// The distance within which a step that starts there moves the box with the agent.
+    ///
+    /// Contact is judged at the step's start. Judged at its end (the earlier rule), the box
+    /// followed only moves `a` with `‖d + a‖ ≤ 0.15` for the agent's offset `d` from the box,
+    /// so a full step in most directions left it behind and SAC's exploration alone lost the
+    /// contact: the push learner by itself, starting in contact (`diagnose_push_alone`),
+    /// succeeded in 0.03–0.12 of its episodes over 4·10⁴ steps and its mode in 0.3–0.6 (on an
+    /// end-of-episode success rule), and even the crafted baseline (true graph, ideal
+    /// subgoals) left the box where it was (box-to-goal gain after the hand-over
+    /// −0.004 ± 0.023 over 7.6·10⁴ steps). With the contact judged at the start, the same
+    /// learner succeeds in 0.84 of its episodes after 5·10³ steps and 0.99 after 10⁴ (the
+    /// agent's "reached, then held").
     pub const CONTACT: f32 = 0.15;
     /// As core's `point_mass.rs`.
     pub const EPISODE: usize = 25;
+
+    /// The observation.
+    pub fn obs(&self) -> [f32; 4] {
+        self.obs
+    }
 }
 
 impl TestWorld for PointMass {
@@ -99,10 +116,18 @@ impl TestWorld for PointMass {
         }
     }
 
+    fn place_agent_at_object(&mut self, offset: [f32; 2]) -> [f32; 4] {
+        self.obs[0] = (self.obs[2] + offset[0]).clamp(-Self::EDGE, Self::EDGE);
+        self.obs[1] = (self.obs[3] + offset[1]).clamp(-Self::EDGE, Self::EDGE);
+        self.obs
+    }
+
     fn events(r: &Rollout) -> Vec<usize> {
-        let moved = |t: usize| r.obs(t)[2..4] != r.obs(t + 1)[2..4];
+        // Once touched the box keeps its offset and follows for the rest of the episode (it
+        // stops only when the agent does): its first move.
         (0..r.len())
-            .filter(|&t| moved(t) && (t == 0 || !moved(t - 1)))
+            .find(|&t| r.obs(t)[2..4] != r.obs(t + 1)[2..4])
+            .into_iter()
             .collect()
     }
 }
@@ -129,8 +154,9 @@ impl Environment for PointMass {
             clamp(self.obs[0] + Self::SPEED * action[0].clamp(-1.0, 1.0)),
             clamp(self.obs[1] + Self::SPEED * action[1].clamp(-1.0, 1.0)),
         );
-        let touching =
-            ((ax - self.obs[2]).powi(2) + (ay - self.obs[3]).powi(2)).sqrt() <= Self::CONTACT;
+        let touching = ((self.obs[0] - self.obs[2]).powi(2) + (self.obs[1] - self.obs[3]).powi(2))
+            .sqrt()
+            <= Self::CONTACT;
         if touching {
             self.obs[2] = clamp(self.obs[2] + (ax - self.obs[0]));
             self.obs[3] = clamp(self.obs[3] + (ay - self.obs[1]));
@@ -184,6 +210,12 @@ impl TestWorld for StickyKey {
             goals: [0.0; 4],
             held: false,
         }
+    }
+
+    fn place_agent_at_object(&mut self, offset: [f32; 2]) -> [f32; 4] {
+        self.obs[0] = (self.obs[2] + offset[0]).clamp(0.0, Self::SIZE);
+        self.obs[1] = (self.obs[3] + offset[1]).clamp(0.0, Self::SIZE);
+        self.obs
     }
 
     fn events(r: &Rollout) -> Vec<usize> {
