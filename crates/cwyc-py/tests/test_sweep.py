@@ -281,3 +281,48 @@ def test_a_sweep_of_your_own_environment_names_it_by_factory(tmp_path):
         bad = {k: v for k, v in bad.items() if v is not None}
         with pytest.raises(cwyc.ConfigError, match=message):
             sweep.expand(bad)
+
+
+def test_steps_and_set_on_the_command_line_make_a_smoke_run_and_list_shows_the_budget(tmp_path):
+    spec_path = write_spec(tmp_path / "tiny.toml", {**SPEC, "steps": 40000})
+    out = tmp_path / "smoke"
+
+    def cli(*extra):
+        return subprocess.run([sys.executable, "-m", "cwyc.sweep", str(spec_path), "--out",
+                               str(out), *extra], capture_output=True, text=True, timeout=300)
+
+    # --list: one line per trial on stdout (with its budget), header and total on stderr.
+    listed = cli("--list")
+    assert listed.returncode == 0, listed.stderr
+    rows = [line.split("\t") for line in listed.stdout.splitlines()]
+    assert len(rows) == 4 and {r[4] for r in rows} == {"40000"}
+    assert listed.stderr.splitlines()[0].split("\t") == ["index", "name", "preset", "seed",
+                                                         "steps", "variant"]
+    assert "4 trials, 160 000 env steps in all" in listed.stderr
+    smoke = cli("--list", "--steps", "400", "--set", "agent.sac.lr=1e-3")
+    assert smoke.returncode == 0, smoke.stderr
+    assert {line.split("\t")[4] for line in smoke.stdout.splitlines()} == {"400"}
+    assert "1 600 env steps in all" in smoke.stderr
+    # The preset's budget when the spec has none (the arena's cwyc: 10^7).
+    no_budget = write_spec(tmp_path / "nobudget.toml",
+                           {k: v for k, v in SPEC.items() if k != "steps"})
+    listed = subprocess.run([sys.executable, "-m", "cwyc.sweep", str(no_budget), "--out",
+                             str(out), "--list"], capture_output=True, text=True, timeout=300)
+    assert listed.returncode == 0, listed.stderr
+    budgets = {line.split("\t")[4] for line in listed.stdout.splitlines()}
+    assert len(budgets) == 1 and int(budgets.pop()) > 40000
+    # A trial of the smoke sweep trains with the command line's budget and key.
+    ran = cli("--trial", "0", "--steps", "400", "--set", "agent.sac.lr=1e-3")
+    assert ran.returncode == 0, ran.stderr
+    config = (out / "runs" / "cwyc-seed0" / "config.toml").read_text()
+    assert "steps = 400" in config and "lr = 0.001" in config
+    assert cwyc.read_summary(out / "runs" / "cwyc-seed0")["env_steps"] >= 400
+    # The same --out with the spec's own settings is another sweep: refused, named.
+    other = cli("--trial", "0")
+    assert other.returncode == 2 and "holds another sweep" in other.stderr
+    # Bad command-line values are errors naming them.
+    bad = cli("--list", "--set", "agent.sac.lr")
+    assert bad.returncode == 2 and "expected KEY=VALUE" in bad.stderr
+    unknown = cli("--list", "--set", "agent.sac.no_such_key=1")
+    assert unknown.returncode == 2 and "no_such_key" in unknown.stderr
+    assert cli("--list", "--set", "steps=5").returncode == 2

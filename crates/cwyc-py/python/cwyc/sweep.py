@@ -232,12 +232,43 @@ def _variants(grid: Any, sample: Any) -> list[dict[str, Any]]:
     return variants
 
 
-def load_spec(spec: Union[PathLike, Mapping[str, Any]]) -> Spec:
+def _literal(text: str) -> Any:
+    """A ``--set`` value: a TOML literal (``1e-3``, ``true``, ``[64, 64]``, ``"x"``), else the
+    text itself as a string."""
+    try:
+        return _toml.loads(f"v = {text}")["v"]
+    except _toml.TOMLDecodeError:
+        return text
+
+
+def _over_spec(data: Mapping[str, Any], steps: Optional[int], sets: Sequence[str]) -> dict[str, Any]:
+    """The spec's fields with the command line's ``--steps`` and ``--set KEY=VALUE`` over them."""
+    data = dict(data)
+    if steps is not None:
+        data["steps"] = _args.integer(steps, "--steps", 1, 2**64 - 1)
+    if sets:
+        overrides = _flatten("", data.get("overrides", {}), "overrides")
+        for item in sets:
+            key, eq, value = str(item).partition("=")
+            if not eq or not key.strip():
+                raise ConfigError(f"--set {item!r}: expected KEY=VALUE, e.g. agent.sac.lr=1e-3")
+            overrides[key.strip()] = _literal(value.strip())
+        data["overrides"] = overrides
+    return data
+
+
+def load_spec(spec: Union[PathLike, Mapping[str, Any]], *, steps: Optional[int] = None,
+              sets: Sequence[str] = ()) -> Spec:
     """Reads (a path) or takes (a dict as TOML would give it) a sweep spec, validates it and
     expands it into its trials.
 
     Every trial's config is resolved as :func:`cwyc.train` resolves it, so everything
     ``cwyc.train`` would reject is rejected here, before any trial starts.
+
+    ``steps`` replaces the spec's step budget and each of ``sets`` (``"KEY=VALUE"``, the value
+    a TOML literal) is added to its ``overrides``, as ``--steps`` and ``--set`` do on the
+    command line (a smoke run of a spec: ``--steps 2000``). Either makes another sweep, which
+    needs its own ``--out``.
 
     Raises:
         ConfigError: an unreadable or invalid spec, an unknown field, preset or config key,
@@ -261,7 +292,7 @@ def load_spec(spec: Union[PathLike, Mapping[str, Any]]) -> Spec:
     else:
         raise ConfigError(f"spec must be a path or a dict, got {_args.describe(spec)}")
     try:
-        return _expand(data, default_name)
+        return _expand(_over_spec(data, steps, sets), default_name)
     except ConfigError as e:
         raise ConfigError(f"{where}: {e}") from None
 
@@ -580,8 +611,37 @@ def _run_one(spec: Spec, out: str, index: int, threads: Optional[int]) -> int:
     return 0
 
 
+def _trial_steps(t: Trial) -> Optional[int]:
+    """The trial's step budget: the spec's, else its preset's (``None`` for your own world
+    without a budget in the spec, whose config is resolved only when it starts)."""
+    if t.steps is not None:
+        return t.steps
+    if t.world is not None:
+        return None
+    resolved = resolve_config(t.preset, env=t.env, overrides=t.overrides, seed=t.seed)
+    return int(_toml.loads(resolved)["steps"])
+
+
+def _print_list(spec: Spec) -> None:
+    """``--list``: one tab-separated line per trial on stdout (so ``| wc -l`` counts them); a
+    header and the sweep's budget on stderr."""
+    print("index\tname\tpreset\tseed\tsteps\tvariant", file=sys.stderr)
+    budgets = []
+    for t in spec.trials:
+        n = _trial_steps(t)
+        budgets.append(n)
+        print(f"{t.index}\t{t.name}\t{t.preset}\t{t.seed}\t{'' if n is None else n}\t"
+              f"{json.dumps(t.variant)}")
+    known = [n for n in budgets if n is not None]
+    total = f"{sum(known):,}".replace(",", " ")
+    rest = "" if len(known) == len(budgets) else f" ({len(budgets) - len(known)} without a budget)"
+    print(f"{len(spec.trials)} trials, {total} env steps in all{rest}, {spec.threads} threads "
+          "per trial", file=sys.stderr)
+
+
 def main(argv: Optional[Sequence[str]] = None) -> int:
-    """``python -m cwyc.sweep SPEC.toml --out DIR [--address ADDR] [--list | --trial I]``."""
+    """``python -m cwyc.sweep SPEC.toml --out DIR [--address ADDR] [--list | --trial I]
+    [--steps N] [--set KEY=VALUE ...]``."""
     ap = argparse.ArgumentParser(
         prog="python -m cwyc.sweep",
         description="Run a sweep (presets x seeds x config overrides) of cwyc.train runs on "
@@ -602,12 +662,17 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     ap.add_argument("--threads", type=int, metavar="N",
                     help="with --trial: training threads (default: the spec's threads)")
     ap.add_argument("--quiet", action="store_true", help="less of Tune's output")
+    ap.add_argument("--steps", type=int, metavar="N",
+                    help="every trial's step budget instead of the spec's (a smoke run; "
+                    "another sweep, so another --out)")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="a config key set in every trial, over the spec's overrides "
+                    "(repeatable; the value is a TOML literal, e.g. agent.sac.lr=1e-3)")
     args = ap.parse_args(argv)
     try:
-        spec = load_spec(args.spec)
+        spec = load_spec(args.spec, steps=args.steps, sets=args.set)
         if args.list:
-            for t in spec.trials:
-                print(f"{t.index}\t{t.name}\t{t.preset}\t{t.seed}\t{json.dumps(t.variant)}")
+            _print_list(spec)
             return 0
         out = os.path.abspath(args.out)
         if args.trial is not None:
