@@ -146,13 +146,14 @@ pub struct LearnedGoalConfig {
     /// `s*` instead of pulling the subgoal; both give "agent and tool at the heavy object"
     /// for tool → heavy.
     pub free_coordinates: FreeCoordinates,
-    /// Which coordinates are related pairwise. Paper, original and default `all` (S8 sums over
-    /// every pair of the observation); `goal_spaces` relates only the tasks' coordinates (the
-    /// entities' positions: the "positional relations between entities" of Suppl. E). Why the
-    /// option: the held flags separate positives from negatives on their own (with
-    /// [`Self::surprise_delay`] the positives hold the object, the negatives do not), the
-    /// argmax may move them (they are free coordinates of S10), and once the flags fit, the
-    /// positional weights get no gradient and the L1/L2 penalties shrink them. Measured in a
+    /// Which coordinates are related pairwise. Paper and original `all` (S8 sums over every
+    /// pair of the observation); ours and default `goal_spaces` relates only the tasks'
+    /// coordinates (the entities' positions: the "positional relations between entities" of
+    /// Suppl. E). Why not the paper's: the held flags separate positives from negatives on
+    /// their own (with [`Self::surprise_delay`] the positives hold the object, the negatives
+    /// do not), the argmax may move them (they are free coordinates of S10), and once the
+    /// flags fit, the positional weights get no gradient and the L1/L2 penalties shrink them.
+    /// Measured in a
     /// `cwyc` run (seed 0, 3·10⁶ steps, `all`): `tool → heavy`'s strongest pair was
     /// `tool.held`–`heavy.held` (2.3), `tool.x`–`heavy.x` ≈ 0, its subgoal 7.8 from the heavy
     /// object, although 70 of its 76 positives had `agent = tool = heavy`; the same run with
