@@ -3,7 +3,7 @@
 
 mod worlds;
 
-use cwyc_core::{Agent, AgentConfig, SuccessTracker};
+use cwyc_core::{Agent, AgentConfig, GoalLearner, SuccessTracker, TaskSpec};
 use worlds::{PointMass, StickyKey, SurpriseScore, TestWorld};
 
 fn small() -> AgentConfig {
@@ -20,7 +20,8 @@ fn small() -> AgentConfig {
 /// Knobs of the ignored diagnostics only (also `SEED`, `CYCLES`):
 /// `SURPRISE=gaussian|robust|running`, `MIN_JUMP`, `BURN_IN`; `CRAFTED` (the true graph and
 /// the ideal subgoals), `CRAFTED_B`, `CRAFTED_G` (one of them); `REWARD_SCALE`, `SAC_ITERS`,
-/// `ALPHA`; `SMALL_FM` (a 32-wide forward model with 20 updates per cycle); `DUMP_FINAL` prints
+/// `ALPHA`, `BUFFER` (SAC's replay capacity); `PROBE` prints the enabled learner's own success
+/// from hand-over-like starts each window; `SMALL_FM` (a 32-wide forward model with 20 updates per cycle); `DUMP_FINAL` prints
 /// the enabled task's final-task rollouts of the last 8 cycles, `DUMP` the flagged steps of the
 /// last 8 cycles' rollouts (positions and distance of the first two objects).
 fn knobs(mut c: AgentConfig, names: [&str; 2]) -> AgentConfig {
@@ -101,12 +102,10 @@ struct Window {
     steps: u64,
 }
 
-/// The enabled task's learner on its own from hand-over-like starts: the agent at 0.7·δ
+/// A learner of the enabled task on its own from hand-over-like starts: the agent at 0.7·δ
 /// from the enabled task's object, the episode less 5 steps. Success rate of its mode and
 /// of its exploring policy over 50 fixed episodes (success as the agent's: reached, then held).
-fn probe_enabled<W: TestWorld>(agent: &Agent) -> (f64, f64) {
-    let task = &agent.tasks()[W::ENABLED];
-    let learner = &agent.learners[W::ENABLED];
+fn probe_enabled<W: TestWorld>(policy: &dyn GoalLearner, task: &TaskSpec) -> (f64, f64) {
     let mut rng = cwyc_core::Rng::derive(7, &[cwyc_core::rng::tag("probe")]);
     let mut wins = [0usize; 2];
     for (mode, wins) in [true, false].into_iter().zip(wins.iter_mut()) {
@@ -122,7 +121,7 @@ fn probe_enabled<W: TestWorld>(agent: &Agent) -> (f64, f64) {
             let steps = env.spec().episode_len - 5;
             let mut tracker = SuccessTracker::begin(task, &obs, &goal);
             for _ in 0..steps {
-                let action = learner.policy.act(&obs, &goal, mode, &mut rng).unwrap();
+                let action = policy.act(&obs, &goal, mode, &mut rng).unwrap();
                 obs = env.step(&action).unwrap().to_vec();
                 if tracker.update(task, &obs, &goal) {
                     *wins += 1;
@@ -236,7 +235,10 @@ fn diagnose<W: TestWorld>(
                 .unwrap()
                 .map(|g| (g.mean_distance, g.within_delta));
             if std::env::var("PROBE").is_ok() {
-                let (mode, explore) = probe_enabled::<W>(&agent);
+                let (mode, explore) = probe_enabled::<W>(
+                    agent.learners[W::ENABLED].policy.as_ref(),
+                    &agent.tasks()[W::ENABLED],
+                );
                 let l = cycle.learn.sac[W::ENABLED];
                 eprintln!(
                     "probe: the enabled task's learner from hand-over-like starts: mode {mode:.2} \
@@ -378,8 +380,9 @@ fn diagnose_sticky_key() {
 /// agent within the contact distance of the box (as a hand-over leaves it), and one SAC
 /// learner of the `small()` shape learns to bring the box to its goal. Prints the success
 /// rate (as the agent's: reached, then held; the episode ends there), that of the policy's
-/// mode, and the box's mean gain towards its goal per 100 episodes. Knobs: `SEED`, `EPISODES`, `REWARD_SCALE`, `ALPHA`, `SAC_ITERS`,
-/// `RANDOM` (uniform random actions, no learning: the floor), `JUNK=n` (the first `n`
+/// mode from hand-over-like starts (`probe_enabled`), and the box's mean gain towards its
+/// goal per 100 episodes. Knobs: `SEED`, `EPISODES`, `REWARD_SCALE`, `ALPHA`, `SAC_ITERS`,
+/// `HIDDEN`, `LR`, `DISCOUNT`, `AUTO_ALPHA`, `BUFFER`, `RANDOM` (uniform random actions, no learning: the floor), `JUNK=n` (the first `n`
 /// episodes start from the reset's random state instead, as push attempts from the start do).
 #[test]
 #[ignore = "diagnostic: the point-mass push learner alone"]
@@ -473,31 +476,14 @@ fn diagnose_push_alone() {
             }
         }
         if (e + 1) % 100 == 0 {
-            // The policy's mode on 50 fresh episodes (not stored).
-            let mut mode_wins = 0;
-            for k in 0..50u64 {
-                let mut env = PointMass::make();
-                env.reset(u64::MAX - k).unwrap();
-                let o = env.place_agent_at_object([0.05, -0.05]);
-                let goal = env.goal(1).to_vec();
-                let task = env.spec().tasks[1].clone();
-                let mut tracker = SuccessTracker::begin(&task, &o, &goal);
-                for _ in 0..PointMass::EPISODE {
-                    let o = env.obs();
-                    let action = sac.act(&o, &goal, true, &mut rng).unwrap();
-                    env.step(&action).unwrap();
-                    if tracker.update(&task, &env.obs(), &goal) {
-                        mode_wins += 1;
-                        break;
-                    }
-                }
-            }
+            // The policy's mode from hand-over-like starts (not stored).
+            let (mode, _) = probe_enabled::<PointMass>(&sac, &env.spec().tasks[1]);
             eprintln!(
                 "episodes {:5} steps {:6} success {:.2} mode {:.2} gain {:.3} losses {:?}",
                 e + 1,
                 (e + 1) * PointMass::EPISODE,
                 wins as f64 / 100.0,
-                mode_wins as f64 / 50.0,
+                mode,
                 gain / 100.0,
                 last_losses
             );

@@ -82,7 +82,7 @@ impl PointMass {
     /// end-of-episode success rule), and even the crafted baseline (true graph, ideal
     /// subgoals) left the box where it was (box-to-goal gain after the hand-over
     /// −0.004 ± 0.023 over 7.6·10⁴ steps). With the contact judged at the start, the same
-    /// learner succeeds in 0.84 of its episodes after 5·10³ steps and 0.99 after 10⁴ (the
+    /// learner succeeds in 0.84 of its episodes after 5·10³ steps and 0.98–1.00 after 10⁴ (the
     /// agent's "reached, then held").
     pub const CONTACT: f32 = 0.15;
     /// As core's `point_mass.rs`.

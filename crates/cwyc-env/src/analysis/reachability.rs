@@ -1,7 +1,8 @@
 //! `cwyc reachability`: the paper's Fig. 4(b), the success rate of bringing a task's object to
 //! each point of a grid over the arena, from the same random start states for every point.
 //!
-//! Grid points are cell centres of an `N × N` grid over `±(half_size − goal_margin·δ)`; every
+//! Grid points are cell centres of an `N × N` grid over the agent's subgoal bounds of the
+//! task's goal coordinates (`±(half_size − goal_margin·δ)` on the arena); every
 //! point is tried from `starts` start states (episode seeds from the run's `reachability`
 //! stream), with the final task forced and its goal replaced by the point, planner and goal
 //! proposal as learned, policies acting by their modes.
@@ -75,10 +76,20 @@ pub fn reachability(
         ));
     }
     let cfg = &loaded.config;
-    // The agent's subgoal bounds: `goal_margin` is in units of δ (`AgentConfig::goal_margin`).
-    let e = cfg.env.half_size - cfg.agent.goal_margin * cfg.env.tasks.delta;
-    let coord = |i: usize| -e + (i as f32 + 0.5) * (2.0 * e / grid as f32);
-    let xs: Vec<f32> = (0..grid).map(coord).collect();
+    // The cells cover the agent's own subgoal bounds of the task's goal coordinates.
+    let axis = |j: usize| -> Result<Vec<f32>> {
+        let d = loaded.agent.tasks()[ti].goal_space.indices[j];
+        let [lo, hi] = loaded
+            .agent
+            .goal_bounds()
+            .range(d)
+            .filter(|r| r.iter().all(|v| v.is_finite()))
+            .ok_or_else(|| Error::config("task", format!("`{task}` has an unbounded goal")))?;
+        Ok((0..grid)
+            .map(|i| lo + (i as f32 + 0.5) * ((hi - lo) / grid as f32))
+            .collect())
+    };
+    let (xs, ys) = (axis(0)?, axis(1)?);
     let seed = cfg.seed;
     let jobs_all: Vec<(usize, usize, usize)> = (0..grid)
         .flat_map(|r| (0..grid).flat_map(move |c| (0..starts).map(move |s| (r, c, s))))
@@ -94,7 +105,7 @@ pub fn reachability(
             .map(|&(r, c, s)| {
                 let spec = RolloutSpec {
                     final_task: Some(ti),
-                    final_goal: Some(vec![xs[c], xs[r]]),
+                    final_goal: Some(vec![xs[c], ys[r]]),
                     deterministic: true,
                     ..RolloutSpec::default()
                 };
@@ -127,8 +138,8 @@ pub fn reachability(
         env_steps: loaded.progress.env_steps,
         grid,
         starts,
-        ys: xs.clone(),
         xs,
+        ys,
         success,
         coverage,
     })
