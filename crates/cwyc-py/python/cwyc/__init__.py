@@ -37,6 +37,7 @@ from ._cwyc import (  # noqa: E402
 )
 from .envs import ToolUseEnv, ToolUseGoalEnv, ToolUseVectorEnv  # noqa: E402
 from .log import RunLog, read_log  # noqa: E402
+from . import callbacks  # noqa: E402  (cwyc.callbacks.tensorboard / .wandb; extras imported lazily)
 from .training import (  # noqa: E402
     evaluate,
     goal_value_map,

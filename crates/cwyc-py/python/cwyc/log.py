@@ -1,4 +1,6 @@
-"""Reading a run log (``log.mcap``) into pandas DataFrames: :func:`read_log`.
+"""Reading a run log (``log.mcap``) into pandas DataFrames: :func:`read_log`; its scalars
+under TensorBoard / W&B tags (:func:`scalars`) and their export as a TensorBoard event file
+(:func:`export_tensorboard`, ``python -m cwyc.log RUN --tensorboard DIR``).
 
 One DataFrame per topic, one row per message (``/rollouts``: one per rollout;
 ``/goal_proposal/weights``: one per network and message), every frame with the columns
@@ -12,6 +14,9 @@ from __future__ import annotations
 import json
 import os
 import re
+import shutil
+import tempfile
+import warnings
 from collections.abc import Iterable
 from typing import Any, Optional, Union
 
@@ -19,11 +24,17 @@ import numpy as np
 import pandas as pd
 
 from . import _args, _cwyc
-from ._cwyc import ConfigError, LogError
+from ._cwyc import ConfigError, CwycError, LogError
 
 PathLike = Union[str, "os.PathLike[str]"]
 
-__all__ = ["read_log", "RunLog", "TOPICS", "planner_matrix", "weight_matrix"]
+__all__ = ["read_log", "RunLog", "TOPICS", "planner_matrix", "weight_matrix", "scalars",
+           "export_tensorboard", "competence_tag", "timing_tag"]
+
+# ``python -m cwyc.log``: ``import cwyc`` has already imported this module, which runpy warns
+# about before running it as ``__main__``; ``__main__`` below calls the package's ``main``.
+warnings.filterwarnings("ignore", message=r"'cwyc\.log' found in sys\.modules",
+                        category=RuntimeWarning)
 
 #: Topic → key of :func:`read_log`'s result.
 TOPICS = {
@@ -362,3 +373,234 @@ def weight_matrix(min_abs: Any, pairs: list[list[int]], n: int) -> np.ndarray:
     for v, (i, j) in zip(np.asarray(min_abs, dtype=np.float32), pairs):
         w[i, j] = w[j, i] = v
     return w
+
+
+# -- scalars: the tag names shared by the live callbacks (cwyc.callbacks) and the export --
+
+#: The topics :func:`scalars` reads.
+SCALAR_TOPICS = ("competence", "allocation", "planner", "losses", "timing", "weights")
+
+# The counters every frame starts with; never a scalar of their own (env_steps is the step).
+_COUNTERS = ("log_time", "cycle", "env_steps")
+
+
+def _name(name: str) -> str:
+    # TensorBoard's writers allow letters, digits and ``_ - . /`` in a tag (tensorboardX
+    # replaces the rest by ``_``): so do the tags here, for TensorBoard and W&B alike.
+    return re.sub(r"[^-\w.]", "_", name)
+
+
+def competence_tag(name: str) -> str:
+    """The tag of a task's competence (``competence/<task>``), of ``overall`` or of
+    ``best_overall``."""
+    return f"competence/{_name(name)}"
+
+
+def timing_tag(name: str) -> str:
+    """The tag of a ``/timing`` field (``timing/cycle_s``)."""
+    return f"timing/{_name(name)}"
+
+
+def _network(name: str) -> str:
+    # A goal-proposal network ``<current>-><next>`` as ``<current>/<next>``.
+    current, _, nxt = name.partition("->")
+    return f"{_name(current)}/{_name(nxt)}"
+
+
+def _allocation_tag(column: str) -> str:
+    # probability.<task> is the allocation itself (Fig. 1c); q., progress., chosen. nest.
+    kind, _, task = column.partition(".")
+    return f"allocation/{_name(task)}" if kind == "probability" else f"allocation/{_name(kind)}/{_name(task)}"
+
+
+def _planner_tag(column: str) -> str:
+    task, _, pred = column.partition("<-")
+    return f"planner/B/{_name(task)}/{_name(pred)}"
+
+
+def _loss_tag(column: str) -> str:
+    # sac.<task>.<stat> and goal_proposal.<current>-><next> keep a task name with a dot whole.
+    if column.startswith("sac.") and column.count(".") >= 2:
+        task, stat = column[len("sac."):].rsplit(".", 1)
+        return f"loss/sac/{_name(task)}/{_name(stat)}"
+    if column.startswith("goal_proposal."):
+        return f"loss/goal_proposal/{_network(column[len('goal_proposal.'):])}"
+    return "loss/" + "/".join(_name(p) for p in column.split("."))
+
+
+def _by_step(df: pd.DataFrame, tag: Any) -> pd.DataFrame:
+    """``df``'s value columns renamed by ``tag``, indexed by ``env_steps``."""
+    values = df.drop(columns=[c for c in _COUNTERS if c in df.columns])
+    values = values.astype(float)  # read_log checked: numbers, None (NaN) where missing
+    values.columns = [tag(c) for c in values.columns]
+    values.index = pd.Index(df["env_steps"].astype("int64"), name="env_steps")
+    return values
+
+
+def scalars(log: Union[RunLog, PathLike]) -> pd.DataFrame:
+    """Every scalar of a run log under its TensorBoard / W&B tag: one row per logged env
+    step (the index, ``env_steps``), one column per tag, NaN where a tag has no value.
+
+    The tags (``<task>`` each task, ``<pred>`` ``start`` or a task, ``<net>`` a goal-proposal
+    network ``<current>/<next>``; characters other than letters, digits and ``_ - .`` in a
+    name become ``_``, as TensorBoard's writers do): ``competence/<task>``, ``competence/overall``,
+    ``competence/best_overall`` (the running maximum of ``overall``), ``allocation/<task>``
+    (the selector's probability), ``allocation/{q,progress,chosen}/<task>``,
+    ``planner/B/<task>/<pred>``, ``loss/forward_model``, ``loss/sac/<task>/<stat>``,
+    ``loss/goal_proposal/<net>``, ``timing/<field>`` and
+    ``goal_proposal/<net>/{positives,subgoal_error,subgoal_within}``. The live callbacks of
+    :mod:`cwyc.callbacks` write the same tags (those the training status holds) at the same
+    steps.
+
+    Args:
+        log: A :class:`RunLog` (the topics it lacks are left out) or a path for
+            :func:`read_log`.
+    """
+    if not isinstance(log, RunLog):
+        log = read_log(log, topics=list(SCALAR_TOPICS))
+    parts = []
+    comp = log.get("competence")
+    if comp is not None and not comp.empty:
+        c = _by_step(comp, competence_tag)
+        c[competence_tag("best_overall")] = c[competence_tag("overall")].cummax()
+        parts.append(c)
+    for key, tag in (("allocation", _allocation_tag), ("planner", _planner_tag),
+                     ("losses", _loss_tag), ("timing", timing_tag)):
+        df = log.get(key)
+        if df is not None and not df.empty:
+            parts.append(_by_step(df, tag))
+    weights = log.get("weights")
+    if weights is not None and not weights.empty:
+        for field in ("positives", "subgoal_error", "subgoal_within"):
+            wide = weights.pivot_table(index="env_steps", columns="network", values=field,
+                                       aggfunc="last", dropna=False)
+            wide.columns = [f"goal_proposal/{_network(net)}/{field}" for net in wide.columns]
+            wide.index = wide.index.astype("int64")
+            parts.append(wide.astype(float))
+    if not parts:
+        return pd.DataFrame(index=pd.Index([], dtype="int64", name="env_steps"))
+    out = pd.concat(parts, axis=1, sort=True)
+    out.index.name = "env_steps"
+    return out
+
+
+_EVENT_FILE = re.compile(r"^events\.out\.tfevents\.")
+
+
+def export_tensorboard(
+    run: PathLike, out: PathLike, *, overwrite: bool = False, flush_secs: int = 120
+) -> str:
+    """Writes a finished (or running) run's log as one TensorBoard event file in ``out``.
+
+    Every column of :func:`scalars` becomes a scalar series with ``global_step`` = env steps
+    (NaN cells are left out), the tags of the live callback
+    :func:`cwyc.callbacks.tensorboard`; wall times are the log's ``timing/wall_time_s``
+    after the run's start, the start taken as the log file's modification time less the last
+    ``wall_time_s`` (so TensorBoard's *relative* axis is the training's wall time). The file is
+    written in a temporary folder inside ``out`` and moved into it when complete.
+
+    Args:
+        run: A run directory or its ``log.mcap``.
+        out: The folder of the event file (created if missing). Keep live and exported runs
+            in sibling folders (``tb/live``, ``tb/export``) to compare them in TensorBoard.
+        overwrite: Replace the event files already in ``out`` (``events.out.tfevents.*``;
+            without it they are an error, since TensorBoard would merge them with this one).
+        flush_secs: Passed to the writer.
+
+    Returns:
+        The event file's path.
+
+    Raises:
+        FileNotFoundError: no such run or log.
+        ConfigError: an argument of the wrong type; ``out`` holds event files and
+            ``overwrite`` is false, or ``out`` is a file.
+        LogError: a damaged log (:func:`read_log`).
+        CwycError: ``out`` cannot be written (the message names it);
+            :class:`cwyc.callbacks.MissingExtraError` without ``tensorboardX``.
+    """
+    from .callbacks import _summary_writer  # tensorboardX, or MissingExtraError
+
+    run = _args.path(run, "run")
+    out = _args.path(out, "out")
+    overwrite = _args.boolean(overwrite, "overwrite")
+    flush_secs = _args.integer(flush_secs, "flush_secs", 1)
+    log_path = os.path.join(run, "log.mcap") if os.path.isdir(run) else run
+    if not os.path.exists(log_path):
+        raise FileNotFoundError(f"run: no run directory or log file {run}")
+    if os.path.exists(out) and not os.path.isdir(out):
+        raise ConfigError(f"out: {out} is a file, not a folder")
+    old = sorted(f for f in os.listdir(out) if _EVENT_FILE.match(f)) if os.path.isdir(out) else []
+    if old and not overwrite:
+        raise ConfigError(
+            f"out: {out} already holds TensorBoard event files ({', '.join(old)}); TensorBoard "
+            "would merge them with the export: choose another folder or overwrite them "
+            "(overwrite=True, --overwrite)"
+        )
+    table = scalars(read_log(log_path, topics=list(SCALAR_TOPICS)))
+    wall = table.get(timing_tag("wall_time_s"))
+    start = None
+    if wall is not None and wall.notna().any():
+        start = os.path.getmtime(log_path) - float(wall.dropna().iloc[-1])
+    try:
+        os.makedirs(out, exist_ok=True)
+        tmp = tempfile.mkdtemp(prefix=".cwyc-export-", dir=out)
+    except OSError as e:
+        raise CwycError(f"out: cannot write {out}: {e}") from None
+    try:
+        writer = _summary_writer(tmp, flush_secs, "out")
+        try:
+            columns = list(table.columns)
+            for step, row in zip(table.index, table.itertuples(index=False, name=None)):
+                walltime = None
+                if start is not None and wall is not None and not np.isnan(wall.loc[step]):
+                    walltime = start + float(wall.loc[step])
+                for tag, value in zip(columns, row):
+                    if not np.isnan(value):
+                        writer.add_scalar(tag, float(value), int(step), walltime=walltime)
+        finally:
+            writer.close()
+        (name,) = [f for f in os.listdir(tmp) if _EVENT_FILE.match(f)]
+        target = os.path.join(out, name)
+        os.replace(os.path.join(tmp, name), target)
+        for f in old:
+            if os.path.join(out, f) != target:
+                os.remove(os.path.join(out, f))
+    except OSError as e:
+        raise CwycError(f"out: cannot write {out}: {e}") from None
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return target
+
+
+def main(argv: Optional[list[str]] = None) -> int:
+    """``python -m cwyc.log RUN --tensorboard DIR [--overwrite]``: exit code 0, or 2 with the
+    error on stderr."""
+    import argparse
+    import sys
+
+    ap = argparse.ArgumentParser(
+        prog="python -m cwyc.log",
+        description="Export a run's log (log.mcap) as a TensorBoard event file, with the tags "
+        "of the live callback cwyc.callbacks.tensorboard (global step: env steps).",
+    )
+    ap.add_argument("run", metavar="RUN", help="a run directory or its log.mcap")
+    ap.add_argument("--tensorboard", metavar="DIR", required=True,
+                    help="the folder of the event file (created if missing)")
+    ap.add_argument("--overwrite", action="store_true",
+                    help="replace the event files already in DIR")
+    args = ap.parse_args(argv)
+    try:
+        path = export_tensorboard(args.run, args.tensorboard, overwrite=args.overwrite)
+    except (CwycError, FileNotFoundError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    print(path)
+    return 0
+
+
+if __name__ == "__main__":
+    import sys as _sys
+
+    from cwyc.log import main as _main  # the package's module, not a second copy as __main__
+
+    _sys.exit(_main())
