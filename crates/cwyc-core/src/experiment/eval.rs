@@ -179,6 +179,18 @@ pub struct EvalOptions {
 /// Most episodes per task (each has its own environment while the task is evaluated).
 pub const MAX_EPISODES: usize = 10_000;
 
+/// The episode seed and the random stream of evaluation episode `episode` of task `task`
+/// under `seed` (the run's seed, or `cwyc eval --seed`): the environment is reset with the
+/// seed, and the planner's draw, G's exploration noise and the policies' samples come from the
+/// stream, in that order. [`evaluate_agent`] runs exactly these, so an evaluation episode can
+/// be replayed step by step with [`crate::experiment::acting::Actor`].
+pub fn episode_streams(seed: u64, task: usize, episode: u64) -> (u64, Rng) {
+    (
+        derive_seed(seed, &[tag("eval"), task as u64, episode]),
+        Rng::derive(seed, &[tag("eval/act"), task as u64, episode]),
+    )
+}
+
 /// [`evaluate_agent`] on a checkpoint: the report names it and its env steps.
 ///
 /// # Errors
@@ -217,16 +229,15 @@ pub fn evaluate_agent<W: World>(
     for (i, name) in names.iter().enumerate() {
         let jobs = (0..opts.episodes)
             .map(|e| {
-                let tags = [tag("eval"), i as u64, e as u64];
                 let spec = RolloutSpec {
                     final_task: Some(i),
                     deterministic: opts.deterministic,
                     ..RolloutSpec::default()
                 };
-                let act = [tag("eval/act"), i as u64, e as u64];
+                let (env_seed, rng) = episode_streams(seed, i, e as u64);
                 RolloutJob {
-                    env_seed: derive_seed(seed, &tags),
-                    rng: Rng::derive(seed, &act),
+                    env_seed,
+                    rng,
                     spec,
                 }
             })

@@ -12,6 +12,7 @@
 //! warnings reach the caller through [`train_with`]'s callback, and the front ends (the `cwyc`
 //! program, the Python wheel) decide how to show them.
 
+pub mod acting;
 pub mod driver;
 pub mod eval;
 pub mod failure;
