@@ -1,12 +1,14 @@
 //! Python bindings of cwyc: the native module `cwyc._cwyc` of the `cwyc` wheel.
 //!
 //! It exposes the arena ([`PyArena`], Python class `cwyc.Arena`), training, run logs and the
-//! analyses of a run directory (module `training`), and the exception hierarchy rooted at
-//! `cwyc.CwycError`. The pure-Python package around it lives in `python/cwyc/`.
+//! analyses of a run directory (module `training`), a run's trained agent acting (module
+//! `acting`, `cwyc.load`), and the exception hierarchy rooted at `cwyc.CwycError`. The
+//! pure-Python package around it lives in `python/cwyc/`.
 
 // pyo3's macros expand to code that the workspace's `unsafe_code = "deny"` lint would reject.
 #![allow(unsafe_code)]
 
+mod acting;
 mod args;
 mod gym;
 mod training;
@@ -513,6 +515,8 @@ fn _cwyc(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(training::evaluate, m)?)?;
     m.add_function(wrap_pyfunction!(training::goal_value_map, m)?)?;
     m.add_function(wrap_pyfunction!(training::_write_raw_log, m)?)?;
+    m.add_class::<acting::PyActor>()?;
+    m.add_function(wrap_pyfunction!(acting::load_actor, m)?)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     Ok(())
 }

@@ -5,7 +5,8 @@ reward-free physics world with named observation coordinates; Gymnasium environm
 it (:class:`ToolUseEnv`, registered as ``cwyc/ToolUse-v0``, :class:`ToolUseGoalEnv` and
 :class:`ToolUseVectorEnv`); training of the agent (:func:`train`, in Rust with the GIL
 released); run logs as pandas DataFrames (:func:`read_log`); the paper's figures
-(``python -m cwyc.figures RUN_DIR --out DIR``, :mod:`cwyc.figures`); and the exception
+(``python -m cwyc.figures RUN_DIR --out DIR``, :mod:`cwyc.figures`); a trained agent that acts
+(:func:`load`, :class:`TrainedAgent`); and the exception
 hierarchy rooted at :class:`CwycError`.
 """
 
@@ -38,6 +39,7 @@ from ._cwyc import (  # noqa: E402
 from .envs import ToolUseEnv, ToolUseGoalEnv, ToolUseVectorEnv  # noqa: E402
 from .log import RunLog, read_log  # noqa: E402
 from . import callbacks  # noqa: E402  (cwyc.callbacks.tensorboard / .wandb; extras imported lazily)
+from .acting import TaskPolicy, TrainedAgent, load  # noqa: E402
 from .training import (  # noqa: E402
     evaluate,
     goal_value_map,
@@ -77,6 +79,9 @@ __all__ = [
     "read_log",
     "RunLog",
     "evaluate",
+    "load",
+    "TrainedAgent",
+    "TaskPolicy",
     "reachability",
     "goal_value_map",
     "LIMITS",
