@@ -264,11 +264,13 @@ impl Agent {
         let action_dim = env.action_dim;
         let spaces: Vec<_> = tasks.iter().map(|t| t.goal_space.clone()).collect();
         let mut learners = Vec::with_capacity(tasks.len());
+        // γ capped by the rollout length (`SacConfig::max_horizon_fraction`).
+        let sac = a.sac.for_rollout_len(env.episode_len);
         for (i, t) in tasks.iter().enumerate() {
             let g = t.goal_space.dim();
             let policy = low_level::build(
                 &a.learner,
-                &a.sac,
+                &sac,
                 (obs_dim, g, action_dim),
                 &mut stream(seed, "init/sac", i as u64),
                 &t.name,

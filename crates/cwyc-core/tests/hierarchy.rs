@@ -20,7 +20,8 @@ fn small() -> AgentConfig {
 /// Knobs of the ignored diagnostics only (also `SEED`, `CYCLES`):
 /// `SURPRISE=gaussian|robust|running`, `MIN_JUMP`, `BURN_IN`; `CRAFTED` (the true graph and
 /// the ideal subgoals), `CRAFTED_B`, `CRAFTED_G` (one of them); `REWARD_SCALE`, `SAC_ITERS`,
-/// `ALPHA`, `BUFFER` (SAC's replay capacity); `PROBE` prints the enabled learner's own success
+/// `ALPHA`, `BUFFER` (SAC's replay capacity), `DISCOUNT`, `TLT` (time limit as terminal);
+/// `HANDOVER` prints where hand-overs left the agent and the success from there; `PROBE` prints the enabled learner's own success
 /// from hand-over-like starts each window; `SMALL_FM` (a 32-wide forward model with 20 updates per cycle); `DUMP_FINAL` prints
 /// the enabled task's final-task rollouts of the last 8 cycles, `DUMP` the flagged steps of the
 /// last 8 cycles' rollouts (positions and distance of the first two objects).
@@ -47,6 +48,12 @@ fn knobs(mut c: AgentConfig, names: [&str; 2]) -> AgentConfig {
     }
     if let Ok(v) = std::env::var("BUFFER") {
         c.sac.buffer_size = v.parse().unwrap();
+    }
+    if let Ok(v) = std::env::var("DISCOUNT") {
+        c.sac.discount = v.parse().unwrap();
+    }
+    if std::env::var("TLT").is_ok() {
+        c.sac.time_limit_as_terminal = true;
     }
     if let Ok(v) = std::env::var("ALPHA") {
         c.sac.entropy = cwyc_core::sac::Entropy::Fixed {
@@ -150,6 +157,7 @@ fn diagnose<W: TestWorld>(
     let (mut steps, mut score) = (0u64, SurpriseScore::default());
     let (mut finals, mut handed, mut enabler_first) = (0usize, 0usize, 0usize);
     let mut progress = 0.0f64;
+    let (mut handover_bins, mut handover_steps) = ([[0usize; 2]; 5], 0usize);
     let mut probes = Vec::new();
     for c in 0..cycles {
         let cycle = agent.cycle(&mut envs, c, None, 2).unwrap();
@@ -221,6 +229,16 @@ fn diagnose<W: TestWorld>(
                                 .sqrt()
                         };
                         progress += f64::from(dist(r.obs(t + 1)) - dist(r.obs(r.len())));
+                        // Where the hand-over left the agent: its distance to the enabled
+                        // task's object (coordinates 0–1 and 2–3), in units of that task's δ,
+                        // and whether the enabled task then succeeded.
+                        let o = r.obs(t + 1);
+                        let d = ((o[0] - o[2]).powi(2) + (o[1] - o[3]).powi(2)).sqrt()
+                            / agent.tasks()[W::ENABLED].delta;
+                        let bin = ((d / 0.5) as usize).min(4);
+                        handover_bins[bin][0] += 1;
+                        handover_bins[bin][1] += usize::from(r.final_success());
+                        handover_steps += t + 1;
                     }
                 }
             }
@@ -246,6 +264,14 @@ fn diagnose<W: TestWorld>(
                     agent.learners[W::ENABLED].replay.len()
                 );
             }
+            if std::env::var("HANDOVER").is_ok() {
+                eprintln!(
+                    "handover: agent–object distance in δ [0,.5) [.5,1) [1,1.5) [1.5,2) ≥2: \
+                     (n, wins) {handover_bins:?} | mean step {:.1}",
+                    handover_steps as f64 / handed.max(1) as f64
+                );
+            }
+            (handover_bins, handover_steps) = ([[0usize; 2]; 5], 0);
             eprintln!(
                 "cycle {:4} steps {:7} comp {:?} | surprise ev {} rec {:?} flags {} prec {:?} after {} | \
                  B[{}] {:?} | final {} via-enabler {} handed {} progress {:.3} | G gap {:?}",
@@ -392,7 +418,8 @@ fn diagnose_push_alone() {
     let var = |k: &str| std::env::var(k).ok();
     let seed: u64 = var("SEED").map_or(0, |v| v.parse().unwrap());
     let episodes: usize = var("EPISODES").map_or(3000, |v| v.parse().unwrap());
-    let mut cfg = small().sac;
+    // As the agent builds it: γ capped by the rollout length (`sac.max_horizon_fraction`).
+    let mut cfg = small().sac.for_rollout_len(PointMass::EPISODE);
     if let Some(v) = var("REWARD_SCALE") {
         cfg.reward_scale = v.parse().unwrap();
     }
@@ -418,6 +445,9 @@ fn diagnose_push_alone() {
     }
     if let Some(v) = var("DISCOUNT") {
         cfg.discount = v.parse().unwrap();
+    }
+    if var("TLT").is_some() {
+        cfg.time_limit_as_terminal = true;
     }
     let random = var("RANDOM").is_some();
     let junk: usize = var("JUNK").map_or(0, |v| v.parse().unwrap());

@@ -323,6 +323,36 @@ fn an_inconsistent_environment_is_refused_when_the_agent_is_built() {
     assert!(Agent::new(&c, &spec, 0).is_ok());
 }
 
+/// The learners discount by the world's rollout length (`sac.max_horizon_fraction`): the
+/// horizon `1/(1 − γ)` is at most 0.4 `T_T`, so 0.9 for this world's 25-step rollouts, and the
+/// paper's 0.99 where `T_T` is long (the arena's 1600).
+#[test]
+fn the_learners_discount_follows_the_rollout_length() {
+    let discounts = |spec: &EnvSpec, c: &AgentConfig| -> Vec<f32> {
+        let agent = Agent::new(c, spec, 0).unwrap();
+        agent
+            .learners
+            .iter()
+            .map(|l| {
+                let sac: &cwyc_core::Sac = l.policy.as_any().downcast_ref().unwrap();
+                sac.config().discount
+            })
+            .collect()
+    };
+    let mut spec = PointMass::new().world.spec;
+    let c = config();
+    let short = discounts(&spec, &c);
+    assert_eq!(short.len(), spec.tasks.len());
+    assert!(short.iter().all(|g| (g - 0.9).abs() < 1e-6), "{short:?}");
+    spec.episode_len = 1600;
+    assert!(discounts(&spec, &c).iter().all(|&g| g == 0.99));
+    // The rule off: the configured discount everywhere.
+    spec.episode_len = 25;
+    let mut off = config();
+    off.sac.max_horizon_fraction = 1e9;
+    assert!(discounts(&spec, &off).iter().all(|&g| g == 0.99));
+}
+
 /// The point-mass world as a world of the experiment driver: its description is plain data
 /// (the run's `config.toml` holds it), so a run is re-made from its directory alone.
 mod through_the_driver {

@@ -90,8 +90,19 @@ pub struct SacConfig {
     pub lr: f64,
     /// Mini-batch size (Suppl. D: 64).
     pub batch_size: usize,
-    /// Discount γ (Suppl. D: 0.99).
+    /// Discount γ (Suppl. D: 0.99). The agent caps it by the rollout length, see
+    /// [`SacConfig::max_horizon_fraction`].
     pub discount: f32,
+    /// Largest horizon `1/(1 − γ)` of the discount as a fraction of the rollout length `T_T`
+    /// (ours; the paper has no such rule, default 0.4): the agent's learners use
+    /// `γ = min(discount, 1 − 1/(max_horizon_fraction · T_T))` ([`SacConfig::for_rollout_len`]).
+    /// On the arena (`T_T` = 1600) that is the paper's 0.99 exactly; on a world of 25-step
+    /// episodes 0.9, of 40 steps 0.9375. Why (`docs/components.md`, "Scales"): a truncated
+    /// rollout bootstraps, so with 0.99 a state of a 25-step world is valued over ≈ 100 steps
+    /// it can never have, and the push learner of such a world, after a few hundred episodes
+    /// that could not move the box, fell from 0.96–1.00 success to 0.63–0.82 for 10⁴ steps
+    /// (3 seeds); at 0.9 it held 0.94–0.99. A large value (e.g. 1e9) keeps `discount` everywhere.
+    pub max_horizon_fraction: f32,
     /// Polyak rate τ of the target critics, applied after every gradient step (Suppl. D: 5·10⁻³,
     /// target update interval 1).
     pub tau: f32,
@@ -121,6 +132,7 @@ impl Default for SacConfig {
             lr: 3e-4,
             batch_size: 64,
             discount: 0.99,
+            max_horizon_fraction: 0.4,
             tau: 5e-3,
             hidden: vec![256, 256],
             buffer_size: 1_000_000,
@@ -148,6 +160,29 @@ fn bad(field: &str, reason: &str) -> Error {
 }
 
 impl SacConfig {
+    /// The discount a learner of rollouts of at most `rollout_len` (`T_T`) steps uses:
+    /// `min(discount, max(0, 1 − 1/(max_horizon_fraction · T_T)))` (see
+    /// [`SacConfig::max_horizon_fraction`]).
+    pub fn discount_for(&self, rollout_len: usize) -> f32 {
+        let cap = 1.0 - 1.0 / (f64::from(self.max_horizon_fraction) * rollout_len as f64);
+        // Computed in f64 and compared there, so that the paper's 0.99 is kept bit for bit
+        // wherever the cap is above it.
+        if cap >= f64::from(self.discount) {
+            self.discount
+        } else {
+            cap.max(0.0) as f32
+        }
+    }
+
+    /// This config with [`SacConfig::discount_for`] `rollout_len` as its discount (and the
+    /// fraction kept, so validation and serialisation still show the rule).
+    pub fn for_rollout_len(&self, rollout_len: usize) -> Self {
+        Self {
+            discount: self.discount_for(rollout_len),
+            ..self.clone()
+        }
+    }
+
     /// Checks every value's range.
     ///
     /// # Errors
@@ -161,6 +196,12 @@ impl SacConfig {
         }
         if !(0.0..=1.0).contains(&self.discount) {
             return Err(bad("discount", "must be in [0, 1]"));
+        }
+        if self.max_horizon_fraction.is_nan() || self.max_horizon_fraction <= 0.0 {
+            return Err(bad(
+                "max_horizon_fraction",
+                "must be positive (a large value keeps `discount` at every rollout length)",
+            ));
         }
         if !(self.tau > 0.0 && self.tau <= 1.0) {
             return Err(bad("tau", "must be in (0, 1]"));

@@ -659,12 +659,50 @@ fn config_defaults_validation_and_serde() {
             log_std_min: 3.0,
             ..SacConfig::default()
         },
+        SacConfig {
+            max_horizon_fraction: 0.0,
+            ..SacConfig::default()
+        },
+        SacConfig {
+            max_horizon_fraction: f32::NAN,
+            ..SacConfig::default()
+        },
     ] {
         assert!(
             matches!(bad.validate(), Err(Error::Config { .. })),
             "{bad:?}"
         );
     }
+}
+
+#[test]
+fn the_discount_is_capped_by_the_rollout_length() {
+    let d = SacConfig::default();
+    // The arena's T_T: the paper's 0.99, bit for bit.
+    assert_eq!(d.discount_for(1600).to_bits(), 0.99f32.to_bits());
+    assert_eq!(d.for_rollout_len(1600), d);
+    // Short worlds: the horizon 1/(1 − γ) is 0.4 · T_T.
+    for (t, want) in [(25, 0.9f32), (40, 0.9375), (100, 0.975), (250, 0.99)] {
+        let g = d.discount_for(t);
+        assert!((g - want).abs() < 1e-6, "T_T {t}: {g}");
+        assert!((1.0 / (1.0 - f64::from(g)) - 0.4 * t as f64).abs() < 1e-3 * t as f64);
+    }
+    // A rollout too short for any horizon: γ = 0, not negative.
+    assert_eq!(d.discount_for(1), 0.0);
+    // A lower `discount` wins, and a huge fraction keeps `discount`.
+    let low = SacConfig {
+        discount: 0.5,
+        ..d.clone()
+    };
+    assert_eq!(low.discount_for(25), 0.5);
+    let off = SacConfig {
+        max_horizon_fraction: 1e9,
+        ..d.clone()
+    };
+    assert_eq!(off.discount_for(25), 0.99);
+    let cfg = d.for_rollout_len(25);
+    assert_eq!(cfg.max_horizon_fraction, d.max_horizon_fraction);
+    cfg.validate().unwrap();
 }
 
 #[test]
