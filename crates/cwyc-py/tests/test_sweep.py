@@ -2,6 +2,7 @@
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -326,3 +327,117 @@ def test_steps_and_set_on_the_command_line_make_a_smoke_run_and_list_shows_the_b
     unknown = cli("--list", "--set", "agent.sac.no_such_key=1")
     assert unknown.returncode == 2 and "no_such_key" in unknown.stderr
     assert cli("--list", "--set", "steps=5").returncode == 2
+
+
+# The [tune] table: Tune's metric, mode and ASHA. Your own world (test_own_env's point mass,
+# 25-step episodes) reports competences from its first cycles, so trials differ early.
+OWN_WORLD = {
+    "env": "test_own_env:PointMass",
+    "world": {"goal_spaces": {"reach": ["agent.x", "agent.y"], "push": ["box.x", "box.y"]},
+              "coordinate_names": ["agent.x", "agent.y", "box.x", "box.y"],
+              "delta": 0.15, "hold_steps": 2, "episode_len": 25},
+    "overrides": {"agent.rollouts": 2, "agent.goal_margin": 0.05, "agent.sac.hidden": [16],
+                  "agent.sac.train_iterations": 4, "agent.forward_model.iterations": 2,
+                  "run.checkpoint_every": 1},
+}
+ASHA = {"metric": "competence/reach", "scheduler": "asha", "grace_period": 300,
+        "reduction_factor": 2}
+
+
+def test_the_tune_table_fills_its_defaults_and_goes_into_sweep_json():
+    spec = sweep.load_spec({**SPEC, "tune": {"metric": "competence/heavy", "scheduler": "asha",
+                                             "grace_period": 500}})
+    assert spec.tune == {"metric": "competence/heavy", "mode": "max", "scheduler": "asha",
+                         "time_attr": "env_steps", "max_t": STEPS, "grace_period": 500,
+                         "reduction_factor": 4, "brackets": 1}
+    assert spec.to_dict()["tune"] == spec.tune
+    # Without the table, sweep.json is what it was before the table existed.
+    assert "tune" not in sweep.load_spec(SPEC).to_dict()
+    only_metric = sweep.load_spec({**SPEC, "tune": {"metric": "best_overall", "mode": "min"}})
+    assert only_metric.tune == {"metric": "best_overall", "mode": "min"}
+    cycles = sweep.load_spec({**SPEC, "tune": {**ASHA, "metric": "overall", "time_attr": "cycle",
+                                               "max_t": 9, "grace_period": 3}})
+    assert (cycles.tune["time_attr"], cycles.tune["max_t"]) == ("cycle", 9)
+    own = sweep.load_spec({**SPEC, **OWN_WORLD, "presets": ["cwyc"], "tune": ASHA})
+    assert own.tune["metric"] == "competence/reach" and own.tune["max_t"] == STEPS
+
+
+@pytest.mark.parametrize(
+    "tune, message",
+    [
+        ({"metrik": "overall"}, "tune: unknown key 'metrik'"),
+        ({"metric": "competence/hammer"}, "tune.metric 'competence/hammer' is not reported by "
+                                          "trial cwyc-seed0 (it reports overall, best_overall, "
+                                          "competence/locomotion"),
+        ({"metric": "env_steps"}, "tune.metric 'env_steps' is not reported"),
+        ({"mode": "maximum"}, "tune.mode"),
+        ({"scheduler": "hyperband"}, "unknown scheduler 'hyperband'"),
+        ({"scheduler": "pbt"}, "cannot honestly continue"),
+        ({"search_alg": "optuna"}, "tune.search_alg is refused"),
+        ({"scheduler": "asha"}, "tune.grace_period is required"),
+        ({"scheduler": "asha", "grace_period": 5000}, "tune.grace_period 5000 is above tune.max_t 2000"),
+        ({"scheduler": "asha", "grace_period": 100, "reduction_factor": 1}, "tune.reduction_factor must be > 1"),
+        ({"scheduler": "asha", "grace_period": 100, "reduction_factor": True}, "tune.reduction_factor must be a finite number"),
+        ({"scheduler": "asha", "grace_period": 10, "time_attr": "cycle"}, "tune.max_t is required with time_attr = 'cycle'"),
+        ({"scheduler": "asha", "grace_period": 10, "time_attr": "seconds"}, "tune.time_attr"),
+        ({"grace_period": 100}, "tune.grace_period: a setting of scheduler = 'asha'"),
+        ("asha", "tune must be a table"),
+    ],
+)
+def test_a_bad_tune_table_is_refused_naming_the_problem(tune, message):
+    with pytest.raises(cwyc.ConfigError, match=re.escape(message)):
+        sweep.load_spec({**SPEC, "tune": tune})
+
+
+def test_a_bad_tune_table_on_the_command_line_exits_2_before_ray(tmp_path):
+    path = tmp_path / "bad.toml"
+    write_spec(path, SPEC)
+    path.write_text(path.read_text() + '[tune]\nmetric = "competence/hamer"\n')
+    out = tmp_path / "out"
+    p = subprocess.run([sys.executable, "-m", "cwyc.sweep", str(path), "--out", str(out)],
+                       capture_output=True, text=True, timeout=120)
+    assert p.returncode == 2 and "competence/hamer" in p.stderr and "bad.toml" in p.stderr, p.stderr
+    assert not out.exists()
+
+
+def test_asha_stops_a_poor_trial_early_from_the_metric_each_report_gives_tune(ray_local, tmp_path):
+    # Four seeds; each trial asks for both CPUs, so they run one after the other, in order, and
+    # each later trial meets the rungs the earlier ones set (300, 600, 1200 env steps).
+    steps = 1500
+    spec = {**SPEC, **OWN_WORLD, "presets": ["cwyc"], "seeds": 4, "steps": steps, "threads": 2,
+            "tune": ASHA}
+    out = tmp_path / "asha"
+    results = sweep.run(spec, out, verbose=0)
+    assert all(r.error is None for r in results), [r.error for r in results]
+    rungs = [300, 600, 1200]
+    histories = {}
+    stopped = []
+    for r in sorted(results, key=lambda r: r.config["trial"]["index"]):
+        name = r.config["trial"]["name"]
+        history = r.metrics_dataframe
+        histories[name] = history
+        summary = cwyc.read_summary(out / "runs" / name)
+        # Every report reached Tune with the named metric, one per cycle, the last the run's.
+        assert list(history["cycle"]) == list(range(1, summary["cycles"] + 1))
+        assert history["competence/reach"].iloc[-1] == pytest.approx(
+            summary["final_competence"]["reach"])
+        if summary["finished"]:
+            assert summary["env_steps"] >= steps
+            continue
+        stopped.append(name)
+        # Stopped by ASHA at a rung: its last report is its first at or past the rung ...
+        t = list(history["env_steps"])
+        rung = max(m for m in rungs if t[-1] >= m)
+        assert len(t) == 1 or t[-2] < rung, (name, t[-2:], rung)
+        # ... below what an earlier trial had there.
+        value = history["competence/reach"].iloc[-1]
+        earlier = [h[h["env_steps"] >= rung]["competence/reach"].iloc[0]
+                   for h in list(histories.values())[:-1]]
+        assert any(e > value for e in earlier), (name, value, earlier)
+        # It stopped as cwyc.train stops on an interrupt: checkpoint and summary of its last cycle.
+        assert _newest_cycle(out / "runs" / name) == summary["cycles"] == len(history)
+    assert stopped, "ASHA stopped no trial: " + ", ".join(
+        f"{n}: {list(h['competence/reach'].round(2))}" for n, h in histories.items())
+    assert len(stopped) < 4
+    frame = table(out)
+    assert set(frame[frame["trial"].isin(stopped)]["status"]) == {"stopped"}

@@ -21,6 +21,13 @@ exactly as ``cwyc.train`` would resolve it: an unknown preset, config key or spe
 before any trial starts, with a message naming it. The expansion is written to
 ``DIR/sweep.json``; ``python -m cwyc.figures DIR`` and ``python -m cwyc.aggregate DIR`` read it.
 
+An optional ``[tune]`` table names the metric Tune ranks the trials by (``overall``,
+``best_overall`` or ``competence/<task>``, checked against what every trial reports) and adds
+Tune's ASHA scheduler, which stops poor trials early from the reports of ``cwyc.train``'s
+callback; a stopped trial's run keeps a checkpoint and ``summary.json`` of its last cycle.
+Population based training and search algorithms are refused, with the reason
+(``docs/sweeps.md``).
+
 Ray is an optional dependency: ``pip install "cwyc[ray]"``. Expanding, listing and running a
 single trial do not need it.
 """
@@ -28,6 +35,7 @@ single trial do not need it.
 from __future__ import annotations
 
 import argparse
+import atexit
 import itertools
 import json
 import math
@@ -36,6 +44,7 @@ import re
 import signal
 import sys
 import tempfile
+import threading
 from dataclasses import asdict, dataclass, field
 from typing import Any, Mapping, Optional, Sequence, Union
 
@@ -59,6 +68,10 @@ __all__ = ["Trial", "Spec", "load_spec", "expand", "run", "run_trial", "read_swe
 #: its checkpoint was written: rerun the same command to continue.
 EXIT_INTERRUPTED = 3
 
+#: Seconds a trial stopped by the scheduler holds its process's exit for its run directory
+#: (checkpoint and summary.json) to be written.
+_STOP_WAIT_S = 600.0
+
 #: The fields a spec may have.
 SPEC_FIELDS = {
     "name": "a label for the sweep (default: the spec file's name)",
@@ -73,6 +86,7 @@ SPEC_FIELDS = {
     "overrides": "config keys set in every trial",
     "grid": "config keys with a list of values each; every combination is a variant",
     "sample": "random search: num_samples, seed and config keys with distributions",
+    "tune": "Tune's metric and mode, and an early-stopping scheduler (ASHA)",
 }
 _DISTRIBUTIONS = ("uniform", "loguniform", "randint", "choice")
 
@@ -115,15 +129,21 @@ class Spec:
     threads: int
     report_every: int
     max_failures: int
+    #: The validated ``[tune]`` table with its defaults filled in (``None``: the spec has none,
+    #: Tune's metric is ``overall``, mode ``max``, no scheduler).
+    tune: Optional[dict[str, Any]] = None
 
     def to_dict(self) -> dict[str, Any]:
-        return {
+        d = {
             "name": self.name,
             "threads": self.threads,
             "report_every": self.report_every,
             "max_failures": self.max_failures,
             "trials": [t.to_dict() for t in self.trials],
         }
+        if self.tune is not None:  # absent, so a sweep.json of a spec without it is unchanged
+            d["tune"] = dict(self.tune)
+        return d
 
 
 def _flatten(prefix: str, table: Any, what: str) -> dict[str, Any]:
@@ -230,6 +250,128 @@ def _variants(grid: Any, sample: Any) -> list[dict[str, Any]]:
             for _ in range(n)
         ]
     return variants
+
+
+#: The keys of the ``[tune]`` table.
+TUNE_FIELDS = {
+    "metric": "what Tune ranks trials by: overall, best_overall or competence/<task> (default overall)",
+    "mode": "max or min (default max)",
+    "scheduler": "asha: stop poor trials early (Tune's ASHAScheduler; default none)",
+    "time_attr": "asha's clock: env_steps or cycle (default env_steps)",
+    "max_t": "asha: the clock's last rung (default with env_steps: the largest trial budget)",
+    "grace_period": "asha: the clock's first rung, before which no trial is stopped (required)",
+    "reduction_factor": "asha: a number > 1; 1/reduction_factor of the trials pass each rung (default 4)",
+    "brackets": "asha: the number of brackets (default 1)",
+    "search_alg": "refused: the trials are expanded from the spec before Ray starts",
+}
+_ASHA_KEYS = ("time_attr", "max_t", "grace_period", "reduction_factor", "brackets")
+
+_PBT_REFUSED = (
+    "tune.scheduler = 'pbt' is refused: population based training continues a trial from "
+    "another trial's checkpoint with mutated settings, but a cwyc run resumes only with the "
+    "config it was started with (only steps and run.* may change, so that the continued run is "
+    "the one an uninterrupted run would be); a mutated trial cannot honestly continue. Use "
+    "scheduler = 'asha', or a [grid]/[sample] over the settings"
+)
+_SEARCH_REFUSED = (
+    "tune.search_alg is refused: a sweep's trials are all expanded from the spec before Ray "
+    "starts (the grid, and [sample] drawn from the spec's seed), which is what lets every "
+    "trial's config be checked first and sweep.json, --list, --trial and the restore of a "
+    "killed sweep work; a search algorithm (Optuna, HyperOpt, ...) proposes trials while the "
+    "sweep runs. Use [sample] for a random search, with scheduler = 'asha' to stop poor trials "
+    "early"
+)
+
+
+def _trial_tasks(t: Trial) -> list[str]:
+    """The tasks a trial's training reports competences of (``competence/<task>``)."""
+    if t.world is not None:
+        return list(_args.mapping(t.world.get("goal_spaces"), "world.goal_spaces"))
+    resolved = _toml.loads(resolve_config(t.preset, env=t.env, overrides=t.overrides,
+                                          seed=t.seed, steps=t.steps))
+    # The arena's tasks: locomotion, then one per object (cwyc_env::arena::task_specs).
+    return ["locomotion"] + [o["name"] for o in resolved["env"].get("objects", [])]
+
+
+def _positive_number(value: Any, name: str, above: float) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise ConfigError(f"{name} must be a finite number, got {_args.describe(value)}")
+    if not value > above:
+        raise ConfigError(f"{name} must be > {above:g}, got {value}")
+    return value
+
+
+def _tune_table(table: Any, trials: Sequence[Trial]) -> dict[str, Any]:
+    """The ``[tune]`` table, validated against the trials (the metric must be one that every
+    trial reports), with its defaults filled in."""
+    if not isinstance(table, Mapping):
+        raise ConfigError(f"tune must be a table, got {_args.describe(table)}")
+    unknown = [k for k in table if k not in TUNE_FIELDS]
+    if unknown:
+        raise ConfigError(f"tune: unknown key {unknown[0]!r} (known: {', '.join(TUNE_FIELDS)})")
+    if "search_alg" in table:
+        raise ConfigError(_SEARCH_REFUSED)
+    out: dict[str, Any] = {}
+    metric = _args.string(table.get("metric", "overall"), "tune.metric")
+    for t in trials:
+        reported = ["overall", "best_overall"] + [f"competence/{k}" for k in _trial_tasks(t)]
+        if metric not in reported:
+            raise ConfigError(
+                f"tune.metric {metric!r} is not reported by trial {t.name} (it reports "
+                f"{', '.join(reported)})"
+            )
+    out["metric"] = metric
+    out["mode"] = _args.string(table.get("mode", "max"), "tune.mode", ("max", "min"))
+    scheduler = table.get("scheduler")
+    if scheduler is None:
+        given = [k for k in _ASHA_KEYS if k in table]
+        if given:
+            raise ConfigError(f"tune.{given[0]}: a setting of scheduler = 'asha', which is not set")
+        return out
+    scheduler = _args.string(scheduler, "tune.scheduler")
+    if scheduler == "pbt":
+        raise ConfigError(_PBT_REFUSED)
+    if scheduler != "asha":
+        raise ConfigError(f"tune.scheduler: unknown scheduler {scheduler!r} (known: asha; pbt is "
+                          "refused, see docs/sweeps.md)")
+    out["scheduler"] = "asha"
+    time_attr = _args.string(table.get("time_attr", "env_steps"), "tune.time_attr",
+                             ("env_steps", "cycle"))
+    out["time_attr"] = time_attr
+    if "max_t" in table:
+        max_t = _args.integer(table["max_t"], "tune.max_t", 1, 2**63 - 1)
+    else:
+        budgets = [_trial_steps(t) for t in trials] if time_attr == "env_steps" else [None]
+        if any(b is None for b in budgets):
+            raise ConfigError(
+                "tune.max_t is required with time_attr = 'cycle'" if time_attr == "cycle" else
+                "tune.max_t is required: a trial has no step budget in the spec (steps = N)")
+        max_t = max(budgets)
+    out["max_t"] = max_t
+    if "grace_period" not in table:
+        raise ConfigError(f"tune.grace_period is required with scheduler = 'asha' (in "
+                          f"{time_attr}: no trial is stopped before it)")
+    grace = _args.integer(table["grace_period"], "tune.grace_period", 1, 2**63 - 1)
+    if grace > max_t:
+        raise ConfigError(f"tune.grace_period {grace} is above tune.max_t {max_t}")
+    out["grace_period"] = grace
+    out["reduction_factor"] = _positive_number(table.get("reduction_factor", 4),
+                                               "tune.reduction_factor", 1)
+    out["brackets"] = _args.integer(table.get("brackets", 1), "tune.brackets", 1, 100)
+    return out
+
+
+def _scheduler(tune_table: Optional[Mapping[str, Any]]):
+    """Tune's scheduler for the ``[tune]`` table (``None``: Tune's default, FIFO)."""
+    if not tune_table or tune_table.get("scheduler") is None:
+        return None
+    from ray.tune.schedulers import ASHAScheduler
+
+    return ASHAScheduler(
+        time_attr=tune_table["time_attr"], max_t=tune_table["max_t"],
+        grace_period=tune_table["grace_period"],
+        reduction_factor=tune_table["reduction_factor"], brackets=tune_table["brackets"],
+    )
 
 
 def _literal(text: str) -> Any:
@@ -387,8 +529,9 @@ def _expand(data: Mapping[str, Any], default_name: str) -> Spec:
     names = [t.name for t in trials]
     if len(set(names)) != len(names):  # pragma: no cover - labels are unique above
         raise ConfigError("two trials have the same name")
+    tune = None if data.get("tune") is None else _tune_table(data["tune"], trials)
     return Spec(name=name, trials=trials, threads=threads, report_every=report_every,
-                max_failures=max_failures)
+                max_failures=max_failures, tune=tune)
 
 
 def expand(spec: Union[PathLike, Mapping[str, Any]]) -> list[Trial]:
@@ -492,6 +635,18 @@ def _tune_trainable(config: dict[str, Any]) -> None:
                 f"run directory {run_dir} has no checkpoints (moved or deleted?)"
             )
     reported = []
+    # A trial the scheduler (ASHA) stops gets SystemExit(0) from tune.report, in the trial's
+    # thread; cwyc.train then writes a checkpoint and summary.json (finished: false) and raises
+    # it again, and Tune takes it as the trial's end. Tune ends the trial's process meanwhile:
+    # an exit handler holds that exit until the run directory is written.
+    written = threading.Event()
+    stopping: list[bool] = []
+
+    def wait_for_the_run_directory() -> None:
+        if stopping:
+            written.wait(timeout=_STOP_WAIT_S)
+
+    atexit.register(wait_for_the_run_directory)
 
     def report(status: dict[str, Any]) -> None:
         checkpoint = None
@@ -501,11 +656,20 @@ def _tune_trainable(config: dict[str, Any]) -> None:
                 json.dump({"run_dir": run_dir, "cycle": status["cycle"],
                            "checkpoint": status["checkpoint"]}, f)
             checkpoint = tune.Checkpoint.from_directory(d)
-        tune.report(_metrics(status), checkpoint=checkpoint)
+        try:
+            tune.report(_metrics(status), checkpoint=checkpoint)
+        except SystemExit:
+            stopping.append(True)
+            raise
         reported.append(status["cycle"])
 
-    summary = run_trial(trial, out, threads=threads, report_every=config["report_every"],
-                        report=report)
+    try:
+        summary = run_trial(trial, out, threads=threads, report_every=config["report_every"],
+                            report=report)
+    finally:
+        written.set()
+        if not stopping:
+            atexit.unregister(wait_for_the_run_directory)
     if not reported:  # a finished run resumed: nothing trained, report where it stands
         tune.report({
             "cycle": summary["cycles"], "env_steps": summary["env_steps"],
@@ -562,6 +726,7 @@ def run(spec: Union[PathLike, Mapping[str, Any], Spec], out: PathLike, *,
             ray.init(num_cpus=num_cpus, include_dashboard=False, log_to_driver=verbose > 0)
         else:
             ray.init(address=address, log_to_driver=verbose > 0)
+    tune_table = spec.tune or {}
     trainable = tune.with_resources(_tune_trainable, {"cpu": spec.threads})
     experiment = os.path.join(out, "tune")
     if tune.Tuner.can_restore(experiment):
@@ -572,7 +737,9 @@ def run(spec: Union[PathLike, Mapping[str, Any], Spec], out: PathLike, *,
         tuner = tune.Tuner(
             trainable,
             param_space=_param_space(spec, out),
-            tune_config=tune.TuneConfig(metric="overall", mode="max",
+            tune_config=tune.TuneConfig(metric=tune_table.get("metric", "overall"),
+                                        mode=tune_table.get("mode", "max"),
+                                        scheduler=_scheduler(tune_table),
                                         trial_name_creator=_trial_name,
                                         trial_dirname_creator=_trial_name),
             run_config=tune.RunConfig(
