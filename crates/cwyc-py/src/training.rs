@@ -208,9 +208,11 @@ pub(crate) fn warn_all(py: Python<'_>, warnings: &[String]) -> PyResult<()> {
 ///
 /// The Python signal handlers run after every cycle: an exception they raise (Ctrl-C's
 /// `KeyboardInterrupt`) stops training, which writes a checkpoint first, and is then raised.
-/// `callback`, if given, is called with the JSON of the cycle's `CycleStatus` after every
-/// `report_every`-th cycle and after the last cycle of the budget, with the GIL held only for
-/// that call; an exception it raises stops training the same way and is then raised.
+/// `callback`, if given, is called with the JSON of the cycle's `CycleStatus` (its counters,
+/// competence and timing, and the `/allocation`, `/planner` and `/losses` records and G's
+/// statistics the cycle logged: the same text the log holds) after every `report_every`-th
+/// cycle and after the last cycle of the budget, with the GIL held only for that call; an
+/// exception it raises stops training the same way and is then raised.
 #[pyfunction]
 #[pyo3(signature = (
     preset = None, env = None, config = None, sets = Vec::new(), run_dir = None,
@@ -463,6 +465,27 @@ pub(crate) fn read_log_messages(
             None => Ok((out, complete)),
         }
     })
+}
+
+/// The episode seeds of logged training rollouts: for each `(cycle, worker)` of the log's
+/// `/rollouts` topic (`cycle` 1-based, the cycle just finished) the seed the driver reset that
+/// rollout's environment with, as [`cwyc_core::Agent::rollout_streams`] derives it from the
+/// run's `seed` for the 0-based cycle `cycle - 1`. A world that records its own ground truth
+/// per reset seed matches it to the logged rollouts with these (`cwyc.surprise_score`).
+#[pyfunction]
+pub(crate) fn episode_seeds(seed: u64, rollouts: Vec<(u64, u64)>) -> PyResult<Vec<u64>> {
+    use cwyc_core::rng::{derive_seed, tag};
+    rollouts
+        .into_iter()
+        .map(|(cycle, worker)| {
+            if cycle == 0 {
+                return Err(ConfigError::new_err(
+                    "cycle: logged cycles are 1-based (the cycle just finished), got 0",
+                ));
+            }
+            Ok(derive_seed(seed, &[tag("episode"), cycle - 1, worker]))
+        })
+        .collect()
 }
 
 /// Writes an MCAP log in the run-log format from raw payloads `(topic, log_time_ns, bytes)`,

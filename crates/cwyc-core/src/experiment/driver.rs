@@ -117,8 +117,11 @@ pub enum Event<'a> {
     Cycle(&'a CycleStatus),
 }
 
-/// A completed cycle, as [`Event::Cycle`] reports it.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+/// A completed cycle, as [`Event::Cycle`] reports it: its counters, competence and timing,
+/// and the records the cycle wrote to the run log (`allocation`, `planner`, `losses`, the
+/// goal proposal's statistics), the same values, so a live view of the run and its log agree.
+/// Reporting it is output only: it cannot change what is learned.
+#[derive(Clone, Debug, Serialize)]
 pub struct CycleStatus {
     /// Cycles completed (over all sessions of the run).
     pub cycle: u64,
@@ -138,6 +141,54 @@ pub struct CycleStatus {
     pub checkpoint: Option<PathBuf>,
     /// Where the cycle's time went (the `/timing` topic's record).
     pub timing: Timing,
+    /// The task selector after this cycle: the `/allocation` record the cycle logged (the
+    /// policy for the next cycle, `Q^Π`, learning progress, the rollouts per final task).
+    pub allocation: Allocation,
+    /// The planner's B after this cycle: the `/planner` record the cycle logged.
+    pub planner: PlannerMatrix,
+    /// The cycle's losses: the `/losses` record the cycle logged (SAC per task with data, the
+    /// forward model, G per trained network).
+    pub losses: Losses,
+    /// The goal proposal's statistics per learned network, from the
+    /// `/goal_proposal/weights` record the cycle logged (every `run.weights_every` cycles, when
+    /// G has learned networks); `None` in the cycles that logged none.
+    pub goal_proposal: Option<Vec<GoalNetworkStatus>>,
+}
+
+/// One goal-proposal network in [`CycleStatus::goal_proposal`]: the fields of its
+/// [`NetWeights`] record but the weights themselves.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct GoalNetworkStatus {
+    /// Current task.
+    pub current: String,
+    /// Next task.
+    pub next: String,
+    /// Stored positives ([`NetWeights::positives`]).
+    pub positives: usize,
+    /// [`NetWeights::subgoal_error`].
+    pub subgoal_error: Option<f64>,
+    /// [`NetWeights::subgoal_within`].
+    pub subgoal_within: Option<f64>,
+}
+
+impl From<&NetWeights> for GoalNetworkStatus {
+    fn from(n: &NetWeights) -> Self {
+        Self {
+            current: n.current.clone(),
+            next: n.next.clone(),
+            positives: n.positives,
+            subgoal_error: n.subgoal_error,
+            subgoal_within: n.subgoal_within,
+        }
+    }
+}
+
+/// The records a cycle wrote to the log that its [`CycleStatus`] carries too.
+struct CycleRecords {
+    allocation: Allocation,
+    planner: PlannerMatrix,
+    losses: Losses,
+    goal_proposal: Option<Vec<GoalNetworkStatus>>,
 }
 
 fn arena_kind() -> String {
@@ -272,7 +323,7 @@ impl<'a, W: World> Session<'a, W> {
         }
         let overall = sr.iter().sum::<f64>() / sr.len() as f64;
         progress.best_overall = progress.best_overall.max(overall);
-        self.log_cycle(agent, progress, &rollouts, &report)?;
+        let records = self.log_cycle(agent, progress, &rollouts, &report)?;
         let cycle_s = cycle_start.elapsed().as_secs_f64();
         progress.wall_time_s = clock.wall_before + clock.start.elapsed().as_secs_f64();
         let timing = Timing {
@@ -300,6 +351,10 @@ impl<'a, W: World> Session<'a, W> {
             best_overall: progress.best_overall,
             checkpoint: None,
             timing,
+            allocation: records.allocation,
+            planner: records.planner,
+            losses: records.losses,
+            goal_proposal: records.goal_proposal,
         })
     }
 
@@ -319,13 +374,15 @@ impl<'a, W: World> Session<'a, W> {
         env_steps * self.frame_ns
     }
 
+    /// Writes the cycle's messages (all topics but `/timing`) and returns the records of them
+    /// that the cycle's status carries, the very values written.
     fn log_cycle(
         &mut self,
         agent: &Agent,
         p: &Progress,
         rollouts: &[Recorded<W::Frame>],
         report: &LearnReport,
-    ) -> Result<()> {
+    ) -> Result<CycleRecords> {
         let names = &self.names;
         let now = self.time(p.env_steps);
         let (cycle, env_steps) = (p.cycle, p.env_steps);
@@ -427,6 +484,7 @@ impl<'a, W: World> Session<'a, W> {
                 .collect(),
         };
         self.log.write(Topic::Losses, now, &losses)?;
+        let mut goal_proposal = None;
         let every = self.config.run.weights_every;
         if every > 0 && cycle % every == 0 {
             let mut networks = Vec::new();
@@ -452,9 +510,15 @@ impl<'a, W: World> Session<'a, W> {
                     networks,
                 };
                 self.log.write(Topic::Weights, now, &w)?;
+                goal_proposal = Some(w.networks.iter().map(GoalNetworkStatus::from).collect());
             }
         }
-        Ok(())
+        Ok(CycleRecords {
+            allocation: alloc,
+            planner,
+            losses,
+            goal_proposal,
+        })
     }
 }
 
@@ -796,5 +860,211 @@ fn summary_of<W: World>(
         max_competence: config.env.max_competence(),
         checkpoint,
         warnings,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::{EnvSpec, GoalSpace, TaskSpec};
+
+    /// A point agent on `[-1, 1]²` and a box it carries while touching it: two tasks.
+    #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+    struct Carry {
+        episode_len: usize,
+    }
+
+    struct CarryEnv {
+        spec: EnvSpec,
+        obs: [f32; 4],
+        goals: [f32; 4],
+    }
+
+    impl Environment for CarryEnv {
+        type Frame = ();
+
+        fn spec(&self) -> &EnvSpec {
+            &self.spec
+        }
+
+        fn reset(&mut self, seed: u64) -> crate::Result<&[f32]> {
+            let mut rng = crate::Rng::derive(seed, &[crate::rng::tag("carry/reset")]);
+            for v in self.obs.iter_mut().chain(self.goals.iter_mut()) {
+                *v = rng.uniform_range(-0.8, 0.8);
+            }
+            Ok(&self.obs)
+        }
+
+        fn step(&mut self, action: &[f32]) -> crate::Result<&[f32]> {
+            let touching = (self.obs[0] - self.obs[2]).hypot(self.obs[1] - self.obs[3]) <= 0.15;
+            for (i, &u) in action.iter().enumerate().take(2) {
+                let a = (self.obs[i] + 0.15 * u.clamp(-1.0, 1.0)).clamp(-1.0, 1.0);
+                if touching {
+                    self.obs[i + 2] = (self.obs[i + 2] + a - self.obs[i]).clamp(-1.0, 1.0);
+                }
+                self.obs[i] = a;
+            }
+            Ok(&self.obs)
+        }
+
+        fn goal(&self, task: usize) -> &[f32] {
+            &self.goals[2 * task..2 * task + 2]
+        }
+
+        fn frame(&self, _: u64) {}
+    }
+
+    impl World for Carry {
+        type Env = CarryEnv;
+        type Frame = ();
+        const KIND: &'static str = "carry";
+        const FRAME_TOPIC: Option<(&'static str, &'static str)> = None;
+
+        fn default_preset() -> &'static str {
+            "carry"
+        }
+
+        fn preset(name: &str) -> Option<Self> {
+            (name == "carry").then_some(Self { episode_len: 20 })
+        }
+
+        fn preset_names() -> Vec<String> {
+            vec!["carry".into()]
+        }
+
+        fn validate(&self) -> Result<()> {
+            Ok(())
+        }
+
+        fn make(&self) -> Result<CarryEnv> {
+            let coordinates: Vec<String> = ["agent.x", "agent.y", "box.x", "box.y"]
+                .map(String::from)
+                .to_vec();
+            let tasks = [
+                ("reach", ["agent.x", "agent.y"]),
+                ("carry", ["box.x", "box.y"]),
+            ]
+            .iter()
+            .map(|(name, dims)| TaskSpec {
+                name: (*name).into(),
+                goal_space: GoalSpace::resolve(dims, &coordinates).expect("known names"),
+                delta: 0.15,
+                hold_steps: 1,
+            })
+            .collect();
+            Ok(CarryEnv {
+                spec: EnvSpec {
+                    bounds: vec![[-1.0, 1.0]; 4],
+                    coordinates,
+                    tasks,
+                    action_dim: 2,
+                    episode_len: self.episode_len,
+                    step_seconds: 0.1,
+                },
+                obs: [0.0; 4],
+                goals: [0.0; 4],
+            })
+        }
+    }
+
+    /// `v` as JSON text read back, as the log and a front end's callback have it (through the
+    /// text, an `f32` keeps its shortest decimal form; `to_value` would widen it).
+    fn json<T: Serialize>(v: &T) -> serde_json::Value {
+        serde_json::from_str(&serde_json::to_string(v).expect("serialises")).expect("JSON")
+    }
+
+    /// The message JSON of every log message on `topic`, in order.
+    fn logged(dir: &Path, topic: &str) -> Vec<serde_json::Value> {
+        let mut out = Vec::new();
+        crate::record::for_each_raw(&dir.join("log.mcap"), |t, _, _, data| {
+            if t == topic {
+                out.push(serde_json::from_slice(data).expect("JSON"));
+            }
+            true
+        })
+        .expect("a readable log");
+        out
+    }
+
+    #[test]
+    fn every_cycle_status_carries_the_records_the_cycle_logged() {
+        let mut c = ExperimentConfig::with_world("carry", Carry { episode_len: 20 });
+        c.steps = 200;
+        c.agent.rollouts = 2;
+        c.agent.sac.hidden = vec![16];
+        c.agent.sac.batch_size = 16;
+        c.agent.sac.train_iterations = 2;
+        c.agent.forward_model.hidden = vec![8];
+        c.agent.forward_model.iterations = 2;
+        c.run.weights_every = 2;
+        let dir = tempfile::tempdir().expect("a temporary directory");
+        let opts = TrainOptions {
+            run_dir: dir.path().join("run"),
+            resume: Resume::Never,
+            threads: 2,
+            max_cycles: None,
+        };
+        let mut seen = Vec::new();
+        train_with(Some(&c), &opts, &mut || false, &mut |e| {
+            if let Event::Cycle(s) = e {
+                seen.push(s.clone());
+            }
+        })
+        .expect("the run trains");
+        // At most 40 steps a cycle (2 rollouts of up to 20 steps).
+        assert!(seen.len() >= 5, "{} cycles", seen.len());
+        let dir = &opts.run_dir;
+        let all = |f: fn(&CycleStatus) -> serde_json::Value| seen.iter().map(f).collect::<Vec<_>>();
+        assert_eq!(all(|s| json(&s.allocation)), logged(dir, "/allocation"));
+        assert_eq!(all(|s| json(&s.planner)), logged(dir, "/planner"));
+        assert_eq!(all(|s| json(&s.losses)), logged(dir, "/losses"));
+        assert_eq!(all(|s| json(&s.timing)), logged(dir, "/timing"));
+        // The goal proposal's statistics in the cycles that logged G's weights (2, 4, ...), the
+        // weights themselves left out.
+        let weights = logged(dir, "/goal_proposal/weights");
+        let with: Vec<_> = seen.iter().filter(|s| s.goal_proposal.is_some()).collect();
+        assert_eq!(
+            with.iter().map(|s| s.cycle).collect::<Vec<_>>(),
+            (1..=seen.len() as u64)
+                .filter(|c| c % 2 == 0)
+                .collect::<Vec<_>>(),
+            "every second cycle"
+        );
+        assert_eq!(weights.len(), with.len());
+        for (s, w) in with.iter().zip(&weights) {
+            let mut networks = w["networks"].as_array().expect("networks").clone();
+            assert_eq!(networks.len(), 2, "reach->carry and carry->reach");
+            for n in &mut networks {
+                n.as_object_mut().expect("a network").remove("min_abs");
+            }
+            assert_eq!(json(&s.goal_proposal), serde_json::Value::Array(networks));
+            assert_eq!(w["cycle"], s.cycle);
+        }
+        // The status's JSON: the old keys, then the records.
+        let text = json(&seen[0]);
+        let keys: Vec<_> = text
+            .as_object()
+            .expect("an object")
+            .keys()
+            .cloned()
+            .collect();
+        for k in [
+            "cycle",
+            "env_steps",
+            "steps_budget",
+            "wall_time_s",
+            "competence",
+            "overall",
+            "best_overall",
+            "checkpoint",
+            "timing",
+            "allocation",
+            "planner",
+            "losses",
+            "goal_proposal",
+        ] {
+            assert!(keys.iter().any(|x| x == k), "{k} missing from {keys:?}");
+        }
+        assert_eq!(text["goal_proposal"], serde_json::Value::Null, "cycle 1");
     }
 }
