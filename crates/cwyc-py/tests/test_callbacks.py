@@ -68,28 +68,68 @@ def live(tmp_path_factory, wandb_env):
                 wandb_dir=wandb_dir, export=out, event_file=r.stdout.strip())
 
 
+# The tag families of cwyc.log.scalars; each must be in the live run (the tiny run trains SAC
+# and the forward model and logs G's statistics every cycle, run.weights_every = 1).
+FAMILIES = ["competence/", "allocation/", "allocation/q/", "allocation/progress/",
+            "allocation/chosen/", "planner/B/", "loss/forward_model", "loss/sac/", "timing/",
+            "goal_proposal/"]
+
+
 def test_live_tensorboard_writes_the_status_at_env_steps(live):
     log = cwyc.read_log(live["run"])
     got = events(live["tb"])
     tasks = log.meta["tasks"]
     want = {f"competence/{t}" for t in [*tasks, "overall", "best_overall"]}
     want |= {f"timing/{k}" for k in TIMING}
-    assert set(got) == want
+    want |= {f"allocation/{t}" for t in tasks}
+    want |= {f"allocation/{kind}/{t}" for kind in ["q", "progress", "chosen"] for t in tasks}
+    want |= {f"planner/B/{t}/{p}" for t in tasks for p in ["start", *tasks]}
+    assert want <= set(got)
+    for family in FAMILIES:
+        assert any(t.startswith(family) for t in got), family
     steps = [s["env_steps"] for s in live["statuses"]]
     assert steps == list(log["competence"]["env_steps"])  # report_every=1: every cycle
     for task in tasks:
         assert [e[0] for e in got[f"competence/{task}"]] == steps
         assert [e[1] for e in got[f"competence/{task}"]] == f32(log["competence"][task])
+        assert [e[1] for e in got[f"allocation/{task}"]] == f32(log["allocation"][f"probability.{task}"])
+        assert [e[1] for e in got[f"planner/B/heavy/{task}"]] == f32(log["planner"][f"heavy<-{task}"])
     assert [e[1] for e in got["competence/best_overall"]] == f32(s["best_overall"] for s in live["statuses"])
     assert [e[1] for e in got["timing/cycle_s"]] == f32(log["timing"]["cycle_s"])
+    assert [e[1] for e in got["loss/forward_model"]] == f32(log["losses"]["forward_model"])
+    net = log["weights"][log["weights"]["network"] == "locomotion->tool"]
+    assert [e[:2] for e in got["goal_proposal/locomotion/tool/positives"]] == list(
+        zip(net["env_steps"], f32(net["positives"])))
 
 
 def test_live_and_exported_tensorboard_agree(live):
-    """Every live tag is in the export with the same steps and values (same run)."""
+    """The live run and the export of its log: the same tags, each with the same steps and
+    values (float32 in TensorBoard)."""
     a, b = events(live["tb"]), events(live["export"])
-    assert set(a) < set(b)
-    for tag, series in a.items():
-        assert [(s, v) for s, v, _ in series] == [(s, v) for s, v, _ in b[tag]], tag
+    assert set(a) == set(b)
+    for tag in sorted(b):
+        assert [(s, v) for s, v, _ in a[tag]] == [(s, v) for s, v, _ in b[tag]], tag
+
+
+def test_the_status_carries_the_records_the_cycle_logged(live):
+    """The status's allocation, planner, losses and timing are the cycle's log messages, its
+    goal_proposal the weights message without the weights."""
+    messages, _ = cwyc._cwyc.read_log_messages(
+        str(live["run"] / "log.mcap"),
+        ["/allocation", "/planner", "/losses", "/timing", "/goal_proposal/weights"])
+    logged = {}
+    for _, topic, _, text in messages:
+        logged.setdefault(topic, []).append(json.loads(text))
+    statuses = live["statuses"]
+    for key in ["allocation", "planner", "losses", "timing"]:
+        assert [s[key] for s in statuses] == logged[f"/{key}"], key
+    assert [s["goal_proposal"] for s in statuses] == [
+        [{k: v for k, v in n.items() if k != "min_abs"} for n in m["networks"]]
+        for m in logged["/goal_proposal/weights"]]
+    # The keys of before stay, with their meaning.
+    for s in statuses:
+        assert s["timing"]["cycle"] == s["allocation"]["cycle"] == s["cycle"]
+        assert s["planner"]["env_steps"] == s["losses"]["env_steps"] == s["env_steps"]
 
 
 def test_export_holds_the_log(live):
@@ -130,6 +170,36 @@ def test_log_scalars_is_what_is_exported(live):
         assert [(s, v) for s, v, _ in got[tag]] == list(zip(col.index, f32(col)))
 
 
+def test_live_and_export_agree_on_every_field(live, tmp_path):
+    """A status whose records hold what the tiny run never logs (G's losses, a missing
+    value), written as a log with the records as its messages: the export's scalars of it
+    are the live scalars of the status."""
+    s = json.loads(json.dumps(live["statuses"][-1]))
+    s["best_overall"] = s["overall"]  # the export's is the running maximum of the log's
+    s["losses"]["goal_proposal"] = {"tool->heavy": 0.25, "locomotion->tool": None}
+    s["goal_proposal"][0]["subgoal_error"] = None
+    tasks = list(s["competence"])
+    competence = {"cycle": s["cycle"], "env_steps": s["env_steps"], "per_task": s["competence"],
+                  "overall": s["overall"]}
+    weights = {"cycle": s["cycle"], "env_steps": s["env_steps"],
+               "networks": [dict(n, min_abs=[]) for n in s["goal_proposal"]]}
+    records = [("/meta", {"tasks": tasks}), ("/competence", competence),
+               ("/allocation", s["allocation"]), ("/planner", s["planner"]),
+               ("/losses", s["losses"]), ("/timing", s["timing"]),
+               ("/goal_proposal/weights", weights)]
+    path = tmp_path / "log.mcap"
+    cwyc._cwyc._write_raw_log(str(path), [(t, 0, json.dumps(m).encode()) for t, m in records])
+    table = cwyc.log.scalars(path)
+    assert list(table.index) == [s["env_steps"]]
+    live_scalars = cwyc.callbacks.scalars(s)
+    assert live_scalars == table.iloc[0].dropna().to_dict()
+    assert live_scalars["loss/goal_proposal/tool/heavy"] == 0.25
+    assert "loss/goal_proposal/locomotion/tool" not in live_scalars
+    net = s["goal_proposal"][0]
+    assert f"goal_proposal/{net['current']}/{net['next']}/subgoal_error" not in live_scalars
+    assert f"goal_proposal/{net['current']}/{net['next']}/positives" in live_scalars
+
+
 def wandb_history(run_dir):
     r = subprocess.run([sys.executable, "-m", "wandb", "leet", "history", str(run_dir), "--keys", "*",
                         "--limit", "10000"], capture_output=True, text=True)
@@ -146,11 +216,15 @@ def test_wandb_offline_run_holds_the_status(live):
         want = cwyc.callbacks.scalars(status)
         row = rows[status["env_steps"]]
         assert {k: v for k, v in row.items() if not k.startswith("_")} == want
-    # The same values as the exported log under the same tags (W&B keeps float64).
+    # Every scalar of the exported log, under the same tags at the same steps with the same
+    # values (W&B keeps float64): the table's non-NaN cells of each step are the row.
     table = cwyc.log.scalars(live["run"])
+    assert sorted(rows) == list(table.index)
     for step, row in rows.items():
-        for tag in ["competence/overall", "competence/tool", "timing/cycle_s"]:
-            assert row[tag] == table.loc[step, tag]
+        want = table.loc[step].dropna().to_dict()
+        assert {k: v for k, v in row.items() if not k.startswith("_")} == want, step
+    for family in FAMILIES:
+        assert any(t.startswith(family) for t in rows[max(rows)]), family
 
 
 def test_wandb_run_left_by_an_exception_is_failed(live, tmp_path):
@@ -192,6 +266,18 @@ def test_tensorboard_callback_contract(live, tmp_path):
             tb([1, 2])
         with pytest.raises(cwyc.ConfigError, match="competence/tool"):
             tb(dict(a, competence={"tool": "high"}))
+        with pytest.raises(cwyc.ConfigError, match="planner is not the record of /planner"):
+            tb(dict(a, planner={"rows": {}}))
+        with pytest.raises(cwyc.ConfigError, match="allocation: .*probability.tool"):
+            tb(dict(a, allocation=dict(a["allocation"], probability={"tool": "high"})))
+        with pytest.raises(cwyc.ConfigError, match="goal_proposal"):
+            tb(dict(a, goal_proposal=[{"current": "tool"}]))
+    # A status of an older cwyc (competence and timing only) still logs what it has.
+    old = {k: a[k] for k in ["cycle", "env_steps", "competence", "overall", "best_overall",
+                             "timing"]}
+    assert cwyc.callbacks.scalars(old) == {
+        t: v for t, v in cwyc.callbacks.scalars(a).items()
+        if t.startswith(("competence/", "timing/"))}
     (tmp_path / "file").write_text("x")
     with pytest.raises(cwyc.ConfigError, match="is a file"):
         cwyc.callbacks.tensorboard(tmp_path / "file")

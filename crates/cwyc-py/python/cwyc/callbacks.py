@@ -1,12 +1,10 @@
 """Live metrics of a training run: callbacks for ``cwyc.train(callback=...)`` that write the
 training status to TensorBoard (:func:`tensorboard`) or Weights & Biases (:func:`wandb`).
 
-Both write the tags of :func:`cwyc.log.scalars` (``competence/<task>``,
-``competence/overall``, ``competence/best_overall``, ``timing/<field>``) with the step = env
-steps, the same tags and steps as the export of the finished run (``python -m cwyc.log RUN
---tensorboard DIR``), so a live run and an exported one can be compared. The status of a cycle
-holds competence and timing only: the allocation, B (``planner/B/...``), the losses and the
-goal proposal's statistics are in the run log, and so only in the export.
+Both write every tag of :func:`cwyc.log.scalars` (competence, allocation, the planner's B,
+losses, timing and the goal proposal's statistics) with the step = env steps: the status of a
+cycle carries the records the cycle wrote to the run log, so the live tags, steps and values
+are those of the export of the run (``python -m cwyc.log RUN --tensorboard DIR``).
 
 The writers are optional extras: ``pip install "cwyc[tensorboard]"`` (tensorboardX writes the
 event files, TensorBoard shows them) and ``pip install "cwyc[wandb]"``.
@@ -28,7 +26,8 @@ from typing import Any, Optional, Union
 
 from . import _args
 from ._cwyc import ConfigError, CwycError
-from .log import competence_tag, timing_tag
+from . import log as _log
+from .log import competence_tag
 
 PathLike = Union[str, "os.PathLike[str]"]
 
@@ -41,8 +40,9 @@ __all__ = [
     "MissingExtraError",
 ]
 
-# The status's timing record repeats the counters; they are not timings.
-_NOT_TIMING = ("cycle", "env_steps")
+# The status's keys that hold the record of a log topic, as the cycle logged it.
+_RECORDS = {"allocation": "/allocation", "planner": "/planner", "losses": "/losses",
+            "timing": "/timing"}
 
 
 class MissingExtraError(CwycError, ImportError):
@@ -90,12 +90,18 @@ def _step(status: Any) -> int:
 
 def scalars(status: Mapping[str, Any]) -> dict[str, float]:
     """The scalars of one training status (the dict ``cwyc.train`` passes to its callback) as
-    ``{tag: value}``, with the tags of :func:`cwyc.log.scalars`: ``competence/<task>``,
-    ``competence/overall``, ``competence/best_overall`` and ``timing/<field>``. A value that
-    is missing (``None``; NaN) is left out. Plug it into any other logger.
+    ``{tag: value}``, with the tags of :func:`cwyc.log.scalars`, the values of the records the
+    cycle logged: ``competence/<task>``, ``competence/overall``, ``competence/best_overall``,
+    ``allocation/...`` (the status's ``allocation``), ``planner/B/<task>/<pred>``
+    (``planner``), ``loss/...`` (``losses``), ``timing/<field>`` (``timing``) and, in the
+    cycles that logged G's weights, ``goal_proposal/<current>/<next>/{positives,
+    subgoal_error, subgoal_within}`` (``goal_proposal``). A key the status lacks (a status of
+    an older cwyc, one made by hand) gives no tags; a value that is missing (``None``; NaN) is
+    left out. Plug it into any other logger.
 
     Raises:
-        ConfigError: ``status`` is not such a dict (no ``env_steps``, a non-numeric value).
+        ConfigError: ``status`` is not such a dict (no ``env_steps``, a non-numeric value, a
+            record without its topic's layout).
     """
     _step(status)
     out: dict[str, float] = {}
@@ -113,12 +119,20 @@ def scalars(status: Mapping[str, Any]) -> dict[str, float]:
     for key in ("overall", "best_overall"):
         if key in status:
             put(competence_tag(key), status[key])
-    timing = status.get("timing", {})
-    if not isinstance(timing, Mapping):
-        raise ConfigError(f"status: timing must be a dict, got {_args.describe(timing)}")
-    for key, value in timing.items():
-        if key not in _NOT_TIMING:
-            put(timing_tag(key), value)
+    records = [(key, topic) for key, topic in _RECORDS.items() if status.get(key) is not None]
+    if status.get("goal_proposal") is not None:
+        records.append(("goal_proposal", None))
+    for key, topic in records:
+        try:
+            tags = (_log._goal_scalars(status[key]) if topic is None
+                    else _log._message_scalars(topic, status[key]))
+        except (KeyError, TypeError, ValueError, AttributeError, IndexError) as e:
+            raise ConfigError(
+                f"status: {key} is not the record of {topic or '/goal_proposal/weights'}: "
+                f"{type(e).__name__}: {e}"
+            ) from None
+        for tag, value in tags.items():
+            put(tag, value)
     return out
 
 

@@ -428,6 +428,54 @@ def _loss_tag(column: str) -> str:
     return "loss/" + "/".join(_name(p) for p in column.split("."))
 
 
+# The fields of a goal-proposal network that are scalars (``goal_proposal/<net>/<field>``).
+_GOAL_FIELDS = ("positives", "subgoal_error", "subgoal_within")
+
+
+def _goal_tag(network: str, field: str) -> str:
+    # ``network`` as read_log's weights frame names it, ``<current>-><next>``.
+    return f"goal_proposal/{_network(network)}/{_name(field)}"
+
+
+# Topic → the tag of a column of its frame (the columns :func:`_row` makes of a message); the
+# export's ``/competence`` adds ``best_overall`` (:func:`scalars`).
+_TAGS = {
+    "/allocation": _allocation_tag,
+    "/planner": _planner_tag,
+    "/losses": _loss_tag,
+    "/timing": timing_tag,
+}
+
+
+def _message_scalars(topic: str, message: Any) -> dict[str, Any]:
+    """One message of a scalar topic (its JSON as a dict, as the log holds it and as the
+    training status carries it) as ``{tag: value}`` (``None`` where a value is missing): the
+    columns :func:`read_log` makes of it, under the tags :func:`scalars` gives those columns.
+    A message without the topic's layout raises as in :func:`read_log` (``KeyError``,
+    ``TypeError``, ...)."""
+    rows: dict[str, list[dict[str, Any]]] = {topic: []}
+    _row(topic, 0, message, rows)
+    tag = _TAGS[topic]
+    return {tag(c): v for row in rows[topic] for c, v in row.items() if c not in _COUNTERS}
+
+
+def _goal_scalars(networks: Any) -> dict[str, Any]:
+    """The goal proposal's statistics of a training status (``status["goal_proposal"]``, a
+    list of ``{current, next, positives, subgoal_error, subgoal_within}``) as ``{tag:
+    value}``, the tags of :func:`scalars`'s ``weights`` columns."""
+    if not isinstance(networks, list):
+        raise TypeError(f"must be a list of networks, got {_args.describe(networks)}")
+    out: dict[str, Any] = {}
+    for i, n in enumerate(networks):
+        if not isinstance(n, dict):
+            raise TypeError(f"[{i}] must be an object, got {_args.describe(n)}")
+        current = _want(n["current"], "str", f"[{i}].current")
+        nxt = _want(n["next"], "str", f"[{i}].next")
+        for field in _GOAL_FIELDS:
+            out[_goal_tag(f"{current}->{nxt}", field)] = _want(n.get(field), "num", f"[{i}].{field}")
+    return out
+
+
 def _by_step(df: pd.DataFrame, tag: Any) -> pd.DataFrame:
     """``df``'s value columns renamed by ``tag``, indexed by ``env_steps``."""
     values = df.drop(columns=[c for c in _COUNTERS if c in df.columns])
@@ -449,8 +497,8 @@ def scalars(log: Union[RunLog, PathLike]) -> pd.DataFrame:
     ``planner/B/<task>/<pred>``, ``loss/forward_model``, ``loss/sac/<task>/<stat>``,
     ``loss/goal_proposal/<net>``, ``timing/<field>`` and
     ``goal_proposal/<net>/{positives,subgoal_error,subgoal_within}``. The live callbacks of
-    :mod:`cwyc.callbacks` write the same tags (those the training status holds) at the same
-    steps.
+    :mod:`cwyc.callbacks` write the same tags with the same values at the same steps (the
+    training status carries the records the cycle logged; :func:`cwyc.callbacks.scalars`).
 
     Args:
         log: A :class:`RunLog` (the topics it lacks are left out) or a path for
@@ -464,17 +512,16 @@ def scalars(log: Union[RunLog, PathLike]) -> pd.DataFrame:
         c = _by_step(comp, competence_tag)
         c[competence_tag("best_overall")] = c[competence_tag("overall")].cummax()
         parts.append(c)
-    for key, tag in (("allocation", _allocation_tag), ("planner", _planner_tag),
-                     ("losses", _loss_tag), ("timing", timing_tag)):
-        df = log.get(key)
+    for topic in ("/allocation", "/planner", "/losses", "/timing"):
+        df = log.get(TOPICS[topic])
         if df is not None and not df.empty:
-            parts.append(_by_step(df, tag))
+            parts.append(_by_step(df, _TAGS[topic]))
     weights = log.get("weights")
     if weights is not None and not weights.empty:
-        for field in ("positives", "subgoal_error", "subgoal_within"):
+        for field in _GOAL_FIELDS:
             wide = weights.pivot_table(index="env_steps", columns="network", values=field,
                                        aggfunc="last", dropna=False)
-            wide.columns = [f"goal_proposal/{_network(net)}/{field}" for net in wide.columns]
+            wide.columns = [_goal_tag(net, field) for net in wide.columns]
             wide.index = wide.index.astype("int64")
             parts.append(wide.astype(float))
     if not parts:

@@ -296,7 +296,13 @@ def train(
             wall_time_s, competence`` (task → success rate), ``overall, best_overall`` and
             ``checkpoint`` (the checkpoint written after this cycle, or ``None``) and
             ``timing`` (the cycle's seconds: ``cycle_s, rollout_s, learn_s, sac_s,
-            forward_model_s, goal_proposal_s``, and ``steps_per_s``). It runs on
+            forward_model_s, goal_proposal_s``, and ``steps_per_s``), and the records the
+            cycle logged, the same values: ``allocation`` (``/allocation``), ``planner``
+            (``/planner``, B), ``losses`` (``/losses``) and ``goal_proposal`` (the
+            ``/goal_proposal/weights`` record without the weights: ``current, next,
+            positives, subgoal_error, subgoal_within`` per network; ``None`` in a cycle that
+            logged none), as ``docs/python.md`` describes; :func:`cwyc.callbacks.scalars`
+            turns a status into TensorBoard / W&B scalars. It runs on
             the calling thread with the GIL held; training waits for it and cannot be changed
             by it. An exception it raises stops training (a checkpoint is written first) and is
             raised from ``train`` (``cwyc.sweep`` reports to Ray Tune this way).
