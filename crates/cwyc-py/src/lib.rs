@@ -515,6 +515,7 @@ fn _cwyc(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(training::evaluate, m)?)?;
     m.add_function(wrap_pyfunction!(training::goal_value_map, m)?)?;
     m.add_function(wrap_pyfunction!(training::_write_raw_log, m)?)?;
+    m.add_function(wrap_pyfunction!(training::episode_seeds, m)?)?;
     m.add_class::<acting::PyActor>()?;
     m.add_function(wrap_pyfunction!(acting::load_actor, m)?)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;

@@ -40,6 +40,7 @@ from .envs import ToolUseEnv, ToolUseGoalEnv, ToolUseVectorEnv  # noqa: E402
 from .log import RunLog, read_log  # noqa: E402
 from . import callbacks  # noqa: E402  (cwyc.callbacks.tensorboard / .wandb; extras imported lazily)
 from .acting import TaskPolicy, TrainedAgent, load  # noqa: E402
+from .diagnostics import SurpriseScore, surprise_score  # noqa: E402
 from .training import (  # noqa: E402
     evaluate,
     goal_value_map,
@@ -84,6 +85,8 @@ __all__ = [
     "TaskPolicy",
     "reachability",
     "goal_value_map",
+    "surprise_score",
+    "SurpriseScore",
     "LIMITS",
     "CwycError",
     "ConfigError",

@@ -135,6 +135,9 @@ def _write_raw_log(
 ) -> None:
     """Writes raw payloads as an MCAP run log (for tests of damaged logs)."""
 
+def episode_seeds(seed: int, rollouts: Sequence[tuple[int, int]]) -> list[int]:
+    """The reset seed of each logged training rollout ``(cycle, worker)`` (cycles 1-based)."""
+
 def evaluate(
     run_dir: str,
     episodes: int = 20,
