@@ -264,10 +264,16 @@ impl Agent {
         let action_dim = env.action_dim;
         let spaces: Vec<_> = tasks.iter().map(|t| t.goal_space.clone()).collect();
         let mut learners = Vec::with_capacity(tasks.len());
-        // γ capped by the rollout length (`SacConfig::max_horizon_fraction`).
-        let sac = a.sac.for_rollout_len(env.episode_len);
         for (i, t) in tasks.iter().enumerate() {
             let g = t.goal_space.dim();
+            // γ capped by the rollout length, the reward scale in units of the task's δ
+            // (`SacConfig::for_task`) where the reward is a distance; the sparse reward
+            // (0 / −1) has no unit.
+            let unit = match a.reward {
+                Reward::Distance => t.delta,
+                Reward::Sparse => 1.0,
+            };
+            let sac = a.sac.for_task(env.episode_len, unit);
             let policy = low_level::build(
                 &a.learner,
                 &sac,

@@ -325,20 +325,39 @@ fn an_inconsistent_environment_is_refused_when_the_agent_is_built() {
 
 /// The learners discount by the world's rollout length (`sac.max_horizon_fraction`): the
 /// horizon `1/(1 − γ)` is at most 0.4 `T_T`, so 0.9 for this world's 25-step rollouts, and the
-/// paper's 0.99 where `T_T` is long (the arena's 1600).
+/// paper's 0.99 where `T_T` is long (the arena's 1600). Their reward scale is the paper's 5,
+/// or 5 / δ = 5 / 0.15 with `sac.reward_unit = "delta"`.
 #[test]
 fn the_learners_discount_follows_the_rollout_length() {
-    let discounts = |spec: &EnvSpec, c: &AgentConfig| -> Vec<f32> {
+    let learners = |spec: &EnvSpec, c: &AgentConfig| -> Vec<cwyc_core::SacConfig> {
         let agent = Agent::new(c, spec, 0).unwrap();
         agent
             .learners
             .iter()
             .map(|l| {
                 let sac: &cwyc_core::Sac = l.policy.as_any().downcast_ref().unwrap();
-                sac.config().discount
+                sac.config().clone()
             })
             .collect()
     };
+    let discounts = |spec: &EnvSpec, c: &AgentConfig| -> Vec<f32> {
+        learners(spec, c).iter().map(|l| l.discount).collect()
+    };
+    let mut delta = config();
+    delta.sac.reward_unit = cwyc_core::sac::RewardUnit::Delta;
+    let scales: Vec<f32> = learners(&PointMass::new().world.spec, &delta)
+        .iter()
+        .map(|l| l.reward_scale)
+        .collect();
+    assert!(
+        scales.iter().all(|s| (s - 5.0 / 0.15).abs() < 1e-4),
+        "{scales:?}"
+    );
+    assert!(
+        learners(&PointMass::new().world.spec, &config())
+            .iter()
+            .all(|l| l.reward_scale == 5.0)
+    );
     let mut spec = PointMass::new().world.spec;
     let c = config();
     let short = discounts(&spec, &c);

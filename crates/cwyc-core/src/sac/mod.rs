@@ -72,6 +72,27 @@ pub enum Entropy {
     },
 }
 
+/// The unit of distance of [`SacConfig::reward_scale`].
+///
+/// The SAC objective weighs the scaled reward against the entropy bonus `α H` (α = 1, in nats,
+/// whatever the world): with the reward in a world's own units, how precisely a policy aims
+/// for its goal against how much it explores depends on the world's scale. In the units of
+/// the task's success radius δ it does not. Measured (`docs/components.md`, "Scales"): in a
+/// world of `[−1, 1]²` with δ = 0.15, the world's units left both policies so noisy that
+/// reaching took 11.5 steps to hand over (of 25) and the push after it succeeded in 0.6 of the
+/// hand-overs; in units of δ, 6.3 steps and 0.84, and the push held ≥ 0.8 in three seeds. But
+/// in a Python version of that world (contact judged at the step's end, goals up to 0.99 from
+/// the centre) reaching stayed below 0.8 for 1.4·10⁴ env steps where the world's units reach
+/// 1.0 by 4.5·10³; so `world` stays the default.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RewardUnit {
+    /// `reward_scale` as it stands (the paper's, default; equal to `delta` where δ = 1).
+    World,
+    /// `reward_scale / δ` for a task of success radius δ (ours).
+    Delta,
+}
+
 /// Which critic the actor loss uses.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -112,8 +133,16 @@ pub struct SacConfig {
     pub buffer_size: usize,
     /// Gradient steps per training cycle (Suppl. D: 200 train iterations).
     pub train_iterations: usize,
-    /// Reward scale `c` in the critic target (Suppl. D: 5).
+    /// Reward scale `c` in the critic target (Suppl. D: 5), per unit of distance that
+    /// [`SacConfig::reward_unit`] names.
     pub reward_scale: f32,
+    /// The unit of distance the reward scale refers to (default `world`, the paper's:
+    /// `reward_scale` as it stands; `delta`, ours: a task's learner scales its reward
+    /// `−‖s − g‖` by `reward_scale / δ`). Equal wherever δ = 1, as on the arena. The agent
+    /// applies it to the distance reward only: the sparse reward (0 / −1, HER's) has no unit.
+    /// Not the default yet: it makes the point-mass push work but slows reaching in another
+    /// world of that scale ([`RewardUnit`]).
+    pub reward_unit: RewardUnit,
     /// The temperature (default: fixed α = 1, which with reward scale 5 is the paper's setting).
     pub entropy: Entropy,
     /// Which critic the actor loss uses (default `min`, current practice; `q1` is the original).
@@ -138,6 +167,7 @@ impl Default for SacConfig {
             buffer_size: 1_000_000,
             train_iterations: 200,
             reward_scale: 5.0,
+            reward_unit: RewardUnit::World,
             entropy: Entropy::Fixed { alpha: 1.0 },
             actor_critic: ActorCritic::Min,
             time_limit_as_terminal: false,
@@ -180,6 +210,27 @@ impl SacConfig {
         Self {
             discount: self.discount_for(rollout_len),
             ..self.clone()
+        }
+    }
+
+    /// The reward scale a learner of a task of success radius `delta` uses:
+    /// `reward_scale / δ` in units of δ ([`RewardUnit::Delta`]), else `reward_scale`.
+    pub fn reward_scale_for(&self, delta: f32) -> f32 {
+        match self.reward_unit {
+            RewardUnit::Delta => self.reward_scale / delta,
+            RewardUnit::World => self.reward_scale,
+        }
+    }
+
+    /// The config of one task's learner, as the agent builds it: the discount for rollouts
+    /// of `rollout_len` steps ([`SacConfig::for_rollout_len`]) and the reward scale for a
+    /// task of success radius `delta` ([`SacConfig::reward_scale_for`]), with the unit then
+    /// `world` (the scale is already in the task's units).
+    pub fn for_task(&self, rollout_len: usize, delta: f32) -> Self {
+        Self {
+            reward_scale: self.reward_scale_for(delta),
+            reward_unit: RewardUnit::World,
+            ..self.for_rollout_len(rollout_len)
         }
     }
 

@@ -706,6 +706,41 @@ fn the_discount_is_capped_by_the_rollout_length() {
 }
 
 #[test]
+fn the_reward_scale_is_in_units_of_the_tasks_delta() {
+    let d = SacConfig {
+        reward_unit: RewardUnit::Delta,
+        ..SacConfig::default()
+    };
+    assert_eq!(SacConfig::default().reward_unit, RewardUnit::World);
+    // δ = 1 (the arena): the paper's 5, bit for bit, and the whole learner config unchanged
+    // but for the unit it now states.
+    assert_eq!(d.reward_scale_for(1.0).to_bits(), 5.0f32.to_bits());
+    let arena = d.for_task(1600, 1.0);
+    assert_eq!(
+        arena,
+        SacConfig {
+            reward_unit: RewardUnit::World,
+            ..d.clone()
+        }
+    );
+    // δ = 0.15: 5 / 0.15, with the discount of 25-step rollouts.
+    let small = d.for_task(25, 0.15);
+    assert!((small.reward_scale - 5.0 / 0.15).abs() < 1e-4);
+    assert!((small.discount - 0.9).abs() < 1e-6);
+    assert_eq!(small.reward_unit, RewardUnit::World);
+    small.validate().unwrap();
+    // The paper's unit keeps the scale.
+    let world = SacConfig {
+        reward_unit: RewardUnit::World,
+        ..d.clone()
+    };
+    assert_eq!(world.reward_scale_for(0.15), 5.0);
+    let json: SacConfig = serde_json::from_str(r#"{"reward_unit": "world"}"#).unwrap();
+    assert_eq!(json.reward_unit, RewardUnit::World);
+    assert!(serde_json::from_str::<SacConfig>(r#"{"reward_unit": "metres"}"#).is_err());
+}
+
+#[test]
 fn flop_count_matches_the_benchmark_workload() {
     let cfg = SacConfig::default();
     let sac = Sac::new(22, 2, 2, &cfg, &mut Rng::seed_from_u64(0), "f").unwrap();
