@@ -363,7 +363,7 @@ const SK_PRECISION: f64 = 0.85;
 const SK_B: f64 = 0.8;
 /// The point-mass world (`[−1, 1]²`, δ 0.15, 25-step episodes) with the defaults but the
 /// reward scale in units of δ (`sac.reward_unit = "delta"`; with the paper's unit, the
-/// default, push stays 0.5–0.74 over 1375 cycles, `docs/results.md`): surprise
+/// default, push stays 0.46–0.74 over 1400 cycles of seed 0, `docs/results.md`): surprise
 /// flags the box's first move, B and G learn the `reach → push` relation from it, nearly every
 /// push attempt goes through reach and hands over, and the push is learned and held. Measured,
 /// seed 0, 600 cycles (3.4·10⁴ env steps), 5 min on 2 busy cores: push ≥ 0.8 first at cycle 381

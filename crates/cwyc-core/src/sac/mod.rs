@@ -122,7 +122,7 @@ pub struct SacConfig {
     /// rollout bootstraps, so with 0.99 a state of a 25-step world is valued over ≈ 100 steps
     /// it can never have, and the push learner of such a world, after a few hundred episodes
     /// that could not move the box, fell from 0.96–1.00 success to 0.63–0.82 for 10⁴ steps
-    /// (3 seeds); at 0.9 it held 0.94–0.99. A large value (e.g. 1e9) keeps `discount` everywhere.
+    /// (3 seeds); at 0.9 it held 0.92–1.00. A large value (e.g. 1e9) keeps `discount` everywhere.
     pub max_horizon_fraction: f32,
     /// Polyak rate τ of the target critics, applied after every gradient step (Suppl. D: 5·10⁻³,
     /// target update interval 1).
