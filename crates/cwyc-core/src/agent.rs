@@ -470,9 +470,16 @@ impl Agent {
     /// The episode seed of training rollout `worker` in `cycle` and its stream.
     pub fn rollout_streams(&self, cycle: u64, worker: usize) -> (u64, Rng) {
         (
-            derive_seed(self.seed, &[tag("episode"), cycle, worker as u64]),
+            Self::episode_seed(self.seed, cycle, worker),
             Rng::derive(self.seed, &[tag("rollout"), cycle, worker as u64]),
         )
+    }
+
+    /// The seed an agent of run seed `seed` resets worker `worker`'s environment with in
+    /// training cycle `cycle` (0-based; the first of [`Agent::rollout_streams`]), for matching
+    /// a logged rollout to the episode a world played.
+    pub fn episode_seed(seed: u64, cycle: u64, worker: usize) -> u64 {
+        derive_seed(seed, &[tag("episode"), cycle, worker as u64])
     }
 
     /// The jobs of training cycle `cycle`: one per worker `0..rollouts`, each with the

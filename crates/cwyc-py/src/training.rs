@@ -474,7 +474,6 @@ pub(crate) fn read_log_messages(
 /// per reset seed matches it to the logged rollouts with these (`cwyc.surprise_score`).
 #[pyfunction]
 pub(crate) fn episode_seeds(seed: u64, rollouts: Vec<(u64, u64)>) -> PyResult<Vec<u64>> {
-    use cwyc_core::rng::{derive_seed, tag};
     rollouts
         .into_iter()
         .map(|(cycle, worker)| {
@@ -483,7 +482,9 @@ pub(crate) fn episode_seeds(seed: u64, rollouts: Vec<(u64, u64)>) -> PyResult<Ve
                     "cycle: logged cycles are 1-based (the cycle just finished), got 0",
                 ));
             }
-            Ok(derive_seed(seed, &[tag("episode"), cycle - 1, worker]))
+            let worker = usize::try_from(worker)
+                .map_err(|_| ConfigError::new_err(format!("worker {worker} is out of range")))?;
+            Ok(cwyc_core::Agent::episode_seed(seed, cycle - 1, worker))
         })
         .collect()
 }

@@ -47,7 +47,6 @@
 
 use std::path::{Path, PathBuf};
 
-use crate::experiment::driver::read_run_config;
 use crate::experiment::eval::{self, Loaded};
 use crate::experiment::failure::{Error, Result};
 use crate::experiment::run_checkpoint;
@@ -107,24 +106,7 @@ pub fn load_with<W: World>(
     let Some(given) = checkpoint else {
         return eval::load_latest_with(run_dir, install);
     };
-    if !run_dir.is_dir() {
-        return Err(Error::RunDir {
-            path: run_dir.to_path_buf(),
-            reason: if run_dir.exists() {
-                "is not a directory".into()
-            } else {
-                "does not exist".into()
-            },
-        });
-    }
-    let stored: ExperimentConfig<W> = read_run_config(run_dir)?;
-    let config = install(stored.clone())?;
-    if !config.same_run_as(&stored) {
-        return Err(Error::RunDir {
-            path: run_dir.to_path_buf(),
-            reason: "holds a run of another world or config (config.toml)".into(),
-        });
-    }
+    let config = eval::installed_config(run_dir, install)?;
     let dir = checkpoint_dir(run_dir, given)?;
     let (agent, progress) = run_checkpoint::load(&dir, &config)?;
     Ok(Loaded {

@@ -51,17 +51,16 @@ pub fn load_latest<W: World>(run_dir: &Path) -> Result<Loaded<W>> {
     load_latest_with(run_dir, Ok)
 }
 
-/// [`load_latest`] with the run's config passed through `install` first: a world whose
-/// description cannot make environments by itself (a Python world, whose factory lives in the
-/// interpreter) gets what it needs there. What `install` returns must describe the same run.
+/// The config of the run in `run_dir` (its `config.toml`) passed through `install`, checked
+/// to describe the same run.
 ///
 /// # Errors
-/// As [`load_latest`]; `install`'s error; [`Error::RunDir`] if the installed config is
-/// another run's.
-pub fn load_latest_with<W: World>(
+/// [`Error::RunDir`] for a missing directory or config, or an installed config of another
+/// run; `install`'s error.
+pub(crate) fn installed_config<W: World>(
     run_dir: &Path,
     install: impl FnOnce(ExperimentConfig<W>) -> Result<ExperimentConfig<W>>,
-) -> Result<Loaded<W>> {
+) -> Result<ExperimentConfig<W>> {
     if !run_dir.is_dir() {
         return Err(Error::RunDir {
             path: run_dir.to_path_buf(),
@@ -80,6 +79,21 @@ pub fn load_latest_with<W: World>(
             reason: "holds a run of another world or config (config.toml)".into(),
         });
     }
+    Ok(config)
+}
+
+/// [`load_latest`] with the run's config passed through `install` first: a world whose
+/// description cannot make environments by itself (a Python world, whose factory lives in the
+/// interpreter) gets what it needs there. What `install` returns must describe the same run.
+///
+/// # Errors
+/// As [`load_latest`]; `install`'s error; [`Error::RunDir`] if the installed config is
+/// another run's.
+pub fn load_latest_with<W: World>(
+    run_dir: &Path,
+    install: impl FnOnce(ExperimentConfig<W>) -> Result<ExperimentConfig<W>>,
+) -> Result<Loaded<W>> {
+    let config = installed_config(run_dir, install)?;
     let Some(usable) =
         checkpoint::load_newest(run_dir, &config, &crate::experiment::world::no_install)?
     else {
